@@ -1,0 +1,123 @@
+"""Multivariate Gaussians in the log domain and in precision form.
+
+Shapes: ``D`` dimensions, ``K`` Gaussians, ``N`` samples, ``P`` frames. Densities are never
+formed in the linear domain: log-pdfs are combined with log-sum-exp, so tiny variances and high
+dimensions neither underflow nor overflow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import logsumexp
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def regularize(cov: np.ndarray, reg: float | np.ndarray) -> np.ndarray:
+    """``cov + diag(reg)`` for ``(..., D, D)`` covariances; ``reg`` is a scalar or ``(D,)`` variances."""
+    cov = np.array(cov, dtype=float)
+    d = cov.shape[-1]
+    cov[..., np.arange(d), np.arange(d)] += np.broadcast_to(reg, (d,))
+    return cov
+
+
+def symmetrize(m: np.ndarray) -> np.ndarray:
+    """``(m + m^T) / 2`` over the last two axes."""
+    return 0.5 * (m + np.swapaxes(m, -1, -2))
+
+
+def safe_cholesky(m: np.ndarray, *, max_tries: int = 10) -> np.ndarray:
+    """Lower Cholesky factors of ``(..., D, D)`` symmetric matrices, with a jitter fallback.
+
+    A matrix that is only positive semi-definite (rank-deficient data, rounding) gets the
+    smallest jitter ``eps * mean(diag) * 10**i`` on its diagonal that makes it factorisable.
+    Raises ``np.linalg.LinAlgError`` if even the largest jitter fails (a matrix with negative
+    eigenvalues far beyond rounding, or non-finite entries).
+    """
+    m = np.asarray(m, dtype=float)
+    try:
+        return np.linalg.cholesky(m)
+    except np.linalg.LinAlgError:
+        pass
+    flat = m.reshape(-1, m.shape[-2], m.shape[-1])
+    out = np.empty_like(flat)
+    eye = np.eye(m.shape[-1])
+    for i, a in enumerate(flat):
+        scale = max(float(np.mean(np.abs(np.diag(a)))), np.finfo(float).tiny)
+        for t in range(max_tries + 1):
+            jitter = 0.0 if t == 0 else scale * np.finfo(float).eps * 10.0 ** (2 * t)
+            try:
+                out[i] = np.linalg.cholesky(a + jitter * eye)
+                break
+            except np.linalg.LinAlgError:
+                continue
+        else:
+            raise np.linalg.LinAlgError("matrix is not positive semi-definite, even with jitter")
+    return out.reshape(m.shape)
+
+
+def precision_cholesky(cov: np.ndarray) -> np.ndarray:
+    """``(..., D, D)`` triangular factor ``F`` of the precision: ``inv(cov) = F @ F.T``.
+
+    With ``cov = Lc @ Lc.T``, ``F = inv(Lc).T`` (upper triangular): no explicit inverse of ``cov``.
+    """
+    lc = safe_cholesky(cov)
+    inv_lc = np.linalg.solve(lc, np.broadcast_to(np.eye(cov.shape[-1]), lc.shape))
+    return np.swapaxes(inv_lc, -1, -2)
+
+
+def log_pdf_precision(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray) -> np.ndarray:
+    """Log-densities ``(N, K)`` of samples ``x`` under ``K`` Gaussians given in precision form.
+
+    Parameters
+    ----------
+    x : ``(N, D)`` or ``(N, K, D)`` (a per-Gaussian copy, e.g. after quaternion sign alignment).
+    means : ``(K, D)``.
+    prec_chol : ``(K, D, D)`` triangular factors with ``precision_k = F_k @ F_k.T``.
+    """
+    x = np.asarray(x, dtype=float)
+    diff = (x[:, None, :] if x.ndim == 2 else x) - means            # (N, K, D)
+    y = np.einsum("nkd,kde->nke", diff, prec_chol)                  # F^T (x - mu)
+    maha = np.einsum("nke,nke->nk", y, y)
+    half_logdet = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum(-1)
+    d = means.shape[-1]
+    return half_logdet - 0.5 * (d * LOG_2PI + maha)
+
+
+def log_pdf(x: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> np.ndarray:
+    """Log-densities ``(N, K)`` of samples ``x`` (N, D) under Gaussians ``(K, D)``, ``(K, D, D)``."""
+    return log_pdf_precision(x, means, precision_cholesky(covariances))
+
+
+def log_normalize(log_w: np.ndarray, axis: int = -1) -> np.ndarray:
+    """``log_w - logsumexp(log_w)`` along ``axis``: log-weights that sum to one."""
+    return log_w - logsumexp(log_w, axis=axis, keepdims=True)
+
+
+def log_responsibilities(log_lik: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior log-responsibilities ``(N, K)`` and log-evidence ``(N,)`` of a mixture.
+
+    ``log_lik`` (N, K) are per-component log-likelihoods, ``log_weights`` (K,) log-priors.
+    """
+    joint = log_lik + log_weights
+    log_evidence = logsumexp(joint, axis=1)
+    return joint - log_evidence[:, None], log_evidence
+
+
+def transform(means: np.ndarray, covariances: np.ndarray, A: np.ndarray, b: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussians ``(K, D)``, ``(K, D, D)`` in a frame, expressed in the world: ``A mu + b, A S A^T``."""
+    return means @ A.T + b, A @ covariances @ A.T
+
+
+def product(means: np.ndarray, precisions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Product of Gaussians over axis 0, in precision form.
+
+    ``means`` (P, ..., D) and ``precisions`` (P, ..., D, D) give the renormalised product
+    ``N(mu, inv(Lambda))`` with ``Lambda = sum_p Lambda_p`` and
+    ``mu = inv(Lambda) sum_p Lambda_p mu_p``; returns ``(mu (..., D), Lambda (..., D, D))``.
+    It holds for Gaussians from any invertible frame transform, orthogonal or not.
+    """
+    lam = precisions.sum(axis=0)
+    eta = np.einsum("p...de,p...e->...d", precisions, means)
+    return np.linalg.solve(lam, eta[..., None])[..., 0], symmetrize(lam)

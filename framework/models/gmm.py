@@ -1,0 +1,109 @@
+"""A Gaussian mixture over a state vector, in the world frame.
+
+This is what a TP-GMM becomes once its task parameters are instantiated
+(:meth:`skillcell.models.tpgmm.TPGMM.in_frames`). Quaternion blocks of the state (see
+:class:`~skillcell.models.frames.Layout`) are handled sign-invariantly: a sample is evaluated
+with each quaternion on the hemisphere of the component's mean, so ``q`` and ``-q`` score alike.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+from scipy.special import logsumexp
+
+from skillcell.models import gaussians as G
+from skillcell.models.frames import Layout
+
+
+class GMM:
+    """``K`` weighted Gaussians over ``D`` dimensions.
+
+    Give either ``covariances`` (K, D, D) or ``precisions`` (K, D, D); the other is derived on
+    first use. ``weights`` (K,) are normalised; ``means`` is (K, D).
+    """
+
+    def __init__(self, weights: np.ndarray, means: np.ndarray, *,
+                 covariances: np.ndarray | None = None, precisions: np.ndarray | None = None,
+                 layout: Layout | None = None) -> None:
+        self.means = np.asarray(means, dtype=float)
+        k, d = self.means.shape
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (k,) or np.any(w < 0) or not np.isfinite(w).all() or w.sum() <= 0:
+            raise ValueError(f"weights must be {k} non-negative numbers with a positive sum")
+        self.weights = w / w.sum()
+        if (covariances is None) == (precisions is None):
+            raise ValueError("give exactly one of covariances and precisions")
+        if covariances is not None:
+            self.__dict__["covariances"] = np.asarray(covariances, dtype=float)
+        else:
+            self.__dict__["precisions"] = np.asarray(precisions, dtype=float)
+        self.layout = Layout.euclidean(d) if layout is None else layout
+        if self.layout.dim != d:
+            raise ValueError(f"layout of dimension {self.layout.dim} for a GMM of dimension {d}")
+
+    @property
+    def n_components(self) -> int:
+        return self.means.shape[0]
+
+    @property
+    def dim(self) -> int:
+        return self.means.shape[1]
+
+    @cached_property
+    def covariances(self) -> np.ndarray:
+        return G.symmetrize(np.linalg.inv(self.precisions))
+
+    @cached_property
+    def precisions(self) -> np.ndarray:
+        f = self.precision_cholesky
+        return f @ np.swapaxes(f, -1, -2)
+
+    @cached_property
+    def precision_cholesky(self) -> np.ndarray:
+        """``(K, D, D)`` triangular ``F`` with ``precision = F @ F.T``."""
+        if "covariances" in self.__dict__:
+            return G.precision_cholesky(self.covariances)
+        return G.safe_cholesky(self.precisions)
+
+    @cached_property
+    def log_weights(self) -> np.ndarray:
+        with np.errstate(divide="ignore"):
+            return np.log(self.weights)
+
+    def aligned(self, x: np.ndarray) -> np.ndarray:
+        """Samples ``x`` (N, D) as ``(N, K, D)``: quaternion blocks on each mean's hemisphere."""
+        x = np.asarray(x, dtype=float)
+        xk = np.repeat(x[:, None, :], self.n_components, axis=1)
+        for qs in self.layout.quaternion_slices:
+            dots = np.einsum("nd,kd->nk", x[:, qs], self.means[:, qs])
+            xk[..., qs] *= np.where(dots < 0, -1.0, 1.0)[..., None]
+        return xk
+
+    def component_log_pdf(self, x: np.ndarray) -> np.ndarray:
+        """``(N, K)`` log-density of each sample under each component (weights not included)."""
+        x = np.atleast_2d(x)
+        xk = self.aligned(x) if self.layout.pose_starts else x
+        return G.log_pdf_precision(xk, self.means, self.precision_cholesky)
+
+    def log_pdf(self, x: np.ndarray) -> np.ndarray:
+        """``(N,)`` log-density of samples ``x`` (N, D) under the mixture."""
+        return logsumexp(self.component_log_pdf(x) + self.log_weights, axis=1)
+
+    def log_responsibilities(self, x: np.ndarray) -> np.ndarray:
+        """``(N, K)`` log-posterior of each component given each sample."""
+        return G.log_responsibilities(self.component_log_pdf(x), self.log_weights)[0]
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``(n, D)`` samples; the generator carries the seed."""
+        ks = rng.choice(self.n_components, size=n, p=self.weights)
+        lc = G.safe_cholesky(self.covariances)
+        eps = rng.standard_normal((n, self.dim))
+        return self.means[ks] + np.einsum("nde,ne->nd", lc[ks], eps)
+
+    def marginal(self, dims: np.ndarray | list[int]) -> GMM:
+        """The mixture over a subset of dimensions (plain coordinates)."""
+        dims = np.asarray(dims)
+        return GMM(self.weights, self.means[:, dims],
+                   covariances=self.covariances[:, dims[:, None], dims])

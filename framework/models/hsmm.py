@@ -1,0 +1,278 @@
+"""Hidden semi-Markov dynamics over mixture components, and the TP-HSMM (paper eq. 2).
+
+A :class:`SemiMarkovChain` says in which component a skill starts (``initial``), how long it
+stays in each (a Gaussian duration in time steps, discretised to ``1..max_duration``), where it
+goes next (``transition``, no self-loops: staying is the duration's job) and how likely it is to
+end when it leaves a component (``exit``; each row of ``[transition | exit]`` sums to one).
+Everything is stored and computed as log-probabilities.
+
+A :class:`TPHSMM` pairs such a chain with a :class:`~skillcell.models.tpgmm.TPGMM` whose
+components are the states. It is learned from demonstrations: EM fits the TP-GMM, each time step
+is labelled with its most responsible component, and the runs of equal labels give the
+initial, transition, exit and duration statistics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Sequence
+
+import numpy as np
+from scipy.special import logsumexp
+from scipy.stats import norm
+
+from skillcell.models.frames import Frame, Layout
+from skillcell.models.gmm import GMM
+from skillcell.models.tpgmm import TPGMM, TPGMMFit, fit_tpgmm
+
+
+def _log(x: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return np.log(x)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One stay in a component: ``component`` index for ``duration`` time steps."""
+
+    component: int
+    duration: int
+
+
+@dataclass(frozen=True, eq=False)
+class SemiMarkovChain:
+    """Semi-Markov dynamics of ``K`` components.
+
+    log_initial : ``(K,)`` log-probability of starting in each component.
+    log_transition : ``(K, K)`` log-probability of going from ``h`` to ``k`` on leaving ``h``.
+    log_exit : ``(K,)`` log-probability that the skill ends on leaving a component.
+    duration_mean, duration_std : ``(K,)`` Gaussian stay durations, in time steps.
+    max_duration : longest stay considered, in time steps.
+    """
+
+    log_initial: np.ndarray
+    log_transition: np.ndarray
+    log_exit: np.ndarray
+    duration_mean: np.ndarray
+    duration_std: np.ndarray
+    max_duration: int
+
+    def __post_init__(self) -> None:
+        k = len(self.log_initial)
+        if self.log_transition.shape != (k, k) or self.log_exit.shape != (k,):
+            raise ValueError("inconsistent semi-Markov shapes")
+        if np.any(np.isfinite(np.diag(self.log_transition))):
+            raise ValueError("self-transitions must be impossible: stays are durations")
+        if np.any(self.duration_std <= 0) or self.max_duration < 1:
+            raise ValueError("durations need positive standard deviations and max_duration >= 1")
+
+    @property
+    def n_components(self) -> int:
+        return len(self.log_initial)
+
+    @cached_property
+    def log_duration_pmf(self) -> np.ndarray:
+        """``(K, max_duration)`` log P(stay = d) for d = 1..max_duration (a discretised Gaussian)."""
+        d = np.arange(1, self.max_duration + 1)
+        logp = norm.logpdf(d[None, :], self.duration_mean[:, None], self.duration_std[:, None])
+        return logp - logsumexp(logp, axis=1, keepdims=True)
+
+    @cached_property
+    def log_duration_survival(self) -> np.ndarray:
+        """``(K, max_duration)`` log P(stay >= d) for d = 1..max_duration."""
+        pmf = self.log_duration_pmf
+        rev = np.logaddexp.accumulate(pmf[:, ::-1], axis=1)[:, ::-1]
+        return np.minimum(rev, 0.0)
+
+    def forward(self, horizon: int, log_obs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The forward variables over ``horizon`` steps, optionally with observations.
+
+        Parameters
+        ----------
+        horizon : number of time steps ``T``.
+        log_obs : ``(T_obs, K)`` log-likelihood of the observation at each of the first ``T_obs``
+            steps under each component (``T_obs <= T``); later steps are unobserved. ``None``:
+            no observation at all (pure prediction from the initial distribution).
+
+        Returns
+        -------
+        log_end : ``(T, K)`` log P(a stay in k ends at t, observations up to t).
+        log_occupancy : ``(T, K)`` log P(in k at t, observations up to t); normalised over k it
+            is the filtered (then predicted) component activation.
+        """
+        k, dmax = self.n_components, self.max_duration
+        b = np.zeros((horizon, k))
+        if log_obs is not None:
+            log_obs = np.atleast_2d(log_obs)
+            if log_obs.shape[1] != k or len(log_obs) > horizon:
+                raise ValueError(f"log_obs must be (T_obs <= {horizon}, {k}), got {log_obs.shape}")
+            b[:len(log_obs)] = log_obs
+        cum_b = np.vstack([np.zeros(k), np.cumsum(b, axis=0)])  # cum_b[t] = sum of b[:t]
+        log_start = np.full((horizon, k), -np.inf)               # a stay in k starts at t
+        log_end = np.full((horizon, k), -np.inf)
+        log_occ = np.full((horizon, k), -np.inf)
+        log_start[0] = self.log_initial
+        for t in range(horizon):
+            if t > 0:
+                log_start[t] = logsumexp(log_end[t - 1][:, None] + self.log_transition, axis=0)
+            n = min(dmax, t + 1)
+            s = t - np.arange(n)                                 # start step of a stay of d=1..n
+            obs = cum_b[t + 1] - cum_b[s]                        # (n, K) observations of the stay
+            log_end[t] = logsumexp(log_start[s] + obs + self.log_duration_pmf[:, :n].T, axis=0)
+            log_occ[t] = logsumexp(log_start[s] + obs + self.log_duration_survival[:, :n].T, axis=0)
+        return log_end, log_occ
+
+    def most_likely_segments(self, log_obs_now: np.ndarray | None = None, *,
+                             log_prior: np.ndarray | None = None,
+                             horizon: int | None = None) -> list[Segment]:
+        """The most likely sequence of stays from now on (explicit-duration Viterbi).
+
+        Parameters
+        ----------
+        log_obs_now : ``(K,)`` log-likelihood of the current observation under each component;
+            it weighs the first stay. ``None``: no observation.
+        log_prior : ``(K,)`` log-prior of the current component; defaults to ``log_initial``
+            (the skill is about to start).
+        horizon : if given, the stays fill exactly this many steps and the last one may be cut
+            short; otherwise the sequence runs until the skill ends (leaves with ``log_exit``).
+        """
+        k, dmax = self.n_components, self.max_duration
+        start = self.log_initial if log_prior is None else np.asarray(log_prior, dtype=float)
+        if log_obs_now is not None:
+            start = start + np.asarray(log_obs_now, dtype=float)
+        if horizon is None:
+            t_max = int(np.sum(np.ceil(self.duration_mean + 3 * self.duration_std)))
+            t_max = max(t_max, dmax)
+        else:
+            if horizon < 1:
+                raise ValueError(f"horizon must be >= 1, got {horizon}")
+            t_max = horizon
+        # delta[t, j]: best log-probability of stays covering steps [0, t), the last one in j.
+        delta = np.full((t_max + 1, k), -np.inf)
+        back_d = np.zeros((t_max + 1, k), dtype=int)
+        back_i = np.full((t_max + 1, k), -1)
+        for t in range(1, t_max + 1):
+            last = horizon is not None and t == t_max
+            dur = self.log_duration_survival if last else self.log_duration_pmf
+            n = min(dmax, t)
+            d = np.arange(1, n + 1)
+            # a stay of d steps in j ending at t follows a stay in i ending at t - d ...
+            cand = delta[t - d][:, :, None] + self.log_transition[None]  # (n, K_i, K_j)
+            best_i = cand.argmax(axis=1)                                 # (n, K_j)
+            score = np.take_along_axis(cand, best_i[:, None, :], axis=1)[:, 0]
+            if t <= dmax:  # ... or is the first stay (delta[0] is -inf, so no transition)
+                score[t - 1] = start
+                best_i[t - 1] = -1
+            score = score + dur[:, :n].T
+            best_d = score.argmax(axis=0)
+            delta[t] = score[best_d, np.arange(k)]
+            back_d[t] = best_d + 1
+            back_i[t] = best_i[best_d, np.arange(k)]
+        if horizon is None:
+            ends = delta[1:] + self.log_exit
+            t_end, j = np.unravel_index(np.argmax(ends), ends.shape)
+            t_end += 1
+            if not np.isfinite(ends[t_end - 1, j]):
+                raise ValueError("no sequence of stays reaches an end of the skill")
+        else:
+            t_end, j = t_max, int(np.argmax(delta[t_max]))
+        segments = []
+        t = int(t_end)
+        while t > 0:
+            d, i = int(back_d[t, j]), int(back_i[t, j])
+            segments.append(Segment(int(j), d))
+            t, j = t - d, i
+        return segments[::-1]
+
+
+def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
+                    duration_prior_var: float = 1.0, max_duration: int | None = None
+                    ) -> SemiMarkovChain:
+    """Semi-Markov statistics from component labels, one integer array per demonstration.
+
+    Durations get the same kind of prior as covariances: one pseudo-stay of variance
+    ``duration_prior_var`` (steps^2), so a component seen once still has a spread.
+    """
+    k = n_components
+    init = np.zeros(k)
+    trans = np.zeros((k, k))
+    exit_ = np.zeros(k)
+    stays: list[list[int]] = [[] for _ in range(k)]
+    for labels in label_sequences:
+        labels = np.asarray(labels, dtype=int)
+        if len(labels) == 0:
+            continue
+        change = np.flatnonzero(np.diff(labels)) + 1
+        bounds = np.concatenate([[0], change, [len(labels)]])
+        seq = labels[bounds[:-1]]
+        init[seq[0]] += 1
+        for a, b in zip(seq[:-1], seq[1:]):
+            trans[a, b] += 1
+        exit_[seq[-1]] += 1
+        for c, d in zip(seq, np.diff(bounds)):
+            stays[c].append(int(d))
+    if init.sum() == 0:
+        raise ValueError("no labelled demonstration to learn from")
+    leave = trans.sum(axis=1) + exit_
+    row = np.where(leave > 0, leave, 1.0)
+    mean = np.array([np.mean(s) if s else 1.0 for s in stays])
+    var = np.array([(np.sum((np.asarray(s) - m) ** 2) + duration_prior_var) / (len(s) + 1)
+                    for s, m in zip(stays, mean)])
+    std = np.sqrt(var)
+    if max_duration is None:
+        max_duration = int(np.ceil(np.max(mean + 4 * std)))
+    log_trans = _log(trans / row[:, None])
+    np.fill_diagonal(log_trans, -np.inf)
+    return SemiMarkovChain(_log(init / init.sum()), log_trans, _log(exit_ / row), mean, std,
+                           max_duration)
+
+
+@dataclass(frozen=True, eq=False)
+class TPHSMM:
+    """A task-parameterised HSMM: TP-GMM components with semi-Markov dynamics (paper eq. 2)."""
+
+    tpgmm: TPGMM
+    chain: SemiMarkovChain
+
+    def __post_init__(self) -> None:
+        if self.tpgmm.n_components != self.chain.n_components:
+            raise ValueError("TP-GMM and semi-Markov chain disagree on the number of components")
+
+    @property
+    def layout(self) -> Layout:
+        return self.tpgmm.layout
+
+    def in_frames(self, frames: Sequence[Frame]) -> GMM:
+        """The components in the world for new task parameters."""
+        return self.tpgmm.in_frames(frames)
+
+    def future_segments(self, x_now: np.ndarray, frames: Sequence[Frame], *,
+                        horizon: int | None = None, log_prior: np.ndarray | None = None
+                        ) -> tuple[GMM, list[Segment]]:
+        """The world GMM and the most likely stays from the current state ``x_now`` (D,)."""
+        gmm = self.in_frames(frames)
+        log_obs = gmm.component_log_pdf(np.asarray(x_now)[None])[0]
+        return gmm, self.chain.most_likely_segments(log_obs, log_prior=log_prior, horizon=horizon)
+
+
+@dataclass(frozen=True)
+class TPHSMMFit:
+    model: TPHSMM
+    tpgmm_fit: TPGMMFit
+    labels: list[np.ndarray]  # most responsible component of each step, per demonstration
+
+
+def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *,
+               duration_prior_var: float = 1.0, **tpgmm_options) -> TPHSMMFit:
+    """Learn a TP-HSMM from demonstrations, each ``(T_m, P, D)`` in local frame coordinates.
+
+    ``tpgmm_options`` go to :func:`~skillcell.models.tpgmm.fit_tpgmm` (``init`` defaults to
+    ``"kbins"``, which orders the components along time).
+    """
+    demos = [np.asarray(z, dtype=float) for z in demos]
+    lengths = [len(z) for z in demos]
+    fit = fit_tpgmm(np.concatenate(demos), n_components, layout, lengths=lengths, **tpgmm_options)
+    labels = np.split(fit.responsibilities.argmax(axis=1), np.cumsum(lengths)[:-1])
+    chain = fit_semi_markov(labels, n_components, duration_prior_var=duration_prior_var)
+    return TPHSMMFit(TPHSMM(fit.model, chain), fit, labels)

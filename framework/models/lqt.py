@@ -1,0 +1,249 @@
+"""Trajectory retrieval: a finite-horizon linear-quadratic tracker (LQT) of a sequence of Gaussians.
+
+The tracked system is a double integrator on every coordinate of a tangent-space state ``y``:
+``y_{t+1} = y_t + dt v_t + dt^2/2 u_t``, ``v_{t+1} = v_t + dt u_t``, with accelerations ``u``
+as controls. The cost is ``sum_t (y_t - mu_t)^T Q_t (y_t - mu_t) + sum_t u_t^T R u_t`` with
+``Q_t`` the precision of the ``t``-th Gaussian, so the retrieved trajectory passes close to a
+mean where its Gaussian is tight and loosely where it is wide.
+
+Orientation is tracked in a tangent space, not in raw quaternion coordinates: each pose block's
+quaternion ``q`` is mapped to the rotation vector ``r = log(q_ref^-1 * q)`` about the start
+orientation ``q_ref`` (both on one hemisphere, so ``|r| <= pi``), and each Gaussian's
+covariance is carried over by the Jacobian of that map (Pinocchio's ``Jlog3``). The result is
+mapped back with ``q = q_ref * exp(r)``. Positions and other coordinates are tracked as they are.
+
+:func:`lqt_batch` solves the least-squares problem over the whole control sequence at once;
+:func:`lqt_recursive` runs the backward Riccati recursion and rolls the feedback law forward.
+Both return the same trajectory; the recursive form also returns the feedback gains.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from scipy.spatial.transform import Rotation
+
+from skillcell.models import gaussians as G
+from skillcell.models.frames import Layout, quaternion_left_matrix
+from skillcell.models.gmm import GMM
+from skillcell.models.hsmm import Segment
+
+
+@dataclass(frozen=True)
+class TangentSpace:
+    """The chart ``x (D,) -> y (D - P_blocks,)`` that replaces each quaternion by a rotation vector.
+
+    ``q_refs`` (B, 4) are the reference orientations of the ``B`` pose blocks of ``layout``.
+    """
+
+    layout: Layout
+    q_refs: np.ndarray
+
+    @classmethod
+    def at(cls, x_ref: np.ndarray, layout: Layout) -> TangentSpace:
+        """The chart centred on the orientations of state ``x_ref`` (D,)."""
+        q = np.array([x_ref[qs] / np.linalg.norm(x_ref[qs]) for qs in layout.quaternion_slices])
+        return cls(layout, q.reshape(-1, 4))
+
+    @property
+    def dim(self) -> int:
+        return self.layout.dim - len(self.layout.pose_starts)
+
+    def _split(self) -> list[tuple[str, slice, slice]]:
+        """Pieces of x and y: ('plain', xs, ys) or ('quat', xs, ys) in order."""
+        pieces, xi, yi = [], 0, 0
+        for qs in self.layout.quaternion_slices:
+            if qs.start > xi:
+                n = qs.start - xi
+                pieces.append(("plain", slice(xi, xi + n), slice(yi, yi + n)))
+                yi += n
+            pieces.append(("quat", qs, slice(yi, yi + 3)))
+            xi, yi = qs.stop, yi + 3
+        if xi < self.layout.dim:
+            n = self.layout.dim - xi
+            pieces.append(("plain", slice(xi, xi + n), slice(yi, yi + n)))
+        return pieces
+
+    def to_tangent(self, x: np.ndarray) -> np.ndarray:
+        """``(N, D)`` states to ``(N, D')`` tangent coordinates."""
+        x = np.atleast_2d(x)
+        y = np.empty((len(x), self.dim))
+        b = 0
+        for kind, xs, ys in self._split():
+            if kind == "plain":
+                y[:, ys] = x[:, xs]
+            else:
+                ref = Rotation.from_quat(self.q_refs[b])
+                y[:, ys] = (ref.inv() * Rotation.from_quat(x[:, xs])).as_rotvec()
+                b += 1
+        return y
+
+    def from_tangent(self, y: np.ndarray) -> np.ndarray:
+        """``(N, D')`` tangent coordinates to ``(N, D)`` states (quaternions with ``qw >= 0``)."""
+        y = np.atleast_2d(y)
+        x = np.empty((len(y), self.layout.dim))
+        b = 0
+        for kind, xs, ys in self._split():
+            if kind == "plain":
+                x[:, xs] = y[:, ys]
+            else:
+                q = (Rotation.from_quat(self.q_refs[b]) * Rotation.from_rotvec(y[:, ys])).as_quat()
+                x[:, xs] = np.where(q[:, 3:] < 0, -q, q)
+                b += 1
+        return x
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """``(D', D)`` derivative of the chart at state ``x`` (D,) w.r.t. its raw coordinates.
+
+        For a quaternion block: ``dr/dq = Jlog3(R(p)) @ 2 E(p) @ Q(q_ref^-1)`` with
+        ``p = q_ref^-1 * q`` and ``E(p) dp = vec(p^-1 * dp)``; it annihilates ``q`` itself, so
+        the near-degenerate variance along a unit quaternion's norm does not leak in.
+        """
+        H = np.zeros((self.dim, self.layout.dim))
+        b = 0
+        for kind, xs, ys in self._split():
+            if kind == "plain":
+                H[ys, xs] = np.eye(xs.stop - xs.start)
+            else:
+                q = x[xs] / np.linalg.norm(x[xs])
+                ref_conj = self.q_refs[b] * np.array([-1.0, -1.0, -1.0, 1.0])
+                Qr = quaternion_left_matrix(ref_conj)
+                p = Qr @ q
+                p_conj = p * np.array([-1.0, -1.0, -1.0, 1.0])
+                E = quaternion_left_matrix(p_conj)[:3]
+                R = Rotation.from_quat(p).as_matrix()
+                H[ys, xs] = pin.Jlog3(R) @ (2.0 * E) @ Qr
+                b += 1
+        return H
+
+    def gaussians(self, means: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Gaussians ``(T, D)``, ``(T, D, D)`` to tangent means ``(T, D')`` and precisions.
+
+        Each quaternion mean is first put on the hemisphere of its reference.
+        """
+        means = np.array(means, dtype=float)
+        for b, qs in enumerate(self.layout.quaternion_slices):
+            flip = means[:, qs] @ self.q_refs[b] < 0
+            means[flip, qs] *= -1.0
+            s = np.where(flip[:, None], self.layout.quaternion_flip(b), 1.0)
+            covariances = covariances * s[:, :, None] * s[:, None, :]
+        H = np.stack([self.jacobian(m) for m in means])
+        cov_y = G.symmetrize(H @ covariances @ np.swapaxes(H, -1, -2))
+        f = G.precision_cholesky(cov_y)
+        return self.to_tangent(means), f @ np.swapaxes(f, -1, -2)
+
+
+def stepwise_targets(gmm: GMM, segments: list[Segment]) -> tuple[np.ndarray, np.ndarray]:
+    """The Gaussian of the active component at each step: means ``(T, D)``, covariances ``(T, D, D)``."""
+    ks = np.concatenate([np.full(s.duration, s.component) for s in segments])
+    return gmm.means[ks], gmm.covariances[ks]
+
+
+def double_integrator(dim: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Discrete ``(A (2n, 2n), B (2n, n))`` of ``n`` double integrators, state ``[y, v]``."""
+    i = np.eye(dim)
+    A = np.block([[i, dt * i], [np.zeros((dim, dim)), i]])
+    B = np.vstack([0.5 * dt * dt * i, dt * i])
+    return A, B
+
+
+@dataclass(frozen=True)
+class LQTResult:
+    """A retrieved trajectory of ``T`` steps.
+
+    x : ``(T, D)`` states (world frame; quaternions unit, ``qw >= 0``).
+    y, v : ``(T, D')`` tangent coordinates and their velocities (per second).
+    u : ``(T - 1, D')`` accelerations (per second squared).
+    gains : ``(T - 1, D', 2 D')`` feedback gains ``u_t = -K_t [y_t, v_t] + k_t`` (recursive form only).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    gains: np.ndarray | None = None
+
+
+def _setup(x0, means, covariances, layout, dt, v0):
+    if len(means) < 2:
+        raise ValueError("an LQT needs at least two steps")
+    chart = TangentSpace.at(np.asarray(x0, dtype=float), layout)
+    mu_y, q_y = chart.gaussians(means, covariances)
+    n = chart.dim
+    s0 = np.concatenate([chart.to_tangent(x0)[0], np.zeros(n) if v0 is None else v0])
+    return chart, mu_y, q_y, n, s0
+
+
+def _result(chart: TangentSpace, states: np.ndarray, u: np.ndarray, gains=None) -> LQTResult:
+    n = chart.dim
+    return LQTResult(chart.from_tangent(states[:, :n]), states[:, :n], states[:, n:], u, gains)
+
+
+def lqt_batch(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout: Layout, *,
+              dt: float, control_cost: float = 1e-4, v0: np.ndarray | None = None) -> LQTResult:
+    """Track ``T`` Gaussians ``(T, D)``, ``(T, D, D)`` from state ``x0`` (D,), all at once.
+
+    ``dt`` is the step in seconds; ``control_cost`` weighs squared accelerations (``R = c I``);
+    ``v0`` (D',) is the initial tangent velocity, zero by default.
+    """
+    chart, mu_y, q_y, n, s0 = _setup(x0, means, covariances, layout, dt, v0)
+    T = len(means)
+    A, B = double_integrator(n, dt)
+    # states s_t = A^t s0 + sum_{j<t} A^(t-1-j) B u_j, for t = 0..T-1
+    powers = [np.eye(2 * n)]
+    for _ in range(T - 1):
+        powers.append(A @ powers[-1])
+    Sx = np.vstack(powers)                                          # (T 2n, 2n)
+    Su = np.zeros((T * 2 * n, (T - 1) * n))
+    for t in range(1, T):
+        for j in range(t):
+            Su[t * 2 * n:(t + 1) * 2 * n, j * n:(j + 1) * n] = powers[t - 1 - j] @ B
+    Q = np.zeros((T * 2 * n, T * 2 * n))
+    target = np.zeros(T * 2 * n)
+    for t in range(T):
+        Q[t * 2 * n:t * 2 * n + n, t * 2 * n:t * 2 * n + n] = q_y[t]
+        target[t * 2 * n:t * 2 * n + n] = mu_y[t]
+    SuQ = Su.T @ Q
+    u = np.linalg.solve(SuQ @ Su + control_cost * np.eye((T - 1) * n), SuQ @ (target - Sx @ s0))
+    states = (Sx @ s0 + Su @ u).reshape(T, 2 * n)
+    return _result(chart, states, u.reshape(T - 1, n))
+
+
+def lqt_recursive(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout: Layout, *,
+                  dt: float, control_cost: float = 1e-4, v0: np.ndarray | None = None) -> LQTResult:
+    """Same problem as :func:`lqt_batch`, by backward Riccati recursion and forward roll-out.
+
+    The cost-to-go is ``s^T V_t s - 2 w_t^T s + const``; the control law
+    ``u_t = -K_t s_t + k_t`` is returned as ``gains`` (K_t) so a controller can close the loop.
+    """
+    chart, mu_y, q_y, n, s0 = _setup(x0, means, covariances, layout, dt, v0)
+    T = len(means)
+    A, B = double_integrator(n, dt)
+    R = control_cost * np.eye(n)
+
+    def q_full(t):
+        Qt = np.zeros((2 * n, 2 * n))
+        Qt[:n, :n] = q_y[t]
+        return Qt, Qt[:, :n] @ mu_y[t]
+
+    V, w = q_full(T - 1)
+    K = np.zeros((T - 1, n, 2 * n))
+    k = np.zeros((T - 1, n))
+    for t in range(T - 2, -1, -1):
+        BV = B.T @ V
+        M = R + BV @ B
+        K[t] = np.linalg.solve(M, BV @ A)
+        k[t] = np.linalg.solve(M, B.T @ w)
+        Acl = A - B @ K[t]
+        Qt, qt = q_full(t)
+        V = G.symmetrize(Qt + A.T @ V @ Acl)
+        w = qt + Acl.T @ w
+    states = np.zeros((T, 2 * n))
+    u = np.zeros((T - 1, n))
+    states[0] = s0
+    for t in range(T - 1):
+        u[t] = -K[t] @ states[t] + k[t]
+        states[t + 1] = A @ states[t] + B @ u[t]
+    return _result(chart, states, u, K)

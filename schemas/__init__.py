@@ -1,0 +1,1 @@
+"""JSON Schemas of every skillcell file and message, shipped as package data."""
