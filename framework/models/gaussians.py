@@ -26,6 +26,26 @@ def symmetrize(m: np.ndarray) -> np.ndarray:
     return 0.5 * (m + np.swapaxes(m, -1, -2))
 
 
+def check_covariances(cov: np.ndarray, name: str = "covariances") -> None:
+    """Raise ``ValueError`` unless ``cov`` (..., D, D) are finite, symmetric, positive definite."""
+    cov = np.asarray(cov)
+    if not np.isfinite(cov).all():
+        raise ValueError(f"{name} contain non-finite values")
+    if not np.allclose(cov, np.swapaxes(cov, -1, -2), rtol=1e-8, atol=1e-12):
+        raise ValueError(f"{name} are not symmetric")
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise ValueError(f"{name} are not positive definite") from None
+
+
+def check_weights(weights: np.ndarray, n: int, name: str = "weights") -> None:
+    """Raise ``ValueError`` unless ``weights`` are ``n`` non-negative numbers summing to one."""
+    w = np.asarray(weights)
+    if w.shape != (n,) or not np.isfinite(w).all() or np.any(w < 0) or abs(w.sum() - 1) > 1e-9:
+        raise ValueError(f"{name} must be {n} non-negative numbers summing to 1")
+
+
 def safe_cholesky(m: np.ndarray, *, max_tries: int = 10) -> np.ndarray:
     """Lower Cholesky factors of ``(..., D, D)`` symmetric matrices, with a jitter fallback.
 

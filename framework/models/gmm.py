@@ -36,7 +36,11 @@ class GMM:
         if (covariances is None) == (precisions is None):
             raise ValueError("give exactly one of covariances and precisions")
         if covariances is not None:
-            self.__dict__["covariances"] = np.asarray(covariances, dtype=float)
+            covariances = np.asarray(covariances, dtype=float)
+            if covariances.shape != (k, d, d):
+                raise ValueError(f"covariances must be {(k, d, d)}, got {covariances.shape}")
+            G.check_covariances(covariances)
+            self.__dict__["covariances"] = covariances
         else:
             self.__dict__["precisions"] = np.asarray(precisions, dtype=float)
         self.layout = Layout.euclidean(d) if layout is None else layout

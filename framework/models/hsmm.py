@@ -66,6 +66,11 @@ class SemiMarkovChain:
             raise ValueError("self-transitions must be impossible: stays are durations")
         if np.any(self.duration_std <= 0) or self.max_duration < 1:
             raise ValueError("durations need positive standard deviations and max_duration >= 1")
+        if abs(logsumexp(self.log_initial)) > 1e-9:
+            raise ValueError("initial probabilities must sum to 1")
+        leave = logsumexp(np.column_stack([self.log_transition, self.log_exit]), axis=1)
+        if np.any(np.isfinite(leave) & (np.abs(leave) > 1e-9)):
+            raise ValueError("each row of [transition | exit] must sum to 1 (or 0 if never left)")
 
     @property
     def n_components(self) -> int:

@@ -52,6 +52,10 @@ class TPGMM:
                              f"means {self.means.shape}, covariances {self.covariances.shape}")
         if self.layout.dim != d:
             raise ValueError(f"layout of dimension {self.layout.dim} for a model of dimension {d}")
+        G.check_weights(self.weights, k)
+        if not np.isfinite(self.means).all():
+            raise ValueError("means contain non-finite values")
+        G.check_covariances(self.covariances)
 
     @property
     def n_components(self) -> int:

@@ -1,0 +1,227 @@
+"""Saving and loading models: the skillcell model archive, format version 1.
+
+An archive is a zip file with
+
+- ``manifest.json``: what the archive holds, checked against ``schemas/model-archive.schema.json``
+  (format name and version, model kind, state layout, and for every array its shape, dtype and
+  SHA-256 of its ``.npy`` bytes), plus free-form provenance under ``meta``;
+- ``arrays/<name>.npy``: one NumPy array per model parameter, written bit-exactly.
+
+:func:`load_model` refuses a file that is missing, not a zip (or truncated), lacks or breaks its
+manifest, is of another format version, or whose arrays are missing, of the wrong shape or dtype,
+altered (checksum), or describe no valid model; the :class:`~skillcell.errors.SkillcellError`
+names the file, the field and the value. :func:`save_model` writes to a temporary file and
+renames it, so an existing archive is never left half-written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+import zlib
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, Union
+
+import jsonschema
+import numpy as np
+
+from skillcell import __version__
+from skillcell.errors import SkillcellError
+from skillcell.models.frames import Layout
+from skillcell.models.gmm import GMM
+from skillcell.models.hsmm import SemiMarkovChain, TPHSMM
+from skillcell.models.tpgmm import TPGMM
+
+FORMAT = "skillcell-model-archive"
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+Model = Union[GMM, TPGMM, TPHSMM]
+
+
+@cache
+def manifest_schema() -> dict:
+    """The JSON Schema of an archive manifest (shipped in ``skillcell.schemas``)."""
+    text = resources.files("skillcell.schemas").joinpath("model-archive.schema.json").read_text()
+    return json.loads(text)
+
+
+def _encode(model: Model) -> tuple[str, Layout, dict[str, np.ndarray], dict[str, float]]:
+    if isinstance(model, GMM):
+        return "gmm", model.layout, {"weights": model.weights, "means": model.means,
+                                     "covariances": model.covariances}, {}
+    if isinstance(model, TPGMM):
+        return "tpgmm", model.layout, _tpgmm_arrays(model), {}
+    if isinstance(model, TPHSMM):
+        c = model.chain
+        arrays = _tpgmm_arrays(model.tpgmm) | {
+            "log_initial": c.log_initial, "log_transition": c.log_transition,
+            "log_exit": c.log_exit, "duration_mean": c.duration_mean,
+            "duration_std": c.duration_std}
+        return "tphsmm", model.layout, arrays, {"max_duration": c.max_duration}
+    raise TypeError(f"cannot save a {type(model).__name__}")
+
+
+def _tpgmm_arrays(m: TPGMM) -> dict[str, np.ndarray]:
+    return {"weights": m.weights, "means": m.means, "covariances": m.covariances}
+
+
+_ARRAYS = {
+    "gmm": ("weights", "means", "covariances"),
+    "tpgmm": ("weights", "means", "covariances"),
+    "tphsmm": ("weights", "means", "covariances", "log_initial", "log_transition", "log_exit",
+               "duration_mean", "duration_std"),
+}
+_SCALARS = {"gmm": (), "tpgmm": (), "tphsmm": ("max_duration",)}
+
+
+def _decode(kind: str, layout: Layout, a: dict[str, np.ndarray], s: dict[str, float]) -> Model:
+    if kind == "gmm":
+        return GMM(a["weights"], a["means"], covariances=a["covariances"], layout=layout)
+    tpgmm = TPGMM(a["weights"], a["means"], a["covariances"], layout)
+    if kind == "tpgmm":
+        return tpgmm
+    max_duration = s["max_duration"]
+    if max_duration != int(max_duration):
+        raise ValueError(f"max_duration must be an integer, got {max_duration}")
+    chain = SemiMarkovChain(a["log_initial"], a["log_transition"], a["log_exit"],
+                            a["duration_mean"], a["duration_std"], int(max_duration))
+    return TPHSMM(tpgmm, chain)
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
+
+
+def save_model(path: str | Path, model: Model, *, meta: dict[str, Any] | None = None) -> Path:
+    """Write ``model`` to the archive ``path`` (atomically); ``meta`` is JSON provenance."""
+    path = Path(path)
+    kind, layout, arrays, scalars = _encode(model)
+    manifest: dict[str, Any] = {
+        "format": FORMAT, "format_version": FORMAT_VERSION, "kind": kind,
+        "skillcell_version": __version__, "layout": layout.to_dict(), "arrays": {},
+        "scalars": scalars, "meta": meta or {},
+    }
+    blobs = {}
+    for name, array in arrays.items():
+        array = np.asarray(array)
+        blob = _npy_bytes(array)
+        blobs[name] = blob
+        manifest["arrays"][name] = {"shape": list(array.shape), "dtype": str(array.dtype),
+                                    "sha256": hashlib.sha256(blob).hexdigest()}
+    jsonschema.validate(manifest, manifest_schema())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr(MANIFEST, json.dumps(manifest, indent=2, sort_keys=True))
+            for name, blob in blobs.items():
+                z.writestr(f"arrays/{name}.npy", blob)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def read_manifest(path: str | Path) -> dict[str, Any]:
+    """The validated manifest of an archive (without loading its arrays)."""
+    with _open(Path(path)) as z:
+        return _manifest(Path(path), z)
+
+
+def load_model(path: str | Path, *, kind: str | None = None) -> Model:
+    """Read a model archive; ``kind`` (``"gmm"``, ``"tpgmm"``, ``"tphsmm"``) demands a model kind."""
+    path = Path(path)
+    with _open(path) as z:
+        manifest = _manifest(path, z)
+        if kind is not None and manifest["kind"] != kind:
+            raise SkillcellError(f"expected a {kind} model", path=path, field="/kind",
+                                 value=manifest["kind"])
+        k = manifest["kind"]
+        for name in _ARRAYS[k]:
+            if name not in manifest["arrays"]:
+                raise SkillcellError(f"a {k} archive needs array {name!r}", path=path,
+                                     field="/arrays")
+        for name in _SCALARS[k]:
+            if name not in manifest["scalars"]:
+                raise SkillcellError(f"a {k} archive needs scalar {name!r}", path=path,
+                                     field="/scalars")
+        arrays = {name: _array(path, z, name, manifest["arrays"][name]) for name in _ARRAYS[k]}
+    try:
+        layout = Layout.from_dict(manifest["layout"])
+        return _decode(k, layout, arrays, manifest["scalars"])
+    except ValueError as e:
+        raise SkillcellError(f"the arrays describe no valid {k} model: {e}", path=path) from None
+
+
+def _open(path: Path) -> zipfile.ZipFile:
+    if not path.is_file():
+        raise SkillcellError("no such model archive", path=path)
+    try:
+        return zipfile.ZipFile(path)
+    except zipfile.BadZipFile:
+        raise SkillcellError("not a skillcell model archive: not a zip file, or truncated",
+                             path=path) from None
+
+
+def _member(path: Path, z: zipfile.ZipFile, name: str) -> bytes:
+    try:
+        return z.read(name)
+    except KeyError:
+        raise SkillcellError(f"archive has no {name}", path=path) from None
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as e:  # CRC, inflate
+        raise SkillcellError(f"archive member {name} is corrupt ({e})", path=path) from None
+
+
+def _manifest(path: Path, z: zipfile.ZipFile) -> dict[str, Any]:
+    try:
+        manifest = json.loads(_member(path, z, MANIFEST))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise SkillcellError(f"{MANIFEST} is not valid JSON ({e})", path=path) from None
+    if isinstance(manifest, dict):
+        if manifest.get("format") not in (None, FORMAT):
+            raise SkillcellError(f"not a skillcell model archive (format should be {FORMAT!r})",
+                                 path=path, field="/format", value=manifest.get("format"))
+        version = manifest.get("format_version")
+        if isinstance(version, int) and version != FORMAT_VERSION:
+            raise SkillcellError(
+                f"format version {version} is not supported: this skillcell "
+                f"{__version__} reads version {FORMAT_VERSION}", path=path,
+                field="/format_version", value=version)
+    error = jsonschema.exceptions.best_match(
+        jsonschema.Draft202012Validator(manifest_schema()).iter_errors(manifest))
+    if error is not None:
+        pointer = "/" + "/".join(str(p) for p in error.absolute_path)
+        raise SkillcellError(f"{MANIFEST} does not match its schema: {error.message}",
+                             path=path, field=pointer) from None
+    return manifest
+
+
+def _array(path: Path, z: zipfile.ZipFile, name: str, spec: dict[str, Any]) -> np.ndarray:
+    field = f"/arrays/{name}"
+    blob = _member(path, z, f"arrays/{name}.npy")
+    if hashlib.sha256(blob).hexdigest() != spec["sha256"]:
+        raise SkillcellError("array data do not match their checksum (file altered or corrupt)",
+                             path=path, field=f"{field}/sha256")
+    try:
+        array = np.lib.format.read_array(io.BytesIO(blob), allow_pickle=False)
+    except (ValueError, EOFError) as e:
+        raise SkillcellError(f"array is unreadable ({e})", path=path, field=field) from None
+    if list(array.shape) != spec["shape"]:
+        raise SkillcellError(f"array shape differs from the manifest {spec['shape']}",
+                             path=path, field=f"{field}/shape", value=list(array.shape))
+    if str(array.dtype) != spec["dtype"]:
+        raise SkillcellError(f"array dtype differs from the manifest {spec['dtype']!r}",
+                             path=path, field=f"{field}/dtype", value=str(array.dtype))
+    if array.dtype.kind == "f" and np.isnan(array).any():
+        raise SkillcellError("array contains NaN", path=path, field=field)
+    return array

@@ -1,0 +1,186 @@
+"""Model archives: exact round trips, and clear refusals of bad files."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from skillcell.errors import SkillcellError
+from skillcell.models.frames import Frame, Layout, project
+from skillcell.models.hsmm import fit_tphsmm
+from skillcell.models.storage import FORMAT_VERSION, load_model, read_manifest, save_model
+
+
+@pytest.fixture(scope="module")
+def tphsmm():
+    rng = np.random.default_rng(3)
+    layout = Layout.pose_and(1)
+    demos = []
+    for _ in range(3):
+        frames = [Frame.from_pose(np.r_[rng.uniform(-1, 1, 3), q / np.linalg.norm(q)], layout)
+                  for q in rng.normal(size=(2, 4))]
+        t = np.linspace(0, 1, 30)[:, None]
+        local = np.r_[0.0, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0, 0.04]
+        x = (1 - t) * frames[0].to_world(local) + t * frames[1].to_world(local)
+        x[:, 3:7] /= np.linalg.norm(x[:, 3:7], axis=1, keepdims=True)
+        demos.append(project(x + rng.normal(0, 1e-3, x.shape), frames))
+    return fit_tphsmm(demos, 4, layout).model
+
+
+def _models(tphsmm):
+    gmm = tphsmm.tpgmm.in_frames([Frame.identity(8), Frame.identity(8)])
+    return {"gmm": gmm, "tpgmm": tphsmm.tpgmm, "tphsmm": tphsmm}
+
+
+def _arrays(model):
+    if hasattr(model, "chain"):
+        c = model.chain
+        return [*_arrays(model.tpgmm), c.log_initial, c.log_transition, c.log_exit,
+                c.duration_mean, c.duration_std, np.array(c.max_duration)]
+    return [model.weights, model.means, model.covariances]
+
+
+@pytest.mark.parametrize("kind", ["gmm", "tpgmm", "tphsmm"])
+def test_round_trip_is_bit_exact(tmp_path, tphsmm, kind):
+    model = _models(tphsmm)[kind]
+    path = save_model(tmp_path / f"{kind}.zip", model, meta={"seed": 3})
+    loaded = load_model(path, kind=kind)
+    assert type(loaded) is type(model)
+    assert loaded.layout == model.layout
+    for a, b in zip(_arrays(model), _arrays(loaded), strict=True):
+        assert a.dtype == b.dtype and a.shape == b.shape
+        assert np.array_equal(a, b)  # exact, -inf included
+    assert read_manifest(path)["meta"] == {"seed": 3}
+
+
+def _rewrite(src, dst, *, manifest=None, members=None):
+    """Copy an archive, replacing the manifest (a function of it) or members (name -> bytes)."""
+    with zipfile.ZipFile(src) as z:
+        content = {n: z.read(n) for n in z.namelist()}
+    if manifest is not None:
+        content["manifest.json"] = json.dumps(manifest(json.loads(content["manifest.json"])))
+    content.update(members or {})
+    with zipfile.ZipFile(dst, "w") as z:
+        for name, blob in content.items():
+            z.writestr(name, blob)
+    return dst
+
+
+@pytest.fixture
+def archive(tmp_path, tphsmm):
+    return save_model(tmp_path / "model.zip", tphsmm)
+
+
+def _refused(path, *words, kind=None):
+    with pytest.raises(SkillcellError) as info:
+        load_model(path, kind=kind)
+    text = str(info.value)
+    assert str(path) in text
+    for w in words:
+        assert w in text, text
+    return info.value
+
+
+def test_missing_file_is_named(tmp_path):
+    _refused(tmp_path / "nope.zip", "no such model archive")
+
+
+def test_not_a_zip(tmp_path):
+    p = tmp_path / "model.zip"
+    p.write_text("hello")
+    _refused(p, "not a zip file, or truncated")
+
+
+def test_truncated_archive(archive):
+    data = archive.read_bytes()
+    archive.write_bytes(data[: len(data) // 2])
+    _refused(archive, "truncated")
+
+
+def test_corrupt_member_bytes(archive):
+    data = bytearray(archive.read_bytes())
+    with zipfile.ZipFile(archive) as z:
+        info = z.getinfo("arrays/means.npy")
+    # flip bytes inside the compressed data of one member: CRC or checksum must catch it
+    start = info.header_offset + 30 + len(info.filename) + len(info.extra) + 8
+    for i in range(start, start + 16):
+        data[i] ^= 0xFF
+    archive.write_bytes(bytes(data))
+    _refused(archive, "means")
+
+
+def test_altered_array_fails_checksum(tmp_path, archive):
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.full((4,), 0.25))
+    bad = _rewrite(archive, tmp_path / "bad.zip", members={"arrays/weights.npy": buf.getvalue()})
+    err = _refused(bad, "checksum")
+    assert err.field == "/arrays/weights/sha256"
+
+
+def test_other_format_version_is_refused(tmp_path, archive):
+    bad = _rewrite(archive, tmp_path / "v2.zip",
+                   manifest=lambda m: m | {"format_version": FORMAT_VERSION + 1})
+    err = _refused(bad, f"format version {FORMAT_VERSION + 1} is not supported")
+    assert err.field == "/format_version"
+
+
+def test_manifest_schema_violation_names_the_field(tmp_path, archive):
+    def drop_dtype(m):
+        del m["arrays"]["means"]["dtype"]
+        return m
+    err = _refused(_rewrite(archive, tmp_path / "s.zip", manifest=drop_dtype), "schema", "dtype")
+    assert err.field == "/arrays/means"
+
+
+def test_manifest_not_json(tmp_path, archive):
+    bad = _rewrite(archive, tmp_path / "j.zip", members={"manifest.json": b"{not json"})
+    _refused(bad, "not valid JSON")
+
+
+def test_missing_array_member(tmp_path, archive):
+    with zipfile.ZipFile(archive) as z:
+        content = {n: z.read(n) for n in z.namelist() if n != "arrays/log_exit.npy"}
+    p = tmp_path / "m.zip"
+    with zipfile.ZipFile(p, "w") as z:
+        for n, b in content.items():
+            z.writestr(n, b)
+    _refused(p, "no arrays/log_exit.npy")
+
+
+def test_shape_mismatch_with_manifest(tmp_path, archive):
+    def wrong_shape(m):
+        m["arrays"]["weights"]["shape"] = [5]
+        return m
+    err = _refused(_rewrite(archive, tmp_path / "sh.zip", manifest=wrong_shape), "shape")
+    assert err.field == "/arrays/weights/shape"
+
+
+def test_wrong_kind_is_refused(archive):
+    err = _refused(archive, "expected a gmm model", kind="gmm")
+    assert err.value == "tphsmm"
+
+
+def test_arrays_of_an_invalid_model_are_refused(tmp_path, archive):
+    buf = io.BytesIO()
+    np.lib.format.write_array(buf, np.full((4,), 0.5))  # weights summing to 2
+    blob = buf.getvalue()
+
+    def fix_sha(m):
+        m["arrays"]["weights"]["sha256"] = hashlib.sha256(blob).hexdigest()
+        return m
+    bad = _rewrite(archive, tmp_path / "inv.zip", manifest=fix_sha,
+                   members={"arrays/weights.npy": blob})
+    _refused(bad, "no valid tphsmm model", "weights")
+
+
+def test_failed_save_leaves_existing_archive_intact(archive):
+    before = archive.read_bytes()
+    with pytest.raises(TypeError):
+        save_model(archive, object())
+    assert archive.read_bytes() == before
+    assert [p.name for p in archive.parent.iterdir()] == [archive.name]
