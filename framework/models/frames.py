@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -146,10 +147,10 @@ def pose_from_frame(frame: Frame, layout: Layout, block: int = 0) -> np.ndarray:
     return np.concatenate([frame.b[pos], canonical_quaternion(q)])
 
 
-def stack_frames(frames: list[Frame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def stack_frames(frames: Sequence[Frame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(A, A_inv, b)`` of ``P`` frames as arrays ``(P, D, D)``, ``(P, D, D)``, ``(P, D)``."""
-    return (np.stack([f.A for f in frames]), np.stack([f.A_inv for f in frames]),
-            np.stack([f.b for f in frames]))
+    return (np.array([f.A for f in frames]), np.array([f.A_inv for f in frames]),
+            np.array([f.b for f in frames]))
 
 
 def normalize_quaternion(q: np.ndarray) -> np.ndarray:

@@ -8,9 +8,22 @@ dimensions neither underflow nor overflow.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
 
 LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def logsumexp(a: np.ndarray, axis: int | tuple[int, ...] = -1, keepdims: bool = False) -> np.ndarray:
+    """``log(sum(exp(a)))`` along ``axis``, stable for large and ``-inf`` entries.
+
+    The same as ``scipy.special.logsumexp`` for real inputs, without its per-call overhead
+    (about 80 us against 3 us on the small arrays of a model query; see tools/bench_models.py).
+    """
+    a = np.asarray(a, dtype=float)
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return out if keepdims else np.squeeze(out, axis=axis)
 
 
 def regularize(cov: np.ndarray, reg: float | np.ndarray) -> np.ndarray:

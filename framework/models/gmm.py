@@ -11,9 +11,10 @@ from __future__ import annotations
 from functools import cached_property
 
 import numpy as np
-from scipy.special import logsumexp
+
 
 from skillcell.models import gaussians as G
+from skillcell.models.gaussians import logsumexp
 from skillcell.models.frames import Layout
 
 
@@ -47,6 +48,15 @@ class GMM:
         if self.layout.dim != d:
             raise ValueError(f"layout of dimension {self.layout.dim} for a GMM of dimension {d}")
 
+    @classmethod
+    def unchecked(cls, weights: np.ndarray, log_weights: np.ndarray, means: np.ndarray,
+                  precisions: np.ndarray, layout: Layout) -> GMM:
+        """A GMM from parts its caller guarantees valid (the TP-GMM product, a hot path)."""
+        gmm = object.__new__(cls)
+        gmm.weights, gmm.means, gmm.layout = weights, means, layout
+        gmm.__dict__.update(precisions=precisions, log_weights=log_weights)
+        return gmm
+
     @property
     def n_components(self) -> int:
         return self.means.shape[0]
@@ -76,20 +86,26 @@ class GMM:
         with np.errstate(divide="ignore"):
             return np.log(self.weights)
 
-    def aligned(self, x: np.ndarray) -> np.ndarray:
-        """Samples ``x`` (N, D) as ``(N, K, D)``: quaternion blocks on each mean's hemisphere."""
+    @cached_property
+    def _half_logdet_precision(self) -> np.ndarray:
+        return np.log(np.diagonal(self.precision_cholesky, axis1=-2, axis2=-1)).sum(-1)
+
+    def deviations(self, x: np.ndarray) -> np.ndarray:
+        """``(N, K, D)`` ``x - mu_k``, each quaternion block taken on the hemisphere of ``mu_k``."""
         x = np.asarray(x, dtype=float)
-        xk = np.repeat(x[:, None, :], self.n_components, axis=1)
+        diff = x[:, None, :] - self.means
         for qs in self.layout.quaternion_slices:
-            dots = np.einsum("nd,kd->nk", x[:, qs], self.means[:, qs])
-            xk[..., qs] *= np.where(dots < 0, -1.0, 1.0)[..., None]
-        return xk
+            flip = x[:, qs] @ self.means[:, qs].T < 0                       # (N, K)
+            if flip.any():
+                diff[..., qs] = np.where(flip[..., None], -x[:, None, qs] - self.means[:, qs],
+                                         diff[..., qs])
+        return diff
 
     def component_log_pdf(self, x: np.ndarray) -> np.ndarray:
         """``(N, K)`` log-density of each sample under each component (weights not included)."""
-        x = np.atleast_2d(x)
-        xk = self.aligned(x) if self.layout.pose_starts else x
-        return G.log_pdf_precision(xk, self.means, self.precision_cholesky)
+        y = (self.deviations(np.atleast_2d(x))[:, :, None, :] @ self.precision_cholesky)[:, :, 0]
+        maha = np.sum(y * y, axis=-1)
+        return self._half_logdet_precision - 0.5 * (self.dim * G.LOG_2PI + maha)
 
     def log_pdf(self, x: np.ndarray) -> np.ndarray:
         """``(N,)`` log-density of samples ``x`` (N, D) under the mixture."""

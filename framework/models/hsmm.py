@@ -19,10 +19,11 @@ from functools import cached_property
 from typing import Sequence
 
 import numpy as np
-from scipy.special import logsumexp
+
 from scipy.stats import norm
 
 from skillcell.models.frames import Frame, Layout
+from skillcell.models.gaussians import logsumexp
 from skillcell.models.gmm import GMM
 from skillcell.models.tpgmm import TPGMM, TPGMMFit, fit_tpgmm
 

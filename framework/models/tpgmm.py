@@ -21,10 +21,11 @@ from typing import Literal, Sequence
 
 import numpy as np
 from scipy.cluster.vq import ClusterError, kmeans2
-from scipy.special import logsumexp
+
 
 from skillcell.models import gaussians as G
-from skillcell.models.frames import Frame, Layout, align_hemisphere, canonical_quaternion, stack_frames
+from skillcell.models.gaussians import logsumexp
+from skillcell.models.frames import Frame, Layout, align_hemisphere, stack_frames
 from skillcell.models.gmm import GMM
 
 Init = Literal["kbins", "kmeans"]
@@ -70,39 +71,49 @@ class TPGMM:
         return self.means.shape[2]
 
     @cached_property
+    def _log_weights(self) -> np.ndarray:
+        return _log(self.weights)
+
+    @cached_property
     def _local_precisions(self) -> np.ndarray:
         return G.symmetrize(np.linalg.inv(self.covariances))
 
     def frame_gaussians(self, frames: Sequence[Frame]) -> tuple[np.ndarray, np.ndarray]:
         """Each frame's Gaussians mapped to the world: means ``(K, P, D)``, precisions ``(K, P, D, D)``.
 
-        Quaternion blocks of each component are put on the hemisphere of its frame-0 Gaussian, so
-        that the product does not mix ``q`` and ``-q``.
+        ``mu = A mu_local + b`` and ``Lambda = A^-T Lambda_local A^-1``. Quaternion blocks of each
+        component are put on the hemisphere of its frame-0 Gaussian, so that the product does not
+        mix ``q`` and ``-q``.
         """
         if len(frames) != self.n_frames:
             raise ValueError(f"model has {self.n_frames} frames, got {len(frames)}")
-        A, A_inv, b = stack_frames(list(frames))
-        mu = np.einsum("pde,kpe->kpd", A, self.means) + b
+        A, A_inv, b = stack_frames(frames)
+        mu = (A @ self.means[..., None])[..., 0] + b
         lam = np.swapaxes(A_inv, -1, -2) @ self._local_precisions @ A_inv
-        for block in range(len(self.layout.pose_starts)):
-            qs = self.layout.quaternion_slices[block]
-            dots = np.einsum("kpd,kd->kp", mu[..., qs], mu[:, 0, qs])
-            s = np.where((dots < 0)[..., None], self.layout.quaternion_flip(block), 1.0)
-            mu = mu * s
-            lam = lam * s[..., :, None] * s[..., None, :]
+        for block, qs in enumerate(self.layout.quaternion_slices):
+            flip = np.einsum("kpd,kd->kp", mu[..., qs], mu[:, 0, qs]) < 0
+            if flip.any():
+                s = np.where(flip[..., None], self.layout.quaternion_flip(block), 1.0)
+                mu = mu * s
+                lam = lam * s[..., :, None] * s[..., None, :]
         return mu, lam
 
     def in_frames(self, frames: Sequence[Frame]) -> GMM:
-        """The GMM in the world for new task parameters (one :class:`Frame` per model frame)."""
+        """The GMM in the world for new task parameters (one :class:`Frame` per model frame).
+
+        Each component is the product of its ``P`` world Gaussians; its quaternion blocks get the
+        canonical sign ``qw >= 0``.
+        """
         mu, lam = self.frame_gaussians(frames)
-        mean, prec = G.product(np.swapaxes(mu, 0, 1), np.swapaxes(lam, 0, 1))
-        for block in range(len(self.layout.pose_starts)):
-            qs = self.layout.quaternion_slices[block]
-            flip = canonical_quaternion(mean[:, qs])[:, 0] != mean[:, qs][:, 0]
-            s = np.where(flip[:, None], self.layout.quaternion_flip(block), 1.0)
-            mean = mean * s
-            prec = prec * s[:, :, None] * s[:, None, :]
-        return GMM(self.weights, mean, precisions=prec, layout=self.layout)
+        prec = lam.sum(axis=1)
+        mean = np.linalg.solve(prec, (lam @ mu[..., None]).sum(axis=1))[..., 0]
+        for block, qs in enumerate(self.layout.quaternion_slices):
+            flip = mean[:, qs.stop - 1] < 0
+            if flip.any():
+                s = np.where(flip[:, None], self.layout.quaternion_flip(block), 1.0)
+                mean = mean * s
+                prec = prec * s[:, :, None] * s[:, None, :]
+        return GMM.unchecked(self.weights, self._log_weights, mean, prec, self.layout)
 
     def component_log_likelihood(self, Z: np.ndarray) -> np.ndarray:
         """``(N, K)`` log-likelihood of local data ``Z`` (N, P, D), summed over frames."""
@@ -173,25 +184,26 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     rng = np.random.default_rng(seed)
     reg = np.broadcast_to(np.asarray(reg_covar, dtype=float), (d,))
 
+    data = _SufficientData(Z)
     resp = _initial_responsibilities(Z, n_components, lengths, init, rng)
-    weights, means, covs = _m_step(Z, resp, reg, None)
+    weights, means, covs = data.m_step(resp, reg, None)
     objective, data_ll = [], []
     converged = False
-    for _ in range(max_iter):
-        prec_chol = G.precision_cholesky(covs)
-        log_resp, log_ev = G.log_responsibilities(
-            _component_log_lik(Z, means, prec_chol), _log(weights))
+    for it in range(max_iter + 1):
+        lc = G.safe_cholesky(covs)
+        inv_l = np.linalg.solve(lc, np.broadcast_to(np.eye(d), lc.shape))
+        log_resp, log_ev = G.log_responsibilities(data.component_log_lik(means, lc, inv_l),
+                                                  _log(weights))
         ll = float(log_ev.sum())
         data_ll.append(ll)
-        objective.append(ll + _log_prior(prec_chol, reg))
-        if len(objective) > 1 and objective[-1] - objective[-2] < tol * n:
+        objective.append(ll + _log_prior(lc, inv_l, reg))
+        if it > 0 and objective[-1] - objective[-2] < tol * n:
             converged = True
             break
-        weights, means, covs = _m_step(Z, np.exp(log_resp), reg, means)
-    else:
-        prec_chol = G.precision_cholesky(covs)
-        log_resp = G.log_responsibilities(_component_log_lik(Z, means, prec_chol), _log(weights))[0]
-    model = TPGMM(weights, means, covs, layout)
+        if it == max_iter:
+            break
+        weights, means, covs = data.m_step(np.exp(log_resp), reg, means)
+    model = TPGMM(weights, data.uncentre(means), covs, layout)
     trace = EMTrace(np.array(objective), np.array(data_ll), converged)
     return TPGMMFit(model, trace, np.exp(log_resp))
 
@@ -204,35 +216,75 @@ def _log(x: np.ndarray) -> np.ndarray:
 def _component_log_lik(Z: np.ndarray, means: np.ndarray, prec_chol: np.ndarray) -> np.ndarray:
     """``(N, K)`` sum over frames of ``log N(z_n^(p) | mu_k^(p), Sigma_k^(p))``."""
     n, p, d = Z.shape
-    k = means.shape[0]
     diff = Z.transpose(1, 0, 2)[None] - means[:, :, None, :]                 # (K, P, N, D)
     y = diff @ prec_chol                                                     # F^T (z - mu)
     maha = np.einsum("kpnd,kpnd->nk", y, y)
     half_logdet = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum((-1, -2))  # (K,)
-    return half_logdet - 0.5 * (p * d * G.LOG_2PI + maha) if k else np.zeros((n, 0))
+    return half_logdet - 0.5 * (p * d * G.LOG_2PI + maha)
 
 
-def _log_prior(prec_chol: np.ndarray, reg: np.ndarray) -> float:
-    """Wishart log-prior (one pseudo-observation of covariance diag(reg)), up to a constant."""
-    # -(1/2) (log|Sigma| + tr(diag(reg) Sigma^-1)) summed over components and frames.
-    half_logdet_prec = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum()
-    prec_diag = np.einsum("...de,...de->...d", prec_chol, prec_chol)         # diag(F F^T)
-    return float(half_logdet_prec - 0.5 * np.sum(prec_diag * reg))
+class _SufficientData:
+    """EM over fixed data through its first and second moments.
+
+    Each frame's data are centred on their mean (the model is translation-equivariant, and it
+    keeps the expanded quadratic forms below free of cancellation), then both EM steps become
+    two matrix products over the flattened ``z`` (N, P*D) and ``z z^T`` (N, P*D*D).
+    """
+
+    def __init__(self, Z: np.ndarray) -> None:
+        n, p, d = Z.shape
+        self.shape = (p, d)
+        self.centre = Z.mean(axis=0)                                         # (P, D)
+        zc = Z - self.centre
+        self.z = zc.reshape(n, p * d)
+        self.zz = np.einsum("npd,npe->npde", zc, zc).reshape(n, p * d * d)
+
+    def uncentre(self, means: np.ndarray) -> np.ndarray:
+        return means + self.centre
+
+    def component_log_lik(self, means: np.ndarray, cov_chol: np.ndarray, inv_l: np.ndarray
+                          ) -> np.ndarray:
+        """``(N, K)`` log-likelihood summed over frames.
+
+        ``cov_chol`` (K, P, D, D) are the lower Cholesky factors ``L`` of the covariances and
+        ``inv_l`` their inverses.
+        """
+        k = len(means)
+        p, d = self.shape
+        prec = np.swapaxes(inv_l, -1, -2) @ inv_l                             # (K, P, D, D)
+        eta = (prec @ means[..., None])[..., 0]                              # (K, P, D)
+        const = np.einsum("kpd,kpd->k", means, eta)
+        maha = self.zz @ prec.reshape(k, -1).T - 2.0 * self.z @ eta.reshape(k, -1).T + const
+        half_logdet = np.log(np.diagonal(cov_chol, axis1=-2, axis2=-1)).sum((-1, -2))
+        return -half_logdet - 0.5 * (p * d * G.LOG_2PI + maha)
+
+    def m_step(self, resp: np.ndarray, reg: np.ndarray, old_means: np.ndarray | None
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """MAP update of weights (K,), centred means (K, P, D), covariances (K, P, D, D)."""
+        k = resp.shape[1]
+        p, d = self.shape
+        nk = resp.sum(axis=0)
+        weights = nk / nk.sum()
+        alive = nk > 1e-10 * len(resp)
+        safe_nk = np.where(alive, nk, 1.0)
+        means = (resp.T @ self.z).reshape(k, p, d) / safe_nk[:, None, None]
+        if old_means is not None:
+            means = np.where(alive[:, None, None], means, old_means)
+        second = (resp.T @ self.zz).reshape(k, p, d, d)
+        scatter = second - nk[:, None, None, None] * (means[..., :, None] * means[..., None, :])
+        covs = G.regularize(G.symmetrize(scatter), reg) / (nk + 1.0)[:, None, None, None]
+        return weights, means, covs
 
 
-def _m_step(Z: np.ndarray, resp: np.ndarray, reg: np.ndarray, old_means: np.ndarray | None
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """MAP update of weights (K,), means (K, P, D) and covariances (K, P, D, D)."""
-    nk = resp.sum(axis=0)                                                    # (K,)
-    weights = nk / nk.sum()
-    alive = nk > 1e-10 * len(Z)
-    means = np.einsum("nk,npd->kpd", resp, Z) / np.where(alive, nk, 1.0)[:, None, None]
-    if old_means is not None:
-        means = np.where(alive[:, None, None], means, old_means)
-    diff = Z.transpose(1, 0, 2)[None] - means[:, :, None, :]                 # (K, P, N, D)
-    scatter = np.swapaxes(diff * resp.T[:, None, :, None], -1, -2) @ diff    # (K, P, D, D)
-    covs = G.regularize(scatter, reg) / (nk + 1.0)[:, None, None, None]
-    return weights, means, G.symmetrize(covs)
+def _log_prior(cov_chol: np.ndarray, inv_l: np.ndarray, reg: np.ndarray) -> float:
+    """Wishart log-prior (one pseudo-observation of covariance diag(reg)), up to a constant.
+
+    ``-(1/2) (log|Sigma| + tr(diag(reg) Sigma^-1))`` summed over components and frames;
+    ``cov_chol`` are the Cholesky factors ``L`` of the covariances, ``inv_l`` their inverses.
+    """
+    half_logdet = np.log(np.diagonal(cov_chol, axis1=-2, axis2=-1)).sum()
+    prec_diag = np.einsum("...ed,...ed->...d", inv_l, inv_l)                 # diag(L^-T L^-1)
+    return float(-half_logdet - 0.5 * np.sum(prec_diag * reg))
 
 
 def _initial_responsibilities(Z: np.ndarray, k: int, lengths: list[int], init: Init,
