@@ -116,8 +116,23 @@ class TPGMM:
         return GMM.unchecked(self.weights, self._log_weights, mean, prec, self.layout)
 
     def component_log_likelihood(self, Z: np.ndarray) -> np.ndarray:
-        """``(N, K)`` log-likelihood of local data ``Z`` (N, P, D), summed over frames."""
-        return _component_log_lik(Z, self.means, G.precision_cholesky(self.covariances))
+        """``(N, K)`` log-likelihood of local data ``Z`` (N, P, D), summed over frames.
+
+        Each quaternion block of ``z_n^(p)`` is taken on the hemisphere of ``mu_k^(p)``.
+        """
+        Z = np.asarray(Z, dtype=float)
+        n, p, d = Z.shape
+        zt = Z.transpose(1, 0, 2)[None]                                     # (1, P, N, D)
+        diff = zt - self.means[:, :, None, :]                                # (K, P, N, D)
+        for qs in self.layout.quaternion_slices:
+            flip = np.sum(zt[..., qs] * self.means[:, :, None, qs], axis=-1) < 0
+            diff[..., qs] = np.where(flip[..., None], -zt[..., qs] - self.means[:, :, None, qs],
+                                     diff[..., qs])
+        prec_chol = G.precision_cholesky(self.covariances)
+        y = diff @ prec_chol                                                 # F^T (z - mu)
+        maha = np.einsum("kpnd,kpnd->nk", y, y)
+        half_logdet = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum((-1, -2))
+        return half_logdet - 0.5 * (p * d * G.LOG_2PI + maha)
 
     def log_likelihood(self, Z: np.ndarray) -> np.ndarray:
         """``(N,)`` log-likelihood of local data ``Z`` (N, P, D) under the model."""
@@ -211,16 +226,6 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
 def _log(x: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore"):
         return np.log(x)
-
-
-def _component_log_lik(Z: np.ndarray, means: np.ndarray, prec_chol: np.ndarray) -> np.ndarray:
-    """``(N, K)`` sum over frames of ``log N(z_n^(p) | mu_k^(p), Sigma_k^(p))``."""
-    n, p, d = Z.shape
-    diff = Z.transpose(1, 0, 2)[None] - means[:, :, None, :]                 # (K, P, N, D)
-    y = diff @ prec_chol                                                     # F^T (z - mu)
-    maha = np.einsum("kpnd,kpnd->nk", y, y)
-    half_logdet = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum((-1, -2))  # (K,)
-    return half_logdet - 0.5 * (p * d * G.LOG_2PI + maha)
 
 
 class _SufficientData:

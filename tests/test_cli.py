@@ -1,0 +1,38 @@
+"""The command line: the README's main job, and clear errors on bad files."""
+
+from __future__ import annotations
+
+import json
+
+from skillcell.cli import main
+
+
+def test_models_demo_reproduces_skill_and_writes_report(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["models-demo", "--out", str(out), "--demos", "6", "--steps", "40",
+                 "--situations", "2"]) == 0
+    report = json.loads((out / "models-demo.json").read_text())
+    assert len(report["situations"]) == 2
+    for s in report["situations"]:
+        assert s["end_error_m"] < 0.01
+        assert len(s["trajectory"]) == sum(d for _, d in s["stays"])
+    assert (out / "skill.tphsmm.zip").is_file()
+    assert "median end error" in capsys.readouterr().out
+
+
+def test_inspect_summarises_an_archive(tmp_path, capsys):
+    out = tmp_path / "demo"
+    main(["models-demo", "--out", str(out), "--demos", "4", "--steps", "30", "--situations", "1"])
+    capsys.readouterr()
+    assert main(["inspect", str(out / "skill.tphsmm.zip")]) == 0
+    text = capsys.readouterr().out
+    assert "tphsmm model, format version 1" in text
+    assert "durations [steps]" in text
+
+
+def test_inspect_of_a_bad_file_is_one_clear_line(tmp_path, capsys):
+    bad = tmp_path / "broken.zip"
+    bad.write_bytes(b"PK\x03\x04 not really")
+    assert main(["inspect", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("skillcell: error: ") and str(bad) in err and "\n" not in err
