@@ -183,6 +183,8 @@ class SemiMarkovChain:
                 raise ValueError("no sequence of stays reaches an end of the skill")
         else:
             t_end, j = t_max, int(np.argmax(delta[t_max]))
+            if not np.isfinite(delta[t_max, j]):
+                raise ValueError(f"no sequence of stays fills a horizon of {horizon} steps")
         segments = []
         t = int(t_end)
         while t > 0:
@@ -198,7 +200,8 @@ def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
     """Semi-Markov statistics from component labels, one integer array per demonstration.
 
     Durations get the same kind of prior as covariances: one pseudo-stay of variance
-    ``duration_prior_var`` (steps^2), so a component seen once still has a spread.
+    ``duration_prior_var`` (steps^2), so a component seen once still has a spread. A component
+    no label uses is never entered: initial probability 0, a row of zeros, stays of 1 +- 1.
     """
     k = n_components
     init = np.zeros(k)
@@ -209,6 +212,8 @@ def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
         labels = np.asarray(labels, dtype=int)
         if len(labels) == 0:
             continue
+        if labels.min() < 0 or labels.max() >= k:
+            raise ValueError(f"labels must be in 0..{k - 1}, got {labels.min()}..{labels.max()}")
         change = np.flatnonzero(np.diff(labels)) + 1
         bounds = np.concatenate([[0], change, [len(labels)]])
         seq = labels[bounds[:-1]]
