@@ -59,15 +59,18 @@ def check_weights(weights: np.ndarray, n: int, name: str = "weights") -> None:
         raise ValueError(f"{name} must be {n} non-negative numbers summing to 1")
 
 
-def safe_cholesky(m: np.ndarray, *, max_tries: int = 10) -> np.ndarray:
+def safe_cholesky(m: np.ndarray, *, max_tries: int = 5) -> np.ndarray:
     """Lower Cholesky factors of ``(..., D, D)`` symmetric matrices, with a jitter fallback.
 
     A matrix that is only positive semi-definite (rank-deficient data, rounding) gets the
-    smallest jitter ``eps * mean(diag) * 10**i`` on its diagonal that makes it factorisable.
-    Raises ``np.linalg.LinAlgError`` if even the largest jitter fails (a matrix with negative
-    eigenvalues far beyond rounding, or non-finite entries).
+    smallest jitter ``eps * mean|diag| * 100**i`` (``i <= max_tries``, so at most about
+    ``2e-6 * mean|diag|``) on its diagonal that makes it factorisable. Raises
+    ``np.linalg.LinAlgError`` for non-finite entries or a matrix that even the largest jitter
+    leaves indefinite (negative eigenvalues beyond rounding).
     """
     m = np.asarray(m, dtype=float)
+    if not np.isfinite(m).all():
+        raise np.linalg.LinAlgError("matrix has non-finite entries")
     try:
         return np.linalg.cholesky(m)
     except np.linalg.LinAlgError:

@@ -199,15 +199,15 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     rng = np.random.default_rng(seed)
     reg = np.broadcast_to(np.asarray(reg_covar, dtype=float), (d,))
 
-    data = _SufficientData(Z)
+    data = _CentredData(Z)
     resp = _initial_responsibilities(Z, n_components, lengths, init, rng)
-    weights, means, covs = data.m_step(resp, reg, None)
+    weights, means, covs, diff = data.m_step(resp, reg, None)
     objective, data_ll = [], []
     converged = False
     for it in range(max_iter + 1):
         lc = G.safe_cholesky(covs)
         inv_l = np.linalg.solve(lc, np.broadcast_to(np.eye(d), lc.shape))
-        log_resp, log_ev = G.log_responsibilities(data.component_log_lik(means, lc, inv_l),
+        log_resp, log_ev = G.log_responsibilities(data.component_log_lik(diff, lc, inv_l),
                                                   _log(weights))
         ll = float(log_ev.sum())
         data_ll.append(ll)
@@ -217,7 +217,7 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
             break
         if it == max_iter:
             break
-        weights, means, covs = data.m_step(np.exp(log_resp), reg, means)
+        weights, means, covs, diff = data.m_step(np.exp(log_resp), reg, means)
     model = TPGMM(weights, data.uncentre(means), covs, layout)
     trace = EMTrace(np.array(objective), np.array(data_ll), converged)
     return TPGMMFit(model, trace, np.exp(log_resp))
@@ -228,57 +228,56 @@ def _log(x: np.ndarray) -> np.ndarray:
         return np.log(x)
 
 
-class _SufficientData:
-    """EM over fixed data through its first and second moments.
+class _CentredData:
+    """The fixed data of an EM fit, arranged for its two steps.
 
-    Each frame's data are centred on their mean (the model is translation-equivariant, and it
-    keeps the expanded quadratic forms below free of cancellation), then both EM steps become
-    two matrix products over the flattened ``z`` (N, P*D) and ``z z^T`` (N, P*D*D).
+    Each frame's data are centred on their mean (the model is translation-equivariant) and kept
+    frame-major, ``(P, N, D)``, so both steps are batched matrix products over ``(K, P)``.
+    Quadratic forms are computed from deviations ``z - mu_k``, never expanded into
+    ``z z^T - mu mu^T``, which would cancel catastrophically for tight components far from the
+    data mean.
     """
 
     def __init__(self, Z: np.ndarray) -> None:
         n, p, d = Z.shape
-        self.shape = (p, d)
         self.centre = Z.mean(axis=0)                                         # (P, D)
-        zc = Z - self.centre
-        self.z = zc.reshape(n, p * d)
-        self.zz = np.einsum("npd,npe->npde", zc, zc).reshape(n, p * d * d)
+        self.z = np.ascontiguousarray((Z - self.centre).transpose(1, 0, 2))  # (P, N, D)
+        self.flat = (Z - self.centre).reshape(n, p * d)
 
     def uncentre(self, means: np.ndarray) -> np.ndarray:
         return means + self.centre
 
-    def component_log_lik(self, means: np.ndarray, cov_chol: np.ndarray, inv_l: np.ndarray
+    def component_log_lik(self, diff: np.ndarray, cov_chol: np.ndarray, inv_l: np.ndarray
                           ) -> np.ndarray:
-        """``(N, K)`` log-likelihood summed over frames.
+        """``(N, K)`` log-likelihood summed over frames, from deviations ``diff`` (K, P, N, D).
 
         ``cov_chol`` (K, P, D, D) are the lower Cholesky factors ``L`` of the covariances and
-        ``inv_l`` their inverses.
+        ``inv_l`` their inverses; ``|L^-1 (z - mu)|^2`` is the Mahalanobis distance.
         """
-        k = len(means)
-        p, d = self.shape
-        prec = np.swapaxes(inv_l, -1, -2) @ inv_l                             # (K, P, D, D)
-        eta = (prec @ means[..., None])[..., 0]                              # (K, P, D)
-        const = np.einsum("kpd,kpd->k", means, eta)
-        maha = self.zz @ prec.reshape(k, -1).T - 2.0 * self.z @ eta.reshape(k, -1).T + const
+        p, d = self.centre.shape
+        y = diff @ np.swapaxes(inv_l, -1, -2)                                # (K, P, N, D)
+        maha = np.einsum("kpnd,kpnd->nk", y, y)
         half_logdet = np.log(np.diagonal(cov_chol, axis1=-2, axis2=-1)).sum((-1, -2))
         return -half_logdet - 0.5 * (p * d * G.LOG_2PI + maha)
 
     def m_step(self, resp: np.ndarray, reg: np.ndarray, old_means: np.ndarray | None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """MAP update of weights (K,), centred means (K, P, D), covariances (K, P, D, D)."""
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """MAP update: weights (K,), centred means (K, P, D), covariances (K, P, D, D).
+
+        Also returns the deviations ``z - mu_k`` (K, P, N, D), which the next E-step needs.
+        """
         k = resp.shape[1]
-        p, d = self.shape
+        p, d = self.centre.shape
         nk = resp.sum(axis=0)
         weights = nk / nk.sum()
         alive = nk > 1e-10 * len(resp)
-        safe_nk = np.where(alive, nk, 1.0)
-        means = (resp.T @ self.z).reshape(k, p, d) / safe_nk[:, None, None]
+        means = (resp.T @ self.flat).reshape(k, p, d) / np.where(alive, nk, 1.0)[:, None, None]
         if old_means is not None:
             means = np.where(alive[:, None, None], means, old_means)
-        second = (resp.T @ self.zz).reshape(k, p, d, d)
-        scatter = second - nk[:, None, None, None] * (means[..., :, None] * means[..., None, :])
+        diff = self.z - means[:, :, None, :]                                 # (K, P, N, D)
+        scatter = np.swapaxes(diff * resp.T[:, None, :, None], -1, -2) @ diff
         covs = G.regularize(G.symmetrize(scatter), reg) / (nk + 1.0)[:, None, None, None]
-        return weights, means, covs
+        return weights, means, covs, diff
 
 
 def _log_prior(cov_chol: np.ndarray, inv_l: np.ndarray, reg: np.ndarray) -> float:
