@@ -60,19 +60,33 @@ class Layout:
         """A pose followed by ``extra`` plain dimensions (``extra=1``: pose and gripper)."""
         return cls(POSE_DIM + extra, (0,))
 
-    @property
+    @cached_property
     def position_slices(self) -> tuple[slice, ...]:
         return tuple(slice(s, s + 3) for s in self.pose_starts)
 
-    @property
+    @cached_property
     def quaternion_slices(self) -> tuple[slice, ...]:
         return tuple(slice(s + 3, s + 7) for s in self.pose_starts)
 
     def quaternion_flip(self, block: int) -> np.ndarray:
-        """Diagonal ``(dim,)`` of the map ``q -> -q`` on quaternion block ``block``."""
-        d = np.ones(self.dim)
-        d[self.quaternion_slices[block]] = -1.0
-        return d
+        """Diagonal ``s`` (dim,) of the map ``q -> -q`` on quaternion block ``block``."""
+        return self._flips[block][0]
+
+    def quaternion_flip_outer(self, block: int) -> np.ndarray:
+        """``s s^T`` (dim, dim): how that map changes a covariance or precision, elementwise."""
+        return self._flips[block][1]
+
+    @cached_property
+    def _flips(self) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+        out = []
+        for qs in self.quaternion_slices:
+            d = np.ones(self.dim)
+            d[qs] = -1.0
+            d.flags.writeable = False
+            outer = np.outer(d, d)
+            outer.flags.writeable = False
+            out.append((d, outer))
+        return tuple(out)
 
     def to_dict(self) -> dict:
         return {"dim": self.dim, "pose_starts": list(self.pose_starts)}

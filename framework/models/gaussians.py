@@ -15,14 +15,20 @@ LOG_2PI = float(np.log(2.0 * np.pi))
 def logsumexp(a: np.ndarray, axis: int | tuple[int, ...] = -1, keepdims: bool = False) -> np.ndarray:
     """``log(sum(exp(a)))`` along ``axis``, stable for large and ``-inf`` entries.
 
-    The same as ``scipy.special.logsumexp`` for real inputs, without its per-call overhead
-    (about 80 us against 3 us on the small arrays of a model query; see tools/bench_models.py).
+    The same as ``scipy.special.logsumexp`` for real inputs, without its per-call overhead:
+    on the (1, 8) array of one model query, scipy takes about 80 us, ``np.logaddexp.reduce``
+    1.2 us; on the (600, 8) array of an E-step the max-shifted sum is faster (73 against 120 us).
     """
     a = np.asarray(a, dtype=float)
+    if a.size <= 256:
+        return np.logaddexp.reduce(a, axis=axis, keepdims=keepdims)
     m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
+    if np.isfinite(m).all():  # the max term contributes exp(0) = 1: no log(0)
         out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    else:                     # rows of all -inf (or with +inf)
+        m = np.where(np.isfinite(m), m, 0.0)
+        with np.errstate(divide="ignore"):
+            out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
     return out if keepdims else np.squeeze(out, axis=axis)
 
 

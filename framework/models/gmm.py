@@ -50,11 +50,12 @@ class GMM:
 
     @classmethod
     def unchecked(cls, weights: np.ndarray, log_weights: np.ndarray, means: np.ndarray,
-                  precisions: np.ndarray, layout: Layout) -> GMM:
+                  precisions: np.ndarray, precision_cholesky: np.ndarray, layout: Layout) -> GMM:
         """A GMM from parts its caller guarantees valid (the TP-GMM product, a hot path)."""
         gmm = object.__new__(cls)
         gmm.weights, gmm.means, gmm.layout = weights, means, layout
-        gmm.__dict__.update(precisions=precisions, log_weights=log_weights)
+        gmm.__dict__.update(precisions=precisions, log_weights=log_weights,
+                            precision_cholesky=precision_cholesky)
         return gmm
 
     @property

@@ -93,9 +93,8 @@ class TPGMM:
         for block, qs in enumerate(self.layout.quaternion_slices):
             flip = np.einsum("kpd,kd->kp", mu[..., qs], mu[:, 0, qs]) < 0
             if flip.any():
-                s = np.where(flip[..., None], self.layout.quaternion_flip(block), 1.0)
-                mu = mu * s
-                lam = lam * s[..., :, None] * s[..., None, :]
+                mu[flip] *= self.layout.quaternion_flip(block)
+                lam[flip] *= self.layout.quaternion_flip_outer(block)
         return mu, lam
 
     def in_frames(self, frames: Sequence[Frame]) -> GMM:
@@ -107,13 +106,18 @@ class TPGMM:
         mu, lam = self.frame_gaussians(frames)
         prec = lam.sum(axis=1)
         mean = np.linalg.solve(prec, (lam @ mu[..., None]).sum(axis=1))[..., 0]
+        try:  # a sum of positive definite precisions: the jitter fallback is rarely needed
+            chol = np.linalg.cholesky(prec)
+        except np.linalg.LinAlgError:
+            chol = G.safe_cholesky(prec)
         for block, qs in enumerate(self.layout.quaternion_slices):
             flip = mean[:, qs.stop - 1] < 0
             if flip.any():
-                s = np.where(flip[:, None], self.layout.quaternion_flip(block), 1.0)
-                mean = mean * s
-                prec = prec * s[:, :, None] * s[:, None, :]
-        return GMM.unchecked(self.weights, self._log_weights, mean, prec, self.layout)
+                mean[flip] *= self.layout.quaternion_flip(block)
+                ss = self.layout.quaternion_flip_outer(block)
+                prec[flip] *= ss
+                chol[flip] *= ss  # S F S is still lower triangular with a positive diagonal
+        return GMM.unchecked(self.weights, self._log_weights, mean, prec, chol, self.layout)
 
     def component_log_likelihood(self, Z: np.ndarray) -> np.ndarray:
         """``(N, K)`` log-likelihood of local data ``Z`` (N, P, D), summed over frames.
