@@ -129,7 +129,7 @@ def test_jacobian_matches_finite_differences_along_tangent_perturbations(layout,
     rng = np.random.default_rng(seed)
     chart = TangentSpace.at(random_states(rng, layout, 1)[0], layout)
     x = random_states(rng, layout, 1, q_refs=chart.q_refs, max_angle=2.5)[0]  # either hemisphere
-    H = chart.jacobian(x)
+    H = chart.jacobian(x[None])[0]
     assert H.shape == (chart.dim, layout.dim)
     eps = 1e-6
     n_quat = 0
@@ -177,7 +177,7 @@ def test_tangent_gaussians_do_not_depend_on_the_quaternion_sign_of_a_mean(seed):
     # the precision is that of the covariance carried by the chart's Jacobian
     for t in range(4):
         s = flip if means[t, QUAT] @ chart.q_refs[0] < 0 else np.ones(8)
-        H = chart.jacobian(means[t] * s)
+        H = chart.jacobian((means[t] * s)[None])[0]
         cov_y = H @ (covs[t] * s[:, None] * s[None, :]) @ H.T
         np.testing.assert_allclose(prec_a[t] @ cov_y, np.eye(7), atol=1e-7)
 

@@ -20,6 +20,7 @@ Both return the same trajectory; the recursive form also returns the feedback ga
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import pinocchio as pin
@@ -51,8 +52,9 @@ class TangentSpace:
     def dim(self) -> int:
         return self.layout.dim - len(self.layout.pose_starts)
 
-    def _split(self) -> list[tuple[str, slice, slice]]:
-        """Pieces of x and y: ('plain', xs, ys) or ('quat', xs, ys) in order."""
+    @cached_property
+    def _pieces(self) -> tuple[tuple[str, slice, slice], ...]:
+        """Pieces of x and y: ('plain', xs, ys) or ('quat', xs, ys), in order."""
         pieces, xi, yi = [], 0, 0
         for qs in self.layout.quaternion_slices:
             if qs.start > xi:
@@ -64,14 +66,14 @@ class TangentSpace:
         if xi < self.layout.dim:
             n = self.layout.dim - xi
             pieces.append(("plain", slice(xi, xi + n), slice(yi, yi + n)))
-        return pieces
+        return tuple(pieces)
 
     def to_tangent(self, x: np.ndarray) -> np.ndarray:
         """``(N, D)`` states to ``(N, D')`` tangent coordinates."""
         x = np.atleast_2d(x)
         y = np.empty((len(x), self.dim))
         b = 0
-        for kind, xs, ys in self._split():
+        for kind, xs, ys in self._pieces:
             if kind == "plain":
                 y[:, ys] = x[:, xs]
             else:
@@ -85,7 +87,7 @@ class TangentSpace:
         y = np.atleast_2d(y)
         x = np.empty((len(y), self.layout.dim))
         b = 0
-        for kind, xs, ys in self._split():
+        for kind, xs, ys in self._pieces:
             if kind == "plain":
                 x[:, xs] = y[:, ys]
             else:
@@ -95,26 +97,26 @@ class TangentSpace:
         return x
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """``(D', D)`` derivative of the chart at state ``x`` (D,) w.r.t. its raw coordinates.
+        """``(N, D', D)`` derivative of the chart at states ``x`` (N, D) w.r.t. raw coordinates.
 
         For a quaternion block: ``dr/dq = Jlog3(R(p)) @ 2 E(p) @ Q(q_ref^-1)`` with
         ``p = q_ref^-1 * q`` and ``E(p) dp = vec(p^-1 * dp)``; it annihilates ``q`` itself, so
         the near-degenerate variance along a unit quaternion's norm does not leak in.
         """
-        H = np.zeros((self.dim, self.layout.dim))
+        x = np.atleast_2d(x)
+        H = np.zeros((len(x), self.dim, self.layout.dim))
+        conj = np.array([-1.0, -1.0, -1.0, 1.0])
         b = 0
-        for kind, xs, ys in self._split():
+        for kind, xs, ys in self._pieces:
             if kind == "plain":
-                H[ys, xs] = np.eye(xs.stop - xs.start)
+                H[:, ys, xs] = np.eye(xs.stop - xs.start)
             else:
-                q = x[xs] / np.linalg.norm(x[xs])
-                ref_conj = self.q_refs[b] * np.array([-1.0, -1.0, -1.0, 1.0])
-                Qr = quaternion_left_matrix(ref_conj)
-                p = Qr @ q
-                p_conj = p * np.array([-1.0, -1.0, -1.0, 1.0])
-                E = quaternion_left_matrix(p_conj)[:3]
-                R = Rotation.from_quat(p).as_matrix()
-                H[ys, xs] = pin.Jlog3(R) @ (2.0 * E) @ Qr
+                q = x[:, xs] / np.linalg.norm(x[:, xs], axis=1, keepdims=True)
+                Qr = quaternion_left_matrix(self.q_refs[b] * conj)           # (4, 4)
+                p = q @ Qr.T                                                  # (N, 4)
+                E = quaternion_left_matrix(p * conj)[:, :3]                   # (N, 3, 4)
+                jlog = np.array([pin.Jlog3(R) for R in Rotation.from_quat(p).as_matrix()])
+                H[:, ys, xs] = jlog @ (2.0 * E) @ Qr
                 b += 1
         return H
 
@@ -129,7 +131,7 @@ class TangentSpace:
             means[flip, qs] *= -1.0
             s = np.where(flip[:, None], self.layout.quaternion_flip(b), 1.0)
             covariances = covariances * s[:, :, None] * s[:, None, :]
-        H = np.stack([self.jacobian(m) for m in means])
+        H = self.jacobian(means)
         cov_y = G.symmetrize(H @ covariances @ np.swapaxes(H, -1, -2))
         f = G.precision_cholesky(cov_y)
         return self.to_tangent(means), f @ np.swapaxes(f, -1, -2)
@@ -196,10 +198,11 @@ def lqt_batch(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout
     for _ in range(T - 1):
         powers.append(A @ powers[-1])
     Sx = np.vstack(powers)                                          # (T 2n, 2n)
-    Su = np.zeros((T * 2 * n, (T - 1) * n))
-    for t in range(1, T):
-        for j in range(t):
-            Su[t * 2 * n:(t + 1) * 2 * n, j * n:(j + 1) * n] = powers[t - 1 - j] @ B
+    blocks = np.array(powers[:-1]) @ B                              # A^m B, m = 0..T-2
+    t_idx, j_idx = np.tril_indices(T, -1, T - 1)                    # control j acts on state t > j
+    Su = np.zeros((T, T - 1, 2 * n, n))
+    Su[t_idx, j_idx] = blocks[t_idx - 1 - j_idx]
+    Su = Su.transpose(0, 2, 1, 3).reshape(T * 2 * n, (T - 1) * n)
     Q = np.zeros((T * 2 * n, T * 2 * n))
     target = np.zeros(T * 2 * n)
     for t in range(T):
