@@ -84,7 +84,7 @@ def _inspect(args: argparse.Namespace) -> int:
     chain = getattr(model, "chain", None)
     if chain is not None:
         print("  durations [steps]: " + ", ".join(
-            f"{m:.1f}+-{s:.1f}" for m, s in zip(chain.duration_mean, chain.duration_std)))
+            f"{m:.1f}+-{s:.1f}" for m, s in zip(chain.duration_mean, chain.duration_std, strict=False)))
     if manifest["meta"]:
         print(f"  meta: {json.dumps(manifest['meta'])}")
     return 0

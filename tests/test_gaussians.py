@@ -110,11 +110,6 @@ def test_check_covariances_and_weights():
             G.check_weights(bad, 2)
 
 
-def test_log_normalize():
-    log_w = np.log(np.array([[1.0, 3.0], [2.0, 2.0]])) + 700.0  # would overflow in exp
-    np.testing.assert_allclose(np.exp(G.log_normalize(log_w)), [[0.25, 0.75], [0.5, 0.5]])
-
-
 @pytest.mark.parametrize("variance, offset, failure", [
     (1e-10, 1e-4, "underflow"),  # every density below the smallest double: 0 / 0
     (1e-12, 0.0, "overflow"),    # densities above the largest double: inf / inf
@@ -229,27 +224,13 @@ def test_product_batched_and_single():
     for k in range(2):
         lam_k = prec[:, k].sum(0)
         np.testing.assert_allclose(lam[k], lam_k, rtol=1e-12)
-        np.testing.assert_allclose(mu[k], np.linalg.inv(lam_k) @ sum(prec[p, k] @ means[p, k] for p in range(3)),
+        eta_k = sum(prec[p, k] @ means[p, k] for p in range(3))
+        np.testing.assert_allclose(mu[k], np.linalg.inv(lam_k) @ eta_k,
                                    rtol=1e-9)
     # the product of one Gaussian is that Gaussian
     mu1, lam1 = G.product(means[:1, 0], prec[:1, 0])
     np.testing.assert_allclose(mu1, means[0, 0], rtol=1e-10)
     np.testing.assert_allclose(lam1, prec[0, 0], rtol=1e-12)
-
-
-def test_transform_is_a_change_of_variables():
-    rng = np.random.default_rng(5)
-    mean = rng.normal(size=(1, 3))
-    cov = random_spd(rng, 3)[None]
-    A = rng.normal(size=(3, 3)) + 2 * np.eye(3)  # not orthogonal
-    b = rng.normal(size=3)
-    m_w, c_w = G.transform(mean, cov, A, b)
-    np.testing.assert_allclose(m_w[0], A @ mean[0] + b)
-    np.testing.assert_allclose(c_w[0], A @ cov[0] @ A.T)
-    x = rng.normal(size=(5, 3))
-    # log N(A x + b | A mu + b, A S A^T) = log N(x | mu, S) - log |det A|
-    np.testing.assert_allclose(G.log_pdf(x @ A.T + b, m_w, c_w)[:, 0],
-                               G.log_pdf(x, mean, cov)[:, 0] - np.log(abs(np.linalg.det(A))), rtol=1e-9)
 
 
 def test_regularize_adds_to_the_diagonal():

@@ -268,7 +268,7 @@ def brute_force_best_until_exit(chain: SemiMarkovChain, start: np.ndarray) -> fl
     for n in range(1, k + 1):
         for comps in itertools.permutations(range(k), n):
             for durs in itertools.product(range(1, dmax + 1), repeat=n):
-                path = list(zip(comps, durs))
+                path = list(zip(comps, durs, strict=False))
                 best = max(best, path_log_weight(chain, path, start=start, tables=tables)
                            + chain.log_exit[comps[-1]])
     return best
@@ -293,7 +293,7 @@ def test_viterbi_until_exit_matches_brute_force(seed, k, dmax, acyclic, with_obs
     segments = chain.most_likely_segments(log_obs, log_prior=log_prior)
     pairs = as_pairs(segments)
     assert all(isinstance(s, Segment) for s in segments)
-    assert all(a[0] != b[0] for a, b in zip(pairs, pairs[1:]))
+    assert all(a[0] != b[0] for a, b in zip(pairs, pairs[1:], strict=False))
     assert all(1 <= d <= dmax for _, d in pairs)
     score = path_log_weight(chain, pairs, start=start) + chain.log_exit[pairs[-1][0]]
     assert score == pytest.approx(brute_force_best_until_exit(chain, start), abs=1e-9)
@@ -309,7 +309,7 @@ def test_viterbi_in_horizon_matches_brute_force(seed, k, dmax, horizon, with_obs
     start = chain.log_initial + (0 if log_obs is None else log_obs)
     pairs = as_pairs(chain.most_likely_segments(log_obs, horizon=horizon))
     assert sum(d for _, d in pairs) == horizon
-    assert all(a[0] != b[0] for a, b in zip(pairs, pairs[1:]))
+    assert all(a[0] != b[0] for a, b in zip(pairs, pairs[1:], strict=False))
     ranked = brute_force_best_in_horizon(chain, start, horizon)
     score = path_log_weight(chain, pairs, start=start, censor_last=True)
     assert score == pytest.approx(ranked[0][0], abs=1e-9)
@@ -531,7 +531,7 @@ def test_fit_tphsmm_recovers_a_known_hsmm_in_one_frame():
     assert isinstance(model, TPHSMM) and model.layout == Layout.euclidean(3)
     order, err = match_components(model.tpgmm.means[:, 0], means)
     assert np.all(err < 0.2)
-    for lab, true in zip(fit.labels, true_labels):
+    for lab, true in zip(fit.labels, true_labels, strict=False):
         np.testing.assert_array_equal(np.argsort(order)[lab], true)
     check_recovered_left_right_chain(model.chain, order, durations)
 
@@ -557,7 +557,8 @@ def test_fit_tphsmm_recovers_a_known_hsmm_in_two_frames():
     order, err = match_components(model.in_frames(new_frames).means, truth)
     assert np.all(err < 0.2), err
     inverse = np.argsort(order)
-    agree = np.mean(np.concatenate([inverse[lab] == true for lab, true in zip(fit.labels, true_labels)]))
+    agree = np.mean(np.concatenate([inverse[lab] == true
+                                    for lab, true in zip(fit.labels, true_labels, strict=True)]))
     assert agree == 1.0
     check_recovered_left_right_chain(model.chain, order, durations)
 

@@ -14,8 +14,14 @@ from scipy.spatial.transform import Rotation
 from skillcell.models.frames import Layout
 from skillcell.models.gmm import GMM
 from skillcell.models.hsmm import Segment
-from skillcell.models.lqt import (LQTResult, TangentSpace, double_integrator, lqt_batch,
-                                  lqt_recursive, stepwise_targets)
+from skillcell.models.lqt import (
+    LQTResult,
+    TangentSpace,
+    double_integrator,
+    lqt_batch,
+    lqt_recursive,
+    stepwise_targets,
+)
 
 SETTINGS = settings(max_examples=20, deadline=None)
 POSE_GRIPPER = Layout.pose_and(1)            # [x, y, z, qx, qy, qz, qw, gripper]

@@ -436,7 +436,8 @@ def test_instantiated_gmm_is_invariant_to_quaternion_signs():
     lp = reference.log_pdf(x_test)
     np.testing.assert_allclose(reference.log_pdf(x_flip), lp, rtol=1e-12)
     for negate in ([True, False], [False, True], [True, True]):
-        flipped_poses = [np.concatenate([p[:3], -p[3:]]) if n else p for p, n in zip(new, negate, strict=True)]
+        flipped_poses = [np.concatenate([p[:3], -p[3:]]) if n else p
+                         for p, n in zip(new, negate, strict=True)]
         gmm = model.in_frames([Frame.from_pose(p, layout) for p in flipped_poses])
         np.testing.assert_allclose(gmm.means, reference.means, atol=1e-12)
         np.testing.assert_allclose(gmm.covariances, reference.covariances, rtol=1e-9, atol=1e-14)

@@ -22,7 +22,7 @@ import scipy
 import skillcell
 from skillcell.models.hsmm import fit_tphsmm
 from skillcell.models.lqt import lqt_batch, lqt_recursive, stepwise_targets
-from skillcell.models.synthetic import LAYOUT, demonstrations, random_frame_poses, demonstrate
+from skillcell.models.synthetic import LAYOUT, demonstrate, demonstrations, random_frame_poses
 from skillcell.models.tpgmm import fit_tpgmm
 
 

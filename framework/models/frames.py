@@ -18,9 +18,9 @@ Conventions (one for the whole project):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation

@@ -131,11 +131,6 @@ def log_pdf(x: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> np.nda
     return log_pdf_precision(x, means, precision_cholesky(covariances))
 
 
-def log_normalize(log_w: np.ndarray, axis: int = -1) -> np.ndarray:
-    """``log_w - logsumexp(log_w)`` along ``axis``: log-weights that sum to one."""
-    return log_w - logsumexp(log_w, axis=axis, keepdims=True)
-
-
 def log_responsibilities(log_lik: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Posterior log-responsibilities ``(N, K)`` and log-evidence ``(N,)`` of a mixture.
 
@@ -146,20 +141,15 @@ def log_responsibilities(log_lik: np.ndarray, log_weights: np.ndarray) -> tuple[
     return joint - log_evidence[:, None], log_evidence
 
 
-def transform(means: np.ndarray, covariances: np.ndarray, A: np.ndarray, b: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Gaussians ``(K, D)``, ``(K, D, D)`` in a frame, expressed in the world: ``A mu + b, A S A^T``."""
-    return means @ A.T + b, A @ covariances @ A.T
-
-
 def product(means: np.ndarray, precisions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Product of Gaussians over axis 0, in precision form.
 
     ``means`` (P, ..., D) and ``precisions`` (P, ..., D, D) give the renormalised product
     ``N(mu, inv(Lambda))`` with ``Lambda = sum_p Lambda_p`` and
     ``mu = inv(Lambda) sum_p Lambda_p mu_p``; returns ``(mu (..., D), Lambda (..., D, D))``.
-    It holds for Gaussians from any invertible frame transform, orthogonal or not.
+    It holds for Gaussians from any invertible frame transform, orthogonal or not
+    (``Lambda_p = A^-T Lambda_local A^-1``); ``Lambda`` is symmetric up to rounding.
     """
     lam = precisions.sum(axis=0)
-    eta = np.einsum("p...de,p...e->...d", precisions, means)
-    return np.linalg.solve(lam, eta[..., None])[..., 0], symmetrize(lam)
+    eta = (precisions @ means[..., None]).sum(axis=0)
+    return np.linalg.solve(lam, eta)[..., 0], lam

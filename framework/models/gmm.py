@@ -12,10 +12,9 @@ from functools import cached_property
 
 import numpy as np
 
-
 from skillcell.models import gaussians as G
-from skillcell.models.gaussians import logsumexp
 from skillcell.models.frames import Layout
+from skillcell.models.gaussians import logsumexp
 
 
 class GMM:

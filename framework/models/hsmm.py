@@ -14,12 +14,11 @@ initial, transition, exit and duration statistics.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
 
 import numpy as np
-
 from scipy.stats import norm
 
 from skillcell.models.frames import Frame, Layout
@@ -218,10 +217,10 @@ def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
         bounds = np.concatenate([[0], change, [len(labels)]])
         seq = labels[bounds[:-1]]
         init[seq[0]] += 1
-        for a, b in zip(seq[:-1], seq[1:]):
+        for a, b in zip(seq[:-1], seq[1:], strict=False):
             trans[a, b] += 1
         exit_[seq[-1]] += 1
-        for c, d in zip(seq, np.diff(bounds)):
+        for c, d in zip(seq, np.diff(bounds), strict=False):
             stays[c].append(int(d))
     if init.sum() == 0:
         raise ValueError("no labelled demonstration to learn from")
@@ -229,7 +228,7 @@ def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
     row = np.where(leave > 0, leave, 1.0)
     mean = np.array([np.mean(s) if s else 1.0 for s in stays])
     var = np.array([(np.sum((np.asarray(s) - m) ** 2) + duration_prior_var) / (len(s) + 1)
-                    for s, m in zip(stays, mean)])
+                    for s, m in zip(stays, mean, strict=False)])
     std = np.sqrt(var)
     if max_duration is None:
         max_duration = int(np.ceil(np.max(mean + 4 * std)))

@@ -26,7 +26,7 @@ import zlib
 from functools import cache
 from importlib import resources
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import jsonschema
 import numpy as np
@@ -35,14 +35,14 @@ from skillcell import __version__
 from skillcell.errors import SkillcellError
 from skillcell.models.frames import Layout
 from skillcell.models.gmm import GMM
-from skillcell.models.hsmm import SemiMarkovChain, TPHSMM
+from skillcell.models.hsmm import TPHSMM, SemiMarkovChain
 from skillcell.models.tpgmm import TPGMM
 
 FORMAT = "skillcell-model-archive"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 
-Model = Union[GMM, TPGMM, TPHSMM]
+Model = GMM | TPGMM | TPHSMM
 
 
 @cache

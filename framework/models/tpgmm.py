@@ -15,17 +15,17 @@ pseudo-observation of covariance ``diag(reg_covar)``, so the M-step gives
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 from scipy.cluster.vq import ClusterError, kmeans2
 
-
 from skillcell.models import gaussians as G
-from skillcell.models.gaussians import logsumexp
 from skillcell.models.frames import Frame, Layout, align_hemisphere, stack_frames
+from skillcell.models.gaussians import logsumexp
 from skillcell.models.gmm import GMM
 
 Init = Literal["kbins", "kmeans"]
@@ -104,8 +104,7 @@ class TPGMM:
         canonical sign ``qw >= 0``.
         """
         mu, lam = self.frame_gaussians(frames)
-        prec = lam.sum(axis=1)
-        mean = np.linalg.solve(prec, (lam @ mu[..., None]).sum(axis=1))[..., 0]
+        mean, prec = G.product(np.swapaxes(mu, 0, 1), np.swapaxes(lam, 0, 1))
         try:  # a sum of positive definite precisions: the jitter fallback is rarely needed
             chol = np.linalg.cholesky(prec)
         except np.linalg.LinAlgError:
