@@ -63,7 +63,8 @@ def _models_demo(args: argparse.Namespace) -> int:
     errors = [r["end_error_m"] for r in rows]
     report = out / "models-demo.json"
     report.write_text(json.dumps({
-        "skillcell_version": __version__, "seed": args.seed, "fit_s": t_fit,
+        "skillcell_version": __version__, "seed": args.seed, "demonstrations": args.demos,
+        "steps": args.steps, "components": args.components, "fit_s": t_fit,
         "em_iterations": trace.n_iter, "model": str(path), "situations": rows}, indent=1))
     print(f"  median end error {np.median(errors) * 1e3:.1f} mm over {len(rows)} unseen "
           f"situations; report: {report}")

@@ -23,6 +23,9 @@ from skillcell.models.lqt import (
     stepwise_targets,
 )
 
+# A small control cost: the tracker follows its targets closely (the default favours smoothness).
+SHARP = 1e-4
+
 SETTINGS = settings(max_examples=20, deadline=None)
 POSE_GRIPPER = Layout.pose_and(1)            # [x, y, z, qx, qy, qz, qw, gripper]
 TWO_POSES = Layout(16, (1, 9))               # plain, pose, plain x1, pose
@@ -247,7 +250,7 @@ def test_batch_and_recursive_trackers_agree(layout, seed, T, dt, control_cost):
 def test_trajectory_starts_at_x0_and_obeys_the_double_integrator(solver, layout):
     rng = np.random.default_rng(5)
     x0, means, covs = tracking_problem(rng, layout, 12)
-    res = solver(x0, means, covs, layout, dt=0.05)
+    res = solver(x0, means, covs, layout, dt=0.05, control_cost=SHARP)
     chart = TangentSpace.at(x0, layout)
     np.testing.assert_allclose(res.y[0], chart.to_tangent(x0)[0], atol=1e-12)
     np.testing.assert_allclose(res.v[0], 0.0, atol=1e-15)
@@ -269,10 +272,10 @@ def test_initial_velocity_is_honoured(solver):
     layout = Layout.euclidean(2)
     x0, means, covs = tracking_problem(rng, layout, 10)
     v0 = np.array([0.7, -0.3])
-    res = solver(x0, means, covs, layout, dt=0.1, v0=v0)
+    res = solver(x0, means, covs, layout, dt=0.1, control_cost=SHARP, v0=v0)
     np.testing.assert_allclose(res.v[0], v0, atol=1e-15)
     check_dynamics(res, 0.1)
-    assert not np.allclose(res.y, solver(x0, means, covs, layout, dt=0.1).y, atol=1e-6)
+    assert not np.allclose(res.y, solver(x0, means, covs, layout, dt=0.1, control_cost=SHARP).y, atol=1e-6)
 
 
 def test_recursive_gains_are_the_feedback_of_the_optimal_plan():
@@ -280,10 +283,10 @@ def test_recursive_gains_are_the_feedback_of_the_optimal_plan():
     rng = np.random.default_rng(4)
     layout = Layout.euclidean(3)
     x0, means, covs = tracking_problem(rng, layout, 10)
-    K = lqt_recursive(x0, means, covs, layout, dt=0.1).gains
-    u0 = lqt_batch(x0, means, covs, layout, dt=0.1).u[0]
+    K = lqt_recursive(x0, means, covs, layout, dt=0.1, control_cost=SHARP).gains
+    u0 = lqt_batch(x0, means, covs, layout, dt=0.1, control_cost=SHARP).u[0]
     d = rng.standard_normal(6) * 0.1
-    u0_moved = lqt_batch(x0 + d[:3], means, covs, layout, dt=0.1, v0=d[3:]).u[0]
+    u0_moved = lqt_batch(x0 + d[:3], means, covs, layout, dt=0.1, control_cost=SHARP, v0=d[3:]).u[0]
     np.testing.assert_allclose(u0_moved - u0, -K[0] @ d, rtol=1e-6, atol=1e-8)
 
 
@@ -302,7 +305,7 @@ def via_point_error(solver, precision: float) -> float:
     means[15] = via
     covs = np.tile(1e3 * np.eye(3), (T, 1, 1))
     covs[15] = np.eye(3) / precision
-    res = solver(np.zeros(3), means, covs, Layout.euclidean(3), dt=0.1)
+    res = solver(np.zeros(3), means, covs, Layout.euclidean(3), dt=0.1, control_cost=SHARP)
     return float(np.linalg.norm(res.y[15] - via))
 
 
@@ -329,7 +332,7 @@ def test_a_tight_orientation_via_point_is_passed(solver):
     means[12, QUAT] = -q_via  # sign must not matter
     covs = np.tile(1e3 * np.eye(8), (T, 1, 1))
     covs[12] = 1e-8 * np.eye(8)
-    res = solver(x0, means, covs, POSE_GRIPPER, dt=0.1)
+    res = solver(x0, means, covs, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
     assert angle_between(res.x[12, QUAT], q_via) < 1e-5
     assert angle_between(res.x[12, QUAT], q0) > 0.5
 
@@ -343,17 +346,17 @@ def test_a_negated_target_quaternion_gives_the_same_trajectory(solver):
     means[:] = means[0]                                   # a constant target
     flip = POSE_GRIPPER.quaternion_flip(0)
     plus = solver(x0, means * np.where(means[0, QUAT] @ x0[QUAT] < 0, flip, 1.0), covs,
-                  POSE_GRIPPER, dt=0.1)
+                  POSE_GRIPPER, dt=0.1, control_cost=SHARP)
     minus = solver(x0, means * np.where(means[0, QUAT] @ x0[QUAT] < 0, 1.0, flip),
-                   covs * flip[:, None] * flip[None, :], POSE_GRIPPER, dt=0.1)
+                   covs * flip[:, None] * flip[None, :], POSE_GRIPPER, dt=0.1, control_cost=SHARP)
     np.testing.assert_allclose(minus.x, plus.x, atol=1e-9)
     # with an isotropic covariance the sign of the mean alone is flipped
     iso = np.tile(1e-2 * np.eye(8), (15, 1, 1))
-    a = solver(x0, means, iso, POSE_GRIPPER, dt=0.1)
-    b = solver(x0, means * flip, iso, POSE_GRIPPER, dt=0.1)
+    a = solver(x0, means, iso, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
+    b = solver(x0, means * flip, iso, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
     np.testing.assert_allclose(a.x, b.x, atol=1e-9)
     # and so is the sign of the start orientation
-    c = solver(x0 * flip, means, iso, POSE_GRIPPER, dt=0.1)
+    c = solver(x0 * flip, means, iso, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
     np.testing.assert_allclose(c.x, a.x, atol=1e-9)
     assert angle_between(a.x[-1, QUAT], means[0, QUAT]) < angle_between(x0[QUAT], means[0, QUAT])
 
@@ -365,7 +368,7 @@ def test_a_yaw_target_across_pi_is_reached_the_short_way(solver):
     x0 = np.concatenate([[0.0, 0, 0], q_start, [0.0]])
     T = 40
     means = np.tile(np.concatenate([[0.0, 0, 0], q_goal, [0.0]]), (T, 1))
-    res = solver(x0, means, np.tile(1e-2 * np.eye(8), (T, 1, 1)), POSE_GRIPPER, dt=0.05)
+    res = solver(x0, means, np.tile(1e-2 * np.eye(8), (T, 1, 1)), POSE_GRIPPER, dt=0.05, control_cost=SHARP)
     to_start = np.degrees(angle_between(res.x[:, QUAT], q_start))
     assert to_start[-1] == pytest.approx(20.0, abs=0.1)
     assert to_start.max() < 25.0                      # the long way round would pass 180

@@ -184,10 +184,13 @@ def _result(chart: TangentSpace, states: np.ndarray, u: np.ndarray, gains=None) 
 
 
 def lqt_batch(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout: Layout, *,
-              dt: float, control_cost: float = 1e-4, v0: np.ndarray | None = None) -> LQTResult:
+              dt: float, control_cost: float = 10.0, v0: np.ndarray | None = None) -> LQTResult:
     """Track ``T`` Gaussians ``(T, D)``, ``(T, D, D)`` from state ``x0`` (D,), all at once.
 
-    ``dt`` is the step in seconds; ``control_cost`` weighs squared accelerations (``R = c I``);
+    ``dt`` is the step in seconds; ``control_cost`` weighs squared accelerations (``R = c I``,
+    per (m/s^2)^2 or (rad/s^2)^2) against the precision-weighted squared tracking errors. The
+    default 10 gives demonstration-like speeds for components of mm-to-cm spread at ``dt`` 0.1 s
+    (1e-4 tracks each mean within a step, at several m/s);
     ``v0`` (D',) is the initial tangent velocity, zero by default.
     """
     chart, mu_y, q_y, n, s0 = _setup(x0, means, covariances, layout, dt, v0)
@@ -215,7 +218,7 @@ def lqt_batch(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout
 
 
 def lqt_recursive(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout: Layout, *,
-                  dt: float, control_cost: float = 1e-4, v0: np.ndarray | None = None) -> LQTResult:
+                  dt: float, control_cost: float = 10.0, v0: np.ndarray | None = None) -> LQTResult:
     """Same problem as :func:`lqt_batch`, by backward Riccati recursion and forward roll-out.
 
     The cost-to-go is ``s^T V_t s - 2 w_t^T s + const``; the control law
