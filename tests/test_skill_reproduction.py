@@ -44,12 +44,22 @@ def test_skill_is_reproduced_in_unseen_frames(skill, seed):
     assert abs(q_end @ q_true) > np.cos(np.radians(3) / 2)   # within 3 degrees
 
 
-def test_em_statistics_match_direct_log_likelihood():
-    demos = demonstrations(4, 30, seed=5)
+@pytest.mark.parametrize("n_demos, n_steps, k, seed", [(4, 30, 5, 5), (10, 60, 8, 0)])
+def test_em_fits_the_likelihood_the_model_evaluates(n_demos, n_steps, k, seed):
+    """EM's quaternion signs are the model's: its log-likelihood and posteriors are the model's."""
+    demos = demonstrations(n_demos, n_steps, seed=seed)
     Z = np.concatenate([d.local() for d in demos])
-    fit = fit_tpgmm(Z, 5, LAYOUT, lengths=[30] * 4)
-    direct = fit.model.log_likelihood(Z).sum()
-    assert direct == pytest.approx(fit.trace.log_likelihood[-1], rel=1e-8)
+    fit = fit_tpgmm(Z, k, LAYOUT, lengths=[n_steps] * n_demos)
+    assert fit.model.log_likelihood(Z).sum() == pytest.approx(fit.trace.log_likelihood[-1],
+                                                              rel=1e-9)
+    posterior = np.exp(fit.model.component_log_likelihood(Z) + np.log(fit.model.weights)
+                       - fit.model.log_likelihood(Z)[:, None])
+    np.testing.assert_allclose(posterior, fit.responsibilities, atol=1e-6)
+    # q and -q in the data are the same rotation to the fitted model
+    flipped = Z.copy()
+    flipped[::3, :, 3:7] *= -1
+    np.testing.assert_allclose(fit.model.log_likelihood(flipped), fit.model.log_likelihood(Z),
+                               rtol=1e-10)
 
 
 def test_logsumexp_matches_scipy_including_infinities():

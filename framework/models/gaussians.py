@@ -7,6 +7,8 @@ dimensions neither underflow nor overflow.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 LOG_2PI = float(np.log(2.0 * np.pi))
@@ -124,6 +126,41 @@ def log_pdf_precision(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray) -
     half_logdet = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum(-1)
     d = means.shape[-1]
     return half_logdet - 0.5 * (d * LOG_2PI + maha)
+
+
+def folded_deviations(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
+                      quaternion_slices: Sequence[slice], precisions: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Deviations from Gaussian means with every quaternion taken with its better sign.
+
+    ``q`` and ``-q`` are one rotation, so a sample's quaternion block is flipped wherever that
+    lowers its Mahalanobis distance to the mean: the density of a rotation is that of its
+    better representative. Shapes broadcast like ``x - means``; ``prec_chol`` (..., D, D) are
+    triangular factors ``F`` of the precisions (``Lambda = F F^T``, pass ``precisions`` if
+    already known).
+
+    Returns ``diff`` (the signed sample minus the mean) and ``y = diff @ F``, whose squared norm
+    is the Mahalanobis distance. With several quaternion blocks, each is decided in turn.
+    """
+    diff = x - means
+    if quaternion_slices:
+        prec = prec_chol @ np.swapaxes(prec_chol, -1, -2) if precisions is None else precisions
+        for qs in quaternion_slices:
+            xq = x[..., qs]
+            # flipping the block (d -> d - 2 x_q) changes the distance by
+            # 4 (x_q^T Lambda_qq x_q - x_q^T (Lambda d)_q)
+            gain = xq @ np.ascontiguousarray(prec[..., qs, qs])
+            gain -= diff @ np.ascontiguousarray(prec[..., :, qs])
+            flip = np.einsum("...i,...i->...", gain, xq) < 0
+            if flip.any():
+                block = np.nonzero(flip) + (qs,)
+                diff[block] -= 2.0 * np.broadcast_to(x, diff.shape)[block]
+    return diff, diff @ prec_chol
+
+
+def half_log_det(tri: np.ndarray) -> np.ndarray:
+    """``log|F|`` of triangular factors ``F`` (..., D, D): half the log-determinant of ``F F^T``."""
+    return np.log(np.diagonal(tri, axis1=-2, axis2=-1)).sum(-1)
 
 
 def log_pdf(x: np.ndarray, means: np.ndarray, covariances: np.ndarray) -> np.ndarray:

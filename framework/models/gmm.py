@@ -21,7 +21,8 @@ class GMM:
     """``K`` weighted Gaussians over ``D`` dimensions.
 
     Give either ``covariances`` (K, D, D) or ``precisions`` (K, D, D); the other is derived on
-    first use. ``weights`` (K,) are normalised; ``means`` is (K, D).
+    first use. ``weights`` (K,) are normalised (kept as given if they sum to one); ``means`` is
+    (K, D).
     """
 
     def __init__(self, weights: np.ndarray, means: np.ndarray, *,
@@ -32,7 +33,7 @@ class GMM:
         w = np.asarray(weights, dtype=float)
         if w.shape != (k,) or np.any(w < 0) or not np.isfinite(w).all() or w.sum() <= 0:
             raise ValueError(f"weights must be {k} non-negative numbers with a positive sum")
-        self.weights = w / w.sum()
+        self.weights = w if abs(w.sum() - 1.0) < 1e-12 else w / w.sum()  # keep stored bits
         if (covariances is None) == (precisions is None):
             raise ValueError("give exactly one of covariances and precisions")
         if covariances is not None:
@@ -88,23 +89,17 @@ class GMM:
 
     @cached_property
     def _half_logdet_precision(self) -> np.ndarray:
-        return np.log(np.diagonal(self.precision_cholesky, axis1=-2, axis2=-1)).sum(-1)
-
-    def deviations(self, x: np.ndarray) -> np.ndarray:
-        """``(N, K, D)`` ``x - mu_k``, each quaternion block taken on the hemisphere of ``mu_k``."""
-        x = np.asarray(x, dtype=float)
-        diff = x[:, None, :] - self.means
-        for qs in self.layout.quaternion_slices:
-            flip = x[:, qs] @ self.means[:, qs].T < 0                       # (N, K)
-            if flip.any():
-                diff[..., qs] = np.where(flip[..., None], -x[:, None, qs] - self.means[:, qs],
-                                         diff[..., qs])
-        return diff
+        return G.half_log_det(self.precision_cholesky)
 
     def component_log_pdf(self, x: np.ndarray) -> np.ndarray:
-        """``(N, K)`` log-density of each sample under each component (weights not included)."""
-        y = (self.deviations(np.atleast_2d(x))[:, :, None, :] @ self.precision_cholesky)[:, :, 0]
-        maha = np.sum(y * y, axis=-1)
+        """``(N, K)`` log-density of each sample under each component (weights not included).
+
+        Quaternion blocks count with their better sign (see ``gaussians.folded_deviations``).
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        _, y = G.folded_deviations(x[None], self.means[:, None, :], self.precision_cholesky,
+                                   self.layout.quaternion_slices, self.precisions)  # (K, N, D)
+        maha = np.sum(y * y, axis=-1).T
         return self._half_logdet_precision - 0.5 * (self.dim * G.LOG_2PI + maha)
 
     def log_pdf(self, x: np.ndarray) -> np.ndarray:

@@ -121,26 +121,19 @@ class TPGMM:
     def component_log_likelihood(self, Z: np.ndarray) -> np.ndarray:
         """``(N, K)`` log-likelihood of local data ``Z`` (N, P, D), summed over frames.
 
-        Each quaternion block of ``z_n^(p)`` is taken on the hemisphere of ``mu_k^(p)``.
+        Quaternion blocks count with their better sign, as in the fit.
         """
         Z = np.asarray(Z, dtype=float)
         n, p, d = Z.shape
-        zt = Z.transpose(1, 0, 2)[None]                                     # (1, P, N, D)
-        diff = zt - self.means[:, :, None, :]                                # (K, P, N, D)
-        for qs in self.layout.quaternion_slices:
-            flip = np.sum(zt[..., qs] * self.means[:, :, None, qs], axis=-1) < 0
-            diff[..., qs] = np.where(flip[..., None], -zt[..., qs] - self.means[:, :, None, qs],
-                                     diff[..., qs])
         prec_chol = G.precision_cholesky(self.covariances)
-        y = diff @ prec_chol                                                 # F^T (z - mu)
+        _, y = G.folded_deviations(Z.transpose(1, 0, 2), self.means[:, :, None, :], prec_chol,
+                                   self.layout.quaternion_slices)                # (K, P, N, D)
         maha = np.einsum("kpnd,kpnd->nk", y, y)
-        half_logdet = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum((-1, -2))
-        return half_logdet - 0.5 * (p * d * G.LOG_2PI + maha)
+        return G.half_log_det(prec_chol).sum(-1) - 0.5 * (p * d * G.LOG_2PI + maha)
 
     def log_likelihood(self, Z: np.ndarray) -> np.ndarray:
         """``(N,)`` log-likelihood of local data ``Z`` (N, P, D) under the model."""
-        with np.errstate(divide="ignore"):
-            return logsumexp(self.component_log_likelihood(Z) + np.log(self.weights), axis=1)
+        return logsumexp(self.component_log_likelihood(Z) + self._log_weights, axis=1)
 
 
 @dataclass(frozen=True)
@@ -169,7 +162,7 @@ class TPGMMFit:
 
 def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
               lengths: Sequence[int] | None = None, init: Init = "kbins",
-              reg_covar: float | np.ndarray = 1e-6, tol: float = 1e-6, max_iter: int = 200,
+              reg_covar: float | np.ndarray = 1e-6, tol: float = 1e-5, max_iter: int = 200,
               seed: int = 0) -> TPGMMFit:
     """Fit a TP-GMM to local data by EM.
 
@@ -183,7 +176,8 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     init : ``"kbins"`` (equal time bins per demonstration) or ``"kmeans"`` (k-means++ on the
         stacked frame coordinates, seeded).
     reg_covar : prior covariance (scalar or ``(D,)``, in the squared units of each dimension).
-    tol : stop when the objective gains less than ``tol`` nats per sample.
+    tol : stop when the objective gains less than ``tol`` nats per sample (scikit-learn's
+        GaussianMixture uses 1e-3 on the mean log-likelihood).
     max_iter : at most this many EM iterations.
     seed : seeds k-means and the re-seeding of empty components.
     """
@@ -202,16 +196,18 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     rng = np.random.default_rng(seed)
     reg = np.broadcast_to(np.asarray(reg_covar, dtype=float), (d,))
 
-    data = _CentredData(Z)
+    data = _CentredData(Z, layout)
     resp = _initial_responsibilities(Z, n_components, lengths, init, rng)
-    weights, means, covs, diff = data.m_step(resp, reg, None)
+    means = np.zeros((n_components, p, d))
+    diff = np.broadcast_to(data.z, (n_components, *data.z.shape))  # hemisphere-aligned z - 0
+    weights, means, covs = data.m_step(resp, diff, reg, means)
     objective, data_ll = [], []
     converged = False
     for it in range(max_iter + 1):
         lc = G.safe_cholesky(covs)
         inv_l = np.linalg.solve(lc, np.broadcast_to(np.eye(d), lc.shape))
-        log_resp, log_ev = G.log_responsibilities(data.component_log_lik(diff, lc, inv_l),
-                                                  _log(weights))
+        log_lik, diff = data.e_step(means, lc, inv_l)
+        log_resp, log_ev = G.log_responsibilities(log_lik, _log(weights))
         ll = float(log_ev.sum())
         data_ll.append(ll)
         objective.append(ll + _log_prior(lc, inv_l, reg))
@@ -220,7 +216,7 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
             break
         if it == max_iter:
             break
-        weights, means, covs, diff = data.m_step(np.exp(log_resp), reg, means)
+        weights, means, covs = data.m_step(np.exp(log_resp), diff, reg, means)
     model = TPGMM(weights, data.uncentre(means), covs, layout)
     trace = EMTrace(np.array(objective), np.array(data_ll), converged)
     return TPGMMFit(model, trace, np.exp(log_resp))
@@ -234,53 +230,58 @@ def _log(x: np.ndarray) -> np.ndarray:
 class _CentredData:
     """The fixed data of an EM fit, arranged for its two steps.
 
-    Each frame's data are centred on their mean (the model is translation-equivariant) and kept
+    Each frame's plain coordinates are centred on their mean (the model is translation-
+    equivariant; quaternions, bounded and sign-folded, are left as they are) and kept
     frame-major, ``(P, N, D)``, so both steps are batched matrix products over ``(K, P)``.
     Quadratic forms are computed from deviations ``z - mu_k``, never expanded into
     ``z z^T - mu mu^T``, which would cancel catastrophically for tight components far from the
     data mean.
     """
 
-    def __init__(self, Z: np.ndarray) -> None:
-        n, p, d = Z.shape
-        self.centre = Z.mean(axis=0)                                         # (P, D)
-        self.z = np.ascontiguousarray((Z - self.centre).transpose(1, 0, 2))  # (P, N, D)
-        self.flat = (Z - self.centre).reshape(n, p * d)
+    def __init__(self, Z: np.ndarray, layout: Layout) -> None:
+        centre = Z.mean(axis=0)                                              # (P, D)
+        for qs in layout.quaternion_slices:
+            centre[:, qs] = 0.0
+        self.centre = centre
+        self.z = np.ascontiguousarray((Z - centre).transpose(1, 0, 2))       # (P, N, D)
+        self.quaternion_slices = layout.quaternion_slices
 
     def uncentre(self, means: np.ndarray) -> np.ndarray:
         return means + self.centre
 
-    def component_log_lik(self, diff: np.ndarray, cov_chol: np.ndarray, inv_l: np.ndarray
-                          ) -> np.ndarray:
-        """``(N, K)`` log-likelihood summed over frames, from deviations ``diff`` (K, P, N, D).
+    def e_step(self, means: np.ndarray, cov_chol: np.ndarray, inv_l: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """``(N, K)`` log-likelihoods summed over frames, and the deviations they used.
 
         ``cov_chol`` (K, P, D, D) are the lower Cholesky factors ``L`` of the covariances and
-        ``inv_l`` their inverses; ``|L^-1 (z - mu)|^2`` is the Mahalanobis distance.
+        ``inv_l`` their inverses; ``|L^-1 (z - mu)|^2`` is the Mahalanobis distance. The
+        deviations ``(K, P, N, D)`` are ``z - mu`` with each quaternion on its better sign.
         """
         p, d = self.centre.shape
-        y = diff @ np.swapaxes(inv_l, -1, -2)                                # (K, P, N, D)
+        diff, y = G.folded_deviations(self.z, means[:, :, None, :], np.swapaxes(inv_l, -1, -2),
+                                      self.quaternion_slices)
         maha = np.einsum("kpnd,kpnd->nk", y, y)
-        half_logdet = np.log(np.diagonal(cov_chol, axis1=-2, axis2=-1)).sum((-1, -2))
-        return -half_logdet - 0.5 * (p * d * G.LOG_2PI + maha)
+        return -G.half_log_det(cov_chol).sum(-1) - 0.5 * (p * d * G.LOG_2PI + maha), diff
 
-    def m_step(self, resp: np.ndarray, reg: np.ndarray, old_means: np.ndarray | None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """MAP update: weights (K,), centred means (K, P, D), covariances (K, P, D, D).
+    @staticmethod
+    def m_step(resp: np.ndarray, diff: np.ndarray, reg: np.ndarray, old_means: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """MAP update of weights (K,), centred means (K, P, D) and covariances (K, P, D, D).
 
-        Also returns the deviations ``z - mu_k`` (K, P, N, D), which the next E-step needs.
+        ``diff`` (K, P, N, D) are the E-step's signed deviations from ``old_means``; the new mean
+        moves by their responsibility-weighted average. A component without responsibility
+        keeps its old mean.
         """
-        k = resp.shape[1]
-        p, d = self.centre.shape
         nk = resp.sum(axis=0)
         weights = nk / nk.sum()
         alive = nk > 1e-10 * len(resp)
-        means = (resp.T @ self.flat).reshape(k, p, d) / np.where(alive, nk, 1.0)[:, None, None]
-        if old_means is not None:
-            means = np.where(alive[:, None, None], means, old_means)
-        diff = self.z - means[:, :, None, :]                                 # (K, P, N, D)
-        scatter = np.swapaxes(diff * resp.T[:, None, :, None], -1, -2) @ diff
+        rt = np.ascontiguousarray(resp.T)                                    # (K, N)
+        shift = (rt[:, None, None, :] @ diff)[:, :, 0] / np.where(alive, nk, 1.0)[:, None, None]
+        shift[~alive] = 0.0
+        weighted = (diff - shift[:, :, None, :]) * np.sqrt(rt)[:, None, :, None]
+        scatter = np.swapaxes(weighted, -1, -2) @ weighted
         covs = G.regularize(G.symmetrize(scatter), reg) / (nk + 1.0)[:, None, None, None]
-        return weights, means, covs, diff
+        return weights, old_means + shift, covs
 
 
 def _log_prior(cov_chol: np.ndarray, inv_l: np.ndarray, reg: np.ndarray) -> float:
