@@ -553,3 +553,20 @@ def test_same_seed_gives_identical_parameters(init):
     np.testing.assert_array_equal(a.model.means, b.model.means)
     np.testing.assert_array_equal(a.model.covariances, b.model.covariances)
     np.testing.assert_array_equal(a.trace.objective, b.trace.objective)
+
+
+def test_product_signs_follow_the_tightest_frame_not_frame_zero():
+    """Frame 0 knows nothing of the orientation; its sign must not decide how the others combine."""
+    layout = Layout.pose_and(0)
+    r1 = Rotation.from_euler("z", 0.50).as_quat()
+    r2 = Rotation.from_euler("z", 0.51).as_quat()
+    # q0 is nearly orthogonal to both (a rotation about 180 deg away), on r1's side of r2's.
+    axis = Rotation.from_euler("z", 0.505).as_quat()
+    q0 = np.array([0.0, 0.0, -axis[3], axis[2]])        # orthogonal to axis: r1 . q0 ~ -r2 . q0
+    assert (r1 @ q0) * (r2 @ q0) < 0
+    means = np.array([[np.r_[0.0, 0.0, 0.0, q0], np.r_[0.0, 0.0, 0.0, r1], np.r_[0.0, 0.0, 0.0, r2]]])
+    loose, tight = np.diag([1.0] * 3 + [0.5] * 4), np.diag([1e-4] * 3 + [1e-4] * 4)
+    model = TPGMM(np.ones(1), means, np.array([[loose, tight, tight]]), layout)
+    gmm = model.in_frames([Frame.identity(7)] * 3)
+    q = gmm.means[0, 3:] / np.linalg.norm(gmm.means[0, 3:])
+    assert abs(q @ axis) > np.cos(np.radians(1.0) / 2)   # between r1 and r2, as a rotation

@@ -78,20 +78,30 @@ class TPGMM:
     def _local_precisions(self) -> np.ndarray:
         return G.symmetrize(np.linalg.inv(self.covariances))
 
+    @cached_property
+    def _sign_references(self) -> np.ndarray:
+        """``(B, K)`` for each quaternion block, the frame where component k's orientation is
+        tightest (largest log-determinant of the block's precision)."""
+        refs = [np.linalg.slogdet(self._local_precisions[..., qs, qs])[1].argmax(axis=1)
+                for qs in self.layout.quaternion_slices]
+        return np.array(refs, dtype=int).reshape(len(refs), self.n_components)
+
     def frame_gaussians(self, frames: Sequence[Frame]) -> tuple[np.ndarray, np.ndarray]:
         """Each frame's Gaussians mapped to the world: means ``(K, P, D)``, precisions ``(K, P, D, D)``.
 
         ``mu = A mu_local + b`` and ``Lambda = A^-T Lambda_local A^-1``. Quaternion blocks of each
-        component are put on the hemisphere of its frame-0 Gaussian, so that the product does not
-        mix ``q`` and ``-q``.
+        component are put on the hemisphere of the component's tightest frame for that block, so
+        that the product does not mix ``q`` and ``-q`` (a loose frame's sign would be arbitrary).
         """
         if len(frames) != self.n_frames:
             raise ValueError(f"model has {self.n_frames} frames, got {len(frames)}")
         A, A_inv, b = stack_frames(frames)
         mu = (A @ self.means[..., None])[..., 0] + b
         lam = np.swapaxes(A_inv, -1, -2) @ self._local_precisions @ A_inv
+        ks = np.arange(self.n_components)
         for block, qs in enumerate(self.layout.quaternion_slices):
-            flip = np.einsum("kpd,kd->kp", mu[..., qs], mu[:, 0, qs]) < 0
+            reference = mu[ks, self._sign_references[block], qs]              # (K, 4)
+            flip = np.einsum("kpd,kd->kp", mu[..., qs], reference) < 0
             if flip.any():
                 mu[flip] *= self.layout.quaternion_flip(block)
                 lam[flip] *= self.layout.quaternion_flip_outer(block)
