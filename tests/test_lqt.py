@@ -123,7 +123,6 @@ def test_tangent_round_trip(layout, seed):
     x_back = chart.from_tangent(chart.to_tangent(x))
     for qs in layout.quaternion_slices:
         np.testing.assert_allclose(np.linalg.norm(x_back[:, qs], axis=1), 1.0, atol=1e-12)
-        assert np.all(x_back[:, qs][:, 3] >= 0)                    # canonical sign
         sign = np.sign(np.sum(x_back[:, qs] * x[:, qs], axis=1))
         x[:, qs] *= sign[:, None]
     np.testing.assert_allclose(x_back, x, atol=1e-10)
@@ -256,14 +255,12 @@ def test_trajectory_starts_at_x0_and_obeys_the_double_integrator(solver, layout)
     np.testing.assert_allclose(res.v[0], 0.0, atol=1e-15)
     expected_x0 = x0.copy()
     for qs in layout.quaternion_slices:
-        q = x0[qs] / np.linalg.norm(x0[qs])
-        expected_x0[qs] = q if q[3] >= 0 else -q
+        expected_x0[qs] = x0[qs] / np.linalg.norm(x0[qs])        # x0's own sign
     np.testing.assert_allclose(res.x[0], expected_x0, atol=1e-12)
     check_dynamics(res, 0.05)
     np.testing.assert_allclose(res.x, chart.from_tangent(res.y), atol=1e-12)
     for qs in layout.quaternion_slices:
         np.testing.assert_allclose(np.linalg.norm(res.x[:, qs], axis=1), 1.0, atol=1e-12)
-        assert np.all(res.x[:, qs][:, 3] >= 0)
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
@@ -355,9 +352,9 @@ def test_a_negated_target_quaternion_gives_the_same_trajectory(solver):
     a = solver(x0, means, iso, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
     b = solver(x0, means * flip, iso, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
     np.testing.assert_allclose(a.x, b.x, atol=1e-9)
-    # and so is the sign of the start orientation
+    # and so is the sign of the start orientation, which the output quaternions keep
     c = solver(x0 * flip, means, iso, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
-    np.testing.assert_allclose(c.x, a.x, atol=1e-9)
+    np.testing.assert_allclose(c.x, a.x * flip, atol=1e-9)
     assert angle_between(a.x[-1, QUAT], means[0, QUAT]) < angle_between(x0[QUAT], means[0, QUAT])
 
 
@@ -376,3 +373,35 @@ def test_a_yaw_target_across_pi_is_reached_the_short_way(solver):
     assert np.all(np.abs(yaw) > 160.0)                 # never swings through yaw 0
     # it stays a rotation about z
     np.testing.assert_allclose(res.x[:, [3, 4]], 0.0, atol=1e-12)
+
+
+def _yaw_state(yaw: float, tool_down: bool = False) -> np.ndarray:
+    rot = Rotation.from_euler("z", yaw) * (Rotation.from_euler("x", np.pi) if tool_down
+                                           else Rotation.identity())
+    return np.r_[0.4, 0.0, 0.3, rot.as_quat(), 0.04]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_turn_past_the_far_side_of_the_start_goes_the_short_way(solver):
+    """Targets at 150 then 210 degrees of yaw from a start at 0: turn 60 degrees, not 300 back."""
+    x0 = _yaw_state(0.0)
+    means = np.array([_yaw_state(np.radians(150))] * 20 + [_yaw_state(np.radians(210))] * 20)
+    covs = np.tile(np.diag([1e-4] * 3 + [1e-4] * 4 + [1e-4]), (40, 1, 1))
+    res = solver(x0, means, covs, POSE_GRIPPER, dt=0.1)        # smooth: the turn takes steps
+    yaw = Rotation.from_quat(res.x[:, QUAT]).as_euler("zyx")[:, 0]
+    later = np.unwrap(yaw[15:])
+    assert np.all(np.abs(np.diff(later)) < np.radians(30))        # no fast unwinding
+    assert np.all(np.abs(later) > np.radians(120))                # never back near yaw 0
+    assert angle_between(res.x[-1, QUAT], means[-1, QUAT]) < np.radians(1)
+
+
+def test_jacobian_includes_the_normalisation_of_a_non_unit_quaternion():
+    chart = TangentSpace.at(_yaw_state(0.2), POSE_GRIPPER)
+    x = _yaw_state(1.0)
+    x[QUAT] *= 0.7
+    H = chart.jacobian(x[None])[0]
+    eps = 1e-6
+    for j in range(8):
+        dx = np.eye(8)[j] * eps
+        fd = (chart.to_tangent(x + dx) - chart.to_tangent(x - dx))[0] / (2 * eps)
+        np.testing.assert_allclose(H[:, j], fd, atol=1e-6)

@@ -44,6 +44,24 @@ def test_skill_is_reproduced_in_unseen_frames(skill, seed):
     assert abs(q_end @ q_true) > np.cos(np.radians(3) / 2)   # within 3 degrees
 
 
+def _path_angle(q: np.ndarray) -> float:
+    """Total rotation [rad] along a quaternion sequence (T, 4)."""
+    dots = np.abs(np.sum(q[1:] * q[:-1], axis=1))
+    return float(np.sum(2 * np.arccos(np.clip(dots, 0.0, 1.0))))
+
+
+def test_reproduced_orientation_is_continuous_and_turns_the_short_way(skill):
+    """A top-down tool has qw = 0, and yaw targets spread over +-pi: no sign jumps, no unwinding."""
+    rng = np.random.default_rng(7)
+    for _ in range(30):
+        truth = demonstrate(random_frame_poses(rng), 50, rng, noise=0.0)
+        gmm, stays = skill.model.future_segments(truth.x[0], truth.frames)
+        means, covs = stepwise_targets(gmm, stays)
+        q = lqt_recursive(truth.x[0], means, covs, LAYOUT, dt=0.1).x[:, 3:7]
+        assert np.all(np.sum(q[1:] * q[:-1], axis=1) > 0)
+        assert _path_angle(q) < 1.5 * _path_angle(truth.x[:, 3:7]) + 0.3
+
+
 @pytest.mark.parametrize("n_demos, n_steps, k, seed", [(4, 30, 5, 5), (10, 60, 8, 0)])
 def test_em_fits_the_likelihood_the_model_evaluates(n_demos, n_steps, k, seed):
     """EM's quaternion signs are the model's: its log-likelihood and posteriors are the model's."""

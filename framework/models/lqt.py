@@ -8,9 +8,12 @@ mean where its Gaussian is tight and loosely where it is wide.
 
 Orientation is tracked in a tangent space, not in raw quaternion coordinates: each pose block's
 quaternion ``q`` is mapped to the rotation vector ``r = log(q_ref^-1 * q)`` about the start
-orientation ``q_ref`` (both on one hemisphere, so ``|r| <= pi``), and each Gaussian's
-covariance is carried over by the Jacobian of that map (Pinocchio's ``Jlog3``). The result is
-mapped back with ``q = q_ref * exp(r)``. Positions and other coordinates are tracked as they are.
+orientation ``q_ref``, and each Gaussian's covariance is carried over by the Jacobian of that
+map (Pinocchio's ``Jlog3``). Along the sequence of targets, each rotation vector is taken on
+the branch ``r + 2 pi k r/|r|`` (k in -1, 0, 1) nearest the previous target's, so a turn that
+passes the far side of the start orientation goes the short way instead of unwinding. The
+result is mapped back with ``q = q_ref * exp(r)``, which is continuous along the trajectory
+and starts with the sign of ``x0``'s quaternion. Other coordinates are tracked as they are.
 
 :func:`lqt_batch` solves the least-squares problem over the whole control sequence at once;
 :func:`lqt_recursive` runs the backward Riccati recursion and rolls the feedback law forward.
@@ -83,7 +86,10 @@ class TangentSpace:
         return y
 
     def from_tangent(self, y: np.ndarray) -> np.ndarray:
-        """``(N, D')`` tangent coordinates to ``(N, D)`` states (quaternions with ``qw >= 0``)."""
+        """``(N, D')`` tangent coordinates to ``(N, D)`` states.
+
+        Quaternions are ``q_ref * exp(r)``: continuous in ``r``, with the sign of ``q_ref``.
+        """
         y = np.atleast_2d(y)
         x = np.empty((len(y), self.layout.dim))
         b = 0
@@ -91,17 +97,17 @@ class TangentSpace:
             if kind == "plain":
                 x[:, xs] = y[:, ys]
             else:
-                q = (Rotation.from_quat(self.q_refs[b]) * Rotation.from_rotvec(y[:, ys])).as_quat()
-                x[:, xs] = np.where(q[:, 3:] < 0, -q, q)
+                exp_r = Rotation.from_rotvec(y[:, ys]).as_quat()               # qw >= 0
+                x[:, xs] = exp_r @ quaternion_left_matrix(self.q_refs[b]).T
                 b += 1
         return x
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         """``(N, D', D)`` derivative of the chart at states ``x`` (N, D) w.r.t. raw coordinates.
 
-        For a quaternion block: ``dr/dq = Jlog3(R(p)) @ 2 E(p) @ Q(q_ref^-1)`` with
-        ``p = q_ref^-1 * q`` and ``E(p) dp = vec(p^-1 * dp)``; it annihilates ``q`` itself, so
-        the near-degenerate variance along a unit quaternion's norm does not leak in.
+        For a quaternion block: ``dr/dq = Jlog3(R(p)) @ 2 E(p) @ Q(q_ref^-1) / |q|`` with
+        ``p = q_ref^-1 * q / |q|`` and ``E(p) dp = vec(p^-1 * dp)``; it annihilates ``q`` itself,
+        so the near-degenerate variance along a unit quaternion's norm does not leak in.
         """
         x = np.atleast_2d(x)
         H = np.zeros((len(x), self.dim, self.layout.dim))
@@ -111,19 +117,21 @@ class TangentSpace:
             if kind == "plain":
                 H[:, ys, xs] = np.eye(xs.stop - xs.start)
             else:
-                q = x[:, xs] / np.linalg.norm(x[:, xs], axis=1, keepdims=True)
+                norm = np.linalg.norm(x[:, xs], axis=1, keepdims=True)
+                q = x[:, xs] / norm
                 Qr = quaternion_left_matrix(self.q_refs[b] * conj)           # (4, 4)
                 p = q @ Qr.T                                                  # (N, 4)
                 E = quaternion_left_matrix(p * conj)[:, :3]                   # (N, 3, 4)
                 jlog = np.array([pin.Jlog3(R) for R in Rotation.from_quat(p).as_matrix()])
-                H[:, ys, xs] = jlog @ (2.0 * E) @ Qr
+                H[:, ys, xs] = jlog @ (2.0 * E) @ Qr / norm[:, :, None]
                 b += 1
         return H
 
     def gaussians(self, means: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Gaussians ``(T, D)``, ``(T, D, D)`` to tangent means ``(T, D')`` and precisions.
+        """A sequence of Gaussians ``(T, D)``, ``(T, D, D)`` as tangent means ``(T, D')`` and precisions.
 
-        Each quaternion mean is first put on the hemisphere of its reference.
+        Each quaternion mean is first put on the hemisphere of its reference, then its rotation
+        vector on the branch nearest the previous step's (the start, ``r = 0``, for the first).
         """
         means = np.array(means, dtype=float)
         for b, qs in enumerate(self.layout.quaternion_slices):
@@ -132,9 +140,34 @@ class TangentSpace:
             s = np.where(flip[:, None], self.layout.quaternion_flip(b), 1.0)
             covariances = covariances * s[:, :, None] * s[:, None, :]
         H = self.jacobian(means)
+        mu_y = self.to_tangent(means)
+        for kind, _, ys in self._pieces:
+            if kind == "quat":
+                _unwrap(mu_y[:, ys], H[:, ys])
         cov_y = G.symmetrize(H @ covariances @ np.swapaxes(H, -1, -2))
         f = G.precision_cholesky(cov_y)
-        return self.to_tangent(means), f @ np.swapaxes(f, -1, -2)
+        return mu_y, f @ np.swapaxes(f, -1, -2)
+
+
+def _unwrap(r: np.ndarray, J: np.ndarray) -> None:
+    """Put rotation vectors ``r`` (T, 3) on the branches nearest each predecessor, in place.
+
+    ``r + 2 pi k r/|r|`` is the same rotation for any integer ``k``; each step takes the ``k`` in
+    -1, 0, 1 closest to the previous (0 before the first). ``J`` (T, 3, D) are the Jacobians of
+    ``r``, updated by the branch map's derivative ``I + 2 pi k (I - u u^T) / |r|``.
+    """
+    prev = np.zeros(3)
+    eye = np.eye(3)
+    for t in range(len(r)):
+        norm = np.linalg.norm(r[t])
+        if norm > 1e-9:
+            u = r[t] / norm
+            candidates = r[t] + 2.0 * np.pi * np.array([-1.0, 0.0, 1.0])[:, None] * u
+            k = int(np.argmin(np.linalg.norm(candidates - prev, axis=1))) - 1
+            if k:
+                J[t] = (eye + 2.0 * np.pi * k * (eye - np.outer(u, u)) / norm) @ J[t]
+                r[t] = candidates[k + 1]
+        prev = r[t]
 
 
 def stepwise_targets(gmm: GMM, segments: list[Segment]) -> tuple[np.ndarray, np.ndarray]:
