@@ -275,9 +275,20 @@ def brute_force_best_until_exit(chain: SemiMarkovChain, start: np.ndarray) -> fl
 
 
 def brute_force_best_in_horizon(chain: SemiMarkovChain, start: np.ndarray, horizon: int):
+    """All ways to fill the horizon, best first, as (score, stays as returned).
+
+    Either the horizon cuts the last stay short (its duration censored), or the skill ends
+    (exit) after L <= horizon steps and its last component is held for the rest.
+    """
     tables = duration_tables(chain)
+    k, dmax = chain.n_components, chain.max_duration
     scored = [(path_log_weight(chain, p, start=start, censor_last=True, tables=tables), p)
-              for p in segmentations(horizon, chain.n_components, chain.max_duration)]
+              for p in segmentations(horizon, k, dmax)]
+    for length in range(1, horizon + 1):
+        for p in segmentations(length, k, dmax):
+            score = path_log_weight(chain, p, start=start, tables=tables) + chain.log_exit[p[-1][0]]
+            held = p[:-1] + [(p[-1][0], p[-1][1] + horizon - length)]
+            scored.append((score, held))
     return sorted(scored, key=lambda sp: sp[0], reverse=True)
 
 
@@ -311,8 +322,8 @@ def test_viterbi_in_horizon_matches_brute_force(seed, k, dmax, horizon, with_obs
     assert sum(d for _, d in pairs) == horizon
     assert all(a[0] != b[0] for a, b in zip(pairs, pairs[1:], strict=False))
     ranked = brute_force_best_in_horizon(chain, start, horizon)
-    score = path_log_weight(chain, pairs, start=start, censor_last=True)
-    assert score == pytest.approx(ranked[0][0], abs=1e-9)
+    scores = [sc for sc, p in ranked if p == pairs]        # its best reading (cut, or ended and held)
+    assert scores and scores[0] == pytest.approx(ranked[0][0], abs=1e-9)
     if len(ranked) == 1 or ranked[0][0] - ranked[1][0] > 1e-6:  # unique optimum: same sequence
         assert pairs == ranked[0][1]
 
@@ -362,13 +373,48 @@ def test_viterbi_raises_when_no_sequence_reaches_an_exit():
         chain.most_likely_segments()
 
 
-def test_viterbi_raises_when_no_sequence_fills_the_horizon():
-    # Left-right 0 -> 1 -> exit with stays of at most 3 steps: at most 6 steps can be filled.
+def test_a_horizon_longer_than_the_skill_holds_its_last_component():
+    # Left-right 0 -> 1 -> exit with stays of at most 3 steps: the skill is over within 6 steps.
     with np.errstate(divide="ignore"):
         chain = SemiMarkovChain(np.log([1.0, 0]), np.log([[0, 1.0], [0, 0]]), np.log([0, 1.0]),
                                 np.array([2.0, 2.0]), np.ones(2), 3)
+    assert as_pairs(chain.most_likely_segments(horizon=10)) == [(0, 2), (1, 8)]   # 2 + hold of 6
+    assert as_pairs(chain.most_likely_segments()) == [(0, 2), (1, 2)]
+
+
+def test_viterbi_raises_when_no_sequence_fills_the_horizon():
+    # 0 -> 1, and 1 is never left: no end, and at most 6 steps of stays.
+    with np.errstate(divide="ignore"):
+        chain = SemiMarkovChain(np.log([1.0, 0]), np.log([[0, 1.0], [0, 0]]), np.log([0, 0]),
+                                np.array([2.0, 2.0]), np.ones(2), 3)
     with pytest.raises(ValueError, match="fills a horizon of 10"):
         chain.most_likely_segments(horizon=10)
+    with pytest.raises(ValueError, match="reaches the end"):
+        chain.most_likely_segments()
+
+
+def test_fitted_max_duration_covers_every_observed_stay():
+    labels = [np.repeat([0, 1], [10, 10])] * 100 + [np.repeat([0, 1], [30, 10])]
+    chain = fit_semi_markov(labels, 2)
+    assert chain.max_duration >= 30
+    assert np.isfinite(chain.log_duration_pmf[0, 29])
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("log_initial", np.array([np.nan, 0.0]), "log_initial"),
+    ("log_exit", np.array([0.0, np.nan]), "log_exit"),
+    ("duration_mean", np.array([2.0, 2.0, 2.0]), "duration_mean"),
+    ("duration_mean", np.array([np.nan, 2.0]), "finite"),
+    ("max_duration", 2.5, "max_duration"),
+])
+def test_chain_rejects_nan_wrong_shapes_and_fractional_max_duration(field, value, message):
+    with np.errstate(divide="ignore"):
+        parts = dict(log_initial=np.log([1.0, 0]), log_transition=np.log([[0, 1.0], [0, 0]]),
+                     log_exit=np.log([0, 1.0]), duration_mean=np.array([2.0, 2.0]),
+                     duration_std=np.ones(2), max_duration=3)
+    parts[field] = value
+    with pytest.raises(ValueError, match=message):
+        SemiMarkovChain(**parts)
 
 
 # --- fit_semi_markov: counts ------------------------------------------------------------------------

@@ -182,12 +182,20 @@ def test_tangent_gaussians_do_not_depend_on_the_quaternion_sign_of_a_mean(seed):
     mu_b, prec_b = chart.gaussians(means * flip, covs * flip[:, None] * flip[None, :])
     np.testing.assert_allclose(mu_a, mu_b, atol=1e-10)
     np.testing.assert_allclose(prec_a, prec_b, rtol=1e-8, atol=1e-8)
-    # the precision is that of the covariance carried by the chart's Jacobian
+    # alone (no predecessor to unwrap towards), a Gaussian's precision is that of its
+    # covariance carried by the chart's Jacobian
     for t in range(4):
         s = flip if means[t, QUAT] @ chart.q_refs[0] < 0 else np.ones(8)
         H = chart.jacobian((means[t] * s)[None])[0]
         cov_y = H @ (covs[t] * s[:, None] * s[None, :]) @ H.T
-        np.testing.assert_allclose(prec_a[t] @ cov_y, np.eye(7), atol=1e-7)
+        _, prec_t = chart.gaussians(means[t:t + 1], covs[t:t + 1])
+        np.testing.assert_allclose(prec_t[0] @ cov_y, np.eye(7), atol=1e-7)
+    # in a sequence, each rotation vector is the same rotation as alone, on some branch
+    for t in range(4):
+        alone, _ = chart.gaussians(means[t:t + 1], covs[t:t + 1])
+        r, r_alone = mu_a[t, 3:6], alone[0, 3:6]
+        same = Rotation.from_rotvec(r).inv() * Rotation.from_rotvec(r_alone)
+        assert same.magnitude() < 1e-9
 
 
 # --- small pieces: targets and dynamics -------------------------------------------------------------

@@ -60,12 +60,22 @@ class SemiMarkovChain:
 
     def __post_init__(self) -> None:
         k = len(self.log_initial)
-        if self.log_transition.shape != (k, k) or self.log_exit.shape != (k,):
-            raise ValueError("inconsistent semi-Markov shapes")
+        for name in ("log_initial", "log_exit", "duration_mean", "duration_std"):
+            if np.shape(getattr(self, name)) != (k,):
+                raise ValueError(f"{name} must have shape ({k},), got {np.shape(getattr(self, name))}")
+        if self.log_transition.shape != (k, k):
+            raise ValueError(f"log_transition must have shape ({k}, {k}), got {self.log_transition.shape}")
+        for name in ("log_initial", "log_transition", "log_exit"):
+            a = getattr(self, name)
+            if np.isnan(a).any() or (a > 1e-12).any():
+                raise ValueError(f"{name} must be log-probabilities (<= 0, -inf allowed, no NaN)")
         if np.any(np.isfinite(np.diag(self.log_transition))):
             raise ValueError("self-transitions must be impossible: stays are durations")
-        if np.any(self.duration_std <= 0) or self.max_duration < 1:
-            raise ValueError("durations need positive standard deviations and max_duration >= 1")
+        if not (np.isfinite(self.duration_mean).all() and np.isfinite(self.duration_std).all()
+                and np.all(self.duration_std > 0)):
+            raise ValueError("durations need finite means and positive finite standard deviations")
+        if not isinstance(self.max_duration, int | np.integer) or self.max_duration < 1:
+            raise ValueError(f"max_duration must be an integer >= 1, got {self.max_duration!r}")
         if abs(logsumexp(self.log_initial)) > 1e-9:
             raise ValueError("initial probabilities must sum to 1")
         leave = logsumexp(np.column_stack([self.log_transition, self.log_exit]), axis=1)
@@ -139,58 +149,75 @@ class SemiMarkovChain:
             it weighs the first stay. ``None``: no observation.
         log_prior : ``(K,)`` log-prior of the current component; defaults to ``log_initial``
             (the skill is about to start).
-        horizon : if given, the stays fill exactly this many steps and the last one may be cut
-            short; otherwise the sequence runs until the skill ends (leaves with ``log_exit``).
+        horizon : ``None``: the stays run until the skill ends (leaves a component with
+            ``log_exit``). An integer: the stays fill exactly this many steps, either because
+            the last is cut short by the horizon, or because the skill ends earlier and its
+            last component is held for the rest (that stay is then longer than its duration
+            model says). The more likely of the two is returned.
         """
-        k, dmax = self.n_components, self.max_duration
+        k = self.n_components
         start = self.log_initial if log_prior is None else np.asarray(log_prior, dtype=float)
         if log_obs_now is not None:
             start = start + np.asarray(log_obs_now, dtype=float)
         if horizon is None:
-            t_max = int(np.sum(np.ceil(self.duration_mean + 3 * self.duration_std)))
-            t_max = max(t_max, dmax)
+            t_max = max(int(np.sum(np.ceil(self.duration_mean + 3 * self.duration_std))),
+                        self.max_duration)
+        elif horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
         else:
-            if horizon < 1:
-                raise ValueError(f"horizon must be >= 1, got {horizon}")
-            t_max = horizon
-        # delta[t, j]: best log-probability of stays covering steps [0, t), the last one in j.
+            t_max = int(horizon)
+        # delta[t, j]: best log-probability of complete stays covering steps [0, t), the last in j
         delta = np.full((t_max + 1, k), -np.inf)
         back_d = np.zeros((t_max + 1, k), dtype=int)
         back_i = np.full((t_max + 1, k), -1)
         for t in range(1, t_max + 1):
-            last = horizon is not None and t == t_max
-            dur = self.log_duration_survival if last else self.log_duration_pmf
-            n = min(dmax, t)
-            d = np.arange(1, n + 1)
-            # a stay of d steps in j ending at t follows a stay in i ending at t - d ...
-            cand = delta[t - d][:, :, None] + self.log_transition[None]  # (n, K_i, K_j)
-            best_i = cand.argmax(axis=1)                                 # (n, K_j)
-            score = np.take_along_axis(cand, best_i[:, None, :], axis=1)[:, 0]
-            if t <= dmax:  # ... or is the first stay (delta[0] is -inf, so no transition)
-                score[t - 1] = start
-                best_i[t - 1] = -1
-            score = score + dur[:, :n].T
-            best_d = score.argmax(axis=0)
-            delta[t] = score[best_d, np.arange(k)]
-            back_d[t] = best_d + 1
-            back_i[t] = best_i[best_d, np.arange(k)]
-        if horizon is None:
-            ends = delta[1:] + self.log_exit
-            t_end, j = np.unravel_index(np.argmax(ends), ends.shape)
-            t_end += 1
-            if not np.isfinite(ends[t_end - 1, j]):
-                raise ValueError("no sequence of stays reaches an end of the skill")
-        else:
-            t_end, j = t_max, int(np.argmax(delta[t_max]))
-            if not np.isfinite(delta[t_max, j]):
-                raise ValueError(f"no sequence of stays fills a horizon of {horizon} steps")
+            delta[t], back_d[t], back_i[t] = self._stays_ending_at(t, delta, start,
+                                                                   self.log_duration_pmf)
+        ends = delta[1:] + self.log_exit                  # the skill ends after step t - 1
+        t_end, j = np.unravel_index(np.argmax(ends), ends.shape)
+        t_end, j, best = int(t_end) + 1, int(j), ends[t_end, j]
+        if horizon is not None:
+            cut, cut_d, cut_i = self._stays_ending_at(t_max, delta, start,
+                                                      self.log_duration_survival)
+            jc = int(np.argmax(cut))
+            if cut[jc] > best:                            # the horizon cuts the last stay short
+                best = cut[jc]
+                back_d, back_i = back_d.copy(), back_i.copy()
+                back_d[t_max, jc], back_i[t_max, jc] = cut_d[jc], cut_i[jc]
+                t_end, j = t_max, jc
+        if not np.isfinite(best):
+            raise ValueError("no sequence of stays reaches the end of the skill" if horizon is None
+                             else f"no sequence of stays fills a horizon of {horizon} steps")
         segments = []
-        t = int(t_end)
+        t = t_end
         while t > 0:
             d, i = int(back_d[t, j]), int(back_i[t, j])
-            segments.append(Segment(int(j), d))
+            segments.append(Segment(j, d))
             t, j = t - d, i
-        return segments[::-1]
+        segments.reverse()
+        if horizon is not None and t_end < t_max:         # ended early: hold the last component
+            last = segments[-1]
+            segments[-1] = Segment(last.component, last.duration + t_max - t_end)
+        return segments
+
+    def _stays_ending_at(self, t: int, delta: np.ndarray, start: np.ndarray, log_dur: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Best score ``(K,)`` of a stay in each component ending at step ``t`` (exclusive),
+        with its duration and predecessor; ``log_dur`` (K, max_duration) scores the stay."""
+        k = self.n_components
+        n = min(self.max_duration, t)
+        d = np.arange(1, n + 1)
+        # a stay of d steps in j ending at t follows a stay in i ending at t - d ...
+        cand = delta[t - d][:, :, None] + self.log_transition[None]      # (n, K_i, K_j)
+        best_i = cand.argmax(axis=1)                                     # (n, K_j)
+        score = np.take_along_axis(cand, best_i[:, None, :], axis=1)[:, 0]
+        if t <= self.max_duration:  # ... or is the first stay (delta[0] is -inf: no transition)
+            score[t - 1] = start
+            best_i[t - 1] = -1
+        score = score + log_dur[:, :n].T
+        best_d = score.argmax(axis=0)
+        cols = np.arange(k)
+        return score[best_d, cols], best_d + 1, best_i[best_d, cols]
 
 
 def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
@@ -231,7 +258,8 @@ def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
                     for s, m in zip(stays, mean, strict=False)])
     std = np.sqrt(var)
     if max_duration is None:
-        max_duration = int(np.ceil(np.max(mean + 4 * std)))
+        longest = max((max(st) for st in stays if st), default=1)
+        max_duration = max(int(np.ceil(np.max(mean + 4 * std))), longest)
     log_trans = _log(trans / row[:, None])
     np.fill_diagonal(log_trans, -np.inf)
     return SemiMarkovChain(_log(init / init.sum()), log_trans, _log(exit_ / row), mean, std,
@@ -274,15 +302,29 @@ class TPHSMMFit:
 
 
 def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *,
-               duration_prior_var: float = 1.0, **tpgmm_options) -> TPHSMMFit:
+               duration_prior_var: float = 1.0, max_duration: int | None = None,
+               **tpgmm_options) -> TPHSMMFit:
     """Learn a TP-HSMM from demonstrations, each ``(T_m, P, D)`` in local frame coordinates.
 
-    ``tpgmm_options`` go to :func:`~skillcell.models.tpgmm.fit_tpgmm` (``init`` defaults to
+    ``duration_prior_var`` and ``max_duration`` go to :func:`fit_semi_markov`;
+    ``tpgmm_options`` to :func:`~skillcell.models.tpgmm.fit_tpgmm` (``init`` defaults to
     ``"kbins"``, which orders the components along time).
     """
     demos = [np.asarray(z, dtype=float) for z in demos]
+    if not demos:
+        raise ValueError("no demonstration to learn from")
+    for m, z in enumerate(demos):
+        if z.ndim != 3 or z.shape[1:] != demos[0].shape[1:] or z.shape[2] != layout.dim:
+            raise ValueError(f"demonstration {m} has shape {z.shape}; all must be "
+                             f"(T, {demos[0].shape[1]}, {layout.dim})")
+        if len(z) == 0:
+            raise ValueError(f"demonstration {m} is empty")
+        bad = np.flatnonzero(~np.isfinite(z).all(axis=(1, 2)))
+        if len(bad):
+            raise ValueError(f"demonstration {m} has non-finite values at step {bad[0]}")
     lengths = [len(z) for z in demos]
     fit = fit_tpgmm(np.concatenate(demos), n_components, layout, lengths=lengths, **tpgmm_options)
     labels = np.split(fit.responsibilities.argmax(axis=1), np.cumsum(lengths)[:-1])
-    chain = fit_semi_markov(labels, n_components, duration_prior_var=duration_prior_var)
+    chain = fit_semi_markov(labels, n_components, duration_prior_var=duration_prior_var,
+                            max_duration=max_duration)
     return TPHSMMFit(TPHSMM(fit.model, chain), fit, labels)
