@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import zipfile
 
 import numpy as np
@@ -178,9 +179,48 @@ def test_arrays_of_an_invalid_model_are_refused(tmp_path, archive):
     _refused(bad, "no valid tphsmm model", "weights")
 
 
-def test_failed_save_leaves_existing_archive_intact(archive):
+@pytest.mark.parametrize("change, words, field", [
+    (lambda m: m | {"format_version": float(FORMAT_VERSION + 1)}, ["format version"], "/format_version"),
+    (lambda m: m | {"scalars": {"max_duration": 2.5}}, ["schema"], "/scalars/max_duration"),
+    (lambda m: m | {"scalars": {"max_duration": 10 ** 9}}, ["schema"], "/scalars/max_duration"),
+    (lambda m: m | {"layout": {"dim": 8, "pose_starts": [3]}}, ["layout", "does not fit"], "/layout"),
+])
+def test_bad_manifest_values_are_refused_with_their_field(tmp_path, archive, change, words, field):
+    err = _refused(_rewrite(archive, tmp_path / "bad.zip", manifest=change), *words)
+    assert err.field == field
+
+
+def test_non_json_numbers_in_the_manifest_are_refused(tmp_path, archive):
+    with zipfile.ZipFile(archive) as z:
+        text = z.read("manifest.json").decode()
+    text = text.replace('"max_duration": ', '"max_duration": Infinity, "x": ', 1)
+    bad = _rewrite(archive, tmp_path / "inf.zip", members={"manifest.json": text.encode()})
+    _refused(bad, "not valid JSON", "Infinity")
+
+
+def test_save_that_fails_midway_keeps_the_old_archive(archive, tphsmm, monkeypatch):
     before = archive.read_bytes()
-    with pytest.raises(TypeError):
-        save_model(archive, object())
+    calls = []
+    real = zipfile.ZipFile.writestr
+
+    def failing_writestr(self, name, data, *args, **kwargs):
+        calls.append(name)
+        if len(calls) == 2:
+            raise OSError("disk full")
+        return real(self, name, data, *args, **kwargs)
+
+    monkeypatch.setattr(zipfile.ZipFile, "writestr", failing_writestr)
+    with pytest.raises(OSError, match="disk full"):
+        save_model(archive, tphsmm.tpgmm)
+    assert len(calls) == 2                                 # it did fail half-way
     assert archive.read_bytes() == before
     assert [p.name for p in archive.parent.iterdir()] == [archive.name]
+
+
+def test_saved_archive_has_ordinary_file_permissions(tmp_path, tphsmm):
+    umask = os.umask(0o022)
+    try:
+        path = save_model(tmp_path / "m.zip", tphsmm)
+    finally:
+        os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o644

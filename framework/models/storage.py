@@ -87,11 +87,8 @@ def _decode(kind: str, layout: Layout, a: dict[str, np.ndarray], s: dict[str, fl
     tpgmm = TPGMM(a["weights"], a["means"], a["covariances"], layout)
     if kind == "tpgmm":
         return tpgmm
-    max_duration = s["max_duration"]
-    if max_duration != int(max_duration):
-        raise ValueError(f"max_duration must be an integer, got {max_duration}")
     chain = SemiMarkovChain(a["log_initial"], a["log_transition"], a["log_exit"],
-                            a["duration_mean"], a["duration_std"], int(max_duration))
+                            a["duration_mean"], a["duration_std"], int(s["max_duration"]))
     return TPHSMM(tpgmm, chain)
 
 
@@ -119,16 +116,27 @@ def save_model(path: str | Path, model: Model, *, meta: dict[str, Any] | None = 
                                     "sha256": hashlib.sha256(blob).hexdigest()}
     jsonschema.validate(manifest, manifest_schema())
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr(MANIFEST, json.dumps(manifest, indent=2, sort_keys=True))
-            for name, blob in blobs.items():
-                z.writestr(f"arrays/{name}.npy", blob)
+        with os.fdopen(fd, "wb") as f:
+            with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr(MANIFEST, json.dumps(manifest, indent=2, sort_keys=True))
+                for name, blob in blobs.items():
+                    z.writestr(f"arrays/{name}.npy", blob)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # as an ordinary new file, not mkstemp's 0600
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)  # the rename itself survives a power cut
+    finally:
+        os.close(dir_fd)
     return path
 
 
@@ -158,6 +166,10 @@ def load_model(path: str | Path, *, kind: str | None = None) -> Model:
         arrays = {name: _array(path, z, name, manifest["arrays"][name]) for name in _ARRAYS[k]}
     try:
         layout = Layout.from_dict(manifest["layout"])
+    except ValueError as e:
+        raise SkillcellError(f"invalid state layout: {e}", path=path, field="/layout",
+                             value=manifest["layout"]) from None
+    try:
         return _decode(k, layout, arrays, manifest["scalars"])
     except ValueError as e:
         raise SkillcellError(f"the arrays describe no valid {k} model: {e}", path=path) from None
@@ -182,17 +194,22 @@ def _member(path: Path, z: zipfile.ZipFile, name: str) -> bytes:
         raise SkillcellError(f"archive member {name} is corrupt ({e})", path=path) from None
 
 
+def _reject_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
 def _manifest(path: Path, z: zipfile.ZipFile) -> dict[str, Any]:
     try:
-        manifest = json.loads(_member(path, z, MANIFEST))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        manifest = json.loads(_member(path, z, MANIFEST), parse_constant=_reject_constant)
+    except (ValueError, UnicodeDecodeError) as e:  # JSONDecodeError is a ValueError
         raise SkillcellError(f"{MANIFEST} is not valid JSON ({e})", path=path) from None
     if isinstance(manifest, dict):
         if manifest.get("format") not in (None, FORMAT):
             raise SkillcellError(f"not a skillcell model archive (format should be {FORMAT!r})",
                                  path=path, field="/format", value=manifest.get("format"))
         version = manifest.get("format_version")
-        if isinstance(version, int) and version != FORMAT_VERSION:
+        if isinstance(version, int | float) and not isinstance(version, bool) \
+                and version != FORMAT_VERSION:
             raise SkillcellError(
                 f"format version {version} is not supported: this skillcell "
                 f"{__version__} reads version {FORMAT_VERSION}", path=path,
