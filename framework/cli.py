@@ -91,6 +91,20 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="skillcell", description=__doc__.splitlines()[0])
     ap.add_argument("--version", action="version", version=f"skillcell {__version__}")
@@ -100,11 +114,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=Path("runs/models-demo"),
                       help="folder for the model archive and the JSON report")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--demos", type=int, default=10, help="number of demonstrations")
-    demo.add_argument("--steps", type=int, default=60, help="time steps per demonstration")
-    demo.add_argument("--components", type=int, default=8, help="TP-HSMM components")
-    demo.add_argument("--situations", type=int, default=5, help="unseen situations to reproduce")
-    demo.add_argument("--dt", type=float, default=0.1, help="time step [s]")
+    demo.add_argument("--demos", type=_positive_int, default=10, help="number of demonstrations")
+    demo.add_argument("--steps", type=_positive_int, default=60, help="time steps per demonstration")
+    demo.add_argument("--components", type=_positive_int, default=8, help="TP-HSMM components")
+    demo.add_argument("--situations", type=_positive_int, default=5, help="unseen situations to reproduce")
+    demo.add_argument("--dt", type=_positive_float, default=0.1, help="time step [s]")
     demo.set_defaults(run=_models_demo)
 
     insp = sub.add_parser("inspect", help="check a model archive and summarise it")

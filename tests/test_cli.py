@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from skillcell.cli import main
 
 
@@ -36,3 +38,10 @@ def test_inspect_of_a_bad_file_is_one_clear_line(tmp_path, capsys):
     assert main(["inspect", str(bad)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("skillcell: error: ") and str(bad) in err and "\n" not in err
+
+
+def test_nonsense_arguments_are_refused_by_name(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["models-demo", "--demos", "0"])
+    assert info.value.code == 2
+    assert "--demos: must be a positive integer, got 0" in capsys.readouterr().err

@@ -314,3 +314,8 @@ def test_layout_accessors():
     assert Layout.pose_and(1) == Layout(8, (0,))
     assert Layout.euclidean(3).pose_starts == ()
     assert Layout(14, (0, 7)).dim == 14  # adjacent blocks are fine
+
+
+def test_a_pose_frame_needs_a_layout_with_poses():
+    with pytest.raises(ValueError, match="without pose blocks"):
+        Frame.from_pose(np.r_[0.0, 0, 0, 0, 0, 0, 1], Layout.euclidean(7))

@@ -250,3 +250,10 @@ def test_regress_far_from_the_data_stays_finite():
     e = r @ cm
     np.testing.assert_allclose(mean[0, 0], e, rtol=1e-9)
     np.testing.assert_allclose(cov[0, 0, 0], r @ (cv + (cm - e) ** 2), rtol=1e-9)
+
+
+def test_invalid_precisions_are_refused():
+    with pytest.raises(ValueError, match="precisions must be"):
+        GMM(np.ones(1), np.zeros((1, 2)), precisions=np.eye(3)[None])
+    with pytest.raises(ValueError, match="positive definite"):
+        GMM(np.ones(1), np.zeros((1, 2)), precisions=np.diag([1.0, -1.0])[None])

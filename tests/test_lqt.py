@@ -413,3 +413,14 @@ def test_jacobian_includes_the_normalisation_of_a_non_unit_quaternion():
         dx = np.eye(8)[j] * eps
         fd = (chart.to_tangent(x + dx) - chart.to_tangent(x - dx))[0] / (2 * eps)
         np.testing.assert_allclose(H[:, j], fd, atol=1e-6)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_bad_inputs_are_refused(solver):
+    x0, means, covs = tracking_problem(np.random.default_rng(0), POSE_GRIPPER, 5)
+    with pytest.raises(ValueError, match="time step must be positive"):
+        solver(x0, means, covs, POSE_GRIPPER, dt=0.0)
+    with pytest.raises(ValueError, match="need x0"):
+        solver(x0[:7], means, covs, POSE_GRIPPER, dt=0.1)
+    with pytest.raises(ValueError, match="v0 must be"):
+        solver(x0, means, covs, POSE_GRIPPER, dt=0.1, v0=np.zeros(8))

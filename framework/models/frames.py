@@ -19,7 +19,7 @@ Conventions (one for the whole project):
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -105,7 +105,6 @@ class Frame:
 
     A: np.ndarray
     b: np.ndarray
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         A = np.asarray(self.A, dtype=float)
@@ -127,6 +126,8 @@ class Frame:
     @classmethod
     def from_pose(cls, frame_in_world: np.ndarray, layout: Layout) -> Frame:
         """The task parameter of a frame whose pose in the world is ``frame_in_world`` (7,)."""
+        if not layout.pose_starts:
+            raise ValueError("a layout without pose blocks takes no pose frames; give (A, b)")
         pose = np.asarray(frame_in_world, dtype=float)
         if pose.shape != (POSE_DIM,):
             raise ValueError(f"a pose is [x,y,z,qx,qy,qz,qw], got shape {pose.shape}")

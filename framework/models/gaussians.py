@@ -14,6 +14,12 @@ import numpy as np
 LOG_2PI = float(np.log(2.0 * np.pi))
 
 
+def safe_log(p: np.ndarray) -> np.ndarray:
+    """``log(p)`` of probabilities, with ``log(0) = -inf`` and no warning."""
+    with np.errstate(divide="ignore"):
+        return np.log(p)
+
+
 def logsumexp(a: np.ndarray, axis: int | tuple[int, ...] = -1, keepdims: bool = False) -> np.ndarray:
     """``log(sum(exp(a)))`` along ``axis``, stable for large and ``-inf`` entries.
 

@@ -43,7 +43,11 @@ class GMM:
             G.check_covariances(covariances)
             self.__dict__["covariances"] = covariances
         else:
-            self.__dict__["precisions"] = np.asarray(precisions, dtype=float)
+            precisions = np.asarray(precisions, dtype=float)
+            if precisions.shape != (k, d, d):
+                raise ValueError(f"precisions must be {(k, d, d)}, got {precisions.shape}")
+            G.check_covariances(precisions, "precisions")
+            self.__dict__["precisions"] = precisions
         self.layout = Layout.euclidean(d) if layout is None else layout
         if self.layout.dim != d:
             raise ValueError(f"layout of dimension {self.layout.dim} for a GMM of dimension {d}")
@@ -118,7 +122,7 @@ class GMM:
         return self.means[ks] + np.einsum("nde,ne->nd", lc[ks], eps)
 
     def marginal(self, dims: np.ndarray | list[int]) -> GMM:
-        """The mixture over a subset of dimensions (plain coordinates)."""
+        """The mixture over a subset of dimensions, as plain coordinates (no pose layout)."""
         dims = np.asarray(dims)
         return GMM(self.weights, self.means[:, dims],
                    covariances=self.covariances[:, dims[:, None], dims])

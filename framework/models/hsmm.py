@@ -22,14 +22,9 @@ import numpy as np
 from scipy.stats import norm
 
 from skillcell.models.frames import Frame, Layout
-from skillcell.models.gaussians import logsumexp
+from skillcell.models.gaussians import logsumexp, safe_log
 from skillcell.models.gmm import GMM
 from skillcell.models.tpgmm import TPGMM, TPGMMFit, fit_tpgmm
-
-
-def _log(x: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore"):
-        return np.log(x)
 
 
 @dataclass(frozen=True)
@@ -260,9 +255,9 @@ def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
     if max_duration is None:
         longest = max((max(st) for st in stays if st), default=1)
         max_duration = max(int(np.ceil(np.max(mean + 4 * std))), longest)
-    log_trans = _log(trans / row[:, None])
+    log_trans = safe_log(trans / row[:, None])
     np.fill_diagonal(log_trans, -np.inf)
-    return SemiMarkovChain(_log(init / init.sum()), log_trans, _log(exit_ / row), mean, std,
+    return SemiMarkovChain(safe_log(init / init.sum()), log_trans, safe_log(exit_ / row), mean, std,
                            max_duration)
 
 

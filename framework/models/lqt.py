@@ -202,9 +202,20 @@ class LQTResult:
 
 
 def _setup(x0, means, covariances, layout, dt, v0):
+    x0 = np.asarray(x0, dtype=float)
+    means = np.asarray(means, dtype=float)
+    d = layout.dim
+    if x0.shape != (d,) or means.ndim != 2 or means.shape[1] != d \
+            or np.shape(covariances) != (len(means), d, d):
+        raise ValueError(f"need x0 ({d},), means (T, {d}) and covariances (T, {d}, {d}); got "
+                         f"{x0.shape}, {means.shape} and {np.shape(covariances)}")
     if len(means) < 2:
         raise ValueError("an LQT needs at least two steps")
-    chart = TangentSpace.at(np.asarray(x0, dtype=float), layout)
+    if not dt > 0:
+        raise ValueError(f"the time step must be positive, got {dt}")
+    chart = TangentSpace.at(x0, layout)
+    if v0 is not None and np.shape(v0) != (chart.dim,):
+        raise ValueError(f"v0 must be a tangent velocity of shape ({chart.dim},), got {np.shape(v0)}")
     mu_y, q_y = chart.gaussians(means, covariances)
     n = chart.dim
     s0 = np.concatenate([chart.to_tangent(x0)[0], np.zeros(n) if v0 is None else v0])
@@ -224,7 +235,9 @@ def lqt_batch(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout
     per (m/s^2)^2 or (rad/s^2)^2) against the precision-weighted squared tracking errors. The
     default 10 gives demonstration-like speeds for components of mm-to-cm spread at ``dt`` 0.1 s
     (1e-4 tracks each mean within a step, at several m/s);
-    ``v0`` (D',) is the initial tangent velocity, zero by default.
+    ``v0`` (D',) is the initial tangent velocity, zero by default. This form builds dense
+    ``(2 D' T)^2`` matrices (about 1.4 MB at T = 60, 560 MB at T = 600): it is the reference
+    for :func:`lqt_recursive`, which scales linearly in ``T``.
     """
     chart, mu_y, q_y, n, s0 = _setup(x0, means, covariances, layout, dt, v0)
     T = len(means)

@@ -7,10 +7,15 @@ across frames. Instantiated with new frames, the model becomes one :class:`~skil
 in the world: each frame's Gaussian is mapped to the world and the ``P`` Gaussians of a component
 are multiplied (precision form, valid for any invertible ``A``).
 
-Regularisation is a prior, not a patch: every covariance has a Wishart prior worth one
+Regularisation is a prior, not a patch: every covariance has the (improper, inverse-Wishart
+type) prior ``p(Sigma) ~ |Sigma|^-1/2 exp(-tr(diag(reg_covar) Sigma^-1) / 2)``, one
 pseudo-observation of covariance ``diag(reg_covar)``, so the M-step gives
 ``Sigma = (S_k + diag(reg_covar)) / (N_k + 1)`` and EM maximises the penalised log-likelihood
 ``sum_n log p(z_n) + log p(Sigma)``, which never decreases from one iteration to the next.
+
+``q`` and ``-q`` are one rotation: every likelihood takes each quaternion block of a sample with
+the sign that is closer to the component's mean (:func:`~skillcell.models.gaussians.folded_deviations`),
+in EM and in evaluation alike; with a single pose block this keeps EM monotone.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ from scipy.cluster.vq import ClusterError, kmeans2
 
 from skillcell.models import gaussians as G
 from skillcell.models.frames import Frame, Layout, align_hemisphere, stack_frames
-from skillcell.models.gaussians import logsumexp
+from skillcell.models.gaussians import logsumexp, safe_log
 from skillcell.models.gmm import GMM
 
 Init = Literal["kbins", "kmeans"]
@@ -72,7 +77,7 @@ class TPGMM:
 
     @cached_property
     def _log_weights(self) -> np.ndarray:
-        return _log(self.weights)
+        return safe_log(self.weights)
 
     @cached_property
     def _local_precisions(self) -> np.ndarray:
@@ -189,7 +194,7 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     tol : stop when the objective gains less than ``tol`` nats per sample (scikit-learn's
         GaussianMixture uses 1e-3 on the mean log-likelihood).
     max_iter : at most this many EM iterations.
-    seed : seeds k-means and the re-seeding of empty components.
+    seed : seeds k-means, and the sample given to a component left empty by initialisation.
     """
     Z = np.asarray(Z, dtype=float)
     if Z.ndim != 3 or Z.shape[2] != layout.dim:
@@ -217,7 +222,7 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
         lc = G.safe_cholesky(covs)
         inv_l = np.linalg.solve(lc, np.broadcast_to(np.eye(d), lc.shape))
         log_lik, diff = data.e_step(means, lc, inv_l)
-        log_resp, log_ev = G.log_responsibilities(log_lik, _log(weights))
+        log_resp, log_ev = G.log_responsibilities(log_lik, safe_log(weights))
         ll = float(log_ev.sum())
         data_ll.append(ll)
         objective.append(ll + _log_prior(lc, inv_l, reg))
@@ -231,10 +236,6 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     trace = EMTrace(np.array(objective), np.array(data_ll), converged)
     return TPGMMFit(model, trace, np.exp(log_resp))
 
-
-def _log(x: np.ndarray) -> np.ndarray:
-    with np.errstate(divide="ignore"):
-        return np.log(x)
 
 
 class _CentredData:
