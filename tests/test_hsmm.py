@@ -373,6 +373,35 @@ def test_viterbi_raises_when_no_sequence_reaches_an_exit():
         chain.most_likely_segments()
 
 
+@given(seed=st.integers(0, 2 ** 32 - 1), k=st.integers(2, 3), dmax=st.integers(1, 4),
+       steps=st.integers(1, 6))
+@SETTINGS
+def test_current_stay_matches_brute_force(seed, k, dmax, steps):
+    """Over every way the observed steps can have been spent: where the skill is now, and how
+    long its current stay still lasts, P(D = e - 1 + r | D >= e) averaged over the elapsed e."""
+    rng = np.random.default_rng(seed)
+    chain = random_chain(rng, k, dmax)
+    b = 2.0 * rng.standard_normal((steps, k))
+    tables = duration_tables(chain)
+    log_pmf, log_surv = tables
+    weight = np.full(k, -np.inf)
+    remaining = np.full((k, dmax), -np.inf)
+    for path in segmentations(steps, k, dmax):
+        j, e = path[-1]
+        w = path_log_weight(chain, path, b=b, censor_last=True, tables=tables)
+        weight[j] = np.logaddexp(weight[j], w)
+        for r in range(1, dmax + 1):
+            if e - 1 + r <= dmax:
+                remaining[j, r - 1] = np.logaddexp(remaining[j, r - 1],
+                                                   w + log_pmf[j, e + r - 2] - log_surv[j, e - 1])
+    log_prior, log_rem = chain.current_stay(b)
+    np.testing.assert_allclose(np.exp(log_prior), np.exp(weight - logsumexp(weight)), atol=1e-10)
+    seen = np.isfinite(weight)
+    np.testing.assert_allclose(np.exp(log_rem[seen]), np.exp(remaining[seen] - weight[seen, None]),
+                               atol=1e-10)
+    np.testing.assert_allclose(np.exp(log_rem).sum(axis=1), 1.0, atol=1e-10)
+
+
 def test_a_horizon_longer_than_the_skill_holds_its_last_component():
     # Left-right 0 -> 1 -> exit with stays of at most 3 steps: the skill is over within 6 steps.
     with np.errstate(divide="ignore"):
@@ -586,9 +615,16 @@ def test_fit_tphsmm_recovers_a_known_hsmm_in_one_frame():
     np.testing.assert_allclose(gmm.means, model.tpgmm.means[:, 0], atol=1e-9)
     assert [s.component for s in segments] == list(order)
     np.testing.assert_array_less(np.abs([s.duration for s in segments] - DURATION_MEAN), 1.5)
-    # From the middle component (with a flat prior), the rest of the skill.
-    _, rest = model.future_segments(means[1], [Frame.identity(3)], log_prior=np.zeros(3))
+    # Having just entered the middle component, the rest of the skill ...
+    past = np.tile(means[0], (int(DURATION_MEAN[0]), 1))
+    _, rest = model.future_segments(means[1], [Frame.identity(3)], x_past=past)
     assert [s.component for s in rest] == list(order[1:])
+    assert abs(rest[0].duration - DURATION_MEAN[1]) <= 1.5
+    # ... and 12 steps into it, only what is left of that stay.
+    past = np.vstack([past, np.tile(means[1], (11, 1))])
+    _, rest = model.future_segments(means[1], [Frame.identity(3)], x_past=past)
+    assert [s.component for s in rest] == list(order[1:])
+    assert abs(rest[0].duration - (DURATION_MEAN[1] - 11)) <= 1.5
     _, cut = model.future_segments(means[0], [Frame.identity(3)], horizon=25)
     assert [s.component for s in cut] == list(order[:2]) and sum(s.duration for s in cut) == 25
 

@@ -111,6 +111,13 @@ class SemiMarkovChain:
         log_occupancy : ``(T, K)`` log P(in k at t, observations up to t); normalised over k it
             is the filtered (then predicted) component activation.
         """
+        _, log_end, log_occ, _ = self._forward_pass(horizon, log_obs)
+        return log_end, log_occ
+
+    def _forward_pass(self, horizon: int, log_obs: np.ndarray | None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``log_start`` (a stay in k starts at t), ``log_end``, ``log_occupancy`` (T, K), and the
+        cumulative observation log-likelihoods ``cum_b`` (T + 1, K), ``cum_b[t] = sum b[:t]``."""
         k, dmax = self.n_components, self.max_duration
         b = np.zeros((horizon, k))
         if log_obs is not None:
@@ -118,8 +125,8 @@ class SemiMarkovChain:
             if log_obs.shape[1] != k or len(log_obs) > horizon:
                 raise ValueError(f"log_obs must be (T_obs <= {horizon}, {k}), got {log_obs.shape}")
             b[:len(log_obs)] = log_obs
-        cum_b = np.vstack([np.zeros(k), np.cumsum(b, axis=0)])  # cum_b[t] = sum of b[:t]
-        log_start = np.full((horizon, k), -np.inf)               # a stay in k starts at t
+        cum_b = np.vstack([np.zeros(k), np.cumsum(b, axis=0)])
+        log_start = np.full((horizon, k), -np.inf)
         log_end = np.full((horizon, k), -np.inf)
         log_occ = np.full((horizon, k), -np.inf)
         log_start[0] = self.log_initial
@@ -131,10 +138,47 @@ class SemiMarkovChain:
             obs = cum_b[t + 1] - cum_b[s]                        # (n, K) observations of the stay
             log_end[t] = logsumexp(log_start[s] + obs + self.log_duration_pmf[:, :n].T, axis=0)
             log_occ[t] = logsumexp(log_start[s] + obs + self.log_duration_survival[:, :n].T, axis=0)
-        return log_end, log_occ
+        return log_start, log_end, log_occ, cum_b
+
+    def current_stay(self, log_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where a running skill is, from the observations of all its steps so far.
+
+        Parameters
+        ----------
+        log_obs : ``(T, K)`` log-likelihood of each observed step under each component, from
+            the skill's first step to now (the last row).
+
+        Returns
+        -------
+        log_prior : ``(K,)`` log P(in k now | observations), normalised.
+        log_remaining : ``(K, max_duration)`` log P(the current stay lasts r more steps, now
+            included | in k now), r = 1..max_duration: the duration model conditioned on the
+            time already spent in k, averaged over when that stay began.
+        """
+        log_obs = np.atleast_2d(np.asarray(log_obs, dtype=float))
+        horizon, dmax = len(log_obs), self.max_duration
+        log_start, _, _, cum_b = self._forward_pass(horizon, log_obs)
+        n = min(dmax, horizon)
+        e = np.arange(1, n + 1)                                  # steps spent in the stay, now included
+        s = horizon - e                                          # when it began
+        surv = self.log_duration_survival[:, e - 1].T            # (n, K): P(D >= e)
+        w = log_start[s] + (cum_b[horizon] - cum_b[s]) + surv    # (n, K): in k since s, still in
+        log_prior = logsumexp(w, axis=0)
+        total = logsumexp(log_prior)
+        if not np.isfinite(total):
+            raise ValueError("the observations are impossible under this chain")
+        # P(r more | in k since e steps) = P(D = e - 1 + r) / P(D >= e)
+        pmf = np.concatenate([self.log_duration_pmf, np.full((self.n_components, dmax), -np.inf)], 1)
+        r = np.arange(1, dmax + 1)
+        cond = pmf[:, e[:, None] + r[None] - 2] - surv.T[:, :, None]   # (K, n, dmax)
+        with np.errstate(invalid="ignore"):                      # rows of impossible components
+            log_rem = logsumexp((w - log_prior).T[:, :, None] + cond, axis=1)
+        log_rem = np.where(np.isfinite(log_prior)[:, None], log_rem, self.log_duration_pmf)
+        return log_prior - total, log_rem
 
     def most_likely_segments(self, log_obs_now: np.ndarray | None = None, *,
                              log_prior: np.ndarray | None = None,
+                             log_first_duration: np.ndarray | None = None,
                              horizon: int | None = None) -> list[Segment]:
         """The most likely sequence of stays from now on (explicit-duration Viterbi).
 
@@ -144,6 +188,9 @@ class SemiMarkovChain:
             it weighs the first stay. ``None``: no observation.
         log_prior : ``(K,)`` log-prior of the current component; defaults to ``log_initial``
             (the skill is about to start).
+        log_first_duration : ``(K, max_duration)`` log-probability of the first (current)
+            stay's duration; defaults to the duration model. :meth:`current_stay` gives both for
+            a running skill.
         horizon : ``None``: the stays run until the skill ends (leaves a component with
             ``log_exit``). An integer: the stays fill exactly this many steps, either because
             the last is cut short by the horizon, or because the skill ends earlier and its
@@ -161,19 +208,21 @@ class SemiMarkovChain:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
         else:
             t_max = int(horizon)
+        first = self.log_duration_pmf if log_first_duration is None else log_first_duration
         # delta[t, j]: best log-probability of complete stays covering steps [0, t), the last in j
         delta = np.full((t_max + 1, k), -np.inf)
         back_d = np.zeros((t_max + 1, k), dtype=int)
         back_i = np.full((t_max + 1, k), -1)
         for t in range(1, t_max + 1):
-            delta[t], back_d[t], back_i[t] = self._stays_ending_at(t, delta, start,
-                                                                   self.log_duration_pmf)
+            delta[t], back_d[t], back_i[t] = self._stays_ending_at(
+                t, delta, start, self.log_duration_pmf, first)
         ends = delta[1:] + self.log_exit                  # the skill ends after step t - 1
         t_end, j = np.unravel_index(np.argmax(ends), ends.shape)
         t_end, j, best = int(t_end) + 1, int(j), ends[t_end, j]
         if horizon is not None:
-            cut, cut_d, cut_i = self._stays_ending_at(t_max, delta, start,
-                                                      self.log_duration_survival)
+            first_survival = np.minimum(np.logaddexp.accumulate(first[:, ::-1], axis=1)[:, ::-1], 0)
+            cut, cut_d, cut_i = self._stays_ending_at(
+                t_max, delta, start, self.log_duration_survival, first_survival)
             jc = int(np.argmax(cut))
             if cut[jc] > best:                            # the horizon cuts the last stay short
                 best = cut[jc]
@@ -195,10 +244,11 @@ class SemiMarkovChain:
             segments[-1] = Segment(last.component, last.duration + t_max - t_end)
         return segments
 
-    def _stays_ending_at(self, t: int, delta: np.ndarray, start: np.ndarray, log_dur: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _stays_ending_at(self, t: int, delta: np.ndarray, start: np.ndarray, log_dur: np.ndarray,
+                         log_first: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Best score ``(K,)`` of a stay in each component ending at step ``t`` (exclusive),
-        with its duration and predecessor; ``log_dur`` (K, max_duration) scores the stay."""
+        with its duration and predecessor; ``log_dur`` (K, max_duration) scores the stay, or
+        ``log_first`` if it is the first."""
         k = self.n_components
         n = min(self.max_duration, t)
         d = np.arange(1, n + 1)
@@ -206,10 +256,10 @@ class SemiMarkovChain:
         cand = delta[t - d][:, :, None] + self.log_transition[None]      # (n, K_i, K_j)
         best_i = cand.argmax(axis=1)                                     # (n, K_j)
         score = np.take_along_axis(cand, best_i[:, None, :], axis=1)[:, 0]
-        if t <= self.max_duration:  # ... or is the first stay (delta[0] is -inf: no transition)
-            score[t - 1] = start
-            best_i[t - 1] = -1
         score = score + log_dur[:, :n].T
+        if t <= self.max_duration:  # ... or is the first stay (delta[0] is -inf: no transition)
+            score[t - 1] = start + log_first[:, t - 1]
+            best_i[t - 1] = -1
         best_d = score.argmax(axis=0)
         cols = np.arange(k)
         return score[best_d, cols], best_d + 1, best_i[best_d, cols]
@@ -281,12 +331,25 @@ class TPHSMM:
         return self.tpgmm.in_frames(frames)
 
     def future_segments(self, x_now: np.ndarray, frames: Sequence[Frame], *,
-                        horizon: int | None = None, log_prior: np.ndarray | None = None
+                        x_past: np.ndarray | None = None, horizon: int | None = None
                         ) -> tuple[GMM, list[Segment]]:
-        """The world GMM and the most likely stays from the current state ``x_now`` (D,)."""
+        """The world GMM and the most likely stays from the current state ``x_now`` (D,) on.
+
+        Without ``x_past`` the skill is about to start at ``x_now``. With ``x_past`` (T, D), the
+        states of this execution so far (its first step first, ``x_now`` excluded), the current
+        component and the rest of its stay are inferred from the whole observed trajectory
+        (:meth:`SemiMarkovChain.current_stay`). ``horizon`` as in
+        :meth:`SemiMarkovChain.most_likely_segments`.
+        """
         gmm = self.in_frames(frames)
-        log_obs = gmm.component_log_pdf(np.asarray(x_now)[None])[0]
-        return gmm, self.chain.most_likely_segments(log_obs, log_prior=log_prior, horizon=horizon)
+        x_now = np.asarray(x_now, dtype=float)[None]
+        if x_past is None:
+            log_obs = gmm.component_log_pdf(x_now)[0]
+            return gmm, self.chain.most_likely_segments(log_obs, horizon=horizon)
+        observed = np.vstack([np.asarray(x_past, dtype=float).reshape(-1, self.layout.dim), x_now])
+        prior, remaining = self.chain.current_stay(gmm.component_log_pdf(observed))
+        return gmm, self.chain.most_likely_segments(log_prior=prior, log_first_duration=remaining,
+                                                    horizon=horizon)
 
 
 @dataclass(frozen=True)
