@@ -135,8 +135,8 @@ def log_pdf_precision(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray) -
 
 
 def folded_deviations(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
-                      quaternion_slices: Sequence[slice], precisions: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      quaternion_slices: Sequence[slice], precisions: np.ndarray | None = None,
+                      out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Deviations from Gaussian means with every quaternion taken with its better sign.
 
     ``q`` and ``-q`` are one rotation, so a sample's quaternion block is flipped wherever that
@@ -147,8 +147,9 @@ def folded_deviations(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
 
     Returns ``diff`` (the signed sample minus the mean) and ``y = diff @ F``, whose squared norm
     is the Mahalanobis distance. With several quaternion blocks, each is decided in turn.
+    ``out`` receives ``diff`` if given (a loop over the same shapes saves the allocations).
     """
-    diff = x - means
+    diff = np.subtract(x, means, out=out)
     if quaternion_slices:
         prec = prec_chol @ np.swapaxes(prec_chol, -1, -2) if precisions is None else precisions
         for qs in quaternion_slices:

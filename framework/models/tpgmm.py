@@ -256,6 +256,7 @@ class _CentredData:
         self.centre = centre
         self.z = np.ascontiguousarray((Z - centre).transpose(1, 0, 2))       # (P, N, D)
         self.quaternion_slices = layout.quaternion_slices
+        self._buffer: np.ndarray | None = None  # the deviations, reused by every E-step
 
     def uncentre(self, means: np.ndarray) -> np.ndarray:
         return means + self.centre
@@ -266,11 +267,14 @@ class _CentredData:
 
         ``cov_chol`` (K, P, D, D) are the lower Cholesky factors ``L`` of the covariances and
         ``inv_l`` their inverses; ``|L^-1 (z - mu)|^2`` is the Mahalanobis distance. The
-        deviations ``(K, P, N, D)`` are ``z - mu`` with each quaternion on its better sign.
+        deviations ``(K, P, N, D)`` are ``z - mu`` with each quaternion on its better sign, in
+        a buffer the next E-step overwrites.
         """
         p, d = self.centre.shape
+        if self._buffer is None or self._buffer.shape[0] != len(means):
+            self._buffer = np.empty((len(means), *self.z.shape))
         diff, y = G.folded_deviations(self.z, means[:, :, None, :], np.swapaxes(inv_l, -1, -2),
-                                      self.quaternion_slices)
+                                      self.quaternion_slices, out=self._buffer)
         maha = np.einsum("kpnd,kpnd->nk", y, y)
         return -G.half_log_det(cov_chol).sum(-1) - 0.5 * (p * d * G.LOG_2PI + maha), diff
 
@@ -279,9 +283,9 @@ class _CentredData:
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """MAP update of weights (K,), centred means (K, P, D) and covariances (K, P, D, D).
 
-        ``diff`` (K, P, N, D) are the E-step's signed deviations from ``old_means``; the new mean
-        moves by their responsibility-weighted average. A component without responsibility
-        keeps its old mean.
+        ``diff`` (K, P, N, D) are the E-step's signed deviations from ``old_means`` (overwritten
+        if writeable); the new mean moves by their responsibility-weighted average. A component
+        without responsibility keeps its old mean.
         """
         nk = resp.sum(axis=0)
         weights = nk / nk.sum()
@@ -289,7 +293,8 @@ class _CentredData:
         rt = np.ascontiguousarray(resp.T)                                    # (K, N)
         shift = (rt[:, None, None, :] @ diff)[:, :, 0] / np.where(alive, nk, 1.0)[:, None, None]
         shift[~alive] = 0.0
-        weighted = (diff - shift[:, :, None, :]) * np.sqrt(rt)[:, None, :, None]
+        weighted = np.subtract(diff, shift[:, :, None, :], out=diff if diff.flags.writeable else None)
+        weighted *= np.sqrt(rt)[:, None, :, None]
         scatter = np.swapaxes(weighted, -1, -2) @ weighted
         covs = G.regularize(G.symmetrize(scatter), reg) / (nk + 1.0)[:, None, None, None]
         return weights, old_means + shift, covs
