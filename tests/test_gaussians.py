@@ -249,3 +249,32 @@ def test_regularize_adds_to_the_diagonal():
 def test_symmetrize():
     m = np.array([[1.0, 2.0], [4.0, 3.0]])
     np.testing.assert_array_equal(G.symmetrize(m), [[1.0, 3.0], [3.0, 3.0]])
+
+
+@pytest.mark.parametrize("n_blocks", [1, 2, 3])
+def test_folded_deviations_take_the_best_sign_pattern(n_blocks):
+    """Against brute force over all 2^B sign patterns, with correlated quaternion blocks."""
+    import itertools
+
+    rng = np.random.default_rng(n_blocks)
+    d = 4 * n_blocks + 1
+    blocks = [slice(4 * b, 4 * b + 4) for b in range(n_blocks)]
+    means = rng.normal(size=(5, d))
+    covs = np.stack([random_spd(rng, d) for _ in range(5)])
+    x = rng.normal(size=(40, d))
+    f = G.precision_cholesky(covs)
+    diff, y = G.folded_deviations(x[None], means[:, None], f, blocks)
+    maha = np.sum(y * y, axis=-1)
+    prec = np.linalg.inv(covs)
+    best = np.full((5, 40), np.inf)
+    for pattern in itertools.product((1.0, -1.0), repeat=n_blocks):
+        s = np.ones(d)
+        for b, sign in zip(blocks, pattern, strict=True):
+            s[b] = sign
+        dev = x[None] * s - means[:, None]
+        best = np.minimum(best, np.einsum("kni,kij,knj->kn", dev, prec, dev))
+    np.testing.assert_allclose(maha, best, rtol=1e-9)
+    # diff is the signed sample minus the mean, and y its whitened form
+    np.testing.assert_allclose(y, diff @ f, rtol=1e-12)
+    signed = diff + means[:, None]
+    assert np.all(np.isclose(np.abs(signed), np.abs(x[None])))

@@ -570,3 +570,30 @@ def test_product_signs_follow_the_tightest_frame_not_frame_zero():
     gmm = model.in_frames([Frame.identity(7)] * 3)
     q = gmm.means[0, 3:] / np.linalg.norm(gmm.means[0, 3:])
     assert abs(q @ axis) > np.cos(np.radians(1.0) / 2)   # between r1 and r2, as a rotation
+
+
+def test_em_with_two_pose_blocks_is_monotone_and_sign_invariant():
+    """An end-effector and an object pose in one state: correlated blocks, exact sign patterns."""
+    rng = np.random.default_rng(21)
+    layout = Layout(15, (0, 8))
+    n = 300
+    yaw = rng.uniform(-np.pi, np.pi, n)                    # the object's yaw, anywhere
+    grasp = Rotation.from_euler("z", yaw[:, None]) * Rotation.from_euler("x", np.pi)
+    x = np.zeros((n, 15))
+    x[:, 0:3] = rng.normal(0.0, 0.01, (n, 3))
+    x[:, 3:7] = grasp.as_quat()                            # the tool follows the object's yaw
+    x[:, 7] = rng.uniform(0.0, 0.08, n)
+    x[:, 8:11] = rng.normal(0.0, 0.01, (n, 3))
+    x[:, 11:15] = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    x[rng.random(n) < 0.5, 3:7] *= -1                      # arbitrary signs, as sensors give them
+    x[rng.random(n) < 0.5, 11:15] *= -1
+    Z = x[:, None, :]
+    fit = fit_tpgmm(Z, 3, layout, init="kmeans", seed=2)
+    obj = fit.trace.objective
+    assert np.all(np.diff(obj) >= -1e-9 * np.abs(obj[1:]))
+    assert fit.model.log_likelihood(Z).sum() == pytest.approx(fit.trace.log_likelihood[-1], rel=1e-9)
+    flipped = Z.copy()
+    flipped[::2, :, 3:7] *= -1
+    flipped[::3, :, 11:15] *= -1
+    np.testing.assert_allclose(fit.model.log_likelihood(flipped), fit.model.log_likelihood(Z),
+                               rtol=1e-10)

@@ -7,6 +7,7 @@ dimensions neither underflow nor overflow.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import numpy as np
@@ -139,29 +140,41 @@ def folded_deviations(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
                       out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Deviations from Gaussian means with every quaternion taken with its better sign.
 
-    ``q`` and ``-q`` are one rotation, so a sample's quaternion block is flipped wherever that
-    lowers its Mahalanobis distance to the mean: the density of a rotation is that of its
-    better representative. Shapes broadcast like ``x - means``; ``prec_chol`` (..., D, D) are
-    triangular factors ``F`` of the precisions (``Lambda = F F^T``, pass ``precisions`` if
-    already known).
+    ``q`` and ``-q`` are one rotation, so a sample's quaternion blocks are flipped in the
+    pattern that gives the smallest Mahalanobis distance to the mean: the density of a state is
+    that of its best representative. Shapes broadcast like ``x - means``; ``prec_chol``
+    (..., D, D) are triangular factors ``F`` of the precisions (``Lambda = F F^T``, pass
+    ``precisions`` if already known). ``out`` receives ``diff`` if given (a loop over the same
+    shapes saves the allocations).
 
     Returns ``diff`` (the signed sample minus the mean) and ``y = diff @ F``, whose squared norm
-    is the Mahalanobis distance. With several quaternion blocks, each is decided in turn.
-    ``out`` receives ``diff`` if given (a loop over the same shapes saves the allocations).
+    is the Mahalanobis distance.
     """
     diff = np.subtract(x, means, out=out)
-    if quaternion_slices:
-        prec = prec_chol @ np.swapaxes(prec_chol, -1, -2) if precisions is None else precisions
-        for qs in quaternion_slices:
-            xq = x[..., qs]
-            # flipping the block (d -> d - 2 x_q) changes the distance by
-            # 4 (x_q^T Lambda_qq x_q - x_q^T (Lambda d)_q)
-            gain = xq @ np.ascontiguousarray(prec[..., qs, qs])
-            gain -= diff @ np.ascontiguousarray(prec[..., :, qs])
-            flip = np.einsum("...i,...i->...", gain, xq) < 0
-            if flip.any():
-                block = np.nonzero(flip) + (qs,)
-                diff[block] -= 2.0 * np.broadcast_to(x, diff.shape)[block]
+    blocks = tuple(quaternion_slices)
+    if not blocks:
+        return diff, diff @ prec_chol
+    prec = prec_chol @ np.swapaxes(prec_chol, -1, -2) if precisions is None else precisions
+    # Flipping the blocks in a set S (d -> d - 2 sum_S x_b) changes the distance by
+    # 4 (sum_{b in S} a_b + 2 sum_{b < c in S} c_bc), a_b = x_b'L_bb x_b - x_b'(L d)_b and
+    # c_bc = x_b' L_bc x_c.
+    a = np.stack([np.einsum("...i,...i->...", x[..., qs] @ np.ascontiguousarray(prec[..., qs, qs])
+                            - diff @ np.ascontiguousarray(prec[..., :, qs]), x[..., qs])
+                  for qs in blocks], axis=-1)                                  # (..., B)
+    if len(blocks) == 1:
+        flips = a < 0
+    else:
+        patterns = np.array(list(itertools.product((0.0, 1.0), repeat=len(blocks))))  # (2^B, B)
+        change = a @ patterns.T
+        for (b, qb), (c, qc) in itertools.combinations(enumerate(blocks), 2):
+            cross = np.einsum("...i,...i->...", x[..., qb] @ np.ascontiguousarray(prec[..., qb, qc]),
+                              x[..., qc])
+            change = change + 2.0 * cross[..., None] * (patterns[:, b] * patterns[:, c])
+        flips = patterns[np.argmin(change, axis=-1)] > 0                        # (..., B)
+    for b, qs in enumerate(blocks):
+        if flips[..., b].any():
+            idx = np.nonzero(np.broadcast_to(flips[..., b], diff.shape[:-1])) + (qs,)
+            diff[idx] -= 2.0 * np.broadcast_to(x, diff.shape)[idx]
     return diff, diff @ prec_chol
 
 

@@ -226,9 +226,13 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
         ll = float(log_ev.sum())
         data_ll.append(ll)
         objective.append(ll + _log_prior(lc, inv_l, reg))
-        if it > 0 and objective[-1] - objective[-2] < tol * n:
-            converged = True
-            break
+        if it > 0:
+            gain = objective[-1] - objective[-2]
+            # EM never loses more than rounding; a real drop is a defect, not convergence
+            assert gain > -1e-9 * abs(objective[-2]) - 1e-9, f"EM objective fell by {-gain} nats"
+            if gain < tol * n:
+                converged = True
+                break
         if it == max_iter:
             break
         weights, means, covs = data.m_step(np.exp(log_resp), diff, reg, means)
