@@ -424,3 +424,25 @@ def test_bad_inputs_are_refused(solver):
         solver(x0[:7], means, covs, POSE_GRIPPER, dt=0.1)
     with pytest.raises(ValueError, match="v0 must be"):
         solver(x0, means, covs, POSE_GRIPPER, dt=0.1, v0=np.zeros(8))
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_turn_of_several_revolutions_stays_continuous(solver):
+    """A yaw ramp to 3.4 pi (screwing): the targets unwrap on ever further branches."""
+    x0 = _yaw_state(0.0)
+    yaws = np.linspace(0.0, 3.4 * np.pi, 60) + 0.013       # never exactly on 2 pi k
+    means = np.array([_yaw_state(y) for y in yaws])
+    covs = np.tile(np.diag([1e-4] * 8), (60, 1, 1))
+    res = solver(x0, means, covs, POSE_GRIPPER, dt=0.1, control_cost=SHARP)
+    q = res.x[:, QUAT]
+    assert np.all(np.sum(q[1:] * q[:-1], axis=1) > 0.9)
+    travelled = np.sum(2 * np.arccos(np.clip(np.abs(np.sum(q[1:] * q[:-1], axis=1)), 0, 1)))
+    assert travelled == pytest.approx(3.4 * np.pi, rel=0.05)
+
+
+def test_a_full_turn_back_to_the_start_orientation_is_refused():
+    x0 = _yaw_state(0.0)
+    means = np.array([_yaw_state(y) for y in np.linspace(0.5, 2 * np.pi, 13)])
+    covs = np.tile(np.diag([1e-4] * 8), (13, 1, 1))
+    with pytest.raises(ValueError, match="full turn"):
+        lqt_recursive(x0, means, covs, POSE_GRIPPER, dt=0.1)

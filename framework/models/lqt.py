@@ -10,7 +10,7 @@ Orientation is tracked in a tangent space, not in raw quaternion coordinates: ea
 quaternion ``q`` is mapped to the rotation vector ``r = log(q_ref^-1 * q)`` about the start
 orientation ``q_ref``, and each Gaussian's covariance is carried over by the Jacobian of that
 map (Pinocchio's ``Jlog3``). Along the sequence of targets, each rotation vector is taken on
-the branch ``r + 2 pi k r/|r|`` (k in -1, 0, 1) nearest the previous target's, so a turn that
+the branch ``r + 2 pi k r/|r|`` (k integer) nearest the previous target's, so a turn that
 passes the far side of the start orientation goes the short way instead of unwinding. The
 result is mapped back with ``q = q_ref * exp(r)``, which is continuous along the trajectory
 and starts with the sign of ``x0``'s quaternion. Other coordinates are tracked as they are.
@@ -97,7 +97,7 @@ class TangentSpace:
             if kind == "plain":
                 x[:, xs] = y[:, ys]
             else:
-                exp_r = Rotation.from_rotvec(y[:, ys]).as_quat()               # qw >= 0
+                exp_r = Rotation.from_rotvec(y[:, ys]).as_quat()
                 x[:, xs] = exp_r @ quaternion_left_matrix(self.q_refs[b]).T
                 b += 1
         return x
@@ -152,9 +152,12 @@ class TangentSpace:
 def _unwrap(r: np.ndarray, J: np.ndarray) -> None:
     """Put rotation vectors ``r`` (T, 3) on the branches nearest each predecessor, in place.
 
-    ``r + 2 pi k r/|r|`` is the same rotation for any integer ``k``; each step takes the ``k`` in
-    -1, 0, 1 closest to the previous (0 before the first). ``J`` (T, 3, D) are the Jacobians of
-    ``r``, updated by the branch map's derivative ``I + 2 pi k (I - u u^T) / |r|``.
+    ``r + 2 pi k r/|r|`` is the same rotation for any integer ``k``; each step takes the ``k``
+    closest to the previous vector (0 before the first), so turns of several revolutions stay
+    continuous. ``J`` (T, 3, D) are the Jacobians of ``r``, updated by the branch map's
+    derivative ``I + 2 pi k (I - u u^T) / |r|``. A target at the start orientation itself after
+    a full turn (``|r| = 0`` on a branch ``k != 0``) sits on the chart's singularity and is
+    refused.
     """
     prev = np.zeros(3)
     eye = np.eye(3)
@@ -162,11 +165,13 @@ def _unwrap(r: np.ndarray, J: np.ndarray) -> None:
         norm = np.linalg.norm(r[t])
         if norm > 1e-9:
             u = r[t] / norm
-            candidates = r[t] + 2.0 * np.pi * np.array([-1.0, 0.0, 1.0])[:, None] * u
-            k = int(np.argmin(np.linalg.norm(candidates - prev, axis=1))) - 1
+            k = int(np.round((prev @ u - norm) / (2.0 * np.pi)))
             if k:
                 J[t] = (eye + 2.0 * np.pi * k * (eye - np.outer(u, u)) / norm) @ J[t]
-                r[t] = candidates[k + 1]
+                r[t] = r[t] + 2.0 * np.pi * k * u
+        elif np.linalg.norm(prev) > np.pi:
+            raise ValueError(f"orientation target {t} is the start orientation after a full turn: "
+                             "the tangent chart at the start cannot represent it")
         prev = r[t]
 
 
@@ -188,7 +193,7 @@ def double_integrator(dim: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
 class LQTResult:
     """A retrieved trajectory of ``T`` steps.
 
-    x : ``(T, D)`` states (world frame; quaternions unit, ``qw >= 0``).
+    x : ``(T, D)`` states (world frame; unit quaternions, continuous, with ``x0``'s sign).
     y, v : ``(T, D')`` tangent coordinates and their velocities (per second).
     u : ``(T - 1, D')`` accelerations (per second squared).
     gains : ``(T - 1, D', 2 D')`` feedback gains ``u_t = -K_t [y_t, v_t] + k_t`` (recursive form only).
