@@ -378,7 +378,8 @@ def test_viterbi_raises_when_no_sequence_reaches_an_exit():
 @SETTINGS
 def test_current_stay_matches_brute_force(seed, k, dmax, steps):
     """Over every way the observed steps can have been spent: where the skill is now, and how
-    long its current stay still lasts, P(D = e - 1 + r | D >= e) averaged over the elapsed e."""
+    long its current stay still lasts, P(D = e - 1 + r | D >= e) averaged over the elapsed e.
+    A current stay longer than max_duration (a stall) weighs P(D >= max_duration) and ends now."""
     rng = np.random.default_rng(seed)
     chain = random_chain(rng, k, dmax)
     b = 2.0 * rng.standard_normal((steps, k))
@@ -386,20 +387,45 @@ def test_current_stay_matches_brute_force(seed, k, dmax, steps):
     log_pmf, log_surv = tables
     weight = np.full(k, -np.inf)
     remaining = np.full((k, dmax), -np.inf)
-    for path in segmentations(steps, k, dmax):
-        j, e = path[-1]
-        w = path_log_weight(chain, path, b=b, censor_last=True, tables=tables)
-        weight[j] = np.logaddexp(weight[j], w)
-        for r in range(1, dmax + 1):
-            if e - 1 + r <= dmax:
-                remaining[j, r - 1] = np.logaddexp(remaining[j, r - 1],
-                                                   w + log_pmf[j, e + r - 2] - log_surv[j, e - 1])
+    for done in range(steps):                               # steps in complete earlier stays
+        for prefix in (segmentations(done, k, dmax) if done else [[]]):
+            w_prefix = path_log_weight(chain, prefix, b=b, tables=tables) if prefix else 0.0
+            e = steps - done
+            for j in range(k):
+                if prefix and prefix[-1][0] == j:
+                    continue
+                enter = chain.log_transition[prefix[-1][0], j] if prefix else chain.log_initial[j]
+                w = w_prefix + enter + log_surv[j, min(e, dmax) - 1] + b[done:, j].sum()
+                weight[j] = np.logaddexp(weight[j], w)
+                for r in range(1, dmax + 1):
+                    if e > dmax:
+                        p = 0.0 if r == 1 else -np.inf
+                    elif e - 1 + r <= dmax:
+                        p = log_pmf[j, e + r - 2] - log_surv[j, e - 1]
+                    else:
+                        continue
+                    remaining[j, r - 1] = np.logaddexp(remaining[j, r - 1], w + p)
     log_prior, log_rem = chain.current_stay(b)
     np.testing.assert_allclose(np.exp(log_prior), np.exp(weight - logsumexp(weight)), atol=1e-10)
     seen = np.isfinite(weight)
     np.testing.assert_allclose(np.exp(log_rem[seen]), np.exp(remaining[seen] - weight[seen, None]),
                                atol=1e-10)
     np.testing.assert_allclose(np.exp(log_rem).sum(axis=1), 1.0, atol=1e-10)
+
+
+def test_a_stalled_stay_is_still_recognised_and_expected_to_end_now():
+    with np.errstate(divide="ignore"):
+        chain = SemiMarkovChain(np.log([1.0, 0, 0]), np.log([[0, 1.0, 0], [0, 0, 1.0], [0, 0, 0]]),
+                                np.log([0, 0, 1.0]), np.array([4.0, 4, 4]), np.ones(3), 8)
+    log_obs = np.full((19, 3), -10.0)
+    log_obs[:4, 0] = 0.0
+    log_obs[4:, 1] = 0.0                       # 15 steps in component 1: far past max_duration 8
+    log_prior, log_rem = chain.current_stay(log_obs)
+    assert np.exp(log_prior[1]) > 0.99
+    assert np.exp(log_rem[1, 0]) > 0.99          # overdue: it ends now
+    log_obs[10] = -np.inf                        # a step no component can explain
+    with pytest.raises(ValueError, match="19 observed steps"):
+        chain.current_stay(log_obs)
 
 
 def test_a_horizon_longer_than_the_skill_holds_its_last_component():

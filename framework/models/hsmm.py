@@ -115,9 +115,9 @@ class SemiMarkovChain:
         return log_end, log_occ
 
     def _forward_pass(self, horizon: int, log_obs: np.ndarray | None
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, _WindowSums]:
         """``log_start`` (a stay in k starts at t), ``log_end``, ``log_occupancy`` (T, K), and the
-        cumulative observation log-likelihoods ``cum_b`` (T + 1, K), ``cum_b[t] = sum b[:t]``."""
+        observation log-likelihoods as :class:`_WindowSums`."""
         k, dmax = self.n_components, self.max_duration
         b = np.zeros((horizon, k))
         if log_obs is not None:
@@ -125,7 +125,7 @@ class SemiMarkovChain:
             if log_obs.shape[1] != k or len(log_obs) > horizon:
                 raise ValueError(f"log_obs must be (T_obs <= {horizon}, {k}), got {log_obs.shape}")
             b[:len(log_obs)] = log_obs
-        cum_b = np.vstack([np.zeros(k), np.cumsum(b, axis=0)])
+        window = _WindowSums(b)
         log_start = np.full((horizon, k), -np.inf)
         log_end = np.full((horizon, k), -np.inf)
         log_occ = np.full((horizon, k), -np.inf)
@@ -135,10 +135,10 @@ class SemiMarkovChain:
                 log_start[t] = logsumexp(log_end[t - 1][:, None] + self.log_transition, axis=0)
             n = min(dmax, t + 1)
             s = t - np.arange(n)                                 # start step of a stay of d=1..n
-            obs = cum_b[t + 1] - cum_b[s]                        # (n, K) observations of the stay
+            obs = window.between(s, t + 1)                       # (n, K) observations of the stay
             log_end[t] = logsumexp(log_start[s] + obs + self.log_duration_pmf[:, :n].T, axis=0)
             log_occ[t] = logsumexp(log_start[s] + obs + self.log_duration_survival[:, :n].T, axis=0)
-        return log_start, log_end, log_occ, cum_b
+        return log_start, log_end, log_occ, window
 
     def current_stay(self, log_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where a running skill is, from the observations of all its steps so far.
@@ -154,25 +154,37 @@ class SemiMarkovChain:
         log_remaining : ``(K, max_duration)`` log P(the current stay lasts r more steps, now
             included | in k now), r = 1..max_duration: the duration model conditioned on the
             time already spent in k, averaged over when that stay began.
+
+        A current stay may have outlasted ``max_duration`` (a slow or stalled execution): it
+        keeps the probability of lasting ``max_duration`` and is expected to end now (r = 1).
+        Earlier stays must fit the duration model.
         """
         log_obs = np.atleast_2d(np.asarray(log_obs, dtype=float))
+        if log_obs.ndim != 2 or log_obs.shape[1] != self.n_components or len(log_obs) == 0:
+            raise ValueError(f"log_obs must be (T >= 1, {self.n_components}), got {log_obs.shape}")
+        if np.isnan(log_obs).any():
+            raise ValueError("log_obs contains NaN")
         horizon, dmax = len(log_obs), self.max_duration
-        log_start, _, _, cum_b = self._forward_pass(horizon, log_obs)
-        n = min(dmax, horizon)
-        e = np.arange(1, n + 1)                                  # steps spent in the stay, now included
+        log_start, _, _, window = self._forward_pass(horizon, log_obs)
+        e = np.arange(1, horizon + 1)                           # steps spent in the stay, now included
         s = horizon - e                                          # when it began
-        surv = self.log_duration_survival[:, e - 1].T            # (n, K): P(D >= e)
-        w = log_start[s] + (cum_b[horizon] - cum_b[s]) + surv    # (n, K): in k since s, still in
+        capped = np.minimum(e, dmax)
+        surv = self.log_duration_survival[:, capped - 1].T       # (T, K): P(D >= e), held past dmax
+        w = log_start[s] + window.between(s, horizon) + surv     # (T, K): in k since s, still in
         log_prior = logsumexp(w, axis=0)
         total = logsumexp(log_prior)
         if not np.isfinite(total):
-            raise ValueError("the observations are impossible under this chain")
-        # P(r more | in k since e steps) = P(D = e - 1 + r) / P(D >= e)
+            raise ValueError(f"no sequence of stays explains the {horizon} observed steps (stays "
+                             f"before the current one last at most {dmax} steps)")
+        # P(r more | in k for e steps) = P(D = e - 1 + r) / P(D >= e); an overrun ends now
         pmf = np.concatenate([self.log_duration_pmf, np.full((self.n_components, dmax), -np.inf)], 1)
         r = np.arange(1, dmax + 1)
-        cond = pmf[:, e[:, None] + r[None] - 2] - surv.T[:, :, None]   # (K, n, dmax)
+        cond = pmf[:, np.minimum(e[:, None] + r[None] - 2, 2 * dmax - 1)] - surv.T[:, :, None]
+        overdue = np.where(r == 1, 0.0, -np.inf)
+        cond = np.where((e > dmax)[None, :, None], overdue, cond)   # (K, T, dmax)
         with np.errstate(invalid="ignore"):                      # rows of impossible components
             log_rem = logsumexp((w - log_prior).T[:, :, None] + cond, axis=1)
+        log_rem = np.where(np.isnan(log_rem), -np.inf, log_rem)
         log_rem = np.where(np.isfinite(log_prior)[:, None], log_rem, self.log_duration_pmf)
         return log_prior - total, log_rem
 
@@ -201,6 +213,11 @@ class SemiMarkovChain:
         start = self.log_initial if log_prior is None else np.asarray(log_prior, dtype=float)
         if log_obs_now is not None:
             start = start + np.asarray(log_obs_now, dtype=float)
+        if start.shape != (k,):
+            raise ValueError(f"log_obs_now and log_prior must have shape ({k},)")
+        if log_first_duration is not None and np.shape(log_first_duration) != (k, self.max_duration):
+            raise ValueError(f"log_first_duration must have shape ({k}, {self.max_duration}), "
+                             f"got {np.shape(log_first_duration)}")
         if horizon is None:
             t_max = max(int(np.sum(np.ceil(self.duration_mean + 3 * self.duration_std))),
                         self.max_duration)
@@ -263,6 +280,25 @@ class SemiMarkovChain:
         best_d = score.argmax(axis=0)
         cols = np.arange(k)
         return score[best_d, cols], best_d + 1, best_i[best_d, cols]
+
+
+class _WindowSums:
+    """Sums of per-step log-likelihoods ``b`` (T, K) over windows of steps, ``-inf`` included.
+
+    Prefix sums make each window O(1); the ``-inf`` entries are counted apart so that a window
+    holding one is ``-inf`` instead of ``-inf - -inf = nan``.
+    """
+
+    def __init__(self, b: np.ndarray) -> None:
+        impossible = np.isneginf(b)
+        zero = np.zeros((1, b.shape[1]))
+        self._sum = np.vstack([zero, np.cumsum(np.where(impossible, 0.0, b), axis=0)])
+        self._impossible = np.vstack([zero, np.cumsum(impossible, axis=0)])
+
+    def between(self, start: np.ndarray, stop: int) -> np.ndarray:
+        """``(len(start), K)`` sums of ``b[start_i:stop]``."""
+        total = self._sum[stop] - self._sum[start]
+        return np.where(self._impossible[stop] - self._impossible[start] > 0, -np.inf, total)
 
 
 def fit_semi_markov(label_sequences: Sequence[np.ndarray], n_components: int, *,
@@ -346,7 +382,10 @@ class TPHSMM:
         if x_past is None:
             log_obs = gmm.component_log_pdf(x_now)[0]
             return gmm, self.chain.most_likely_segments(log_obs, horizon=horizon)
-        observed = np.vstack([np.asarray(x_past, dtype=float).reshape(-1, self.layout.dim), x_now])
+        x_past = np.asarray(x_past, dtype=float)
+        if x_past.ndim != 2 or x_past.shape[1] != self.layout.dim:
+            raise ValueError(f"x_past must be (T, {self.layout.dim}), got {x_past.shape}")
+        observed = np.vstack([x_past, x_now])
         prior, remaining = self.chain.current_stay(gmm.component_log_pdf(observed))
         return gmm, self.chain.most_likely_segments(log_prior=prior, log_first_duration=remaining,
                                                     horizon=horizon)
