@@ -10,6 +10,8 @@ import zipfile
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from skillcell.errors import SkillcellError
 from skillcell.models.frames import Frame, Layout, project
@@ -224,3 +226,47 @@ def test_saved_archive_has_ordinary_file_permissions(tmp_path, tphsmm):
     finally:
         os.umask(umask)
     assert path.stat().st_mode & 0o777 == 0o644
+
+
+def test_a_float_format_version_is_refused(tmp_path, archive):
+    bad = _rewrite(archive, tmp_path / "v1.0.zip", manifest=lambda m: m | {"format_version": 1.0})
+    assert _refused(bad, "format version 1.0").field == "/format_version"
+
+
+def test_numbers_beyond_a_double_are_refused(tmp_path, archive):
+    with zipfile.ZipFile(archive) as z:
+        text = z.read("manifest.json").decode()
+    text = text.replace('"max_duration": ', '"huge": 1e999, "max_duration": ', 1)
+    bad = _rewrite(archive, tmp_path / "big.zip", members={"manifest.json": text.encode()})
+    _refused(bad, "not valid JSON", "1e999")
+
+
+@pytest.mark.parametrize("meta", [{"x": float("nan")}, {"seed": np.int64(3)}])
+def test_meta_that_would_not_load_is_not_written(archive, tphsmm, meta):
+    before = archive.read_bytes()
+    with pytest.raises(SkillcellError) as info:
+        save_model(archive, tphsmm, meta=meta)
+    assert info.value.field == "/meta"
+    assert archive.read_bytes() == before
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_any_corruption_is_refused_with_a_skillcell_error(tmp_path, archive, data):
+    """Random cuts and byte flips: the load fails with SkillcellError, or the bytes it needs are
+    intact and it loads the same model; never another exception."""
+    blob = bytearray(archive.read_bytes())
+    if data.draw(st.booleans(), label="truncate"):
+        blob = blob[:data.draw(st.integers(0, len(blob) - 1), label="length")]
+    for _ in range(data.draw(st.integers(1, 8), label="flips")):
+        if blob:
+            i = data.draw(st.integers(0, len(blob) - 1), label="at")
+            blob[i] ^= data.draw(st.integers(1, 255), label="xor")
+    bad = tmp_path / "fuzzed.zip"
+    bad.write_bytes(bytes(blob))
+    try:
+        loaded = load_model(bad)
+    except SkillcellError:
+        return
+    for a, b in zip(_arrays(load_model(archive)), _arrays(loaded), strict=True):
+        assert np.array_equal(a, b)

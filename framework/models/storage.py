@@ -20,7 +20,7 @@ import hashlib
 import io
 import json
 import os
-import tempfile
+import secrets
 import zipfile
 import zlib
 from functools import cache
@@ -114,23 +114,27 @@ def save_model(path: str | Path, model: Model, *, meta: dict[str, Any] | None = 
         blobs[name] = blob
         manifest["arrays"][name] = {"shape": list(array.shape), "dtype": str(array.dtype),
                                     "sha256": hashlib.sha256(blob).hexdigest()}
+    try:  # what load_model would refuse is never written
+        text = json.dumps(manifest, indent=2, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise SkillcellError(f"meta must be plain JSON (no NaN, no NumPy values): {e}",
+                             path=path, field="/meta") from None
     jsonschema.validate(manifest, manifest_schema())
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
+    # created like any new file (mode 0666 less the umask), unlike mkstemp's 0600
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as f:
             with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
-                z.writestr(MANIFEST, json.dumps(manifest, indent=2, sort_keys=True))
+                z.writestr(MANIFEST, text)
                 for name, blob in blobs.items():
                     z.writestr(f"arrays/{name}.npy", blob)
             f.flush()
             os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # as an ordinary new file, not mkstemp's 0600
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
     dir_fd = os.open(path.parent, os.O_RDONLY)
     try:
@@ -180,7 +184,7 @@ def _open(path: Path) -> zipfile.ZipFile:
         raise SkillcellError("no such model archive", path=path)
     try:
         return zipfile.ZipFile(path)
-    except zipfile.BadZipFile:
+    except (zipfile.BadZipFile, NotImplementedError, OSError, ValueError, EOFError):
         raise SkillcellError("not a skillcell model archive: not a zip file, or truncated",
                              path=path) from None
 
@@ -190,7 +194,8 @@ def _member(path: Path, z: zipfile.ZipFile, name: str) -> bytes:
         return z.read(name)
     except KeyError:
         raise SkillcellError(f"archive has no {name}", path=path) from None
-    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError) as e:  # CRC, inflate
+    except (zipfile.BadZipFile, zlib.error, NotImplementedError, EOFError, OSError,
+            ValueError) as e:  # CRC, inflate, unsupported compression
         raise SkillcellError(f"archive member {name} is corrupt ({e})", path=path) from None
 
 
@@ -198,9 +203,17 @@ def _reject_constant(name: str) -> None:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not np.isfinite(value):
+        raise ValueError(f"{text} is out of the range of a double")
+    return value
+
+
 def _manifest(path: Path, z: zipfile.ZipFile) -> dict[str, Any]:
     try:
-        manifest = json.loads(_member(path, z, MANIFEST), parse_constant=_reject_constant)
+        manifest = json.loads(_member(path, z, MANIFEST), parse_constant=_reject_constant,
+                              parse_float=_finite_float)
     except (ValueError, UnicodeDecodeError) as e:  # JSONDecodeError is a ValueError
         raise SkillcellError(f"{MANIFEST} is not valid JSON ({e})", path=path) from None
     if isinstance(manifest, dict):
@@ -209,7 +222,7 @@ def _manifest(path: Path, z: zipfile.ZipFile) -> dict[str, Any]:
                                  path=path, field="/format", value=manifest.get("format"))
         version = manifest.get("format_version")
         if isinstance(version, int | float) and not isinstance(version, bool) \
-                and version != FORMAT_VERSION:
+                and (type(version) is not int or version != FORMAT_VERSION):
             raise SkillcellError(
                 f"format version {version} is not supported: this skillcell "
                 f"{__version__} reads version {FORMAT_VERSION}", path=path,
