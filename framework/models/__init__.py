@@ -1,0 +1,11 @@
+"""The probabilistic models of skillcell (paper Sec. III and V-B-2), from the math up.
+
+- ``frames``: poses, quaternions, task parameters ``(A, b)`` and state layouts.
+- ``gaussians``: log-domain Gaussians, sign-folded quaternion deviations, products.
+- ``gmm``: a Gaussian mixture in the world frame; ``gmr``: regression by conditioning it.
+- ``tpgmm``: task-parameterised GMMs and their EM.
+- ``hsmm``: semi-Markov dynamics and the TP-HSMM skill model.
+- ``lqt``: trajectory retrieval by linear-quadratic tracking in a tangent space.
+- ``storage``: the versioned model archive.
+- ``synthetic``: seeded demonstrations of a generic three-frame skill, for tests and benchmarks.
+"""
