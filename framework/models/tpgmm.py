@@ -200,8 +200,9 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     if Z.ndim != 3 or Z.shape[2] != layout.dim:
         raise ValueError(f"Z must be (N, P, {layout.dim}), got {Z.shape}")
     n, p, d = Z.shape
-    if not np.isfinite(Z).all():
-        raise ValueError("Z contains non-finite values")
+    bad = np.flatnonzero(~np.isfinite(Z).all(axis=(1, 2)))
+    if len(bad):
+        raise ValueError(f"Z has non-finite values at sample {bad[0]} ({len(bad)} samples in all)")
     if not 1 <= n_components <= n:
         raise ValueError(f"need 1 <= n_components <= N={n}, got {n_components}")
     lengths = [n] if lengths is None else [int(t) for t in lengths]
