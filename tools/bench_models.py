@@ -20,6 +20,7 @@ import numpy as np
 import scipy
 
 import skillcell
+from skillcell.models.frames import Frame
 from skillcell.models.hsmm import fit_tphsmm
 from skillcell.models.lqt import lqt_batch, lqt_recursive, stepwise_targets
 from skillcell.models.synthetic import LAYOUT, demonstrate, demonstrations, random_frame_poses
@@ -65,6 +66,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = {
         "tpgmm_fit": timeit(lambda: fit_tpgmm(Zcat, k, LAYOUT, lengths=lengths), args.repeats),
         "tphsmm_fit": timeit(lambda: fit_tphsmm(Z, k, LAYOUT), args.repeats),
+        "frames_from_3_poses": timeit(
+            lambda: [Frame.from_pose(p, LAYOUT) for p in new.frame_poses], args.repeats, 200),
         "transform_and_multiply": timeit(lambda: hsmm.in_frames(frames), args.repeats, 200),
         "log_pdf_one_state": timeit(lambda: gmm.log_pdf(x0), args.repeats, 200),
         "transform_and_evaluate": timeit(

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
 POSE_DIM = 7
@@ -132,7 +133,7 @@ class Frame:
         if pose.shape != (POSE_DIM,):
             raise ValueError(f"a pose is [x,y,z,qx,qy,qz,qw], got shape {pose.shape}")
         q = normalize_quaternion(pose[3:])
-        R = Rotation.from_quat(q).as_matrix()
+        R = pin.Quaternion(q).toRotationMatrix()      # Eigen's coefficient order is x, y, z, w
         Q = quaternion_left_matrix(q)
         A = np.eye(layout.dim)
         b = np.zeros(layout.dim)
@@ -171,8 +172,8 @@ def stack_frames(frames: Sequence[Frame]) -> tuple[np.ndarray, np.ndarray, np.nd
 def normalize_quaternion(q: np.ndarray) -> np.ndarray:
     """``(..., 4)`` quaternions scaled to unit norm; a zero quaternion is an error."""
     q = np.asarray(q, dtype=float)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(n < 1e-12):
+    n = np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
+    if (n < 1e-12).any():
         raise ValueError("a quaternion of zero norm is no rotation")
     return q / n
 
@@ -186,15 +187,16 @@ def canonical_quaternion(q: np.ndarray) -> np.ndarray:
     return np.where((key < 0)[..., None], -q, q)
 
 
+_LEFT_INDEX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_LEFT_SIGN = np.array([[1.0, -1, 1, 1], [1, 1, -1, 1], [-1, 1, 1, 1], [-1, -1, -1, 1]])
+
+
 def quaternion_left_matrix(q: np.ndarray) -> np.ndarray:
-    """``(..., 4, 4)`` matrix ``Q(q)`` with ``Q(q) @ p == q * p`` (Hamilton product, scalar last)."""
-    x, y, z, w = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack([
-        np.stack([w, -z, y, x], -1),
-        np.stack([z, w, -x, y], -1),
-        np.stack([-y, x, w, z], -1),
-        np.stack([-x, -y, -z, w], -1),
-    ], -2)
+    """``(..., 4, 4)`` matrix ``Q(q)`` with ``Q(q) @ p == q * p`` (Hamilton product, scalar last).
+
+    Rows: ``[w, -z, y, x]``, ``[z, w, -x, y]``, ``[-y, x, w, z]``, ``[-x, -y, -z, w]``.
+    """
+    return np.asarray(q, dtype=float)[..., _LEFT_INDEX] * _LEFT_SIGN
 
 
 def mean_quaternion(q: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
