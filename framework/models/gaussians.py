@@ -21,7 +21,7 @@ def safe_log(p: np.ndarray) -> np.ndarray:
         return np.log(p)
 
 
-def logsumexp(a: np.ndarray, axis: int | tuple[int, ...] = -1, keepdims: bool = False) -> np.ndarray:
+def logsumexp(a: np.ndarray, axis: int = -1, keepdims: bool = False) -> np.ndarray:
     """``log(sum(exp(a)))`` along ``axis``, stable for large and ``-inf`` entries.
 
     The same as ``scipy.special.logsumexp`` for real inputs, without its per-call overhead:
