@@ -107,32 +107,38 @@ def safe_cholesky(m: np.ndarray, *, max_tries: int = 5) -> np.ndarray:
     return out.reshape(m.shape)
 
 
+def cholesky_with_inverse(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lower Cholesky factors ``L`` of ``(..., D, D)`` covariances and their inverses ``L^-1``."""
+    lc = safe_cholesky(cov)
+    return lc, np.linalg.solve(lc, np.broadcast_to(np.eye(cov.shape[-1]), lc.shape))
+
+
 def precision_cholesky(cov: np.ndarray) -> np.ndarray:
     """``(..., D, D)`` triangular factor ``F`` of the precision: ``inv(cov) = F @ F.T``.
 
     With ``cov = Lc @ Lc.T``, ``F = inv(Lc).T`` (upper triangular): no explicit inverse of ``cov``.
     """
-    lc = safe_cholesky(cov)
-    inv_lc = np.linalg.solve(lc, np.broadcast_to(np.eye(cov.shape[-1]), lc.shape))
-    return np.swapaxes(inv_lc, -1, -2)
+    return np.swapaxes(cholesky_with_inverse(cov)[1], -1, -2)
 
 
-def log_pdf_precision(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray) -> np.ndarray:
+def log_pdf_precision(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
+                      quaternion_slices: Sequence[slice] = (),
+                      precisions: np.ndarray | None = None) -> np.ndarray:
     """Log-densities ``(N, K)`` of samples ``x`` under ``K`` Gaussians given in precision form.
 
     Parameters
     ----------
-    x : ``(N, D)`` or ``(N, K, D)`` (a per-Gaussian copy, e.g. after quaternion sign alignment).
+    x : ``(N, D)`` or ``(N, K, D)`` (a different copy of each sample per Gaussian).
     means : ``(K, D)``.
     prec_chol : ``(K, D, D)`` triangular factors with ``precision_k = F_k @ F_k.T``.
+    quaternion_slices : blocks of ``x`` that are quaternions, counted with their better sign
+        (:func:`folded_deviations`); ``precisions`` may be passed if already known.
     """
     x = np.asarray(x, dtype=float)
-    diff = (x[:, None, :] if x.ndim == 2 else x) - means            # (N, K, D)
-    y = np.einsum("nkd,kde->nke", diff, prec_chol)                  # F^T (x - mu)
-    maha = np.einsum("nke,nke->nk", y, y)
-    half_logdet = np.log(np.diagonal(prec_chol, axis1=-2, axis2=-1)).sum(-1)
-    d = means.shape[-1]
-    return half_logdet - 0.5 * (d * LOG_2PI + maha)
+    xk = x[None] if x.ndim == 2 else np.swapaxes(x, 0, 1)                  # (1 or K, N, D)
+    _, y = folded_deviations(xk, means[:, None, :], prec_chol, quaternion_slices, precisions)
+    maha = np.sum(y * y, axis=-1).T
+    return half_log_det(prec_chol) - 0.5 * (means.shape[-1] * LOG_2PI + maha)
 
 
 def folded_deviations(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,

@@ -88,23 +88,15 @@ class GMM:
 
     @cached_property
     def log_weights(self) -> np.ndarray:
-        with np.errstate(divide="ignore"):
-            return np.log(self.weights)
-
-    @cached_property
-    def _half_logdet_precision(self) -> np.ndarray:
-        return G.half_log_det(self.precision_cholesky)
+        return G.safe_log(self.weights)
 
     def component_log_pdf(self, x: np.ndarray) -> np.ndarray:
         """``(N, K)`` log-density of each sample under each component (weights not included).
 
         Quaternion blocks count with their better sign (see ``gaussians.folded_deviations``).
         """
-        x = np.atleast_2d(np.asarray(x, dtype=float))
-        _, y = G.folded_deviations(x[None], self.means[:, None, :], self.precision_cholesky,
-                                   self.layout.quaternion_slices, self.precisions)  # (K, N, D)
-        maha = np.sum(y * y, axis=-1).T
-        return self._half_logdet_precision - 0.5 * (self.dim * G.LOG_2PI + maha)
+        return G.log_pdf_precision(np.atleast_2d(x), self.means, self.precision_cholesky,
+                                   self.layout.quaternion_slices, self.precisions)
 
     def log_pdf(self, x: np.ndarray) -> np.ndarray:
         """``(N,)`` log-density of samples ``x`` (N, D) under the mixture."""

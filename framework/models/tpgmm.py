@@ -139,12 +139,10 @@ class TPGMM:
         Quaternion blocks count with their better sign, as in the fit.
         """
         Z = np.asarray(Z, dtype=float)
-        n, p, d = Z.shape
-        prec_chol = G.precision_cholesky(self.covariances)
-        _, y = G.folded_deviations(Z.transpose(1, 0, 2), self.means[:, :, None, :], prec_chol,
-                                   self.layout.quaternion_slices)                # (K, P, N, D)
-        maha = np.einsum("kpnd,kpnd->nk", y, y)
-        return G.half_log_det(prec_chol).sum(-1) - 0.5 * (p * d * G.LOG_2PI + maha)
+        if Z.ndim != 3 or Z.shape[1:] != self.means.shape[1:]:
+            raise ValueError(f"Z must be (N, {self.n_frames}, {self.dim}), got {Z.shape}")
+        data = _CentredData(Z, self.layout)
+        return data.e_step(self.means - data.centre, *G.cholesky_with_inverse(self.covariances))[0]
 
     def log_likelihood(self, Z: np.ndarray) -> np.ndarray:
         """``(N,)`` log-likelihood of local data ``Z`` (N, P, D) under the model."""
@@ -220,8 +218,7 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     objective, data_ll = [], []
     converged = False
     for it in range(max_iter + 1):
-        lc = G.safe_cholesky(covs)
-        inv_l = np.linalg.solve(lc, np.broadcast_to(np.eye(d), lc.shape))
+        lc, inv_l = G.cholesky_with_inverse(covs)
         log_lik, diff = data.e_step(means, lc, inv_l)
         log_resp, log_ev = G.log_responsibilities(log_lik, safe_log(weights))
         ll = float(log_ev.sum())
