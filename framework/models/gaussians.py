@@ -123,7 +123,8 @@ def precision_cholesky(cov: np.ndarray) -> np.ndarray:
 
 def log_pdf_precision(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
                       quaternion_slices: Sequence[slice] = (),
-                      precisions: np.ndarray | None = None) -> np.ndarray:
+                      precisions: np.ndarray | None = None,
+                      half_logdet: np.ndarray | None = None) -> np.ndarray:
     """Log-densities ``(N, K)`` of samples ``x`` under ``K`` Gaussians given in precision form.
 
     Parameters
@@ -132,13 +133,15 @@ def log_pdf_precision(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
     means : ``(K, D)``.
     prec_chol : ``(K, D, D)`` triangular factors with ``precision_k = F_k @ F_k.T``.
     quaternion_slices : blocks of ``x`` that are quaternions, counted with their better sign
-        (:func:`folded_deviations`); ``precisions`` may be passed if already known.
+        (:func:`folded_deviations`). ``precisions`` and ``half_logdet`` (``half_log_det`` of
+        ``prec_chol``) may be passed if already known.
     """
     x = np.asarray(x, dtype=float)
     xk = x[None] if x.ndim == 2 else np.swapaxes(x, 0, 1)                  # (1 or K, N, D)
     _, y = folded_deviations(xk, means[:, None, :], prec_chol, quaternion_slices, precisions)
     maha = np.sum(y * y, axis=-1).T
-    return half_log_det(prec_chol) - 0.5 * (means.shape[-1] * LOG_2PI + maha)
+    half_logdet = half_log_det(prec_chol) if half_logdet is None else half_logdet
+    return half_logdet - 0.5 * (means.shape[-1] * LOG_2PI + maha)
 
 
 def folded_deviations(x: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,

@@ -90,13 +90,18 @@ class GMM:
     def log_weights(self) -> np.ndarray:
         return G.safe_log(self.weights)
 
+    @cached_property
+    def _half_logdet_precision(self) -> np.ndarray:
+        return G.half_log_det(self.precision_cholesky)
+
     def component_log_pdf(self, x: np.ndarray) -> np.ndarray:
         """``(N, K)`` log-density of each sample under each component (weights not included).
 
         Quaternion blocks count with their better sign (see ``gaussians.folded_deviations``).
         """
         return G.log_pdf_precision(np.atleast_2d(x), self.means, self.precision_cholesky,
-                                   self.layout.quaternion_slices, self.precisions)
+                                   self.layout.quaternion_slices, self.precisions,
+                                   self._half_logdet_precision)
 
     def log_pdf(self, x: np.ndarray) -> np.ndarray:
         """``(N,)`` log-density of samples ``x`` (N, D) under the mixture."""
