@@ -91,9 +91,7 @@ class SemiMarkovChain:
     @cached_property
     def log_duration_survival(self) -> np.ndarray:
         """``(K, max_duration)`` log P(stay >= d) for d = 1..max_duration."""
-        pmf = self.log_duration_pmf
-        rev = np.logaddexp.accumulate(pmf[:, ::-1], axis=1)[:, ::-1]
-        return np.minimum(rev, 0.0)
+        return _log_survival(self.log_duration_pmf)
 
     def forward(self, horizon: int, log_obs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The forward variables over ``horizon`` steps, optionally with observations.
@@ -237,9 +235,8 @@ class SemiMarkovChain:
         t_end, j = np.unravel_index(np.argmax(ends), ends.shape)
         t_end, j, best = int(t_end) + 1, int(j), ends[t_end, j]
         if horizon is not None:
-            first_survival = np.minimum(np.logaddexp.accumulate(first[:, ::-1], axis=1)[:, ::-1], 0)
             cut, cut_d, cut_i = self._stays_ending_at(
-                t_max, delta, start, self.log_duration_survival, first_survival)
+                t_max, delta, start, self.log_duration_survival, _log_survival(first))
             jc = int(np.argmax(cut))
             if cut[jc] > best:                            # the horizon cuts the last stay short
                 best = cut[jc]
@@ -280,6 +277,11 @@ class SemiMarkovChain:
         best_d = score.argmax(axis=0)
         cols = np.arange(k)
         return score[best_d, cols], best_d + 1, best_i[best_d, cols]
+
+
+def _log_survival(log_pmf: np.ndarray) -> np.ndarray:
+    """``(K, n)`` log P(stay >= d) from a log pmf over d = 1..n (clipped at 0 for rounding)."""
+    return np.minimum(np.logaddexp.accumulate(log_pmf[:, ::-1], axis=1)[:, ::-1], 0.0)
 
 
 class _WindowSums:

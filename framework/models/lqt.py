@@ -136,9 +136,10 @@ class TangentSpace:
         means = np.array(means, dtype=float)
         for b, qs in enumerate(self.layout.quaternion_slices):
             flip = means[:, qs] @ self.q_refs[b] < 0
-            means[flip, qs] *= -1.0
-            s = np.where(flip[:, None], self.layout.quaternion_flip(b), 1.0)
-            covariances = covariances * s[:, :, None] * s[:, None, :]
+            if flip.any():
+                means[flip] *= self.layout.quaternion_flip(b)
+                covariances = np.array(covariances, dtype=float)
+                covariances[flip] *= self.layout.quaternion_flip_outer(b)
         H = self.jacobian(means)
         mu_y = self.to_tangent(means)
         for kind, _, ys in self._pieces:

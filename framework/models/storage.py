@@ -54,13 +54,12 @@ def manifest_schema() -> dict:
 
 def _encode(model: Model) -> tuple[str, Layout, dict[str, np.ndarray], dict[str, float]]:
     if isinstance(model, GMM):
-        return "gmm", model.layout, {"weights": model.weights, "means": model.means,
-                                     "covariances": model.covariances}, {}
+        return "gmm", model.layout, _mixture_arrays(model), {}
     if isinstance(model, TPGMM):
-        return "tpgmm", model.layout, _tpgmm_arrays(model), {}
+        return "tpgmm", model.layout, _mixture_arrays(model), {}
     if isinstance(model, TPHSMM):
         c = model.chain
-        arrays = _tpgmm_arrays(model.tpgmm) | {
+        arrays = _mixture_arrays(model.tpgmm) | {
             "log_initial": c.log_initial, "log_transition": c.log_transition,
             "log_exit": c.log_exit, "duration_mean": c.duration_mean,
             "duration_std": c.duration_std}
@@ -68,7 +67,7 @@ def _encode(model: Model) -> tuple[str, Layout, dict[str, np.ndarray], dict[str,
     raise TypeError(f"cannot save a {type(model).__name__}")
 
 
-def _tpgmm_arrays(m: TPGMM) -> dict[str, np.ndarray]:
+def _mixture_arrays(m: GMM | TPGMM) -> dict[str, np.ndarray]:
     return {"weights": m.weights, "means": m.means, "covariances": m.covariances}
 
 
