@@ -23,12 +23,9 @@ import os
 import secrets
 import zipfile
 import zlib
-from functools import cache
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import jsonschema
 import numpy as np
 
 from skillcell import __version__
@@ -37,19 +34,13 @@ from skillcell.models.frames import Layout
 from skillcell.models.gmm import GMM
 from skillcell.models.hsmm import TPHSMM, SemiMarkovChain
 from skillcell.models.tpgmm import TPGMM
+from skillcell.schema import validate
 
 FORMAT = "skillcell-model-archive"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 
 Model = GMM | TPGMM | TPHSMM
-
-
-@cache
-def manifest_schema() -> dict:
-    """The JSON Schema of an archive manifest (shipped in ``skillcell.schemas``)."""
-    text = resources.files("skillcell.schemas").joinpath("model-archive.schema.json").read_text()
-    return json.loads(text)
 
 
 def _encode(model: Model) -> tuple[str, Layout, dict[str, np.ndarray], dict[str, float]]:
@@ -118,7 +109,7 @@ def save_model(path: str | Path, model: Model, *, meta: dict[str, Any] | None = 
     except (TypeError, ValueError) as e:
         raise SkillcellError(f"meta must be plain JSON (no NaN, no NumPy values): {e}",
                              path=path, field="/meta") from None
-    jsonschema.validate(manifest, manifest_schema())
+    validate(manifest, "model-archive", path=path, what=f"{MANIFEST} to write:")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
     # created like any new file (mode 0666 less the umask), unlike mkstemp's 0600
@@ -226,12 +217,7 @@ def _manifest(path: Path, z: zipfile.ZipFile) -> dict[str, Any]:
                 f"format version {version} is not supported: this skillcell "
                 f"{__version__} reads version {FORMAT_VERSION}", path=path,
                 field="/format_version", value=version)
-    error = jsonschema.exceptions.best_match(
-        jsonschema.Draft202012Validator(manifest_schema()).iter_errors(manifest))
-    if error is not None:
-        pointer = "/" + "/".join(str(p) for p in error.absolute_path)
-        raise SkillcellError(f"{MANIFEST} does not match its schema: {error.message}",
-                             path=path, field=pointer) from None
+    validate(manifest, "model-archive", path=path, what=f"{MANIFEST} does not match its schema:")
     return manifest
 
 

@@ -1,0 +1,166 @@
+# Task-1 of the GTN paper (Sec. VI-A): one letter on a platform with an edge.
+# Units m, rad, s; poses [x, y, z, qx, qy, qz, qw] in the world frame (robot base at the origin).
+format: skillcell-cell
+format_version: 1
+name: scrabble-task1
+description: One letter to bring to a goal pose in 6D; re-orientation at the platform edge.
+
+robot:
+  model: franka_panda/panda.urdf
+  base: [0, 0, 0, 0, 0, 0, 1]
+  home: [0.0, -0.5, 0.0, -2.3, 0.0, 1.8, 0.785]
+  limits:                     # Franka Panda datasheet
+    velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
+    acceleration: [15, 7.5, 10, 12.5, 15, 20, 20]
+    jerk: [7500, 3750, 5000, 6250, 7500, 10000, 10000]
+  gripper_limits: {velocity: 0.1, acceleration: 1.0, jerk: 20.0}
+
+driver: {plugin: pybullet, gui: false, control_rate_hz: 1000}
+bus: {mode: peer, multicast_scouting: false}
+
+fixtures:
+  - name: platform            # top at z = 0.05; the edge is its side at y = -0.25
+    parts: [{box: [0.40, 0.60, 0.05]}]
+    pose: [0.50, 0.05, 0.025, 0, 0, 0, 1]
+    color: [0.55, 0.45, 0.35, 1]
+
+objects:
+  - name: letter              # an "L", 6 x 2.5 x 8 cm, frame at the centre of its bounding box
+    parts:
+      - {box: [0.02, 0.025, 0.08], at: [-0.02, 0, 0]}
+      - {box: [0.04, 0.025, 0.02], at: [0.01, 0, -0.03]}
+    mass: 0.08
+    color: [0.85, 0.2, 0.2, 1]
+    stances:
+      standing: [0, 0, 0, 1]
+      lying: [0.7071068, 0, 0, 0.7071068]
+    grasps:
+      top: [-0.02, 0, 0.025, 0, 1, 0, 0]                  # standing: from above, across the thickness
+      side: [0.02, 0, -0.03, 0, -0.7071068, 0, 0.7071068]  # standing: the foot's end, horizontally
+      flat: [-0.02, 0, 0.02, 0.5, 0.5, -0.5, 0.5]          # lying: from above, across the stem
+    home: {region: platform, stance: standing, yaw: [0, 0]}
+
+regions:
+  platform: {surface: platform, x: [0.36, 0.64], y: [-0.17, 0.28]}
+  workspace: {surface: platform, x: [0.36, 0.64], y: [-0.235, 0.28]}
+  edge: {surface: platform, x: [0.42, 0.58], y: [-0.238, -0.232]}
+
+skills:
+  - name: Pi_St
+    description: pick a standing letter from the top
+    objects: [letter]
+    demo:
+      start: {letter: {region: platform, stance: standing}}
+      steps:
+        - {move: {grasp: [letter, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
+        - {move: {grasp: [letter, top]}, duration: 1.0}
+        - {gripper: close, duration: 0.8}
+        - {move: {lift: 0.12}, duration: 1.0}
+      expect: {letter: {held: true}}
+
+  - name: Pi_Si
+    description: pick a standing letter from the side; only where its foot overhangs the edge
+    objects: [letter]
+    demo:
+      start: {letter: {region: edge, stance: standing, yaw: [-1.65, -1.49]}}
+      steps:
+        - {move: {grasp: [letter, side], back: 0.08}, gripper: open, duration: 1.8}
+        - {move: {grasp: [letter, side]}, duration: 1.0}
+        - {gripper: close, duration: 0.8}
+        - {move: {lift: 0.03}, duration: 0.6}
+      expect: {letter: {held: true}}
+
+  - name: Pi_Fl
+    description: pick a lying letter from the top
+    objects: [letter]
+    demo:
+      start: {letter: {region: platform, stance: lying}}
+      steps:
+        - {move: {grasp: [letter, flat], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
+        - {move: {grasp: [letter, flat]}, duration: 1.0}
+        - {gripper: close, duration: 0.8}
+        - {move: {lift: 0.12}, duration: 1.0}
+      expect: {letter: {held: true}}
+
+  - name: Re_St2Fl
+    description: lay a side-grasped standing letter down at the edge
+    objects: [letter]
+    demo:
+      start: {letter: {region: edge, stance: standing, yaw: [-1.65, -1.49]}}
+      after: [Pi_Si]
+      steps:
+        - {move: {carry: {object: letter, stance: lying, height: 0.004}}, duration: 2.0}
+        - {gripper: open, duration: 0.6}
+        - {move: {retreat: 0.08}, duration: 1.0}
+      expect: {letter: {held: false, stance: lying}}
+
+  - name: Re_Fl2St
+    description: stand a top-grasped lying letter up at the edge
+    objects: [letter]
+    demo:
+      start: {letter: {region: edge, stance: lying, yaw: [3.06, 3.22]}}
+      after: [Pi_Fl]
+      steps:
+        - {move: {carry: {object: letter, stance: standing, height: 0.004}}, duration: 2.0}
+        - {gripper: open, duration: 0.6}
+        - {move: {retreat: 0.08}, duration: 1.0}
+      expect: {letter: {held: false, stance: standing}}
+
+  - name: Ro_St
+    description: turn a held standing letter to a yaw
+    objects: [letter]
+    free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
+    demo:
+      start: {letter: {region: platform, stance: standing}}
+      after: [Pi_St]
+      steps:
+        - {move: {carry: {object: letter, yaw: yaw, height: 0.12}}, duration: 2.5}
+      expect: {letter: {held: true, yaw: yaw}}
+
+  - name: Ro_Fl
+    description: turn a held lying letter to a yaw
+    objects: [letter]
+    free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
+    demo:
+      start: {letter: {region: platform, stance: lying}}
+      after: [Pi_Fl]
+      steps:
+        - {move: {carry: {object: letter, yaw: yaw, height: 0.12}}, duration: 2.5}
+      expect: {letter: {held: true, yaw: yaw}}
+
+  - name: Tr_St
+    description: put a held standing letter down at a position
+    objects: [letter]
+    free: [{name: target, kind: position, region: workspace}]
+    demo:
+      start: {letter: {region: platform, stance: standing}}
+      after: [Pi_St]
+      steps:
+        - {move: {carry: {object: letter, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter, position: target, height: 0.004}}, duration: 0.8}
+        - {gripper: open, duration: 0.6}
+        - {move: {retreat: 0.10}, duration: 1.0}
+      expect: {letter: {held: false, stance: standing, position: target}}
+
+  - name: Tr_Fl
+    description: put a held lying letter down at a position
+    objects: [letter]
+    free: [{name: target, kind: position, region: workspace}]
+    demo:
+      start: {letter: {region: platform, stance: lying}}
+      after: [Pi_Fl]
+      steps:
+        - {move: {carry: {object: letter, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter, position: target, height: 0.004}}, duration: 0.8}
+        - {gripper: open, duration: 0.6}
+        - {move: {retreat: 0.10}, duration: 1.0}
+      expect: {letter: {held: false, stance: lying, position: target}}
+
+  - name: Reset
+    description: send the arm home
+    objects: []
+    demo:
+      start: {letter: {region: platform, stance: standing}}
+      after: [Pi_St, Tr_St]
+      steps:
+        - {move: {home: true}, gripper: open, duration: 2.5}

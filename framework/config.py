@@ -1,0 +1,405 @@
+"""Cell configs: one YAML file per workstation, checked against ``schemas/cell.schema.json``.
+
+:func:`load_cell` refuses a bad config before anything starts, with the file, the field (a JSON
+pointer), the value and what was expected. The result is a tree of frozen dataclasses; nothing in
+``skillcell`` names a particular cell, object or skill.
+
+Conventions: metres, radians; poses ``[x, y, z, qx, qy, qz, qw]`` in the world frame; an object at
+``yaw`` in ``stance`` has orientation ``Rz(yaw) * stance``; a grasp is the pose of the gripper's
+end-effector link (z = approach, y = finger axis) in the object frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
+
+from skillcell.errors import SkillcellError
+from skillcell.schema import validate
+
+UNIT_TOLERANCE = 1e-3  # |q| may differ from 1 by this much; the quaternion is then normalised
+
+
+@dataclass(frozen=True)
+class Part:
+    """A box (full sides ``size``) or cylinder (``size = (radius, length)``, axis z) in its body."""
+
+    kind: str
+    size: tuple[float, ...]
+    at: np.ndarray          # (3,) m, in the body frame
+    rotation: np.ndarray    # (4,) quaternion, in the body frame
+
+    def points(self) -> np.ndarray:
+        """(n, 3) points in the body frame whose convex hull is the part (cylinders: 2 x 32 rim)."""
+        if self.kind == "box":
+            half = np.array(self.size) / 2
+            local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+        else:
+            radius, length = self.size
+            a = np.linspace(0, 2 * math.pi, 32, endpoint=False)
+            rim = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)
+            ends = [np.c_[rim, np.full(32, z)] for z in (-length / 2, length / 2)]
+            local = np.concatenate(ends)
+        return Rotation.from_quat(self.rotation).apply(local) + self.at
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid body built from parts: a fixture (static, ``pose`` set) or an object."""
+
+    name: str
+    parts: tuple[Part, ...]
+    color: tuple[float, ...] | None
+
+    def points(self) -> np.ndarray:
+        """(n, 3) hull points of all parts in the body frame."""
+        return np.concatenate([p.points() for p in self.parts])
+
+    def extent_z(self, orientation: np.ndarray) -> tuple[float, float]:
+        """Lowest and highest z of the body (m) relative to its frame origin, at ``orientation``."""
+        z = Rotation.from_quat(orientation).apply(self.points())[:, 2]
+        return float(z.min()), float(z.max())
+
+
+@dataclass(frozen=True)
+class Fixture(Body):
+    pose: np.ndarray = field(default_factory=lambda: np.r_[0, 0, 0, 0, 0, 0, 1.0])
+
+    def top(self) -> float:
+        """Height (m, world) of the fixture's highest point: where regions on it lie."""
+        return float(self.pose[2] + self.extent_z(self.pose[3:])[1])
+
+
+@dataclass(frozen=True)
+class Placement:
+    region: str
+    stance: str
+    yaw: tuple[float, float] = (-math.pi, math.pi)
+
+
+@dataclass(frozen=True)
+class ObjectSpec(Body):
+    mass: float = 0.1
+    friction: float = 0.8
+    stances: dict[str, np.ndarray] = field(default_factory=dict)   # name -> (4,) quaternion
+    grasps: dict[str, np.ndarray] = field(default_factory=dict)    # name -> (7,) ee in object
+    home: Placement | None = None
+
+    def orientation(self, stance: str, yaw: float) -> np.ndarray:
+        """Quaternion of the object resting in ``stance`` turned by ``yaw`` about world z."""
+        return (Rotation.from_euler("z", yaw) * Rotation.from_quat(self.stances[stance])).as_quat()
+
+    def rest_height(self, orientation: np.ndarray) -> float:
+        """Height (m) of the object frame above the surface it rests on at ``orientation``."""
+        return -self.extent_z(orientation)[0]
+
+
+@dataclass(frozen=True)
+class Region:
+    """A rectangle on the top of a fixture (world x, y) or of an object (its yaw-turned frame)."""
+
+    name: str
+    surface: str   # fixture or object name
+    x: tuple[float, float]
+    y: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class FreeParameter:
+    """A task parameter chosen by a planner: a position on ``region``, or a yaw in ``range``."""
+
+    name: str
+    kind: str
+    region: str | None = None
+    range: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Skill:
+    name: str
+    objects: tuple[str, ...]
+    free: tuple[FreeParameter, ...]
+    description: str = ""
+    demo: dict[str, Any] | None = None   # the teleoperator's script, as validated; never learned from
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Velocity, acceleration and jerk bounds: (7,) per joint (rad/s^k) or a scalar (gripper, m/s^k)."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+
+@dataclass(frozen=True)
+class Robot:
+    model: Path
+    base: np.ndarray          # (7,) pose of the robot base in the world
+    home: np.ndarray          # (7,) joint angles, rad
+    ee_link: str
+    hand_link: str
+    gripper_max: float        # m
+    limits: Limits
+    gripper_limits: Limits
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    plugin: str
+    gui: bool
+    control_rate_hz: float
+    solver_iterations: int
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    mode: str
+    multicast_scouting: bool
+    connect: tuple[str, ...]
+    listen: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """A validated cell config."""
+
+    name: str
+    path: Path
+    description: str
+    robot: Robot
+    driver: DriverConfig
+    bus: BusConfig
+    fixtures: dict[str, Fixture]
+    objects: dict[str, ObjectSpec]
+    regions: dict[str, Region]
+    skills: dict[str, Skill]
+
+    def skill(self, name: str) -> Skill:
+        try:
+            return self.skills[name]
+        except KeyError:
+            raise SkillcellError(f"no skill {name!r} in this cell (it has {', '.join(self.skills)})",
+                                 path=self.path) from None
+
+
+def load_cell(path: str | Path) -> Cell:
+    """Read, validate and build the cell config at ``path`` (YAML or JSON)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise SkillcellError(f"cannot read cell config ({e})", path=path) from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise SkillcellError(f"not valid YAML{where}: {getattr(e, 'problem', e)}", path=path) from None
+    return build_cell(raw, path)
+
+
+def build_cell(raw: Any, path: str | Path) -> Cell:
+    """Validate a parsed config (``path`` names it in errors) and build the :class:`Cell`."""
+    path = Path(path)
+    validate(raw, "cell", path=path)
+    return _Builder(raw, path).cell()
+
+
+class _Builder:
+    """The checks a schema cannot express (names that refer to each other, unit quaternions)."""
+
+    def __init__(self, raw: dict, path: Path) -> None:
+        self.raw, self.path = raw, path
+
+    def fail(self, message: str, field: str, value: Any = None) -> SkillcellError:
+        return SkillcellError(message, path=self.path, field=field, value=value)
+
+    def quat(self, q: list[float], field: str) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        if abs(np.linalg.norm(q) - 1) > UNIT_TOLERANCE:
+            raise self.fail(f"expected a unit quaternion [qx, qy, qz, qw] (norm {np.linalg.norm(q):.4f})",
+                            field, q.tolist())
+        return q / np.linalg.norm(q)
+
+    def pose(self, p: list[float], field: str) -> np.ndarray:
+        return np.r_[np.asarray(p[:3], dtype=float), self.quat(p[3:], field)]
+
+    def range(self, r: list[float], field: str) -> tuple[float, float]:
+        if r[0] > r[1]:
+            raise self.fail("expected [low, high] with low <= high", field, r)
+        return float(r[0]), float(r[1])
+
+    def name_in(self, name: str, known: dict | set, what: str, field: str) -> str:
+        if name not in known:
+            listed = ", ".join(sorted(known)) or "none"
+            raise self.fail(f"expected the name of a {what} (known: {listed})", field, name)
+        return name
+
+    def parts(self, raw_parts: list[dict], field: str) -> tuple[Part, ...]:
+        out = []
+        for i, p in enumerate(raw_parts):
+            kind = "box" if "box" in p else "cylinder"
+            out.append(Part(kind, tuple(float(s) for s in p[kind]), np.asarray(p.get("at", [0, 0, 0]), float),
+                            self.quat(p.get("rotation", [0, 0, 0, 1]), f"{field}/{i}/rotation")))
+        return tuple(out)
+
+    def robot(self) -> Robot:
+        r = self.raw["robot"]
+        model = Path(r["model"])
+        if not model.is_absolute():
+            import pybullet_data
+
+            candidates = [self.path.parent / model, Path(pybullet_data.getDataPath()) / model]
+            model = next((c for c in candidates if c.is_file()), candidates[0])
+        if not model.is_file():
+            raise self.fail("robot model not found (looked next to the config and in pybullet_data)",
+                            "/robot/model", r["model"])
+        return Robot(model.resolve(), self.pose(r["base"], "/robot/base"), np.asarray(r["home"], float),
+                     r.get("ee_link", "panda_grasptarget"), r.get("hand_link", "panda_hand"),
+                     float(r.get("gripper_max", 0.08)), _limits(r["limits"]), _limits(r["gripper_limits"]))
+
+    def cell(self) -> Cell:
+        raw = self.raw
+        fixtures: dict[str, Fixture] = {}
+        objects: dict[str, ObjectSpec] = {}
+        for kind, items in (("fixtures", raw["fixtures"]), ("objects", raw["objects"])):
+            for i, b in enumerate(items):
+                f = f"/{kind}/{i}"
+                if b["name"] in fixtures or b["name"] in objects:
+                    raise self.fail("expected a name no other fixture or object has", f"{f}/name", b["name"])
+                parts = self.parts(b["parts"], f"{f}/parts")
+                color = tuple(b["color"]) if "color" in b else None
+                if kind == "fixtures":
+                    fixtures[b["name"]] = Fixture(b["name"], parts, color, self.pose(b["pose"], f"{f}/pose"))
+                    continue
+                stances = {k: self.quat(q, f"{f}/stances/{k}") for k, q in b["stances"].items()}
+                grasps = {k: self.pose(g, f"{f}/grasps/{k}") for k, g in b["grasps"].items()}
+                objects[b["name"]] = ObjectSpec(b["name"], parts, color, float(b["mass"]),
+                                                float(b.get("friction", 0.8)), stances, grasps, None)
+        regions = {}
+        for name, r in raw.get("regions", {}).items():
+            f = f"/regions/{name}"
+            self.name_in(r["surface"], fixtures.keys() | objects.keys(), "fixture or object", f"{f}/surface")
+            regions[name] = Region(name, r["surface"], self.range(r["x"], f"{f}/x"),
+                                   self.range(r["y"], f"{f}/y"))
+        for i, b in enumerate(raw["objects"]):
+            objects[b["name"]] = _with_home(objects[b["name"]], self.placement(
+                b["home"], objects[b["name"]], regions, f"/objects/{i}/home"))
+        skills = self.skills(objects, regions)
+        bus = raw.get("bus", {})
+        d = raw["driver"]
+        return Cell(
+            name=raw["name"], path=self.path, description=raw.get("description", ""), robot=self.robot(),
+            driver=DriverConfig(d["plugin"], bool(d.get("gui", False)), float(d.get("control_rate_hz", 1000)),
+                                int(d.get("solver_iterations", 50))),
+            bus=BusConfig(bus.get("mode", "peer"), bool(bus.get("multicast_scouting", False)),
+                          tuple(bus.get("connect", [])), tuple(bus.get("listen", []))),
+            fixtures=fixtures, objects=objects, regions=regions, skills=skills)
+
+    def placement(self, p: dict, obj: ObjectSpec, regions: dict, field: str) -> Placement:
+        self.name_in(p["region"], regions, "region", f"{field}/region")
+        if regions[p["region"]].surface == obj.name:
+            raise self.fail("an object cannot rest on a region of itself", f"{field}/region", p["region"])
+        self.name_in(p["stance"], obj.stances, f"stance of {obj.name}", f"{field}/stance")
+        yaw = p.get("yaw", [-math.pi, math.pi])
+        return Placement(p["region"], p["stance"], self.range(yaw, f"{field}/yaw"))
+
+    def skills(self, objects: dict[str, ObjectSpec], regions: dict[str, Region]) -> dict[str, Skill]:
+        skills: dict[str, Skill] = {}
+        raw_skills = self.raw["skills"]
+        names = [s["name"] for s in raw_skills]
+        for i, s in enumerate(raw_skills):
+            f = f"/skills/{i}"
+            if s["name"] in skills:
+                raise self.fail("expected a skill name used once", f"{f}/name", s["name"])
+            for j, o in enumerate(s["objects"]):
+                self.name_in(o, objects, "object", f"{f}/objects/{j}")
+            free = []
+            for j, p in enumerate(s.get("free", [])):
+                if any(q.name == p["name"] for q in free):
+                    raise self.fail("expected a free parameter name used once", f"{f}/free/{j}/name",
+                                    p["name"])
+                if p["kind"] == "position":
+                    self.name_in(p["region"], regions, "region", f"{f}/free/{j}/region")
+                    free.append(FreeParameter(p["name"], "position", region=p["region"]))
+                else:
+                    yaw_range = self.range(p["range"], f"{f}/free/{j}/range")
+                    free.append(FreeParameter(p["name"], "yaw", range=yaw_range))
+            skill = Skill(s["name"], tuple(s["objects"]), tuple(free), s.get("description", ""),
+                          s.get("demo"))
+            if skill.demo is not None:
+                self.demo(skill, objects, regions, names, f"{f}/demo")
+            skills[skill.name] = skill
+        self.no_cycles(skills)
+        return skills
+
+    def demo(self, skill: Skill, objects: dict, regions: dict, skill_names: list[str], f: str) -> None:
+        demo = skill.demo
+        free = {p.name: p for p in skill.free}
+        for name, p in demo.get("start", {}).items():
+            self.name_in(name, objects, "object", f"{f}/start/{name}")
+            self.placement(p, objects[name], regions, f"{f}/start/{name}")
+        for j, a in enumerate(demo.get("after", [])):
+            self.name_in(a, set(skill_names) - {skill.name}, "skill other than this one", f"{f}/after/{j}")
+        for j, step in enumerate(demo["steps"]):
+            move = step.get("move", {})
+            g = f"{f}/steps/{j}/move"
+            if "grasp" in move:
+                o, grasp = move["grasp"]
+                self.name_in(o, objects, "object", f"{g}/grasp/0")
+                self.name_in(grasp, objects[o].grasps, f"grasp of {o}", f"{g}/grasp/1")
+            kinds = [k for k in ("grasp", "lift", "retreat", "carry", "home") if k in move]
+            if len(kinds) > 1:
+                raise self.fail(f"expected one kind of move, got {' and '.join(kinds)}", g)
+            if move and not kinds:
+                raise self.fail("expected one of grasp, lift, retreat, carry, home", g)
+            if "carry" in move:
+                c = move["carry"]
+                self.name_in(c["object"], objects, "object", f"{g}/carry/object")
+                for key, kind in (("position", "position"), ("yaw", "yaw")):
+                    value = c.get(key, "keep")
+                    if value != "keep" and (value not in free or free[value].kind != kind):
+                        raise self.fail(f"expected 'keep' or a free {kind} parameter of {skill.name}",
+                                        f"{g}/carry/{key}", value)
+                stance = c.get("stance", "keep")
+                if stance != "keep":
+                    self.name_in(stance, objects[c["object"]].stances, f"stance of {c['object']}",
+                                 f"{g}/carry/stance")
+        for name, e in demo.get("expect", {}).items():
+            g = f"{f}/expect/{name}"
+            self.name_in(name, objects, "object", g)
+            if "stance" in e:
+                self.name_in(e["stance"], objects[name].stances, f"stance of {name}", f"{g}/stance")
+            if "region" in e:
+                self.name_in(e["region"], regions, "region", f"{g}/region")
+            for key in ("position", "yaw"):
+                if key in e and (e[key] not in free or free[e[key]].kind != key):
+                    raise self.fail(f"expected a free {key} parameter of {skill.name}", f"{g}/{key}", e[key])
+
+    def no_cycles(self, skills: dict[str, Skill]) -> None:
+        index = {s["name"]: i for i, s in enumerate(self.raw["skills"])}
+
+        def visit(name: str, trail: tuple[str, ...]) -> None:
+            for a in (skills[name].demo or {}).get("after", []):
+                if a in trail:
+                    raise self.fail("demonstration prerequisites form a cycle: " + " -> ".join(trail + (a,)),
+                                    f"/skills/{index[trail[0]]}/demo/after", a)
+                visit(a, trail + (a,))
+
+        for name in skills:
+            visit(name, (name,))
+
+
+def _limits(raw: dict) -> Limits:
+    return Limits(*(np.asarray(raw[k], dtype=float) for k in ("velocity", "acceleration", "jerk")))
+
+
+def _with_home(obj: ObjectSpec, home: Placement) -> ObjectSpec:
+    return ObjectSpec(obj.name, obj.parts, obj.color, obj.mass, obj.friction, obj.stances, obj.grasps, home)

@@ -1,0 +1,6 @@
+"""From a Cartesian reference to the arm: IK (Pinocchio), smoothing (Ruckig), the driver.
+
+- ``driver``: what a device driver provides (and faults an emulated one can inject).
+- ``kinematics``: forward and inverse kinematics in the world frame.
+- ``motion``: the motion path, Cartesian reference -> IK -> Ruckig -> joint commands.
+"""

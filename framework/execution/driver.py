@@ -1,0 +1,45 @@
+"""What the motion path needs from a device driver (entry point group ``skillcell.drivers``).
+
+A driver is made from a cell config by its entry point's callable, ``factory(cell) -> Driver``.
+Time advances only through :meth:`Driver.step`: in lock-step runs the caller steps as fast as it
+likes; a real-time runner calls it at the control rate. Both use the same code.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from skillcell.state import CellState
+
+
+@runtime_checkable
+class Driver(Protocol):
+    control_period: float  # s between two control cycles
+
+    def state(self) -> CellState:
+        """The observed state now."""
+
+    def command(self, joints: np.ndarray, gripper: float) -> None:
+        """Joint position reference (7,) rad and finger gap (m) for the coming cycles."""
+
+    def step(self, cycles: int = 1) -> None:
+        """Advance by ``cycles`` control cycles."""
+
+    def reset(self, joints: np.ndarray, gripper: float, objects: dict[str, np.ndarray]) -> None:
+        """Put the arm at ``joints`` (at rest, nothing held) and each named object at its pose."""
+
+    def close(self) -> None:
+        """Release the device."""
+
+
+@runtime_checkable
+class FaultInjection(Protocol):
+    """Faults an emulated cell can inject for tests: the world changing behind the planner."""
+
+    def move_object(self, name: str, pose: np.ndarray) -> None:
+        """Put object ``name`` at ``pose`` (7,), as if moved by hand; a grasp on it is lost."""
+
+    def drop_grasp(self) -> None:
+        """Let go of whatever the gripper holds, as if it slipped."""

@@ -1,0 +1,104 @@
+"""Forward and inverse kinematics of the arm with Pinocchio, in the world frame.
+
+The URDF's arm joints (revolute) are kept and its finger joints locked, so the model has 7
+degrees of freedom. Joint limits are the URDF's shrunk by ``margin`` (0.0698 rad gives the Franka
+Panda's published soft limits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from skillcell.config import Robot
+
+JOINT_MARGIN = 0.0698     # rad kept clear of each URDF joint limit
+POSITION_TOL = 1e-4       # m: IK converged
+ROTATION_TOL = 1e-3       # rad
+ACCEPT_POSITION = 2e-3    # m: an unconverged solution still within this is used
+ACCEPT_ROTATION = 2e-2    # rad
+DAMPING = 1e-2            # damped least squares, rad-equivalent
+POSTURE_GAIN = 0.05       # pull towards the posture (home) in the null space, per iteration
+
+
+class Unreachable(Exception):
+    """A pose the arm cannot reach within its joint limits (not sent to the arm)."""
+
+    def __init__(self, pose: np.ndarray, position_error: float, rotation_error: float,
+                 index: int | None = None) -> None:
+        self.pose, self.index = pose, index
+        self.position_error, self.rotation_error = position_error, rotation_error
+        at = "" if index is None else f" (waypoint {index})"
+        super().__init__(f"pose {np.round(pose, 4).tolist()} is unreachable{at}: best solution is "
+                         f"{position_error * 1e3:.1f} mm and {np.degrees(rotation_error):.1f} deg off")
+
+
+@dataclass(frozen=True)
+class IKResult:
+    joints: np.ndarray        # (7,) rad
+    position_error: float     # m
+    rotation_error: float     # rad
+    iterations: int
+
+
+def pose_to_se3(pose: np.ndarray) -> pin.SE3:
+    """``[x, y, z, qx, qy, qz, qw]`` -> SE3."""
+    return pin.XYZQUATToSE3(np.asarray(pose, dtype=float))
+
+
+def se3_to_pose(m: pin.SE3) -> np.ndarray:
+    return pin.SE3ToXYZQUAT(m)
+
+
+class ArmKinematics:
+    """The arm of ``robot``: ``fk(joints)`` and warm-started damped-least-squares ``ik``."""
+
+    def __init__(self, robot: Robot, margin: float = JOINT_MARGIN) -> None:
+        full = pin.buildModelFromUrdf(str(robot.model))
+        locked = [j for j in range(1, full.njoints)
+                  if not full.joints[j].shortname().startswith("JointModelR")]   # fingers
+        self.model = pin.buildReducedModel(full, locked, pin.neutral(full))
+        assert self.model.nq == 7, f"expected 7 revolute arm joints, found {self.model.nq}"
+        self.data = self.model.createData()
+        self.ee = self.model.getFrameId(robot.ee_link)
+        assert self.ee < len(self.model.frames), f"no link {robot.ee_link} in {robot.model}"
+        self.world_from_base = pose_to_se3(robot.base)
+        self.lower = self.model.lowerPositionLimit + margin
+        self.upper = self.model.upperPositionLimit - margin
+        self.velocity_limit = np.array(self.model.velocityLimit)
+        self.posture = np.clip(robot.home, self.lower, self.upper)
+
+    def fk(self, joints: np.ndarray) -> np.ndarray:
+        """(7,) end-effector pose in the world for joint angles (7,) rad."""
+        return se3_to_pose(self._fk(joints))
+
+    def _fk(self, joints: np.ndarray) -> pin.SE3:
+        pin.framesForwardKinematics(self.model, self.data, joints)
+        return self.world_from_base * self.data.oMf[self.ee]
+
+    def within_limits(self, joints: np.ndarray) -> bool:
+        return bool(np.all(joints >= self.lower - 1e-9) and np.all(joints <= self.upper + 1e-9))
+
+    def ik(self, pose: np.ndarray, start: np.ndarray, max_iter: int = 200) -> IKResult:
+        """Joint angles reaching ``pose`` (world), started from ``start``; raises :class:`Unreachable`."""
+        goal = self.world_from_base.actInv(pose_to_se3(pose))   # target in the base frame
+        q = np.clip(np.array(start, dtype=float), self.lower, self.upper)
+        eye = np.eye(6) * DAMPING**2
+        for it in range(max_iter):
+            pin.framesForwardKinematics(self.model, self.data, q)
+            current = self.data.oMf[self.ee]
+            error = pin.log6(current.actInv(goal)).vector          # in the end-effector frame
+            dp, dr = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
+            if dp < POSITION_TOL and dr < ROTATION_TOL:
+                return IKResult(q, dp, dr, it)
+            jac = pin.computeFrameJacobian(self.model, self.data, q, self.ee, pin.LOCAL)
+            jac = pin.Jlog6(current.actInv(goal)) @ jac
+            jjt = jac @ jac.T + eye
+            step = jac.T @ np.linalg.solve(jjt, error)
+            null = np.eye(7) - jac.T @ np.linalg.solve(jjt, jac)
+            q = np.clip(q + step + null @ (POSTURE_GAIN * (self.posture - q)), self.lower, self.upper)
+        if dp < ACCEPT_POSITION and dr < ACCEPT_ROTATION:
+            return IKResult(q, dp, dr, max_iter)
+        raise Unreachable(np.asarray(pose), dp, dr)

@@ -1,0 +1,145 @@
+"""The motion path every motion takes to the arm, demonstrated or learned.
+
+Cartesian reference (end-effector pose and finger gap over time)
+-> inverse kinematics for every waypoint, warm-started (all solved before anything moves, so an
+   unreachable pose is reported, never sent)
+-> Ruckig: a jerk-limited trajectory through the joint waypoints within the robot's limits,
+   one segment per waypoint, at the driver's control rate
+-> joint position commands to the driver, one per control cycle.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from ruckig import InputParameter, OutputParameter, Result, Ruckig
+
+from skillcell.config import Robot
+from skillcell.execution.driver import Driver
+from skillcell.execution.kinematics import ArmKinematics, Unreachable
+from skillcell.state import CellState
+
+VELOCITY_SHARE = 0.9   # waypoint velocities are kept within this share of the velocity limit
+
+
+@dataclass(frozen=True)
+class CartesianReference:
+    """Waypoints at times ``t`` (T,) s from now: poses (T, 7) in the world, finger gaps (T,) m."""
+
+    t: np.ndarray
+    poses: np.ndarray
+    gripper: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        assert self.poses.shape == (n, 7) and self.gripper.shape == (n,), "inconsistent reference shapes"
+        assert n >= 1 and np.all(np.diff(self.t) > 0) and self.t[0] >= 0, "times must increase from >= 0"
+
+
+@dataclass(frozen=True)
+class JointReference:
+    """Joint waypoints (T, 7) rad and finger gaps (T,) m at times ``t`` (T,) s."""
+
+    t: np.ndarray
+    joints: np.ndarray
+    gripper: np.ndarray
+    ik_seconds: float = 0.0     # wall time spent in IK
+
+
+@dataclass
+class Execution:
+    """What one execution did."""
+
+    cycles: int = 0
+    ruckig_seconds: list[float] = field(default_factory=list)   # wall time of each Ruckig update
+    states: list[CellState] = field(default_factory=list)       # observed at each waypoint
+    peak_velocity: np.ndarray | None = None      # (8,) max |velocity| commanded: joints, gripper
+    peak_acceleration: np.ndarray | None = None
+    peak_jerk: np.ndarray | None = None
+
+
+class MotionPath:
+    """IK, smoothing and execution of references for ``robot`` on ``driver``."""
+
+    def __init__(self, robot: Robot, driver: Driver, kinematics: ArmKinematics | None = None) -> None:
+        self.robot, self.driver = robot, driver
+        self.kinematics = kinematics or ArmKinematics(robot)
+        lim, grip = robot.limits, robot.gripper_limits
+        self.max_velocity = np.r_[lim.velocity, grip.velocity]
+        self.max_acceleration = np.r_[lim.acceleration, grip.acceleration]
+        self.max_jerk = np.r_[lim.jerk, grip.jerk]
+
+    def solve(self, reference: CartesianReference, start: np.ndarray) -> JointReference:
+        """Joint waypoints for ``reference`` from joint angles ``start``; raises :class:`Unreachable`."""
+        t0 = time.perf_counter()
+        joints = np.empty((len(reference.t), 7))
+        q = start
+        for i, pose in enumerate(reference.poses):
+            try:
+                q = self.kinematics.ik(pose, q).joints
+            except Unreachable as e:
+                raise Unreachable(e.pose, e.position_error, e.rotation_error, index=i) from None
+            joints[i] = q
+        return JointReference(reference.t, joints, reference.gripper, time.perf_counter() - t0)
+
+    def execute(self, reference: JointReference, *,
+                on_waypoint: Callable[[int, CellState], None] | None = None) -> Execution:
+        """Drive the arm through ``reference`` from its current state, jerk-limited."""
+        dt = self.driver.control_period
+        state = self.driver.state()
+        targets = np.c_[reference.joints, reference.gripper]                      # (T, 8)
+        times = np.r_[0.0, reference.t]
+        velocities = _waypoint_velocities(times, np.r_[[np.r_[state.joints, state.gripper]], targets])[1:]
+        bound = VELOCITY_SHARE * self.max_velocity
+        velocities = np.clip(velocities, -bound, bound)
+        otg = Ruckig(8, dt)
+        inp, out = InputParameter(8), OutputParameter(8)
+        inp.current_position = np.r_[state.joints, state.gripper].tolist()
+        inp.current_velocity = [0.0] * 8
+        inp.current_acceleration = [0.0] * 8
+        inp.max_velocity = self.max_velocity.tolist()
+        inp.max_acceleration = self.max_acceleration.tolist()
+        inp.max_jerk = self.max_jerk.tolist()
+        run = Execution()
+        peak_v, peak_a, peak_j = np.zeros(8), np.zeros(8), np.zeros(8)
+        for i, (target, velocity) in enumerate(zip(targets, velocities, strict=True)):
+            inp.target_position = target.tolist()
+            inp.target_velocity = velocity.tolist()
+            inp.target_acceleration = [0.0] * 8
+            inp.minimum_duration = float(times[i + 1] - times[i])
+            result = Result.Working
+            while result == Result.Working:
+                t0 = time.perf_counter()
+                result = otg.update(inp, out)
+                run.ruckig_seconds.append(time.perf_counter() - t0)
+                if result not in (Result.Working, Result.Finished):
+                    raise RuntimeError(f"Ruckig failed ({result}) on segment {i}")
+                q = np.asarray(out.new_position)
+                peak_v = np.maximum(peak_v, np.abs(out.new_velocity))
+                peak_a = np.maximum(peak_a, np.abs(out.new_acceleration))
+                peak_j = np.maximum(peak_j, np.abs(out.new_jerk))
+                self.driver.command(q[:7], float(q[7]))
+                self.driver.step(1)
+                run.cycles += 1
+                out.pass_to_input(inp)
+            state = self.driver.state()
+            run.states.append(state)
+            if on_waypoint is not None:
+                on_waypoint(i, state)
+        run.peak_velocity, run.peak_acceleration, run.peak_jerk = peak_v, peak_a, peak_j
+        return run
+
+    def run(self, reference: CartesianReference, **kw) -> Execution:
+        """Solve ``reference`` from the arm's current joints, then execute it."""
+        return self.execute(self.solve(reference, self.driver.state().joints), **kw)
+
+
+def _waypoint_velocities(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Velocities (T, n) at waypoints x (T, n): central differences, zero at both ends."""
+    v = np.zeros_like(x)
+    if len(t) > 2:
+        v[1:-1] = (x[2:] - x[:-2]) / (t[2:] - t[:-2])[:, None]
+    return v

@@ -1,0 +1,65 @@
+"""Validation of files and messages against the JSON Schemas shipped in ``skillcell.schemas``."""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+
+from skillcell.errors import SkillcellError
+
+
+@cache
+def schema(name: str) -> dict:
+    """The JSON Schema ``schemas/<name>.schema.json`` as a dict."""
+    text = resources.files("skillcell.schemas").joinpath(f"{name}.schema.json").read_text()
+    return json.loads(text)
+
+
+@cache
+def _validator(name: str) -> jsonschema.Draft202012Validator:
+    return jsonschema.Draft202012Validator(schema(name))
+
+
+def pointer(parts: Any) -> str:
+    """A JSON pointer (``/skills/2/objects``) from a sequence of keys and indices."""
+    return "/" + "/".join(str(p) for p in parts)
+
+
+def validate(instance: Any, name: str, *, path: str | Path | None = None, what: str = "") -> None:
+    """Raise :class:`SkillcellError` naming field, value and expectation if ``instance`` does not
+    match schema ``name``. ``what`` prefixes the message (for example ``"manifest.json"``)."""
+    error = jsonschema.exceptions.best_match(_validator(name).iter_errors(instance))
+    if error is None:
+        return
+    where = f"{what} " if what else ""
+    if error.validator in ("required", "additionalProperties"):
+        message, value = f"{where}{error.message}", None
+    else:
+        message = f"{where}expected {_expectation(error)}"
+        value = error.instance
+    raise SkillcellError(message, path=path, field=pointer(error.absolute_path), value=value)
+
+
+def _expectation(error: jsonschema.ValidationError) -> str:
+    """What the schema wanted, in words: its description when it has one, else the rule."""
+    described = error.schema.get("description") if isinstance(error.schema, dict) else None
+    rule = {
+        "type": lambda v: f"a value of type {v}",
+        "enum": lambda v: "one of " + ", ".join(repr(x) for x in v),
+        "const": lambda v: repr(v),
+        "minimum": lambda v: f"a number >= {v}",
+        "exclusiveMinimum": lambda v: f"a number > {v}",
+        "maximum": lambda v: f"a number <= {v}",
+        "exclusiveMaximum": lambda v: f"a number < {v}",
+        "minItems": lambda v: f"at least {v} items",
+        "maxItems": lambda v: f"at most {v} items",
+        "pattern": lambda v: f"a string matching {v}",
+        "minLength": lambda v: f"a string of at least {v} characters",
+    }.get(error.validator)
+    text = rule(error.validator_value) if rule else error.message
+    return f"{text} ({described})" if described else text

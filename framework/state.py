@@ -1,0 +1,50 @@
+"""The observed state of a cell: what a real cell's encoders, gripper and perception report.
+
+Planners and skills see only this, never the simulator. Poses are ``(7,)`` arrays
+``[x, y, z, qx, qy, qz, qw]`` in the world frame (m); quaternions are unit with ``qw >= 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CellState:
+    """One observation of a cell at time ``t``.
+
+    t : s since the driver started.
+    joints : (7,) arm joint angles, rad.
+    ee : (7,) end-effector (grasp point) pose.
+    gripper : finger gap, m.
+    grasped : the gripper reports that it holds something.
+    objects : object name -> (7,) pose.
+    """
+
+    t: float
+    joints: np.ndarray
+    ee: np.ndarray
+    gripper: float
+    grasped: bool
+    objects: dict[str, np.ndarray]
+
+    def to_json(self) -> dict:
+        return {"t": self.t, "joints": self.joints.tolist(), "ee": self.ee.tolist(),
+                "gripper": self.gripper, "grasped": self.grasped,
+                "objects": {k: v.tolist() for k, v in self.objects.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict) -> CellState:
+        return cls(float(d["t"]), np.asarray(d["joints"], float), np.asarray(d["ee"], float),
+                   float(d["gripper"]), bool(d["grasped"]),
+                   {k: np.asarray(v, float) for k, v in d["objects"].items()})
+
+
+def canonical_pose(pose: np.ndarray) -> np.ndarray:
+    """The same pose with its quaternion normalised and ``qw >= 0``."""
+    pose = np.array(pose, dtype=float)
+    q = pose[3:] / np.linalg.norm(pose[3:])
+    pose[3:] = -q if q[3] < 0 else q
+    return pose

@@ -1,0 +1,166 @@
+"""A headless (DIRECT) or GUI PyBullet cell driven by joint position commands."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+
+from skillcell.config import Body, Cell
+from skillcell.state import CellState, canonical_pose
+
+GRAVITY = -9.81            # m/s^2
+CONTACT_CHECK_CYCLES = 5   # the grasp sensor is read every this many cycles
+GRASP_MAX_FORCE = 300.0    # N, the fixed constraint that holds a closed, contacting grasp
+FINGER_FORCE = 40.0        # N per finger while closing
+
+
+class PyBulletCell:
+    """The emulated cell of ``cell``; see :class:`skillcell.execution.driver.Driver`.
+
+    A grasp is made when the fingers are closing and both touch the same object: a fixed
+    constraint then holds the object in the hand (common PyBullet practice) until the fingers open.
+    """
+
+    def __init__(self, cell: Cell, *, gui: bool | None = None) -> None:
+        self.cell = cell
+        self.control_period = 1.0 / cell.driver.control_rate_hz
+        gui = cell.driver.gui if gui is None else gui
+        self.sim = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        self.sim.setTimeStep(self.control_period)
+        self.sim.setGravity(0, 0, GRAVITY)
+        self.sim.setPhysicsEngineParameter(numSolverIterations=cell.driver.solver_iterations)
+        robot = cell.robot
+        self.robot = self.sim.loadURDF(str(robot.model), robot.base[:3], robot.base[3:], useFixedBase=True)
+        joints = [self.sim.getJointInfo(self.robot, j) for j in range(self.sim.getNumJoints(self.robot))]
+        links = {j[12].decode(): j[0] for j in joints}
+        self.arm = [j[0] for j in joints if j[2] == pybullet.JOINT_REVOLUTE]
+        self.fingers = [j[0] for j in joints if j[2] == pybullet.JOINT_PRISMATIC]
+        assert len(self.arm) == 7 and len(self.fingers) == 2, "expected a 7-joint arm with two fingers"
+        self.arm_force = [joints[j][10] for j in self.arm]
+        self.ee_link, self.hand_link = links[robot.ee_link], links[robot.hand_link]
+        for f in self.fingers:
+            self.sim.changeDynamics(self.robot, f, lateralFriction=1.0)
+        self.fixtures = {name: self._body(f, 0.0, f.pose) for name, f in cell.fixtures.items()}
+        parked = np.r_[0, 0, -1.0, 0, 0, 0, 1]   # until reset() places them
+        self.objects = {name: self._body(o, o.mass, parked) for name, o in cell.objects.items()}
+        for name, o in cell.objects.items():
+            self.sim.changeDynamics(self.objects[name], -1, lateralFriction=o.friction)
+        self.held: str | None = None
+        self._constraint: int | None = None
+        self._gripper_ref = robot.gripper_max
+        self._cycles = 0
+
+    def _body(self, body: Body, mass: float, pose: np.ndarray) -> int:
+        shapes = dict(shapeTypes=[], halfExtents=[], radii=[], lengths=[], collisionFrameOrientations=[],
+                      collisionFramePositions=[])
+        visual = dict(shapeTypes=[], halfExtents=[], radii=[], lengths=[], visualFrameOrientations=[],
+                      visualFramePositions=[], rgbaColors=[])
+        for p in body.parts:
+            box = p.kind == "box"
+            kind = pybullet.GEOM_BOX if box else pybullet.GEOM_CYLINDER
+            half = [s / 2 for s in p.size] if box else [0, 0, 0]
+            radius, length = (0.0, 0.0) if box else p.size
+            for d in (shapes, visual):
+                d["shapeTypes"].append(kind)
+                d["halfExtents"].append(half)
+                d["radii"].append(radius)
+                d["lengths"].append(length)
+            shapes["collisionFrameOrientations"].append(p.rotation.tolist())
+            shapes["collisionFramePositions"].append(p.at.tolist())
+            visual["visualFrameOrientations"].append(p.rotation.tolist())
+            visual["visualFramePositions"].append(p.at.tolist())
+            visual["rgbaColors"].append(list(body.color or (0.6, 0.6, 0.6, 1.0)))
+        collision = self.sim.createCollisionShapeArray(**shapes)
+        look = self.sim.createVisualShapeArray(**visual)
+        return self.sim.createMultiBody(baseMass=mass, baseCollisionShapeIndex=collision,
+                                        baseVisualShapeIndex=look, basePosition=pose[:3],
+                                        baseOrientation=pose[3:])
+
+    # -- Driver -------------------------------------------------------------------------------
+    def state(self) -> CellState:
+        joints = np.array([s[0] for s in self.sim.getJointStates(self.robot, self.arm)])
+        fingers = self.sim.getJointStates(self.robot, self.fingers)
+        link = self.sim.getLinkState(self.robot, self.ee_link, computeForwardKinematics=True)
+        objects = {}
+        for name, body in self.objects.items():
+            position, orientation = self.sim.getBasePositionAndOrientation(body)
+            objects[name] = canonical_pose(np.r_[position, orientation])
+        return CellState(t=self._cycles * self.control_period, joints=joints,
+                         ee=canonical_pose(np.r_[link[4], link[5]]),
+                         gripper=float(fingers[0][0] + fingers[1][0]), grasped=self.held is not None,
+                         objects=objects)
+
+    def command(self, joints: np.ndarray, gripper: float) -> None:
+        self.sim.setJointMotorControlArray(self.robot, self.arm, pybullet.POSITION_CONTROL,
+                                           targetPositions=list(joints), forces=self.arm_force)
+        self._gripper_ref = float(np.clip(gripper, 0.0, self.cell.robot.gripper_max))
+        self.sim.setJointMotorControlArray(self.robot, self.fingers, pybullet.POSITION_CONTROL,
+                                           targetPositions=[self._gripper_ref / 2] * 2,
+                                           forces=[FINGER_FORCE] * 2)
+
+    def step(self, cycles: int = 1) -> None:
+        for _ in range(cycles):
+            self.sim.stepSimulation()
+            self._cycles += 1
+            if self._cycles % CONTACT_CHECK_CYCLES == 0:
+                self._grasp_sensor()
+
+    def reset(self, joints: np.ndarray, gripper: float, objects: dict[str, np.ndarray]) -> None:
+        self.drop_grasp()
+        for j, q in zip(self.arm, joints, strict=True):
+            self.sim.resetJointState(self.robot, j, q, 0.0)
+        for f in self.fingers:
+            self.sim.resetJointState(self.robot, f, gripper / 2, 0.0)
+        for name, pose in objects.items():
+            self.move_object(name, pose)
+        self.command(joints, gripper)
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.disconnect()
+            self.sim = None
+
+    # -- FaultInjection -----------------------------------------------------------------------
+    def move_object(self, name: str, pose: np.ndarray) -> None:
+        if self.held == name:
+            self.drop_grasp()
+        body = self.objects[name]
+        self.sim.resetBasePositionAndOrientation(body, pose[:3], pose[3:])
+        self.sim.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
+
+    def drop_grasp(self) -> None:
+        if self._constraint is not None:
+            self.sim.removeConstraint(self._constraint)
+        self._constraint, self.held = None, None
+
+    # -- the grasp sensor ---------------------------------------------------------------------
+    def _grasp_sensor(self) -> None:
+        gap = sum(s[0] for s in self.sim.getJointStates(self.robot, self.fingers))
+        if self.held is not None:
+            if self._gripper_ref > gap + 0.004:   # opening: let go
+                self.drop_grasp()
+            return
+        if self._gripper_ref > gap - 0.002:       # not closing
+            return
+        for name, body in self.objects.items():
+            if all(self.sim.getContactPoints(self.robot, body, linkIndexA=f) for f in self.fingers):
+                self._hold(name, body)
+                return
+
+    def _hold(self, name: str, body: int) -> None:
+        hand = self.sim.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True)
+        position, orientation = self.sim.getBasePositionAndOrientation(body)
+        inv_p, inv_q = self.sim.invertTransform(hand[0], hand[1])  # constraint frames are inertial
+        rel_p, rel_q = self.sim.multiplyTransforms(inv_p, inv_q, position, orientation)
+        self._constraint = self.sim.createConstraint(
+            self.robot, self.hand_link, body, -1, pybullet.JOINT_FIXED, [0, 0, 0],
+            parentFramePosition=rel_p, childFramePosition=[0, 0, 0], parentFrameOrientation=rel_q)
+        self.sim.changeConstraint(self._constraint, maxForce=GRASP_MAX_FORCE)
+        self.held = name
+
+    def __enter__(self) -> PyBulletCell:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
