@@ -19,9 +19,9 @@ driver: {plugin: pybullet, gui: false, control_rate_hz: 1000}
 bus: {mode: peer, multicast_scouting: false}
 
 fixtures:
-  - name: platform            # top at z = 0.05; the edge is its side at y = -0.25
-    parts: [{box: [0.40, 0.60, 0.05]}]
-    pose: [0.50, 0.05, 0.025, 0, 0, 0, 1]
+  - name: platform            # top at z = 0.05; the edge is its side at y = -0.20
+    parts: [{box: [0.36, 0.50, 0.05]}]
+    pose: [0.48, 0.05, 0.025, 0, 0, 0, 1]
     color: [0.55, 0.45, 0.35, 1]
 
 objects:
@@ -41,9 +41,10 @@ objects:
     home: {region: platform, stance: standing, yaw: [0, 0]}
 
 regions:
-  platform: {surface: platform, x: [0.36, 0.64], y: [-0.17, 0.28]}
-  workspace: {surface: platform, x: [0.36, 0.64], y: [-0.235, 0.28]}
-  edge: {surface: platform, x: [0.42, 0.58], y: [-0.238, -0.232]}
+  platform: {surface: platform, x: [0.36, 0.60], y: [-0.12, 0.24]}
+  workspace: {surface: platform, x: [0.36, 0.60], y: [-0.185, 0.24]}
+  edge: {surface: platform, x: [0.40, 0.50], y: [-0.188, -0.182]}         # standing, foot over the edge
+  edge_lying: {surface: platform, x: [0.40, 0.50], y: [-0.162, -0.156]}   # lying, foot at the edge
 
 skills:
   - name: Pi_St
@@ -64,7 +65,8 @@ skills:
     demo:
       start: {letter: {region: edge, stance: standing, yaw: [-1.65, -1.49]}}
       steps:
-        - {move: {grasp: [letter, side], back: 0.08}, gripper: open, duration: 1.8}
+        - {move: {grasp: [letter, side], back: 0.07, offset: [0, 0, 0.10]}, gripper: open, duration: 1.8}
+        - {move: {grasp: [letter, side], back: 0.07}, duration: 0.8}
         - {move: {grasp: [letter, side]}, duration: 1.0}
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.03}, duration: 0.6}
@@ -98,7 +100,7 @@ skills:
     description: stand a top-grasped lying letter up at the edge
     objects: [letter]
     demo:
-      start: {letter: {region: edge, stance: lying, yaw: [3.06, 3.22]}}
+      start: {letter: {region: edge_lying, stance: lying, yaw: [3.06, 3.22]}}
       after: [Pi_Fl]
       steps:
         - {move: {carry: {object: letter, stance: standing, height: 0.004}}, duration: 2.0}

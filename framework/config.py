@@ -61,6 +61,12 @@ class Body:
         """(n, 3) hull points of all parts in the body frame."""
         return np.concatenate([p.points() for p in self.parts])
 
+    def center_of_mass(self) -> np.ndarray:
+        """(3,) centre of mass in the body frame (m), for a uniform density."""
+        volumes = np.array([np.prod(p.size) if p.kind == "box" else math.pi * p.size[0] ** 2 * p.size[1]
+                            for p in self.parts])
+        return (volumes[:, None] * np.array([p.at for p in self.parts])).sum(axis=0) / volumes.sum()
+
     def extent_z(self, orientation: np.ndarray) -> tuple[float, float]:
         """Lowest and highest z of the body (m) relative to its frame origin, at ``orientation``."""
         z = Rotation.from_quat(orientation).apply(self.points())[:, 2]

@@ -13,6 +13,7 @@ GRAVITY = -9.81            # m/s^2
 CONTACT_CHECK_CYCLES = 5   # the grasp sensor is read every this many cycles
 GRASP_MAX_FORCE = 300.0    # N, the fixed constraint that holds a closed, contacting grasp
 FINGER_FORCE = 40.0        # N per finger while closing
+RELEASE_OPENING = 0.004    # m the fingers open beyond the grasped width before the grasp lets go
 
 
 class PyBulletCell:
@@ -30,6 +31,7 @@ class PyBulletCell:
         self.sim.setTimeStep(self.control_period)
         self.sim.setGravity(0, 0, GRAVITY)
         self.sim.setPhysicsEngineParameter(numSolverIterations=cell.driver.solver_iterations)
+        self._com: dict[str, list[float]] = {}
         robot = cell.robot
         self.robot = self.sim.loadURDF(str(robot.model), robot.base[:3], robot.base[3:], useFixedBase=True)
         joints = [self.sim.getJointInfo(self.robot, j) for j in range(self.sim.getNumJoints(self.robot))]
@@ -47,6 +49,7 @@ class PyBulletCell:
         for name, o in cell.objects.items():
             self.sim.changeDynamics(self.objects[name], -1, lateralFriction=o.friction)
         self.held: str | None = None
+        self._grasp_gap = 0.0
         self._constraint: int | None = None
         self._gripper_ref = robot.gripper_max
         self._cycles = 0
@@ -73,19 +76,31 @@ class PyBulletCell:
             visual["rgbaColors"].append(list(body.color or (0.6, 0.6, 0.6, 1.0)))
         collision = self.sim.createCollisionShapeArray(**shapes)
         look = self.sim.createVisualShapeArray(**visual)
+        com = body.center_of_mass().tolist()
+        self._com[body.name] = com
+        position, orientation = self._com_pose(body.name, pose)
         return self.sim.createMultiBody(baseMass=mass, baseCollisionShapeIndex=collision,
-                                        baseVisualShapeIndex=look, basePosition=pose[:3],
-                                        baseOrientation=pose[3:])
+                                        baseVisualShapeIndex=look, basePosition=position,
+                                        baseOrientation=orientation, baseInertialFramePosition=com)
+
+    def _com_pose(self, name: str, pose: np.ndarray) -> tuple:
+        """Position and orientation of the centre-of-mass frame (what PyBullet moves) of a body
+        whose frame is at ``pose``."""
+        return self.sim.multiplyTransforms(pose[:3], pose[3:], self._com[name], [0, 0, 0, 1])
+
+    def _pose(self, name: str) -> np.ndarray:
+        """(7,) pose of the frame of object ``name`` (PyBullet reports its centre of mass)."""
+        position, orientation = self.sim.getBasePositionAndOrientation(self.objects[name])
+        back = [-c for c in self._com[name]]
+        position, orientation = self.sim.multiplyTransforms(position, orientation, back, [0, 0, 0, 1])
+        return canonical_pose(np.r_[position, orientation])
 
     # -- Driver -------------------------------------------------------------------------------
     def state(self) -> CellState:
         joints = np.array([s[0] for s in self.sim.getJointStates(self.robot, self.arm)])
         fingers = self.sim.getJointStates(self.robot, self.fingers)
         link = self.sim.getLinkState(self.robot, self.ee_link, computeForwardKinematics=True)
-        objects = {}
-        for name, body in self.objects.items():
-            position, orientation = self.sim.getBasePositionAndOrientation(body)
-            objects[name] = canonical_pose(np.r_[position, orientation])
+        objects = {name: self._pose(name) for name in self.objects}
         return CellState(t=self._cycles * self.control_period, joints=joints,
                          ee=canonical_pose(np.r_[link[4], link[5]]),
                          gripper=float(fingers[0][0] + fingers[1][0]), grasped=self.held is not None,
@@ -126,7 +141,7 @@ class PyBulletCell:
         if self.held == name:
             self.drop_grasp()
         body = self.objects[name]
-        self.sim.resetBasePositionAndOrientation(body, pose[:3], pose[3:])
+        self.sim.resetBasePositionAndOrientation(body, *self._com_pose(name, pose))
         self.sim.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
 
     def drop_grasp(self) -> None:
@@ -138,7 +153,7 @@ class PyBulletCell:
     def _grasp_sensor(self) -> None:
         gap = sum(s[0] for s in self.sim.getJointStates(self.robot, self.fingers))
         if self.held is not None:
-            if self._gripper_ref > gap + 0.004:   # opening: let go
+            if gap > self._grasp_gap + RELEASE_OPENING:   # the fingers opened: let go
                 self.drop_grasp()
             return
         if self._gripper_ref > gap - 0.002:       # not closing
@@ -150,14 +165,15 @@ class PyBulletCell:
 
     def _hold(self, name: str, body: int) -> None:
         hand = self.sim.getLinkState(self.robot, self.hand_link, computeForwardKinematics=True)
-        position, orientation = self.sim.getBasePositionAndOrientation(body)
-        inv_p, inv_q = self.sim.invertTransform(hand[0], hand[1])  # constraint frames are inertial
+        position, orientation = self.sim.getBasePositionAndOrientation(body)   # both inertial frames
+        inv_p, inv_q = self.sim.invertTransform(hand[0], hand[1])
         rel_p, rel_q = self.sim.multiplyTransforms(inv_p, inv_q, position, orientation)
         self._constraint = self.sim.createConstraint(
             self.robot, self.hand_link, body, -1, pybullet.JOINT_FIXED, [0, 0, 0],
             parentFramePosition=rel_p, childFramePosition=[0, 0, 0], parentFrameOrientation=rel_q)
         self.sim.changeConstraint(self._constraint, maxForce=GRASP_MAX_FORCE)
         self.held = name
+        self._grasp_gap = sum(s[0] for s in self.sim.getJointStates(self.robot, self.fingers))
 
     def __enter__(self) -> PyBulletCell:
         return self

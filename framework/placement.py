@@ -1,0 +1,151 @@
+"""Where objects can rest: surfaces, rest poses, stance recognition and random placements.
+
+Shared by the demonstrator, the problem generator and the goal tests. All in the world frame;
+poses ``(7,)`` ``[x, y, z, qx, qy, qz, qw]``, m and rad. An object's orientation in a stance is
+``Rz(yaw) * stance``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from skillcell.config import Cell, ObjectSpec, Placement, Region
+from skillcell.errors import SkillcellError
+
+STANCE_TOLERANCE = math.radians(10)   # an object is in a stance when its tilt from it is below this
+MAX_TRIES = 200                       # random placements drawn before giving up
+
+
+@dataclass(frozen=True)
+class Stance:
+    name: str | None    # None when the object is in none of its stances (tilted)
+    yaw: float          # rad, in (-pi, pi]
+    tilt: float         # rad between the object's and the stance's up axes
+
+
+def wrap(angle: float) -> float:
+    """``angle`` wrapped to (-pi, pi]."""
+    return float(math.pi - (math.pi - angle) % (2 * math.pi))
+
+
+def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
+    """The stance ``obj`` is in at ``pose`` and its yaw, or ``name=None`` if it is tilted."""
+    rot = Rotation.from_quat(pose[3:])
+    best = None
+    for name, q in obj.stances.items():
+        turn = rot * Rotation.from_quat(q).inv()              # Rz(yaw) if in this stance
+        up = turn.apply([0.0, 0.0, 1.0])
+        tilt = float(math.acos(np.clip(up[2], -1.0, 1.0)))
+        x = turn.apply([1.0, 0.0, 0.0])
+        if best is None or tilt < best.tilt:
+            best = Stance(name, wrap(math.atan2(x[1], x[0])), tilt)
+    assert best is not None
+    return best if best.tilt <= STANCE_TOLERANCE else Stance(None, best.yaw, best.tilt)
+
+
+def surface_height(cell: Cell, region: Region, poses: dict[str, np.ndarray]) -> float:
+    """Height (m) of the top of the fixture or object ``region`` lies on."""
+    if region.surface in cell.fixtures:
+        return cell.fixtures[region.surface].top()
+    pose = poses[region.surface]
+    return float(pose[2] + cell.objects[region.surface].extent_z(pose[3:])[1])
+
+
+def region_to_world(cell: Cell, region: Region, xy: np.ndarray, poses: dict[str, np.ndarray]) -> np.ndarray:
+    """(3,) world point of region coordinates ``xy`` (2,), on the surface."""
+    z = surface_height(cell, region, poses)
+    if region.surface in cell.fixtures:
+        return np.r_[xy, z]
+    pose = poses[region.surface]
+    yaw = stance_of(cell.objects[region.surface], pose).yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.r_[pose[0] + c * xy[0] - s * xy[1], pose[1] + s * xy[0] + c * xy[1], z]
+
+
+def in_region(cell: Cell, region: Region, point: np.ndarray, poses: dict[str, np.ndarray],
+              margin: float = 0.0) -> bool:
+    """Whether the world point's x, y lie in ``region`` (grown by ``margin`` m)."""
+    if region.surface in cell.fixtures:
+        local = point[:2]
+    else:
+        pose = poses[region.surface]
+        yaw = stance_of(cell.objects[region.surface], pose).yaw
+        c, s = math.cos(yaw), math.sin(yaw)
+        d = point[:2] - pose[:2]
+        local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+    return bool(region.x[0] - margin <= local[0] <= region.x[1] + margin
+                and region.y[0] - margin <= local[1] <= region.y[1] + margin)
+
+
+def rest_pose(obj: ObjectSpec, point: np.ndarray, stance: str, yaw: float, height: float = 0.0) -> np.ndarray:
+    """(7,) pose of ``obj`` resting in ``stance`` at ``yaw`` on the surface point ``point`` (3,),
+    raised by ``height`` m."""
+    q = obj.orientation(stance, yaw)
+    return np.r_[point[0], point[1], point[2] + obj.rest_height(q) + height, q]
+
+
+def surface_below(cell: Cell, point: np.ndarray, poses: dict[str, np.ndarray], exclude: str = "") -> float:
+    """Height (m) of the highest fixture or object top under the world point's x, y (0 if none),
+    ignoring object ``exclude`` (for example the one being carried)."""
+    best = 0.0
+    bodies = [(f, f.pose) for f in cell.fixtures.values()]
+    bodies += [(cell.objects[n], p) for n, p in poses.items() if n != exclude]
+    for body, pose in bodies:
+        hull = Rotation.from_quat(pose[3:]).apply(body.points()) + pose[:3]
+        lo, hi = hull.min(axis=0), hull.max(axis=0)
+        if lo[0] <= point[0] <= hi[0] and lo[1] <= point[1] <= hi[1] and hi[2] <= point[2] + 1e-6:
+            best = max(best, float(hi[2]))
+    return best
+
+
+def footprint_radius(obj: ObjectSpec) -> float:
+    """Radius (m) of a vertical cylinder about the object frame holding it in any orientation."""
+    return float(np.linalg.norm(obj.points(), axis=1).max())
+
+
+def sample_placements(rng: np.random.Generator, cell: Cell, wanted: dict[str, Placement],
+                      clearance: float = 0.01) -> dict[str, np.ndarray]:
+    """Random rest poses for every object of the cell: those in ``wanted`` at their placement,
+    the others at their home placement; objects on the same surface keep ``clearance`` m apart.
+
+    Objects resting on regions of other objects are placed after them.
+    """
+    placements = {name: wanted.get(name, obj.home) for name, obj in cell.objects.items()}
+    order = sorted(placements, key=lambda n: cell.regions[placements[n].region].surface in cell.objects)
+    poses: dict[str, np.ndarray] = {}
+    for name in order:
+        obj, p = cell.objects[name], placements[name]
+        region = cell.regions[p.region]
+        for _ in range(MAX_TRIES):
+            xy = np.array([rng.uniform(*region.x), rng.uniform(*region.y)])
+            point = region_to_world(cell, region, xy, poses)
+            pose = rest_pose(obj, point, p.stance, rng.uniform(*p.yaw))
+            if all(np.linalg.norm(pose[:2] - other[:2]) > footprint_radius(obj)
+                   + footprint_radius(cell.objects[n]) + clearance
+                   for n, other in poses.items()
+                   if cell.regions[placements[n].region].surface == region.surface):
+                poses[name] = pose
+                break
+        else:
+            raise SkillcellError(f"cannot place {name} on region {p.region} clear of the other objects "
+                                 f"in {MAX_TRIES} tries: the region is too small", path=cell.path,
+                                 field=f"/regions/{p.region}")
+    return poses
+
+
+def home_placements(cell: Cell) -> dict[str, np.ndarray]:
+    """Each object at its home: the centre of its home region, the middle of its yaw range."""
+    poses: dict[str, np.ndarray] = {}
+    order = sorted(cell.objects,
+                   key=lambda n: cell.regions[cell.objects[n].home.region].surface in cell.objects)
+    for name in order:
+        obj = cell.objects[name]
+        region = cell.regions[obj.home.region]
+        xy = np.array([sum(region.x) / 2, sum(region.y) / 2])
+        poses[name] = rest_pose(obj, region_to_world(cell, region, xy, poses), obj.home.stance,
+                                sum(obj.home.yaw) / 2)
+    return poses
