@@ -15,7 +15,7 @@ robot:
     jerk: [7500, 3750, 5000, 6250, 7500, 10000, 10000]
   gripper_limits: {velocity: 0.1, acceleration: 1.0, jerk: 20.0}
 
-driver: {plugin: pybullet, gui: false, control_rate_hz: 1000}
+driver: {plugin: pybullet, gui: false, control_rate_hz: 1000, solver_iterations: 20}
 bus: {mode: peer, multicast_scouting: false}
 
 fixtures:

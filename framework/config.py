@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+from xml.etree import ElementTree
 
 import numpy as np
 import yaml
@@ -84,7 +85,10 @@ class Fixture(Body):
 
 @dataclass(frozen=True)
 class Placement:
-    region: str
+    """Resting on one of ``regions`` (chosen at random) in ``stance``, yaw in ``yaw`` (rad; relative
+    to the supporting object's yaw on a region of an object)."""
+
+    regions: tuple[str, ...]
     stance: str
     yaw: tuple[float, float] = (-math.pi, math.pi)
 
@@ -118,11 +122,11 @@ class Region:
 
 @dataclass(frozen=True)
 class FreeParameter:
-    """A task parameter chosen by a planner: a position on ``region``, or a yaw in ``range``."""
+    """A task parameter chosen by a planner: a position on one of ``regions``, or a yaw in ``range``."""
 
     name: str
     kind: str
-    region: str | None = None
+    regions: tuple[str, ...] = ()
     range: tuple[float, float] | None = None
 
 
@@ -133,6 +137,7 @@ class Skill:
     free: tuple[FreeParameter, ...]
     description: str = ""
     demo: dict[str, Any] | None = None   # the teleoperator's script, as validated; never learned from
+    start: dict[str, Placement] = field(default_factory=dict)   # the script's random start
 
 
 @dataclass(frozen=True)
@@ -203,12 +208,26 @@ def load_cell(path: str | Path) -> Cell:
     except (OSError, UnicodeDecodeError) as e:
         raise SkillcellError(f"cannot read cell config ({e})", path=path) from None
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=_UniqueKeyLoader)   # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise SkillcellError(f"not valid YAML{where}: {getattr(e, 'problem', e)}", path=path) from None
     return build_cell(raw, path)
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, refusing a mapping that names a key twice (PyYAML keeps the last)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} appears twice in the same mapping", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 def build_cell(raw: Any, path: str | Path) -> Cell:
@@ -267,7 +286,18 @@ class _Builder:
         if not model.is_file():
             raise self.fail("robot model not found (looked next to the config and in pybullet_data)",
                             "/robot/model", r["model"])
-        return Robot(model.resolve(), self.pose(r["base"], "/robot/base"), np.asarray(r["home"], float),
+        links, limits = _urdf_links_and_limits(model, r["model"], self.path)
+        for key, default in (("ee_link", "panda_grasptarget"), ("hand_link", "panda_hand")):
+            self.name_in(r.get(key, default), links, f"link of {model.name}", f"/robot/{key}")
+        home = np.asarray(r["home"], float)
+        for j, (q, (lo, hi)) in enumerate(zip(home, limits, strict=False)):
+            if not lo <= q <= hi:
+                raise self.fail(f"expected a joint angle within the URDF's limits [{lo}, {hi}] rad",
+                                f"/robot/home/{j}", q)
+        if len(limits) != 7:
+            raise self.fail(f"expected a URDF with 7 revolute arm joints, found {len(limits)}",
+                            "/robot/model", r["model"])
+        return Robot(model.resolve(), self.pose(r["base"], "/robot/base"), home,
                      r.get("ee_link", "panda_grasptarget"), r.get("hand_link", "panda_hand"),
                      float(r.get("gripper_max", 0.08)), _limits(r["limits"]), _limits(r["gripper_limits"]))
 
@@ -309,13 +339,21 @@ class _Builder:
                           tuple(bus.get("connect", [])), tuple(bus.get("listen", []))),
             fixtures=fixtures, objects=objects, regions=regions, skills=skills)
 
+    def regions(self, names: str | list[str], regions: dict, field: str) -> tuple[str, ...]:
+        listed = isinstance(names, list)
+        names = names if listed else [names]
+        for j, name in enumerate(names):
+            self.name_in(name, regions, "region", f"{field}/{j}" if listed else field)
+        return tuple(names)
+
     def placement(self, p: dict, obj: ObjectSpec, regions: dict, field: str) -> Placement:
-        self.name_in(p["region"], regions, "region", f"{field}/region")
-        if regions[p["region"]].surface == obj.name:
-            raise self.fail("an object cannot rest on a region of itself", f"{field}/region", p["region"])
+        names = self.regions(p["region"], regions, f"{field}/region")
+        for name in names:
+            if regions[name].surface == obj.name:
+                raise self.fail("an object cannot rest on a region of itself", f"{field}/region", name)
         self.name_in(p["stance"], obj.stances, f"stance of {obj.name}", f"{field}/stance")
         yaw = p.get("yaw", [-math.pi, math.pi])
-        return Placement(p["region"], p["stance"], self.range(yaw, f"{field}/yaw"))
+        return Placement(names, p["stance"], self.range(yaw, f"{field}/yaw"))
 
     def skills(self, objects: dict[str, ObjectSpec], regions: dict[str, Region]) -> dict[str, Skill]:
         skills: dict[str, Skill] = {}
@@ -333,13 +371,19 @@ class _Builder:
                     raise self.fail("expected a free parameter name used once", f"{f}/free/{j}/name",
                                     p["name"])
                 if p["kind"] == "position":
-                    self.name_in(p["region"], regions, "region", f"{f}/free/{j}/region")
-                    free.append(FreeParameter(p["name"], "position", region=p["region"]))
+                    on = self.regions(p["region"], regions, f"{f}/free/{j}/region")
+                    free.append(FreeParameter(p["name"], "position", regions=on))
                 else:
                     yaw_range = self.range(p["range"], f"{f}/free/{j}/range")
                     free.append(FreeParameter(p["name"], "yaw", range=yaw_range))
+            start = {}
+            if "demo" in s:
+                start = {name: self.placement(p, objects[self.name_in(name, objects, "object",
+                                                                      f"{f}/demo/start/{name}")],
+                                              regions, f"{f}/demo/start/{name}")
+                         for name, p in s["demo"].get("start", {}).items()}
             skill = Skill(s["name"], tuple(s["objects"]), tuple(free), s.get("description", ""),
-                          s.get("demo"))
+                          s.get("demo"), start)
             if skill.demo is not None:
                 self.demo(skill, objects, regions, names, f"{f}/demo")
             skills[skill.name] = skill
@@ -349,9 +393,6 @@ class _Builder:
     def demo(self, skill: Skill, objects: dict, regions: dict, skill_names: list[str], f: str) -> None:
         demo = skill.demo
         free = {p.name: p for p in skill.free}
-        for name, p in demo.get("start", {}).items():
-            self.name_in(name, objects, "object", f"{f}/start/{name}")
-            self.placement(p, objects[name], regions, f"{f}/start/{name}")
         for j, a in enumerate(demo.get("after", [])):
             self.name_in(a, set(skill_names) - {skill.name}, "skill other than this one", f"{f}/after/{j}")
         for j, step in enumerate(demo["steps"]):
@@ -369,6 +410,11 @@ class _Builder:
             if "carry" in move:
                 c = move["carry"]
                 self.name_in(c["object"], objects, "object", f"{g}/carry/object")
+                if "onto" in c:
+                    self.name_in(c["onto"], regions, "region", f"{g}/carry/onto")
+                    if regions[c["onto"]].surface == c["object"]:
+                        raise self.fail("an object cannot be carried onto a region of itself",
+                                        f"{g}/carry/onto", c["onto"])
                 for key, kind in (("position", "position"), ("yaw", "yaw")):
                     value = c.get(key, "keep")
                     if value != "keep" and (value not in free or free[value].kind != kind):
@@ -394,13 +440,29 @@ class _Builder:
 
         def visit(name: str, trail: tuple[str, ...]) -> None:
             for a in (skills[name].demo or {}).get("after", []):
-                if a in trail:
+                if a in trail:   # the field is the `after` list that closes the cycle
                     raise self.fail("demonstration prerequisites form a cycle: " + " -> ".join(trail + (a,)),
-                                    f"/skills/{index[trail[0]]}/demo/after", a)
+                                    f"/skills/{index[trail[-1]]}/demo/after", a)
                 visit(a, trail + (a,))
 
         for name in skills:
             visit(name, (name,))
+
+
+def _urdf_links_and_limits(model: Path, given: str,
+                           config: Path) -> tuple[set[str], list[tuple[float, float]]]:
+    """Link names and the position limits (rad) of the revolute joints of a URDF."""
+    try:
+        root = ElementTree.parse(model).getroot()
+    except (OSError, ElementTree.ParseError) as e:
+        raise SkillcellError(f"robot model is not a readable URDF ({e})", path=config,
+                             field="/robot/model", value=given) from None
+    limits = []
+    for joint in root.iter("joint"):
+        limit = joint.find("limit")
+        if joint.get("type") == "revolute" and limit is not None:
+            limits.append((float(limit.get("lower", "-inf")), float(limit.get("upper", "inf"))))
+    return {link.get("name") for link in root.iter("link")}, limits
 
 
 def _limits(raw: dict) -> Limits:

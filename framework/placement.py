@@ -112,40 +112,57 @@ def sample_placements(rng: np.random.Generator, cell: Cell, wanted: dict[str, Pl
     """Random rest poses for every object of the cell: those in ``wanted`` at their placement,
     the others at their home placement; objects on the same surface keep ``clearance`` m apart.
 
-    Objects resting on regions of other objects are placed after them.
+    Objects resting on a region of another object are placed after it.
     """
-    placements = {name: wanted.get(name, obj.home) for name, obj in cell.objects.items()}
-    order = sorted(placements, key=lambda n: cell.regions[placements[n].region].surface in cell.objects)
+    chosen = {}
+    for name, obj in cell.objects.items():
+        p = wanted.get(name, obj.home)
+        chosen[name] = (p, cell.regions[p.regions[rng.integers(len(p.regions))]])
     poses: dict[str, np.ndarray] = {}
-    for name in order:
-        obj, p = cell.objects[name], placements[name]
-        region = cell.regions[p.region]
-        for _ in range(MAX_TRIES):
-            xy = np.array([rng.uniform(*region.x), rng.uniform(*region.y)])
-            point = region_to_world(cell, region, xy, poses)
-            pose = rest_pose(obj, point, p.stance, rng.uniform(*p.yaw))
-            if all(np.linalg.norm(pose[:2] - other[:2]) > footprint_radius(obj)
-                   + footprint_radius(cell.objects[n]) + clearance
-                   for n, other in poses.items()
-                   if cell.regions[placements[n].region].surface == region.surface):
-                poses[name] = pose
-                break
-        else:
-            raise SkillcellError(f"cannot place {name} on region {p.region} clear of the other objects "
-                                 f"in {MAX_TRIES} tries: the region is too small", path=cell.path,
-                                 field=f"/regions/{p.region}")
+    while len(poses) < len(chosen):
+        ready = [n for n, (_, r) in chosen.items() if n not in poses
+                 and (r.surface in cell.fixtures or r.surface in poses)]
+        if not ready:
+            raise SkillcellError("objects are placed on each other in a circle: "
+                                 + ", ".join(f"{n} on {r.surface}" for n, (_, r) in chosen.items()
+                                             if n not in poses), path=cell.path)
+        for name in ready:
+            poses[name] = _place(rng, cell, name, *chosen[name], poses, chosen, clearance)
     return poses
 
 
+def _place(rng: np.random.Generator, cell: Cell, name: str, p: Placement, region: Region,
+           poses: dict[str, np.ndarray], chosen: dict, clearance: float) -> np.ndarray:
+    obj = cell.objects[name]
+    turn = 0.0 if region.surface in cell.fixtures else stance_of(cell.objects[region.surface],
+                                                                 poses[region.surface]).yaw
+    for _ in range(MAX_TRIES):
+        xy = np.array([rng.uniform(*region.x), rng.uniform(*region.y)])
+        pose = rest_pose(obj, region_to_world(cell, region, xy, poses), p.stance, turn + rng.uniform(*p.yaw))
+        if all(np.linalg.norm(pose[:2] - other[:2]) > footprint_radius(obj)
+               + footprint_radius(cell.objects[n]) + clearance
+               for n, other in poses.items() if chosen[n][1].surface == region.surface):
+            return pose
+    raise SkillcellError(f"cannot place {name} on region {region.name} clear of the other objects "
+                         f"in {MAX_TRIES} tries: the region is too small", path=cell.path,
+                         field=f"/regions/{region.name}")
+
+
 def home_placements(cell: Cell) -> dict[str, np.ndarray]:
-    """Each object at its home: the centre of its home region, the middle of its yaw range."""
+    """Each object at its home: the centre of its (first) home region, the middle of its yaw range."""
     poses: dict[str, np.ndarray] = {}
-    order = sorted(cell.objects,
-                   key=lambda n: cell.regions[cell.objects[n].home.region].surface in cell.objects)
-    for name in order:
-        obj = cell.objects[name]
-        region = cell.regions[obj.home.region]
-        xy = np.array([sum(region.x) / 2, sum(region.y) / 2])
-        poses[name] = rest_pose(obj, region_to_world(cell, region, xy, poses), obj.home.stance,
-                                sum(obj.home.yaw) / 2)
+    while len(poses) < len(cell.objects):
+        progress = False
+        for name, obj in cell.objects.items():
+            region = cell.regions[obj.home.regions[0]]
+            if name in poses or not (region.surface in cell.fixtures or region.surface in poses):
+                continue
+            xy = np.array([sum(region.x) / 2, sum(region.y) / 2])
+            turn = 0.0 if region.surface in cell.fixtures else stance_of(
+                cell.objects[region.surface], poses[region.surface]).yaw
+            poses[name] = rest_pose(obj, region_to_world(cell, region, xy, poses), obj.home.stance,
+                                    turn + sum(obj.home.yaw) / 2)
+            progress = True
+        if not progress:
+            raise SkillcellError("objects' home regions lie on each other in a circle", path=cell.path)
     return poses

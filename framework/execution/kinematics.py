@@ -95,9 +95,8 @@ class ArmKinematics:
                 return IKResult(q, dp, dr, it)
             jac = pin.computeFrameJacobian(self.model, self.data, q, self.ee, pin.LOCAL)
             jac = pin.Jlog6(current.actInv(goal)) @ jac
-            jjt = jac @ jac.T + eye
-            step = jac.T @ np.linalg.solve(jjt, error)
-            null = np.eye(7) - jac.T @ np.linalg.solve(jjt, jac)
+            step = jac.T @ np.linalg.solve(jac @ jac.T + eye, error)
+            null = np.eye(7) - np.linalg.pinv(jac) @ jac   # exact: the posture never disturbs the task
             q = np.clip(q + step + null @ (POSTURE_GAIN * (self.posture - q)), self.lower, self.upper)
         if dp < ACCEPT_POSITION and dr < ACCEPT_ROTATION:
             return IKResult(q, dp, dr, max_iter)

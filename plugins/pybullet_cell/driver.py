@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
@@ -15,6 +21,23 @@ GRASP_MAX_FORCE = 300.0    # N, the fixed constraint that holds a closed, contac
 FINGER_FORCE = 40.0        # N per finger while closing
 RELEASE_OPENING = 0.004    # m the fingers open beyond the grasped width before the grasp lets go
 
+_libc = ctypes.CDLL(None)
+
+
+@contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence what PyBullet's C code prints to stdout on connecting (``argv[0]=``)."""
+    sys.stdout.flush()
+    saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    try:
+        yield
+    finally:
+        _libc.fflush(None)   # C's stdio buffer, before stdout is restored
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
+
 
 class PyBulletCell:
     """The emulated cell of ``cell``; see :class:`skillcell.execution.driver.Driver`.
@@ -27,7 +50,8 @@ class PyBulletCell:
         self.cell = cell
         self.control_period = 1.0 / cell.driver.control_rate_hz
         gui = cell.driver.gui if gui is None else gui
-        self.sim = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        with _quiet():
+            self.sim = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self.sim.setTimeStep(self.control_period)
         self.sim.setGravity(0, 0, GRAVITY)
         self.sim.setPhysicsEngineParameter(numSolverIterations=cell.driver.solver_iterations)

@@ -1,0 +1,371 @@
+"""Cell configs: the shipped ones load, bad ones are refused with file, field, value and expectation,
+and a workstation the project does not ship loads with the geometry its parts imply."""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy.spatial.transform import Rotation
+
+from skillcell.config import Cell, load_cell
+from skillcell.errors import SkillcellError
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = sorted((ROOT / "cells").glob("*.yaml"))
+TASK1 = ROOT / "cells" / "scrabble-task1.yaml"
+S = math.sqrt(0.5)   # the components of a quarter turn's quaternion
+
+
+@cache
+def _task1() -> dict:
+    return yaml.safe_load(TASK1.read_text(encoding="utf-8"))
+
+
+def task1() -> dict:
+    """The shipped task-1 config as a fresh dict, to break one thing in."""
+    return copy.deepcopy(_task1())
+
+
+def write(tmp_path: Path, raw: dict, name: str = "cell.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def refusal(path: Path) -> SkillcellError:
+    with pytest.raises(SkillcellError) as info:
+        load_cell(path)
+    return info.value
+
+
+def skill(raw: dict, name: str) -> dict:
+    return next(s for s in raw["skills"] if s["name"] == name)
+
+
+def skill_index(raw: dict, name: str) -> int:
+    return [s["name"] for s in raw["skills"]].index(name)
+
+
+def resolve(raw, pointer: str):
+    """The value at a JSON pointer in ``raw``."""
+    node = raw
+    for key in pointer.strip("/").split("/") if pointer.strip("/") else []:
+        node = node[int(key)] if isinstance(node, list) else node[key]
+    return node
+
+
+# -- the shipped configs ----------------------------------------------------------------------------
+
+def test_the_project_ships_cell_configs():
+    assert TASK1 in SHIPPED
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_cell_config_loads(path):
+    cell = load_cell(path)
+    assert isinstance(cell, Cell)
+    assert cell.path == path
+    assert cell.robot.model.is_file()
+    assert cell.fixtures and cell.objects and cell.skills
+    for obj in cell.objects.values():
+        assert obj.home is not None and all(r in cell.regions for r in obj.home.regions)
+        for q in obj.stances.values():
+            assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+    for s in cell.skills.values():
+        assert set(s.objects) <= set(cell.objects)
+        assert cell.skill(s.name) is s
+
+
+# -- bad configs --------------------------------------------------------------------------------------
+
+def _del(pointer: str) -> Callable[[dict], None]:
+    def mutate(raw: dict) -> None:
+        parent, key = pointer.rsplit("/", 1)
+        node = resolve(raw, parent)
+        del node[int(key) if isinstance(node, list) else key]
+    return mutate
+
+
+def _set(pointer: str, value) -> Callable[[dict], None]:
+    def mutate(raw: dict) -> None:
+        parent, key = pointer.rsplit("/", 1)
+        node = resolve(raw, parent)
+        node[int(key) if isinstance(node, list) else key] = value
+    return mutate
+
+
+def _in_skill(name: str, pointer: str, value) -> Callable[[dict], None]:
+    def mutate(raw: dict) -> None:
+        _set(f"/skills/{skill_index(raw, name)}{pointer}", value)(raw)
+    return mutate
+
+
+def _duplicate_object(new_name: str) -> Callable[[dict], None]:
+    def mutate(raw: dict) -> None:
+        twin = copy.deepcopy(raw["objects"][0])
+        twin["name"] = new_name
+        raw["objects"].append(twin)
+    return mutate
+
+
+NO_VALUE = object()
+
+# (id, how the config is broken, field pointer, offending value (repr is shown), fragments of the expectation)
+BROKEN = [
+    ("missing-required-field", _del("/objects/0/mass"), "/objects/0", NO_VALUE,
+     ["'mass' is a required property"]),
+    ("missing-top-level-field", _del("/robot"), "/", NO_VALUE, ["'robot' is a required property"]),
+    ("wrong-type-number", _set("/objects/0/mass", "heavy"), "/objects/0/mass", "heavy",
+     ["expected a value of type number"]),
+    ("wrong-type-boolean", _set("/driver/gui", "yes"), "/driver/gui", "yes",
+     ["expected a value of type boolean"]),
+    ("wrong-type-list", _set("/robot/home", 0.5), "/robot/home", 0.5, ["expected a value of type array"]),
+    ("negative-mass", _set("/objects/0/mass", -0.08), "/objects/0/mass", -0.08,
+     ["expected a number > 0", "kg"]),
+    ("non-unit-stance", _set("/objects/0/stances/standing", [0.0, 0.0, 0.0, 2.0]),
+     "/objects/0/stances/standing", [0.0, 0.0, 0.0, 2.0], ["expected a unit quaternion", "norm 2.0000"]),
+    ("non-unit-grasp", _set("/objects/0/grasps/top", [-0.02, 0.0, 0.025, 0.0, 0.5, 0.0, 0.0]),
+     "/objects/0/grasps/top", [0.0, 0.5, 0.0, 0.0], ["expected a unit quaternion", "norm 0.5000"]),
+    ("non-unit-robot-base", _set("/robot/base", [0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5]),
+     "/robot/base", [0.0, 0.0, 0.5, 0.5], ["expected a unit quaternion"]),
+    ("non-unit-part-rotation", _set("/fixtures/0/parts/0/rotation", [0.0, 0.0, 0.0, 0.9]),
+     "/fixtures/0/parts/0/rotation", [0.0, 0.0, 0.0, 0.9], ["expected a unit quaternion"]),
+    ("unknown-object-in-skill", _set("/skills/0/objects", ["letter", "ghost"]), "/skills/0/objects/1",
+     "ghost", ["expected the name of a", "object", "known: {objects})"]),
+    ("unknown-region-in-home", _set("/objects/0/home/region", "table"), "/objects/0/home/region", "table",
+     ["expected the name of a region", "known: {regions})"]),
+    ("unknown-region-in-demo-start", _in_skill("Pi_Si", "/demo/start/letter/region", "shelf"),
+     "/skills/{Pi_Si}/demo/start/letter/region", "shelf",
+     ["expected the name of a region", "known: {regions})"]),
+    ("unknown-region-of-free-position", _in_skill("Tr_St", "/free/0/region", "garden"),
+     "/skills/{Tr_St}/free/0/region", "garden", ["expected the name of a region"]),
+    ("unknown-stance-in-home", _set("/objects/0/home/stance", "upside_down"), "/objects/0/home/stance",
+     "upside_down", ["expected the name of a stance of letter", "known: {stances})"]),
+    ("unknown-grasp-in-demo-step", _in_skill("Pi_St", "/demo/steps/0/move/grasp", ["letter", "bottom"]),
+     "/skills/{Pi_St}/demo/steps/0/move/grasp/1", "bottom",
+     ["expected the name of a grasp of letter", "known: {grasps})"]),
+    ("unknown-object-in-demo-step", _in_skill("Pi_St", "/demo/steps/1/move/grasp", ["tile", "top"]),
+     "/skills/{Pi_St}/demo/steps/1/move/grasp/0", "tile", ["expected the name of a", "object"]),
+    ("carry-missing-free-yaw", _in_skill("Ro_St", "/demo/steps/0/move/carry/yaw", "heading"),
+     "/skills/{Ro_St}/demo/steps/0/move/carry/yaw", "heading",
+     ["expected 'keep' or a free yaw parameter of Ro_St"]),
+    ("carry-free-yaw-as-position", _in_skill("Ro_St", "/demo/steps/0/move/carry/position", "yaw"),
+     "/skills/{Ro_St}/demo/steps/0/move/carry/position", "yaw",
+     ["expected 'keep' or a free position parameter of Ro_St"]),
+    ("carry-free-position-as-yaw", _in_skill("Tr_St", "/demo/steps/1/move/carry/yaw", "target"),
+     "/skills/{Tr_St}/demo/steps/1/move/carry/yaw", "target",
+     ["expected 'keep' or a free yaw parameter of Tr_St"]),
+    ("carry-missing-free-position", _in_skill("Tr_Fl", "/demo/steps/0/move/carry/position", "goal"),
+     "/skills/{Tr_Fl}/demo/steps/0/move/carry/position", "goal",
+     ["expected 'keep' or a free position parameter of Tr_Fl"]),
+    ("duplicate-object-name", _duplicate_object("letter"), "/objects/1/name", "letter",
+     ["expected a name no other fixture or object has"]),
+    ("object-named-like-a-fixture", _duplicate_object("platform"), "/objects/1/name", "platform",
+     ["expected a name no other fixture or object has"]),
+    ("duplicate-skill-name", _set("/skills/1/name", "Pi_St"), "/skills/1/name", "Pi_St",
+     ["expected a skill name used once"]),
+    ("region-range-reversed", _set("/regions/platform/x", [0.64, 0.36]), "/regions/platform/x", [0.64, 0.36],
+     ["expected [low, high] with low <= high"]),
+    ("free-range-reversed", _in_skill("Ro_St", "/free/0/range", [1.0, -1.0]), "/skills/{Ro_St}/free/0/range",
+     [1.0, -1.0], ["expected [low, high] with low <= high"]),
+    ("yaw-range-reversed", _set("/objects/0/home/yaw", [0.5, -0.5]), "/objects/0/home/yaw", [0.5, -0.5],
+     ["expected [low, high] with low <= high"]),
+    ("after-unknown-skill", _in_skill("Ro_St", "/demo/after", ["Pi_Xx"]), "/skills/{Ro_St}/demo/after/0",
+     "Pi_Xx", ["expected the name of a skill other than this one"]),
+    ("after-itself", _in_skill("Ro_St", "/demo/after", ["Ro_St"]), "/skills/{Ro_St}/demo/after/0", "Ro_St",
+     ["expected the name of a skill other than this one"]),
+    ("robot-model-missing", _set("/robot/model", "franka_panda/no_such_panda.urdf"), "/robot/model",
+     "franka_panda/no_such_panda.urdf", ["robot model not found"]),
+    ("unknown-top-level-key", _set("/colour", [1, 0, 0, 1]), "/", NO_VALUE,
+     ["Additional properties are not allowed", "'colour' was unexpected"]),
+    ("unknown-nested-key", _set("/objects/0/weight", 0.08), "/objects/0", NO_VALUE,
+     ["Additional properties are not allowed", "'weight' was unexpected"]),
+    ("bad-enum", _set("/bus/mode", "router"), "/bus/mode", "router", ["expected one of 'peer', 'client'"]),
+    ("bad-format", _set("/format", "skillcell-model"), "/format", "skillcell-model",
+     ["expected 'skillcell-cell'"]),
+]
+
+
+@pytest.mark.parametrize(("breakage", "field", "value", "expected"), [b[1:] for b in BROKEN],
+                         ids=[b[0] for b in BROKEN])
+def test_bad_config_is_refused_naming_file_field_value_and_expectation(tmp_path, breakage, field, value,
+                                                                      expected):
+    raw = task1()
+    names = {s["name"]: i for i, s in enumerate(raw["skills"])}
+    names.update(regions=", ".join(sorted(raw["regions"])),
+                 objects=", ".join(sorted(o["name"] for o in raw["objects"])),
+                 grasps=", ".join(sorted(raw["objects"][0]["grasps"])),
+                 stances=", ".join(sorted(raw["objects"][0]["stances"])))
+    field = field.format(**names)
+    expected = [fragment.format(**names) for fragment in expected]
+    breakage(raw)
+    path = write(tmp_path, raw)
+    error = refusal(path)
+    text = str(error)
+    assert text.startswith(f"{path}: field {field}: "), text
+    assert error.field == field
+    if value is not NO_VALUE:
+        assert error.value == value
+        assert f"(got {value!r})" in text, text
+    for fragment in expected:
+        assert fragment in text, text
+    assert "\n" not in text
+
+
+def test_not_yaml_is_refused_with_the_line_number(tmp_path):
+    lines = TASK1.read_text(encoding="utf-8").splitlines()
+    line = next(i for i, s in enumerate(lines) if s.startswith("name:"))
+    lines[line] = "name: scrabble: task1"          # a second ':' in a plain scalar
+    path = tmp_path / "cell.yaml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    text = str(refusal(path))
+    assert text.startswith(f"{path}: not valid YAML at line {line + 1}, column "), text
+    assert "mapping values are not allowed" in text
+
+
+def test_unclosed_bracket_is_refused_with_a_line_number(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("format: skillcell-cell\nrobot: {model: [panda.urdf\nname: x\n", encoding="utf-8")
+    text = str(refusal(path))
+    assert text.startswith(f"{path}: not valid YAML at line "), text
+
+
+def test_yaml_that_is_not_a_mapping_is_refused(tmp_path):
+    path = tmp_path / "cell.yaml"
+    path.write_text("- robot\n- skills\n", encoding="utf-8")
+    text = str(refusal(path))
+    assert text.startswith(f"{path}: field /: expected a value of type object"), text
+    assert "(got ['robot', 'skills'])" in text
+
+
+def test_missing_file_is_refused(tmp_path):
+    path = tmp_path / "nowhere.yaml"
+    text = str(refusal(path))
+    assert text.startswith(f"{path}: cannot read cell config"), text
+
+
+def test_cycle_among_demo_prerequisites_is_refused(tmp_path):
+    raw = task1()
+    skill(raw, "Pi_St")["demo"]["after"] = ["Reset"]          # Reset comes after Pi_St already
+    path = write(tmp_path, raw)
+    error = refusal(path)
+    text = str(error)
+    assert text.startswith(f"{path}: field /skills/"), text
+    assert error.field.endswith("/demo/after")
+    assert "demonstration prerequisites form a cycle: Pi_St -> Reset -> Pi_St" in text
+    assert error.value in ("Pi_St", "Reset")
+
+
+def test_longer_cycle_is_refused(tmp_path):
+    raw = task1()
+    skill(raw, "Pi_St")["demo"]["after"] = ["Ro_Fl"]    # Ro_Fl -> Pi_Fl already
+    skill(raw, "Pi_Fl")["demo"]["after"] = ["Ro_St"]    # Ro_St -> Pi_St already
+    text = str(refusal(write(tmp_path, raw)))
+    assert "demonstration prerequisites form a cycle: Pi_St -> Ro_Fl -> Pi_Fl -> Ro_St -> Pi_St" in text, text
+
+
+def test_cycle_error_points_at_the_after_entry_that_holds_the_value(tmp_path):
+    raw = task1()
+    skill(raw, "Pi_St")["demo"]["after"] = ["Reset"]
+    error = refusal(write(tmp_path, raw))
+    at = resolve(raw, error.field)
+    assert error.value == at or (isinstance(at, list) and error.value in at), (error.field, at, error.value)
+
+
+def test_duplicate_yaml_key_is_refused(tmp_path):
+    lines = TASK1.read_text(encoding="utf-8").splitlines()
+    at = lines.index("regions:") + 1
+    assert lines[at].startswith("  ") and ": {" in lines[at]
+    lines.insert(at + 1, lines[at])                  # the same region twice
+    path = tmp_path / "cell.yaml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    text = str(refusal(path))
+    assert str(path) in text and lines[at].split(":")[0].strip() in text
+
+
+def test_unknown_end_effector_link_is_refused(tmp_path):
+    raw = task1()
+    raw["robot"]["ee_link"] = "panda_grasp_target"
+    error = refusal(write(tmp_path, raw))
+    assert error.field == "/robot/ee_link" and error.value == "panda_grasp_target"
+
+
+# -- a workstation the project does not ship ----------------------------------------------------------
+
+def quat(axis: str, angle: float) -> list[float]:
+    return Rotation.from_euler(axis, angle).as_quat().tolist()
+
+
+def t_cell() -> dict:
+    """Task 1 on a larger, thicker, turned platform with a tilted block, and a "T" for the letter.
+    The regions (world x, y) stay as shipped: they still lie on the platform."""
+    raw = task1()
+    raw["name"] = "t-station"
+    raw["fixtures"] = [
+        {"name": "platform", "parts": [{"box": [0.50, 0.70, 0.08]}],
+         "pose": [0.55, 0.0, 0.03, *quat("z", 0.3)]},
+        # a 10 cm cube tilted 45 deg about x, with a rail (cylinder along y) on its own frame
+        {"name": "block", "parts": [{"box": [0.10, 0.10, 0.10]},
+                                    {"cylinder": [0.01, 0.30], "at": [0.0, 0.0, -0.2],
+                                     "rotation": [S, 0, 0, S]}],
+         "pose": [0.3, 0.4, 0.2, *quat("x", math.pi / 4)]},
+    ]
+    letter = raw["objects"][0]
+    letter["parts"] = [
+        {"box": [0.02, 0.03, 0.07]},                          # stem, z in [-0.035, 0.035]
+        {"box": [0.08, 0.03, 0.02], "at": [0.0, 0.0, 0.045]},  # bar, z in [0.035, 0.055]
+    ]
+    letter["stances"] = {"standing": [0, 0, 0, 1], "lying": [S, 0, 0, S], "upside_down": [1, 0, 0, 0],
+                         "on_bar_end": [0, S, 0, S]}
+    return raw
+
+
+def test_unshipped_workstation_loads_and_its_geometry_follows(tmp_path):
+    cell = load_cell(write(tmp_path, t_cell(), "t-station.yaml"))
+    assert cell.name == "t-station"
+    assert set(cell.skills) == {s["name"] for s in task1()["skills"]}
+
+    # platform: 8 cm thick, centre at 3 cm; turning it about z changes no height
+    assert cell.fixtures["platform"].top() == pytest.approx(0.03 + 0.04, abs=1e-12)
+    # block: the cube's top edge after a 45 deg tilt is half its face diagonal above the centre,
+    # 0.05 * sqrt(2); the rail (radius 1 cm, 20 cm below the centre in the block frame) stays lower
+    assert cell.fixtures["block"].top() == pytest.approx(0.2 + 0.05 * math.sqrt(2), abs=1e-12)
+    block_low, _ = cell.fixtures["block"].extent_z(cell.fixtures["block"].pose[3:])
+    # world z = (y + z) sin 45 in the block frame; the rail's axis runs along block y from -0.15 to 0.15
+    # at block z = -0.2, its rim 1 cm lower (the 32-point rim has a point there, so the extreme is exact)
+    rail_low = min(-0.2 * S - 0.01 * S + s * 0.15 * S for s in (-1, 1))
+    assert block_low == pytest.approx(min(rail_low, -0.05 * math.sqrt(2)), abs=1e-9)
+
+    t = cell.objects["letter"]
+    assert [p.kind for p in t.parts] == ["box", "box"]
+    # standing: the stem's foot is 3.5 cm below the frame
+    assert t.rest_height(t.orientation("standing", 0.0)) == pytest.approx(0.035, abs=1e-12)
+    # upside down (half turn about x): z -> -z, the bar's top (5.5 cm) is now the lowest point
+    assert t.rest_height(t.orientation("upside_down", 0.0)) == pytest.approx(0.055, abs=1e-12)
+    # lying (quarter turn about x): z -> y, half the 3 cm thickness
+    assert t.rest_height(t.orientation("lying", 0.0)) == pytest.approx(0.015, abs=1e-12)
+    # on the end of the bar (quarter turn about y): z -> -x, half the bar's 8 cm width
+    assert t.rest_height(t.orientation("on_bar_end", 0.0)) == pytest.approx(0.04, abs=1e-12)
+    # a yaw about world z never changes a rest height
+    for stance, height in (("standing", 0.035), ("lying", 0.015), ("upside_down", 0.055)):
+        for yaw in (-2.0, 0.7, 3.0):
+            assert t.rest_height(t.orientation(stance, yaw)) == pytest.approx(height, abs=1e-12)
+
+    # the shipped letter's parts give other heights: the numbers above come from the T's parts
+    shipped = load_cell(TASK1).objects["letter"]
+    assert shipped.rest_height(shipped.orientation("standing", 0.0)) != pytest.approx(0.035, abs=1e-6)
+
+
+def test_home_outside_the_joint_limits_is_refused(tmp_path):
+    raw = task1()
+    raw["robot"]["home"][3] = 0.5          # joint 4 of the Panda stays within [-3.0718, -0.0698]
+    error = refusal(write(tmp_path, raw))
+    assert error.field == "/robot/home/3" and error.value == 0.5
+    assert "limits" in str(error)
