@@ -2,7 +2,8 @@
 
 ``skillcell models-demo`` learns a skill model from seeded synthetic demonstrations, saves it,
 loads it back and reproduces the skill in unseen situations; ``skillcell inspect`` checks a
-model archive and summarises it. Errors a user can cause are printed as one line naming the
+model archive and summarises it; ``skillcell demos show`` checks a demonstration recording and
+summarises it per skill. Errors a user can cause are printed as one line naming the
 file and field, with exit status 2.
 """
 
@@ -91,6 +92,28 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demos_show(args: argparse.Namespace) -> int:
+    from skillcell.demonstrations import summarize
+
+    s = summarize(args.path)
+    if args.json:
+        print(json.dumps(s, indent=1))
+        return 0
+    seed = "seed not recorded" if s["seed"] is None else f"seed {s['seed']}"
+    print(f"{s['file']}: cell {s['cell']}, {seed}, {s['demonstrations']} demonstrations "
+          f"(format version {s['format_version']}, written by skillcell {s['skillcell_version']})")
+    for skill, k in s["skills"].items():
+        d = k["duration_s"]
+        print(f"  {skill}: {k['demonstrations']} demonstrations, duration {d['min']:.2f}/"
+              f"{d['median']:.2f}/{d['max']:.2f} s (min/median/max), {k['samples']} samples")
+        print(f"    objects: {', '.join(k['objects']) or 'none'}; free: {', '.join(k['free']) or 'none'}")
+    discarded = "; ".join(
+        f"{skill} {sum(counts.values())} (" + ", ".join(f"{r} {n}" for r, n in counts.items()) + ")"
+        for skill, counts in s["discarded"].items())
+    print(f"  discarded: {discarded or 'none'}")
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -124,6 +147,13 @@ def build_parser() -> argparse.ArgumentParser:
     insp = sub.add_parser("inspect", help="check a model archive and summarise it")
     insp.add_argument("path", type=Path)
     insp.set_defaults(run=_inspect)
+
+    demos = sub.add_parser("demos", help="demonstration recordings")
+    demos_sub = demos.add_subparsers(dest="action", required=True)
+    show = demos_sub.add_parser("show", help="check a demonstration recording and summarise it per skill")
+    show.add_argument("path", type=Path, metavar="FILE", help="the recording (MCAP)")
+    show.add_argument("--json", action="store_true", help="print the summary as JSON")
+    show.set_defaults(run=_demos_show)
     return ap
 
 
