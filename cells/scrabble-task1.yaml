@@ -13,7 +13,7 @@ robot:
     velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
     acceleration: [15, 7.5, 10, 12.5, 15, 20, 20]
     jerk: [7500, 3750, 5000, 6250, 7500, 10000, 10000]
-  gripper_limits: {velocity: 0.1, acceleration: 1.0, jerk: 20.0}
+  gripper_limits: {velocity: 0.15, acceleration: 2.0, jerk: 50.0}   # finger gap
 
 driver: {plugin: pybullet, gui: false, control_rate_hz: 1000, solver_iterations: 20}
 bus: {mode: peer, multicast_scouting: false}

@@ -112,7 +112,7 @@ def sample_placements(rng: np.random.Generator, cell: Cell, wanted: dict[str, Pl
     """Random rest poses for every object of the cell: those in ``wanted`` at their placement,
     the others at their home placement; objects on the same surface keep ``clearance`` m apart.
 
-    Objects resting on a region of another object are placed after it.
+    Objects at home are placed first, objects resting on a region of another object after it.
     """
     chosen = {}
     for name, obj in cell.objects.items():
@@ -120,8 +120,9 @@ def sample_placements(rng: np.random.Generator, cell: Cell, wanted: dict[str, Pl
         chosen[name] = (p, cell.regions[p.regions[rng.integers(len(p.regions))]])
     poses: dict[str, np.ndarray] = {}
     while len(poses) < len(chosen):
-        ready = [n for n, (_, r) in chosen.items() if n not in poses
-                 and (r.surface in cell.fixtures or r.surface in poses)]
+        ready = sorted((n for n, (_, r) in chosen.items() if n not in poses
+                        and (r.surface in cell.fixtures or r.surface in poses)),
+                       key=lambda n: n in wanted)   # objects at home first: they cannot move aside
         if not ready:
             raise SkillcellError("objects are placed on each other in a circle: "
                                  + ", ".join(f"{n} on {r.surface}" for n, (_, r) in chosen.items()

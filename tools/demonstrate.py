@@ -50,10 +50,10 @@ def record_skill(cell_path: str, skill: str, count: int | None,
     cell = load_cell(cell_path)
     wanted = count or cell.skill(skill).demo.get("count", DEFAULT_COUNT)
     driver = load_driver(cell)
+    demos: list[Demonstration] = []
+    discarded: Counter = Counter()
     try:
         operator = Teleoperator(cell, driver, MotionPath(cell.robot, driver))
-        demos: list[Demonstration] = []
-        discarded: Counter = Counter()
         for attempt in range(wanted * ATTEMPTS_PER_DEMO):
             if len(demos) == wanted:
                 break
@@ -61,6 +61,9 @@ def record_skill(cell_path: str, skill: str, count: int | None,
                 demos.append(operator.demonstrate(skill, attempt_seed(seed, skill, attempt)))
             except DemonstrationFailed as e:
                 discarded[e.reason] += 1
+            except SkillcellError as e:   # the script cannot run in this cell: no use trying again
+                discarded[f"script error: {e}"] += 1
+                break
     finally:
         driver.close()
     return skill, demos, discarded, time.perf_counter() - t0

@@ -53,13 +53,20 @@ class DemonstrationFailed(Exception):
 
 @dataclass
 class _Run:
-    """One skill being performed: the recorded samples and the free targets."""
+    """One skill being performed: the free targets and, if recorded, the samples on a 10 Hz clock."""
 
     skill: Skill
     record: bool
     start: CellState
     free: dict[str, np.ndarray]          # free parameter -> point (3,) or yaw (1,)
     samples: list[CellState]
+    every: int                           # control cycles between two samples
+    cycles: int = 0
+
+    def cycle(self, driver: Driver) -> None:
+        self.cycles += 1
+        if self.record and self.cycles % self.every == 0:
+            self.samples.append(driver.state())
 
 
 class Teleoperator:
@@ -97,14 +104,14 @@ class Teleoperator:
                 free[p.name] = region_to_world(self.cell, region, xy, state.objects)
             else:
                 free[p.name] = np.array([rng.uniform(*p.range)])
-        run = _Run(skill, record, state, free, [state])
+        run = _Run(skill, record, state, free, [state], round(1 / (RATE_HZ * self.driver.control_period)))
         gripper = state.gripper if not state.grasped else 0.0
         cursor = state.ee
         for step in skill.demo["steps"]:
             duration = step["duration"] * (1 + rng.uniform(-DURATION_SPREAD, DURATION_SPREAD))
             n = max(1, round(duration * RATE_HZ))
-            target_gripper = {"open": self.cell.robot.gripper_max, "close": 0.0}.get(
-                step.get("gripper"), gripper)
+            command = step.get("gripper", gripper)
+            target_gripper = {"open": self.cell.robot.gripper_max, "close": 0.0}.get(command, command)
             gaps = gripper + (target_gripper - gripper) * np.linspace(0, 1, n + 1)[1:]
             move = step.get("move")
             if move is None:
@@ -116,10 +123,9 @@ class Teleoperator:
                 poses = _path(cursor, self._target(move, cursor), n, rng)
                 self._execute(run, poses, gaps)
             cursor, gripper = poses[-1], target_gripper
-        for _ in range(round(SETTLE_S * RATE_HZ)):
-            self.driver.step(round(1 / (RATE_HZ * self.driver.control_period)))
-            if record:
-                run.samples.append(self.driver.state())
+        for _ in range(round(SETTLE_S / self.driver.control_period)):
+            self.driver.step(1)
+            run.cycle(self.driver)
         self._check(run)
         return run
 
@@ -130,7 +136,7 @@ class Teleoperator:
             joints = self.motion.solve(reference, self.driver.state().joints)
         except Unreachable as e:
             raise DemonstrationFailed("unreachable", str(e)) from None
-        self.motion.execute(joints, on_waypoint=(lambda i, s: run.samples.append(s)) if run.record else None)
+        self.motion.execute(joints, on_cycle=lambda: run.cycle(self.driver))
 
     def _target(self, move: dict, cursor: np.ndarray) -> np.ndarray:
         """The end-effector pose a grasp, lift, retreat or home move ends at."""

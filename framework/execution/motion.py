@@ -85,9 +85,13 @@ class MotionPath:
             joints[i] = q
         return JointReference(reference.t, joints, reference.gripper, time.perf_counter() - t0)
 
-    def execute(self, reference: JointReference, *,
+    def execute(self, reference: JointReference, *, on_cycle: Callable[[], None] | None = None,
                 on_waypoint: Callable[[int, CellState], None] | None = None) -> Execution:
-        """Drive the arm through ``reference`` from its current state, jerk-limited."""
+        """Drive the arm through ``reference`` from its current state, jerk-limited.
+
+        ``on_cycle()`` is called after every control cycle, ``on_waypoint(i, state)`` when the
+        trajectory reaches waypoint ``i``.
+        """
         dt = self.driver.control_period
         state = self.driver.state()
         targets = np.c_[reference.joints, reference.gripper]                      # (T, 8)
@@ -124,6 +128,8 @@ class MotionPath:
                 self.driver.command(q[:7], float(q[7]))
                 self.driver.step(1)
                 run.cycles += 1
+                if on_cycle is not None:
+                    on_cycle()
                 out.pass_to_input(inp)
             state = self.driver.state()
             run.states.append(state)

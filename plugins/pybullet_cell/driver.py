@@ -20,6 +20,7 @@ CONTACT_CHECK_CYCLES = 5   # the grasp sensor is read every this many cycles
 GRASP_MAX_FORCE = 300.0    # N, the fixed constraint that holds a closed, contacting grasp
 FINGER_FORCE = 40.0        # N per finger while closing
 RELEASE_OPENING = 0.004    # m the fingers open beyond the grasped width before the grasp lets go
+SLIP_S = 0.5               # s a slipped object passes through the fingers
 
 _libc = ctypes.CDLL(None)
 
@@ -52,11 +53,24 @@ class PyBulletCell:
         gui = cell.driver.gui if gui is None else gui
         with _quiet():
             self.sim = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        self._com: dict[str, list[float]] = {}
+        self.held: str | None = None
+        self._constraint: int | None = None
+        self._grasp_gap = 0.0
+        self._slipping: tuple[int, int] | None = None   # (body, cycle its fingers touch it again)
+        self._gripper_ref = cell.robot.gripper_max
+        self._cycles = 0        # since the driver started: its clock
+        self._build()
+
+    def _build(self) -> None:
+        """A fresh world: every reset rebuilds it, so that nothing of what ran before (contact
+        caches, solver warm starts) carries over and a reset repeats exactly."""
+        cell, robot = self.cell, self.cell.robot
+        self.sim.resetSimulation()
         self.sim.setTimeStep(self.control_period)
         self.sim.setGravity(0, 0, GRAVITY)
-        self.sim.setPhysicsEngineParameter(numSolverIterations=cell.driver.solver_iterations)
-        self._com: dict[str, list[float]] = {}
-        robot = cell.robot
+        self.sim.setPhysicsEngineParameter(numSolverIterations=cell.driver.solver_iterations,
+                                           deterministicOverlappingPairs=1)
         self.robot = self.sim.loadURDF(str(robot.model), robot.base[:3], robot.base[3:], useFixedBase=True)
         joints = [self.sim.getJointInfo(self.robot, j) for j in range(self.sim.getNumJoints(self.robot))]
         links = {j[12].decode(): j[0] for j in joints}
@@ -72,11 +86,8 @@ class PyBulletCell:
         self.objects = {name: self._body(o, o.mass, parked) for name, o in cell.objects.items()}
         for name, o in cell.objects.items():
             self.sim.changeDynamics(self.objects[name], -1, lateralFriction=o.friction)
-        self.held: str | None = None
-        self._grasp_gap = 0.0
-        self._constraint: int | None = None
-        self._gripper_ref = robot.gripper_max
-        self._cycles = 0
+        self._constraint, self.held, self._slipping = None, None, None
+        self._since_reset = 0   # the grasp sensor's phase
 
     def _body(self, body: Body, mass: float, pose: np.ndarray) -> int:
         shapes = dict(shapeTypes=[], halfExtents=[], radii=[], lengths=[], collisionFrameOrientations=[],
@@ -142,11 +153,14 @@ class PyBulletCell:
         for _ in range(cycles):
             self.sim.stepSimulation()
             self._cycles += 1
-            if self._cycles % CONTACT_CHECK_CYCLES == 0:
+            self._since_reset += 1
+            if self._slipping is not None and self._cycles >= self._slipping[1]:
+                self._end_slip()
+            if self._since_reset % CONTACT_CHECK_CYCLES == 0:
                 self._grasp_sensor()
 
     def reset(self, joints: np.ndarray, gripper: float, objects: dict[str, np.ndarray]) -> None:
-        self.drop_grasp()
+        self._build()
         for j, q in zip(self.arm, joints, strict=True):
             self.sim.resetJointState(self.robot, j, q, 0.0)
         for f in self.fingers:
@@ -163,22 +177,38 @@ class PyBulletCell:
     # -- FaultInjection -----------------------------------------------------------------------
     def move_object(self, name: str, pose: np.ndarray) -> None:
         if self.held == name:
-            self.drop_grasp()
+            self._release()
         body = self.objects[name]
         self.sim.resetBasePositionAndOrientation(body, *self._com_pose(name, pose))
         self.sim.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
 
     def drop_grasp(self) -> None:
+        """The object slips out: the grasp goes and the fingers pass through it until it has fallen
+        clear (``SLIP_S``), or they open."""
+        if self.held is not None:
+            body = self.objects[self.held]
+            for f in self.fingers:
+                self.sim.setCollisionFilterPair(self.robot, body, f, -1, 0)
+            self._slipping = (body, self._cycles + round(SLIP_S / self.control_period))
+        self._release()
+
+    def _release(self) -> None:
         if self._constraint is not None:
             self.sim.removeConstraint(self._constraint)
         self._constraint, self.held = None, None
+
+    def _end_slip(self) -> None:
+        body, _ = self._slipping
+        for f in self.fingers:
+            self.sim.setCollisionFilterPair(self.robot, body, f, -1, 1)
+        self._slipping = None
 
     # -- the grasp sensor ---------------------------------------------------------------------
     def _grasp_sensor(self) -> None:
         gap = sum(s[0] for s in self.sim.getJointStates(self.robot, self.fingers))
         if self.held is not None:
             if gap > self._grasp_gap + RELEASE_OPENING:   # the fingers opened: let go
-                self.drop_grasp()
+                self._release()
             return
         if self._gripper_ref > gap - 0.002:       # not closing
             return

@@ -1,0 +1,6 @@
+"""Shared test setup: the tools folder (teleoperator, demonstrator) is importable."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))

@@ -1,0 +1,72 @@
+"""The scripted teleoperator in the physics (PyBullet DIRECT): every skill of every shipped cell is
+demonstrated successfully on fixed seeds, and what it records is only the observed state."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from demonstrate import attempt_seed
+from teleop import DemonstrationFailed, Teleoperator
+
+from skillcell.config import load_cell
+from skillcell.demonstrations import read_demonstrations, read_meta
+from skillcell.execution.motion import MotionPath
+from skillcell.placement import stance_of
+from skillcell.plugins import load_driver
+
+ROOT = Path(__file__).resolve().parents[1]
+CELLS = sorted((ROOT / "cells").glob("*.yaml"))
+SEEDS = 1   # per skill: the first seed the demonstrator tries (the full runs are in tools/)
+
+
+@pytest.fixture(scope="module", params=CELLS, ids=lambda p: p.stem)
+def operator(request):
+    cell = load_cell(request.param)
+    driver = load_driver(cell)
+    try:
+        yield Teleoperator(cell, driver, MotionPath(cell.robot, driver))
+    finally:
+        driver.close()
+
+
+def test_every_skill_is_demonstrated_successfully(operator):
+    failed = {}
+    for name, skill in operator.cell.skills.items():
+        for attempt in range(SEEDS):
+            try:
+                demo = operator.demonstrate(name, attempt_seed(0, name, attempt))
+            except DemonstrationFailed as e:
+                failed[name] = str(e)
+                continue
+            assert demo.skill == name and demo.objects == skill.objects
+            assert set(demo.frames) == {"robot", *skill.objects, *(p.name for p in skill.free)}
+            assert np.all(np.diff(demo.t) > 0) and np.allclose(np.diff(demo.t), 0.1, atol=1e-9)
+    assert not failed, failed
+
+
+def test_a_translation_records_its_target_as_the_pose_it_asks_of_the_object(operator):
+    cell = operator.cell
+    name = next((n for n, s in cell.skills.items()
+                 if any(p.kind == "position" for p in s.free) and len(s.objects) == 1), None)
+    if name is None:
+        pytest.skip("no translation skill")
+    demo = operator.demonstrate(name, attempt_seed(0, name, 0))
+    obj = cell.objects[demo.objects[0]]
+    target = demo.frames[next(p.name for p in cell.skill(name).free if p.kind == "position")]
+    final = demo.poses[obj.name][-1]
+    assert np.linalg.norm(final[:2] - target[:2]) < 0.015
+    assert stance_of(obj, final).name == stance_of(obj, target).name
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "cells" / "demos").glob("*.mcap")), ids=lambda p: p.stem)
+def test_shipped_recordings_hold_enough_demonstrations_of_every_skill(path):
+    meta = read_meta(path)
+    cell = load_cell(ROOT / "cells" / f"{meta['cell']}.yaml")
+    demos = read_demonstrations(path)
+    for name, skill in cell.skills.items():
+        mine = [d for d in demos if d.skill == name]
+        assert len(mine) >= 10, name
+        assert all(d.objects == skill.objects for d in mine)
+    assert len({d.seed for d in demos}) == len(demos)   # every demonstration from its own start
