@@ -3,7 +3,8 @@
 ``skillcell models-demo`` learns a skill model from seeded synthetic demonstrations, saves it,
 loads it back and reproduces the skill in unseen situations; ``skillcell inspect`` checks a
 model archive and summarises it; ``skillcell demos show`` checks a demonstration recording and
-summarises it per skill. Errors a user can cause are printed as one line naming the
+summarises it per skill; ``skillcell cell check`` validates a cell config and summarises it.
+Errors a user can cause are printed as one line naming the
 file and field, with exit status 2.
 """
 
@@ -114,6 +115,30 @@ def _demos_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cell_check(args: argparse.Namespace) -> int:
+    from skillcell.config import load_cell
+    from skillcell.placement import home_placements
+
+    cell = load_cell(args.path)
+    homes = home_placements(cell)
+    print(f"{cell.path}: cell {cell.name} is valid. {cell.description}")
+    bus = f"bus {cell.bus.mode}" + (f" via {', '.join(cell.bus.connect)}" if cell.bus.connect else "")
+    print(f"  robot {cell.robot.model.name}, driver {cell.driver.plugin} at "
+          f"{cell.driver.control_rate_hz:g} Hz, {bus}")
+    for f in cell.fixtures.values():
+        print(f"  fixture {f.name}: {len(f.parts)} parts, top at z = {f.top():.3f} m")
+    for o in cell.objects.values():
+        print(f"  object {o.name}: {len(o.parts)} parts, {o.mass:g} kg; stances {', '.join(o.stances)}; "
+              f"grasps {', '.join(o.grasps)}; home {o.home.stance} at "
+              f"{np.round(homes[o.name][:3], 3).tolist()}")
+    print(f"  regions: {', '.join(f'{r.name} (on {r.surface})' for r in cell.regions.values())}")
+    for k in cell.skills.values():
+        free = ", ".join(f"{p.name} ({p.kind})" for p in k.free) or "none"
+        demo = f"{len(k.demo['steps'])} demo steps" if k.demo else "no demo script"
+        print(f"  skill {k.name}: objects {', '.join(k.objects) or 'none'}; free {free}; {demo}")
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -147,6 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     insp = sub.add_parser("inspect", help="check a model archive and summarise it")
     insp.add_argument("path", type=Path)
     insp.set_defaults(run=_inspect)
+
+    cell = sub.add_parser("cell", help="cell configs")
+    cell_sub = cell.add_subparsers(dest="action", required=True)
+    check = cell_sub.add_parser("check", help="validate a cell config and summarise it")
+    check.add_argument("path", type=Path, metavar="CELL", help="the cell config (YAML)")
+    check.set_defaults(run=_cell_check)
 
     demos = sub.add_parser("demos", help="demonstration recordings")
     demos_sub = demos.add_subparsers(dest="action", required=True)

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
 from skillcell.cli import main
+
+TASK1 = Path(__file__).resolve().parents[1] / "cells" / "scrabble-task1.yaml"
 
 
 def test_models_demo_reproduces_skill_and_writes_report(tmp_path, capsys):
@@ -45,3 +48,17 @@ def test_nonsense_arguments_are_refused_by_name(capsys):
         main(["models-demo", "--demos", "0"])
     assert info.value.code == 2
     assert "--demos: must be a positive integer, got 0" in capsys.readouterr().err
+
+
+def test_cell_check_summarises_a_valid_config(capsys):
+    assert main(["cell", "check", str(TASK1)]) == 0
+    out = capsys.readouterr().out
+    assert "cell scrabble-task1 is valid" in out and "skill Pi_Si" in out and "object letter" in out
+
+
+def test_cell_check_refuses_a_bad_config_naming_file_field_and_value(tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(TASK1.read_text().replace("mass: 0.08", "mass: -1"))
+    assert main(["cell", "check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert str(bad) in err and "/objects/0/mass" in err and "-1" in err
