@@ -70,3 +70,20 @@ def test_shipped_recordings_hold_enough_demonstrations_of_every_skill(path):
         assert len(mine) >= 10, name
         assert all(d.objects == skill.objects for d in mine)
     assert len({d.seed for d in demos}) == len(demos)   # every demonstration from its own start
+
+
+def test_a_shipped_demonstration_is_rebuilt_exactly_from_its_seed():
+    """The recordings are rebuilt by tools/demonstrate.py: the same seed, the same demonstration."""
+    path = ROOT / "cells" / "demos" / "scrabble-task1.mcap"
+    shipped = read_demonstrations(path, skill="Pi_St")[0]
+    cell = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+    driver = load_driver(cell)
+    try:
+        operator = Teleoperator(cell, driver, MotionPath(cell.robot, driver))
+        again = operator.demonstrate("Pi_St", shipped.seed)
+    finally:
+        driver.close()
+    assert np.array_equal(again.t, shipped.t)
+    assert np.allclose(again.ee, shipped.ee, atol=1e-6)
+    assert np.allclose(again.joints, shipped.joints, atol=1e-6)
+    assert all(np.allclose(again.poses[n], shipped.poses[n], atol=1e-6) for n in shipped.poses)
