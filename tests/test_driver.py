@@ -11,6 +11,7 @@ import pytest
 
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
+from skillcell.execution.driver import Driver, FaultInjection
 from skillcell.execution.motion import CartesianReference, MotionPath
 from skillcell.placement import home_placements, rest_pose, stance_of
 from skillcell.plugins import load_driver
@@ -38,6 +39,7 @@ def at_home(cell, driver, **objects):
 def test_the_driver_is_found_through_its_entry_point(rig):
     cell, driver, _ = rig
     assert type(driver).__module__.startswith("skillcell_plugins.pybullet_cell")
+    assert isinstance(driver, Driver) and isinstance(driver, FaultInjection)
     assert driver.control_period == pytest.approx(1 / cell.driver.control_rate_hz)
 
 

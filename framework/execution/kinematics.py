@@ -67,7 +67,6 @@ class ArmKinematics:
         self.world_from_base = pose_to_se3(robot.base)
         self.lower = self.model.lowerPositionLimit + margin
         self.upper = self.model.upperPositionLimit - margin
-        self.velocity_limit = np.array(self.model.velocityLimit)
         self.posture = np.clip(robot.home, self.lower, self.upper)
 
     def fk(self, joints: np.ndarray) -> np.ndarray:

@@ -85,13 +85,9 @@ class MotionPath:
             joints[i] = q
         return JointReference(reference.t, joints, reference.gripper, time.perf_counter() - t0)
 
-    def execute(self, reference: JointReference, *, on_cycle: Callable[[], None] | None = None,
-                on_waypoint: Callable[[int, CellState], None] | None = None) -> Execution:
-        """Drive the arm through ``reference`` from its current state, jerk-limited.
-
-        ``on_cycle()`` is called after every control cycle, ``on_waypoint(i, state)`` when the
-        trajectory reaches waypoint ``i``.
-        """
+    def execute(self, reference: JointReference, *, on_cycle: Callable[[], None] | None = None) -> Execution:
+        """Drive the arm through ``reference`` from its current state, jerk-limited; ``on_cycle()``
+        is called after every control cycle."""
         dt = self.driver.control_period
         state = self.driver.state()
         targets = np.c_[reference.joints, reference.gripper]                      # (T, 8)
@@ -131,10 +127,7 @@ class MotionPath:
                 if on_cycle is not None:
                     on_cycle()
                 out.pass_to_input(inp)
-            state = self.driver.state()
-            run.states.append(state)
-            if on_waypoint is not None:
-                on_waypoint(i, state)
+            run.states.append(self.driver.state())
         run.peak_velocity, run.peak_acceleration, run.peak_jerk = peak_v, peak_a, peak_j
         return run
 
