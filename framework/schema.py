@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import json
 from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import fastjsonschema
 import jsonschema
 
 from skillcell.errors import SkillcellError
@@ -25,6 +27,13 @@ def _validator(name: str) -> jsonschema.Draft202012Validator:
     return jsonschema.Draft202012Validator(schema(name))
 
 
+@cache
+def _fast(name: str):
+    """The schema compiled to Python by fastjsonschema: about 30 times faster than jsonschema on
+    valid input. jsonschema runs only when it refuses, to name the field and the expectation."""
+    return fastjsonschema.compile(copy.deepcopy(schema(name)))   # it annotates what it is given
+
+
 def pointer(parts: Any) -> str:
     """A JSON pointer (``/skills/2/objects``) from a sequence of keys and indices."""
     return "/" + "/".join(str(p) for p in parts)
@@ -33,9 +42,15 @@ def pointer(parts: Any) -> str:
 def validate(instance: Any, name: str, *, path: str | Path | None = None, what: str = "") -> None:
     """Raise :class:`SkillcellError` naming field, value and expectation if ``instance`` does not
     match schema ``name``. ``what`` prefixes the message (for example ``"manifest.json"``)."""
-    error = jsonschema.exceptions.best_match(_validator(name).iter_errors(instance))
-    if error is None:
+    try:
+        _fast(name)(instance)
         return
+    except fastjsonschema.JsonSchemaValueException as fast:
+        refused = fast
+    error = jsonschema.exceptions.best_match(_validator(name).iter_errors(instance))
+    if error is None:   # the two disagree (they should not): the fast one's words
+        raise SkillcellError(f"{what + ' ' if what else ''}{refused.message}", path=path,
+                             field=pointer(refused.path[1:]), value=refused.value)
     where = f"{what} " if what else ""
     if error.validator in ("required", "additionalProperties"):
         message, value = f"{where}{error.message}", None

@@ -1,0 +1,60 @@
+"""The fast validator (fastjsonschema) and the one that words the errors (jsonschema) agree on what
+the shipped schemas accept, so no bad input slips through the fast path."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import fastjsonschema
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from skillcell.errors import SkillcellError
+from skillcell.schema import _fast, _validator, validate
+
+ROOT = Path(__file__).resolve().parents[1]
+TASK1 = yaml.safe_load((ROOT / "cells" / "scrabble-task1.yaml").read_text())
+VALUES = [-1, 0, 0.5, 1e9, "x", "", None, True, [], [1.0] * 7, {}, {"a": 1}]
+
+
+def paths(node, prefix=()):
+    """Every (path, value) of a JSON tree."""
+    yield prefix, node
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for k, v in items:
+        yield from paths(v, prefix + (k,))
+
+
+PATHS = [p for p, _ in paths(TASK1) if p]
+
+
+def replaced(tree, path, value):
+    tree = copy.deepcopy(tree)
+    node = tree
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    return tree
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(PATHS), st.sampled_from(VALUES))
+def test_fast_and_worded_validators_agree_on_a_changed_cell_config(path, value):
+    config = replaced(TASK1, path, value)
+    worded = not any(True for _ in _validator("cell").iter_errors(config))
+    try:
+        _fast("cell")(config)
+        fast = True
+    except fastjsonschema.JsonSchemaValueException:
+        fast = False
+    assert fast == worded, (path, value)
+
+
+def test_a_refusal_names_the_field_and_the_value():
+    config = replaced(TASK1, ("driver", "control_rate_hz"), 5)
+    with pytest.raises(SkillcellError) as info:
+        validate(config, "cell", path="cell.yaml")
+    assert info.value.field == "/driver/control_rate_hz" and info.value.value == 5
