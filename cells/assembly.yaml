@@ -19,6 +19,10 @@ driver: {plugin: pybullet, gui: false, control_rate_hz: 1000, solver_iterations:
 bus: {mode: peer, multicast_scouting: false}
 
 fixtures:
+  - name: table               # what everything stands on; the robot base is at its top, z = 0
+    parts: [{box: [1.4, 1.4, 0.02]}]
+    pose: [0.3, 0.0, -0.01, 0, 0, 0, 1]
+    color: [0.8, 0.8, 0.78, 1]
   - name: platform            # feeding and inspection platform, top at z = 0.05; its edge at y = -0.20
     parts: [{box: [0.36, 0.50, 0.05]}]
     pose: [0.48, 0.05, 0.025, 0, 0, 0, 1]
@@ -51,6 +55,7 @@ objects:
       - {box: [0.01, 0.03, 0.032], at: [0.02, 0, -0.004]}
       - {box: [0.01, 0.03, 0.032], at: [-0.02, 0, -0.004]}
     mass: 0.06
+    symmetry: 4                 # square: the same turned by 90 degrees about its axis
     color: [0.75, 0.75, 0.8, 1]
     stances:
       standing: [0, 0, 0, 1]                    # opening down
@@ -60,8 +65,8 @@ objects:
       side: [0.015, 0, 0, 0, -0.7071068, 0, 0.7071068]
       flat: [0, 0.01, 0, 0.5, 0.5, -0.5, 0.5]
     home: {region: platform, stance: standing, yaw: [0, 0]}
-  - name: peg                 # 2.2 x 2.2 x 8 cm
-    parts: [{box: [0.022, 0.022, 0.08]}]
+  - name: peg                 # a cylinder, 2.2 cm across, 8 cm long
+    parts: [{cylinder: [0.011, 0.08]}]
     mass: 0.05
     color: [0.8, 0.6, 0.2, 1]
     stances: {standing: [0, 0, 0, 1]}
@@ -72,10 +77,10 @@ objects:
 regions:
   platform: {surface: platform, x: [0.36, 0.60], y: [-0.12, 0.0]}
   workspace: {surface: platform, x: [0.36, 0.60], y: [-0.19, 0.0]}
-  edge: {surface: platform, x: [0.40, 0.50], y: [-0.197, -0.193]}          # standing, overhanging the edge
-  edge_lying: {surface: platform, x: [0.40, 0.50], y: [-0.172, -0.168]}    # lying, near the edge
+  edge: {surface: platform, x: [0.38, 0.45], y: [-0.197, -0.193]}          # standing, overhanging the edge
+  edge_lying: {surface: platform, x: [0.38, 0.45], y: [-0.172, -0.168]}    # lying, near the edge
   peg_feed: {surface: platform, x: [0.55, 0.58], y: [0.02, 0.05]}
-  hole: {surface: station, x: [0.42, 0.42], y: [0.17, 0.17]}
+  hole: {surface: station, x: [0.42, 0.42], y: [0.17, 0.17], height: 0.06}      # the hole's floor
   peg_top: {surface: peg, x: [0, 0], y: [0, 0]}
   pallet: {surface: pallet, x: [0.58, 0.58], y: [0.18, 0.18]}
   pallet_inside: {surface: pallet, x: [0.53, 0.63], y: [0.13, 0.23]}
@@ -168,8 +173,8 @@ skills:
         - {move: {grasp: [peg, top]}, duration: 1.0}
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.12}, duration: 1.0}
-        - {move: {carry: {object: peg, onto: hole, height: 0.03}}, duration: 1.6}
-        - {move: {carry: {object: peg, onto: hole, height: -0.048}}, duration: 1.4}
+        - {move: {carry: {object: peg, onto: hole, height: 0.08}}, duration: 1.6}
+        - {move: {carry: {object: peg, onto: hole, height: 0.002}}, duration: 1.4}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
       expect: {peg: {held: false, stance: standing, region: hole}}

@@ -19,6 +19,10 @@ driver: {plugin: pybullet, gui: false, control_rate_hz: 1000, solver_iterations:
 bus: {mode: peer, multicast_scouting: false}
 
 fixtures:
+  - name: table               # what everything stands on; the robot base is at its top, z = 0
+    parts: [{box: [1.4, 1.4, 0.02]}]
+    pose: [0.3, 0.0, -0.01, 0, 0, 0, 1]
+    color: [0.8, 0.8, 0.78, 1]
   - name: platform            # top at z = 0.05
     parts: [{box: [0.36, 0.50, 0.05]}]
     pose: [0.48, 0.05, 0.025, 0, 0, 0, 1]
@@ -64,7 +68,7 @@ skills:
     description: pick a standing letter from the top
     objects: [letter]
     demo:
-      start: {letter: {region: [platform, box_edge], stance: standing}}
+      start: {letter: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
         - {move: {grasp: [letter, top]}, duration: 1.0}

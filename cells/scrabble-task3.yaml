@@ -19,6 +19,10 @@ driver: {plugin: pybullet, gui: false, control_rate_hz: 1000, solver_iterations:
 bus: {mode: peer, multicast_scouting: false}
 
 fixtures:
+  - name: table               # what everything stands on; the robot base is at its top, z = 0
+    parts: [{box: [1.4, 1.4, 0.02]}]
+    pose: [0.3, 0.0, -0.01, 0, 0, 0, 1]
+    color: [0.8, 0.8, 0.78, 1]
   - name: platform            # top at z = 0.05
     parts: [{box: [0.36, 0.50, 0.05]}]
     pose: [0.48, 0.05, 0.025, 0, 0, 0, 1]
@@ -100,7 +104,7 @@ skills:
     description: pick the standing letter_L from the top
     objects: [letter_L]
     demo:
-      start: {letter_L: {region: [platform, box_edge_L], stance: standing}}
+      start: {letter_L: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter_L, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
         - {move: {grasp: [letter_L, top]}, duration: 1.0}
@@ -216,7 +220,7 @@ skills:
     description: pick the standing letter_C from the top
     objects: [letter_C]
     demo:
-      start: {letter_C: {region: [platform, box_edge_C], stance: standing}}
+      start: {letter_C: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter_C, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
         - {move: {grasp: [letter_C, top]}, duration: 1.0}
@@ -332,7 +336,7 @@ skills:
     description: pick the standing letter_J from the top
     objects: [letter_J]
     demo:
-      start: {letter_J: {region: [platform, box_edge_J], stance: standing}}
+      start: {letter_J: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter_J, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
         - {move: {grasp: [letter_J, top]}, duration: 1.0}

@@ -100,6 +100,7 @@ class ObjectSpec(Body):
     stances: dict[str, np.ndarray] = field(default_factory=dict)   # name -> (4,) quaternion
     grasps: dict[str, np.ndarray] = field(default_factory=dict)    # name -> (7,) ee in object
     home: Placement | None = None
+    symmetry: int = 1   # looks the same turned by 360/symmetry degrees about its own z axis
 
     def orientation(self, stance: str, yaw: float) -> np.ndarray:
         """Quaternion of the object resting in ``stance`` turned by ``yaw`` about world z."""
@@ -118,6 +119,7 @@ class Region:
     surface: str   # fixture or object name
     x: tuple[float, float]
     y: tuple[float, float]
+    height: float | None = None   # m, world: the surface on a fixture when not its top (a hole's floor)
 
 
 @dataclass(frozen=True)
@@ -318,13 +320,17 @@ class _Builder:
                 stances = {k: self.quat(q, f"{f}/stances/{k}") for k, q in b["stances"].items()}
                 grasps = {k: self.pose(g, f"{f}/grasps/{k}") for k, g in b["grasps"].items()}
                 objects[b["name"]] = ObjectSpec(b["name"], parts, color, float(b["mass"]),
-                                                float(b.get("friction", 0.8)), stances, grasps, None)
+                                                float(b.get("friction", 0.8)), stances, grasps, None,
+                                                int(b.get("symmetry", 1)))
         regions = {}
         for name, r in raw.get("regions", {}).items():
             f = f"/regions/{name}"
             self.name_in(r["surface"], fixtures.keys() | objects.keys(), "fixture or object", f"{f}/surface")
+            if "height" in r and r["surface"] not in fixtures:
+                raise self.fail("expected no height on a region of an object (it moves with the object)",
+                                f"{f}/height", r["height"])
             regions[name] = Region(name, r["surface"], self.range(r["x"], f"{f}/x"),
-                                   self.range(r["y"], f"{f}/y"))
+                                   self.range(r["y"], f"{f}/y"), r.get("height"))
         for i, b in enumerate(raw["objects"]):
             objects[b["name"]] = _with_home(objects[b["name"]], self.placement(
                 b["home"], objects[b["name"]], regions, f"/objects/{i}/home"))
@@ -470,4 +476,5 @@ def _limits(raw: dict) -> Limits:
 
 
 def _with_home(obj: ObjectSpec, home: Placement) -> ObjectSpec:
-    return ObjectSpec(obj.name, obj.parts, obj.color, obj.mass, obj.friction, obj.stances, obj.grasps, home)
+    return ObjectSpec(obj.name, obj.parts, obj.color, obj.mass, obj.friction, obj.stances, obj.grasps, home,
+                      obj.symmetry)

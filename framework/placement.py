@@ -34,23 +34,28 @@ def wrap(angle: float) -> float:
 
 def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
     """The stance ``obj`` is in at ``pose`` and its yaw, or ``name=None`` if it is tilted."""
-    rot = Rotation.from_quat(pose[3:])
     best = None
-    for name, q in obj.stances.items():
-        turn = rot * Rotation.from_quat(q).inv()              # Rz(yaw) if in this stance
-        up = turn.apply([0.0, 0.0, 1.0])
-        tilt = float(math.acos(np.clip(up[2], -1.0, 1.0)))
-        x = turn.apply([1.0, 0.0, 0.0])
-        if best is None or tilt < best.tilt:
-            best = Stance(name, wrap(math.atan2(x[1], x[0])), tilt)
+    for k in range(obj.symmetry):   # the same object turned about its own axis
+        rot = Rotation.from_quat(pose[3:]) * Rotation.from_euler("z", 2 * math.pi * k / obj.symmetry)
+        for name, q in obj.stances.items():
+            best = _closer(best, name, rot * Rotation.from_quat(q).inv())   # Rz(yaw) if in this stance
     assert best is not None
     return best if best.tilt <= STANCE_TOLERANCE else Stance(None, best.yaw, best.tilt)
+
+
+def _closer(best: Stance | None, name: str, turn: Rotation) -> Stance:
+    """``best``, or stance ``name`` if ``turn`` (object times stance inverse) is closer to upright."""
+    tilt = float(math.acos(np.clip(turn.apply([0.0, 0.0, 1.0])[2], -1.0, 1.0)))
+    if best is not None and best.tilt <= tilt:
+        return best
+    x = turn.apply([1.0, 0.0, 0.0])
+    return Stance(name, wrap(math.atan2(x[1], x[0])), tilt)
 
 
 def surface_height(cell: Cell, region: Region, poses: dict[str, np.ndarray]) -> float:
     """Height (m) of the top of the fixture or object ``region`` lies on."""
     if region.surface in cell.fixtures:
-        return cell.fixtures[region.surface].top()
+        return cell.fixtures[region.surface].top() if region.height is None else region.height
     pose = poses[region.surface]
     return float(pose[2] + cell.objects[region.surface].extent_z(pose[3:])[1])
 
@@ -109,15 +114,16 @@ def footprint_radius(obj: ObjectSpec) -> float:
 
 def sample_placements(rng: np.random.Generator, cell: Cell, wanted: dict[str, Placement],
                       clearance: float = 0.01) -> dict[str, np.ndarray]:
-    """Random rest poses for every object of the cell: those in ``wanted`` at their placement,
-    the others at their home placement; objects on the same surface keep ``clearance`` m apart.
+    """Random rest poses for the objects in ``wanted`` at their placement, the others at home (see
+    :func:`home_placements`); objects on the same surface keep ``clearance`` m apart.
 
     Objects at home are placed first, objects resting on a region of another object after it.
     """
     chosen = {}
     for name, obj in cell.objects.items():
         p = wanted.get(name, obj.home)
-        chosen[name] = (p, cell.regions[p.regions[rng.integers(len(p.regions))]])
+        at = p.regions[rng.integers(len(p.regions))] if name in wanted else p.regions[0]
+        chosen[name] = (p, cell.regions[at])
     poses: dict[str, np.ndarray] = {}
     while len(poses) < len(chosen):
         ready = sorted((n for n, (_, r) in chosen.items() if n not in poses
@@ -128,7 +134,10 @@ def sample_placements(rng: np.random.Generator, cell: Cell, wanted: dict[str, Pl
                                  + ", ".join(f"{n} on {r.surface}" for n, (_, r) in chosen.items()
                                              if n not in poses), path=cell.path)
         for name in ready:
-            poses[name] = _place(rng, cell, name, *chosen[name], poses, chosen, clearance)
+            if name in wanted:
+                poses[name] = _place(rng, cell, name, *chosen[name], poses, chosen, clearance)
+            else:
+                poses[name] = _home(cell, name, poses)
     return poses
 
 
@@ -153,17 +162,21 @@ def home_placements(cell: Cell) -> dict[str, np.ndarray]:
     """Each object at its home: the centre of its (first) home region, the middle of its yaw range."""
     poses: dict[str, np.ndarray] = {}
     while len(poses) < len(cell.objects):
-        progress = False
-        for name, obj in cell.objects.items():
-            region = cell.regions[obj.home.regions[0]]
-            if name in poses or not (region.surface in cell.fixtures or region.surface in poses):
-                continue
-            xy = np.array([sum(region.x) / 2, sum(region.y) / 2])
-            turn = 0.0 if region.surface in cell.fixtures else stance_of(
-                cell.objects[region.surface], poses[region.surface]).yaw
-            poses[name] = rest_pose(obj, region_to_world(cell, region, xy, poses), obj.home.stance,
-                                    turn + sum(obj.home.yaw) / 2)
-            progress = True
-        if not progress:
+        ready = [n for n, o in cell.objects.items() if n not in poses
+                 and (cell.regions[o.home.regions[0]].surface in cell.fixtures
+                      or cell.regions[o.home.regions[0]].surface in poses)]
+        if not ready:
             raise SkillcellError("objects' home regions lie on each other in a circle", path=cell.path)
+        for name in ready:
+            poses[name] = _home(cell, name, poses)
     return poses
+
+
+def _home(cell: Cell, name: str, poses: dict[str, np.ndarray]) -> np.ndarray:
+    obj = cell.objects[name]
+    region = cell.regions[obj.home.regions[0]]
+    xy = np.array([sum(region.x) / 2, sum(region.y) / 2])
+    turn = 0.0 if region.surface in cell.fixtures else stance_of(cell.objects[region.surface],
+                                                                 poses[region.surface]).yaw
+    point = region_to_world(cell, region, xy, poses)
+    return rest_pose(obj, point, obj.home.stance, turn + sum(obj.home.yaw) / 2)

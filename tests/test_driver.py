@@ -141,3 +141,17 @@ def test_an_object_moved_by_hand_is_where_it_was_put_and_no_longer_held(rig):
     now = driver.state().objects["letter"]
     assert np.linalg.norm(now[:3] - there[:3]) < 2e-3
     assert stance_of(letter, now).name == "standing"
+
+
+@pytest.mark.parametrize("name", ["scrabble-task1", "assembly"])
+def test_fixtures_stand_where_the_config_puts_them(name):
+    """PyBullet's bounding box of each fixture has the top the config computes (the station's
+    centre of mass is well above its frame, so a frame mix-up would show)."""
+    cell = load_cell(ROOT / "cells" / f"{name}.yaml")
+    driver = load_driver(cell)
+    try:
+        for fixture_name, fixture in cell.fixtures.items():
+            lo, hi = driver.sim.getAABB(driver.fixtures[fixture_name])
+            assert hi[2] == pytest.approx(fixture.top(), abs=2e-3), fixture_name
+    finally:
+        driver.close()

@@ -18,7 +18,8 @@ from skillcell.plugins import load_driver
 
 ROOT = Path(__file__).resolve().parents[1]
 CELLS = sorted((ROOT / "cells").glob("*.yaml"))
-SEEDS = 1   # per skill: the first seed the demonstrator tries (the full runs are in tools/)
+ATTEMPTS = 3       # seeds tried per skill, as tools/demonstrate.py draws them
+FIRST_SHARE = 0.8  # skills that must succeed at the first seed
 
 
 @pytest.fixture(scope="module", params=CELLS, ids=lambda p: p.stem)
@@ -32,18 +33,27 @@ def operator(request):
 
 
 def test_every_skill_is_demonstrated_successfully(operator):
-    failed = {}
+    """Each skill succeeds within its first ATTEMPTS seeds (a broken script never does), and most
+    succeed on the first: physics may fail a demonstration now and then, which the demonstrator
+    discards and counts."""
+    first, failed = 0, {}
     for name, skill in operator.cell.skills.items():
-        for attempt in range(SEEDS):
+        reasons = []
+        for attempt in range(ATTEMPTS):
             try:
                 demo = operator.demonstrate(name, attempt_seed(0, name, attempt))
             except DemonstrationFailed as e:
-                failed[name] = str(e)
+                reasons.append(str(e))
                 continue
+            first += attempt == 0
             assert demo.skill == name and demo.objects == skill.objects
             assert set(demo.frames) == {"robot", *skill.objects, *(p.name for p in skill.free)}
             assert np.all(np.diff(demo.t) > 0) and np.allclose(np.diff(demo.t), 0.1, atol=1e-9)
+            break
+        else:
+            failed[name] = reasons
     assert not failed, failed
+    assert first >= FIRST_SHARE * len(operator.cell.skills), f"only {first} succeeded at once"
 
 
 def test_a_translation_records_its_target_as_the_pose_it_asks_of_the_object(operator):

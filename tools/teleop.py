@@ -85,6 +85,11 @@ class Teleoperator:
         poses = sample_placements(rng, self.cell, skill.start)
         self.driver.reset(self.cell.robot.home, self.cell.robot.gripper_max, poses)
         self.driver.step(round(START_SETTLE_S / self.driver.control_period))
+        settled = self.driver.state().objects
+        for name, pose in poses.items():
+            moved = float(np.linalg.norm(settled[name][:3] - pose[:3]))
+            if moved > UNDISTURBED or stance_of(self.cell.objects[name], settled[name]).name is None:
+                raise DemonstrationFailed("unstable start", f"{name} moved {moved * 100:.1f} cm when placed")
         for before in skill.demo.get("after", []):
             try:
                 self._perform(self.cell.skill(before), rng, record=False)
@@ -190,9 +195,14 @@ class Teleoperator:
             point = np.r_[held[:2], surface_below(self.cell, held[:3], state.objects, exclude=name)]
         goal = rest_pose(obj, point, stance, yaw, carry.get("height", 0.0))
         turn = wrap(yaw - now.yaw)
-        turns = [turn] if abs(turn) < 1e-3 else [turn, turn - math.copysign(2 * math.pi, turn)]
-        for k, delta in enumerate(turns):
-            object_path = _object_path(held, goal, delta, n)
+        tries = [(goal, turn)]
+        if abs(turn) > 1e-3:   # the long way round, should the short one be out of reach
+            tries.append((goal, turn - math.copysign(2 * math.pi, turn)))
+        for k in range(1, obj.symmetry):   # a symmetric object may go down turned about its own axis
+            turned = Rotation.from_quat(goal[3:]) * Rotation.from_euler("z", 2 * math.pi * k / obj.symmetry)
+            tries.append((np.r_[goal[:3], turned.as_quat()], 0.0))
+        for k, (target, delta) in enumerate(tries):
+            object_path = _object_path(held, target, delta, n)
             bow = _bow(held[:3], goal[:3], n, rng)
             poses = np.array([se3_to_pose(pose_to_se3(np.r_[p[:3] + b, p[3:]]) * hand_in_obj)
                               for p, b in zip(object_path, bow, strict=True)])
@@ -200,7 +210,7 @@ class Teleoperator:
                 self._execute(run, poses, gaps)
                 return poses
             except DemonstrationFailed:
-                if k == len(turns) - 1:
+                if k == len(tries) - 1:
                     raise
         raise AssertionError("unreachable")
 

@@ -113,10 +113,10 @@ class PyBulletCell:
         look = self.sim.createVisualShapeArray(**visual)
         com = body.center_of_mass().tolist()
         self._com[body.name] = com
-        position, orientation = self._com_pose(body.name, pose)
+        # created at its own frame; PyBullet's reset and read calls take the centre-of-mass frame
         return self.sim.createMultiBody(baseMass=mass, baseCollisionShapeIndex=collision,
-                                        baseVisualShapeIndex=look, basePosition=position,
-                                        baseOrientation=orientation, baseInertialFramePosition=com)
+                                        baseVisualShapeIndex=look, basePosition=pose[:3],
+                                        baseOrientation=pose[3:], baseInertialFramePosition=com)
 
     def _com_pose(self, name: str, pose: np.ndarray) -> tuple:
         """Position and orientation of the centre-of-mass frame (what PyBullet moves) of a body
