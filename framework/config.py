@@ -236,6 +236,9 @@ def build_cell(raw: Any, path: str | Path) -> Cell:
     """Validate a parsed config (``path`` names it in errors) and build the :class:`Cell`."""
     path = Path(path)
     validate(raw, "cell", path=path)
+    for pointer, value in _numbers(raw, ""):
+        if not math.isfinite(value):
+            raise SkillcellError("expected a finite number", path=path, field=pointer, value=value)
     return _Builder(raw, path).cell()
 
 
@@ -401,12 +404,16 @@ class _Builder:
         free = {p.name: p for p in skill.free}
         for j, a in enumerate(demo.get("after", [])):
             self.name_in(a, set(skill_names) - {skill.name}, "skill other than this one", f"{f}/after/{j}")
+            if "demo" not in self.raw["skills"][skill_names.index(a)]:
+                raise self.fail("expected a skill with a demo script to perform first", f"{f}/after/{j}", a)
+        used = set()
         for j, step in enumerate(demo["steps"]):
             move = step.get("move", {})
             g = f"{f}/steps/{j}/move"
             if "grasp" in move:
                 o, grasp = move["grasp"]
                 self.name_in(o, objects, "object", f"{g}/grasp/0")
+                self.name_in(o, set(skill.objects), f"object {skill.name} involves", f"{g}/grasp/0")
                 self.name_in(grasp, objects[o].grasps, f"grasp of {o}", f"{g}/grasp/1")
             kinds = [k for k in ("grasp", "lift", "retreat", "carry", "home") if k in move]
             if len(kinds) > 1:
@@ -416,6 +423,9 @@ class _Builder:
             if "carry" in move:
                 c = move["carry"]
                 self.name_in(c["object"], objects, "object", f"{g}/carry/object")
+                self.name_in(c["object"], set(skill.objects), f"object {skill.name} involves",
+                             f"{g}/carry/object")
+                used.update(c.get(k) for k in ("position", "yaw"))
                 if "onto" in c:
                     self.name_in(c["onto"], regions, "region", f"{g}/carry/onto")
                     if regions[c["onto"]].surface == c["object"]:
@@ -430,6 +440,10 @@ class _Builder:
                 if stance != "keep":
                     self.name_in(stance, objects[c["object"]].stances, f"stance of {c['object']}",
                                  f"{g}/carry/stance")
+        for j, p in enumerate(skill.free):
+            if p.name not in used:
+                raise self.fail("expected the demo script to carry an object to this free parameter",
+                                f"{f.rsplit('/demo', 1)[0]}/free/{j}/name", p.name)
         for name, e in demo.get("expect", {}).items():
             g = f"{f}/expect/{name}"
             self.name_in(name, objects, "object", g)
@@ -445,14 +459,26 @@ class _Builder:
         index = {s["name"]: i for i, s in enumerate(self.raw["skills"])}
 
         def visit(name: str, trail: tuple[str, ...]) -> None:
-            for a in (skills[name].demo or {}).get("after", []):
-                if a in trail:   # the field is the `after` list that closes the cycle
+            for j, a in enumerate((skills[name].demo or {}).get("after", [])):
+                if a in trail:   # the field is the `after` entry that closes the cycle
                     raise self.fail("demonstration prerequisites form a cycle: " + " -> ".join(trail + (a,)),
-                                    f"/skills/{index[trail[-1]]}/demo/after", a)
+                                    f"/skills/{index[trail[-1]]}/demo/after/{j}", a)
                 visit(a, trail + (a,))
 
         for name in skills:
             visit(name, (name,))
+
+
+def _numbers(node: Any, field: str):
+    """(JSON pointer, value) of every float in a parsed config."""
+    if isinstance(node, float):
+        yield field, node
+    elif isinstance(node, dict):
+        for k, v in node.items():
+            yield from _numbers(v, f"{field}/{k}")
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _numbers(v, f"{field}/{i}")
 
 
 def _urdf_links_and_limits(model: Path, given: str,

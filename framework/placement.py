@@ -18,6 +18,7 @@ from skillcell.errors import SkillcellError
 
 STANCE_TOLERANCE = math.radians(10)   # an object is in a stance when its tilt from it is below this
 MAX_TRIES = 200                       # random placements drawn before giving up
+TIE = 1e-6                            # rad: tilts closer than this are equal
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
 def _closer(best: Stance | None, name: str, turn: Rotation) -> Stance:
     """``best``, or stance ``name`` if ``turn`` (object times stance inverse) is closer to upright."""
     tilt = float(math.acos(np.clip(turn.apply([0.0, 0.0, 1.0])[2], -1.0, 1.0)))
-    if best is not None and best.tilt <= tilt:
+    if best is not None and best.tilt <= tilt + TIE:   # a symmetric object's turns tie: keep the first
         return best
     x = turn.apply([1.0, 0.0, 0.0])
     return Stance(name, wrap(math.atan2(x[1], x[0])), tilt)

@@ -258,7 +258,7 @@ def test_cycle_among_demo_prerequisites_is_refused(tmp_path):
     error = refusal(path)
     text = str(error)
     assert text.startswith(f"{path}: field /skills/"), text
-    assert error.field.endswith("/demo/after")
+    assert error.field.endswith("/demo/after/0")
     assert "demonstration prerequisites form a cycle: Pi_St -> Reset -> Pi_St" in text
     assert error.value in ("Pi_St", "Reset")
 
@@ -369,3 +369,20 @@ def test_home_outside_the_joint_limits_is_refused(tmp_path):
     error = refusal(write(tmp_path, raw))
     assert error.field == "/robot/home/3" and error.value == 0.5
     assert "limits" in str(error)
+
+
+@pytest.mark.parametrize("change, field", [
+    (lambda raw: skill(raw, "Tr_St")["demo"]["steps"][0]["move"]["carry"].update(object="box"),
+     "carry/object"),
+    (lambda raw: skill(raw, "Reset")["demo"]["after"].append("Pi_Bx"), "after/2"),
+    (lambda raw: skill(raw, "Pi_St").update(free=[{"name": "yaw", "kind": "yaw", "range": [0, 1]}]),
+     "free/0/name"),
+    (lambda raw: raw["regions"]["platform"]["x"].__setitem__(0, float("nan")), "regions/platform/x/0"),
+])
+def test_scripts_that_could_not_run_are_refused(tmp_path, change, field):
+    raw = task1()
+    raw["objects"].append({**raw["objects"][0], "name": "box"})
+    raw["skills"].append({"name": "Pi_Bx", "objects": ["box"]})   # a skill without a demo script
+    change(raw)
+    error = refusal(write(tmp_path, raw))
+    assert error.field.endswith(field), error

@@ -99,8 +99,11 @@ def main(argv: list[str] | None = None) -> int:
     results = {}
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(record_skill, str(args.cell), s, args.count, args.seed) for s in skills]
-        for done, future in enumerate(futures, 1):   # in order, so the output is deterministic
-            skill, demos, discarded, seconds = future.result()
+        for done, (name, future) in enumerate(zip(skills, futures, strict=True), 1):   # in order
+            try:
+                skill, demos, discarded, seconds = future.result()
+            except Exception as e:   # a bug in one skill's run: report it, keep the others
+                skill, demos, discarded, seconds = name, [], Counter({f"crashed: {e!r}": 1}), 0.0
             results[skill] = (demos, discarded)
             tried = len(demos) + sum(discarded.values())
             why = ", ".join(f"{n} {r}" for r, n in discarded.most_common()) or "none discarded"

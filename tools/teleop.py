@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from skillcell.config import Cell, Skill
 from skillcell.demonstrations import Demonstration
+from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver
 from skillcell.execution.kinematics import Unreachable, pose_to_se3, se3_to_pose
 from skillcell.execution.motion import CartesianReference, MotionPath
@@ -75,6 +76,11 @@ class Teleoperator:
     def __init__(self, cell: Cell, driver: Driver, motion: MotionPath) -> None:
         self.cell, self.driver, self.motion = cell, driver, motion
         self.home_pose = motion.kinematics.fk(cell.robot.home)
+        every = 1 / (RATE_HZ * driver.control_period)
+        if abs(every - round(every)) > 1e-9:
+            raise SkillcellError(f"the control rate must be a multiple of the {RATE_HZ:g} Hz recording rate",
+                                 path=cell.path, field="/driver/control_rate_hz",
+                                 value=cell.driver.control_rate_hz)
 
     def demonstrate(self, skill_name: str, seed: int, index: int = 0) -> Demonstration:
         """One recorded demonstration of ``skill_name`` from a random start (``seed``); raises
@@ -264,7 +270,7 @@ class Teleoperator:
         s = run.samples
         return Demonstration(
             skill=run.skill.name, index=index, objects=run.skill.objects, frames=frames,
-            free=tuple(p.name for p in run.skill.free), t=np.array([x.t - start.t for x in s]),
+            free=tuple(p.name for p in run.skill.free), t=np.arange(len(s)) / RATE_HZ,
             ee=np.array([x.ee for x in s]), gripper=np.array([x.gripper for x in s]),
             grasped=np.array([x.grasped for x in s]), joints=np.array([x.joints for x in s]),
             poses={name: np.array([x.objects[name] for x in s]) for name in start.objects}, seed=seed)

@@ -97,6 +97,9 @@ class ArmKinematics:
             step = jac.T @ np.linalg.solve(jac @ jac.T + eye, error)
             null = np.eye(7) - np.linalg.pinv(jac) @ jac   # exact: the posture never disturbs the task
             q = np.clip(q + step + null @ (POSTURE_GAIN * (self.posture - q)), self.lower, self.upper)
+        pin.framesForwardKinematics(self.model, self.data, q)   # the error of the joints returned
+        error = pin.log6(self.data.oMf[self.ee].actInv(goal)).vector
+        dp, dr = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
         if dp < ACCEPT_POSITION and dr < ACCEPT_ROTATION:
             return IKResult(q, dp, dr, max_iter)
         raise Unreachable(np.asarray(pose), dp, dr)
