@@ -30,17 +30,6 @@ class CellState:
     grasped: bool
     objects: dict[str, np.ndarray]
 
-    def to_json(self) -> dict:
-        return {"t": self.t, "joints": self.joints.tolist(), "ee": self.ee.tolist(),
-                "gripper": self.gripper, "grasped": self.grasped,
-                "objects": {k: v.tolist() for k, v in self.objects.items()}}
-
-    @classmethod
-    def from_json(cls, d: dict) -> CellState:
-        return cls(float(d["t"]), np.asarray(d["joints"], float), np.asarray(d["ee"], float),
-                   float(d["gripper"]), bool(d["grasped"]),
-                   {k: np.asarray(v, float) for k, v in d["objects"].items()})
-
 
 def canonical_pose(pose: np.ndarray) -> np.ndarray:
     """The same pose with its quaternion normalised and ``qw >= 0``."""

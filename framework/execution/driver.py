@@ -28,7 +28,7 @@ class Driver(Protocol):
         """Advance by ``cycles`` control cycles."""
 
     def reset(self, joints: np.ndarray, gripper: float, objects: dict[str, np.ndarray]) -> None:
-        """Put the arm at ``joints`` (at rest, nothing held) and each named object at its pose."""
+        """Put the arm at ``joints`` (at rest, nothing held) and every object at its pose (name -> (7,))."""
 
     def close(self) -> None:
         """Release the device."""

@@ -160,6 +160,8 @@ class PyBulletCell:
                 self._grasp_sensor()
 
     def reset(self, joints: np.ndarray, gripper: float, objects: dict[str, np.ndarray]) -> None:
+        missing = self.cell.objects.keys() - objects.keys()
+        assert not missing, f"reset needs the pose of every object; missing {sorted(missing)}"
         self._build()
         for j, q in zip(self.arm, joints, strict=True):
             self.sim.resetJointState(self.robot, j, q, 0.0)
