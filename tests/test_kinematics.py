@@ -20,6 +20,7 @@ from skillcell.execution.kinematics import (
     ArmKinematics,
     Unreachable,
 )
+from skillcell.placement import home_placements
 
 ROOT = Path(__file__).resolve().parents[1]
 TASK1 = ROOT / "cells" / "scrabble-task1.yaml"
@@ -73,7 +74,7 @@ def test_fk_matches_pybullet_link_pose(rig):
     configurations = [cell.robot.home, kinematics.lower, kinematics.upper,
                       *rng.uniform(kinematics.lower, kinematics.upper, size=(20, 7))]
     for joints in configurations:
-        driver.reset(joints, cell.robot.gripper_max / 2, {})
+        driver.reset(joints, cell.robot.gripper_max / 2, home_placements(cell))
         state = driver.state()
         np.testing.assert_allclose(state.joints, joints, atol=1e-12)     # at rest where it was put
         pose = kinematics.fk(joints)
