@@ -43,4 +43,10 @@ def load_driver(cell: Cell, **options: Any) -> Driver:
     except SkillcellError as e:
         raise SkillcellError(e.message, path=cell.path, field="/driver/plugin",
                              value=cell.driver.plugin) from None
-    return factory(cell, **options)
+    try:
+        return factory(cell, **options)
+    except SkillcellError:
+        raise
+    except Exception as e:   # e.g. a GUI asked for where there is no display
+        raise SkillcellError(f"driver {cell.driver.plugin!r} could not start: {type(e).__name__}: {e}",
+                             path=cell.path, field="/driver") from e

@@ -7,7 +7,7 @@ IK time per waypoint, Ruckig time per control cycle (median and p99), simulated 
 second while demonstrating, and the success rate per skill. One process; ``tools/demonstrate.py``
 prints the time to record a whole task with its default counts over two processes.
 
-    python tools/bench_cell.py [--cells cells/scrabble-task1.yaml ...] [--demos 3] [--json FILE]
+    python tools/bench_cell.py [--cells cells/scrabble-task1.yaml ...] [--demos 3] [--seed 0] [--json FILE]
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class TimedMotionPath(MotionPath):
         return run
 
 
-def bench_cell(path: Path, demos: int) -> dict:
+def bench_cell(path: Path, demos: int, seed: int) -> dict:
     cell = load_cell(path)
     driver = load_driver(cell)
     try:
@@ -79,7 +79,7 @@ def bench_cell(path: Path, demos: int) -> dict:
             for attempt in range(demos):
                 t_sim0, t0 = driver.state().t, time.perf_counter()
                 try:
-                    operator.demonstrate(name, attempt_seed(0, name, attempt))
+                    operator.demonstrate(name, attempt_seed(seed, name, attempt))
                     ok += 1
                 except DemonstrationFailed as e:
                     reasons[e.reason] = reasons.get(e.reason, 0) + 1
@@ -106,13 +106,16 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", nargs="+", type=Path, default=sorted((ROOT / "cells").glob("*.yaml")))
     ap.add_argument("--demos", type=int, default=3, help="demonstrations tried per skill (default 3)")
+    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, help="also write the figures as JSON")
     args = ap.parse_args(argv)
+    if args.demos < 1:
+        ap.error("--demos must be at least 1")
     rows = []
     print(f"{'cell':16s} {'steps/s':>8s} {'reset':>8s} {'IK/wp':>8s} {'Ruckig':>14s} "
           f"{'sim/wall':>8s} {'s/demo':>7s} {'success':>8s}")
     for path in args.cells:
-        r = bench_cell(path, args.demos)
+        r = bench_cell(path, args.demos, args.seed)
         rows.append(r)
         print(f"{r['cell']:16s} {r['physics_steps_per_s_idle']:8.0f} {r['reset_ms']:6.1f}ms "
               f"{r['ik_us_per_waypoint']:6.0f}us {r['ruckig_us_per_cycle_median']:5.1f}/"
@@ -125,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
-            "demos_per_skill": args.demos, "seed": 0, "skillcell": skillcell.__version__,
+            "demos_per_skill": args.demos, "seed": args.seed, "skillcell": skillcell.__version__,
             "python": platform.python_version(), "machine": platform.machine(), "cells": rows}, indent=1))
     return 0
 
