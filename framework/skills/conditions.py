@@ -1,0 +1,108 @@
+"""A skill's precondition and effect models (paper eq. 1, gamma_1 and gamma_T): TP-GMMs over the
+system state before and after the skill, ``s = [ee pose (7), gap (1), pose of each involved object
+(7 each)]``, in frames of the state before it (the robot base, each involved object) and, for the
+effect, the free targets too. Learned from the first and last sample of each demonstration.
+
+The confidence of a state is the chi-square survival probability of its squared Mahalanobis
+distance to the nearest component, in [0, 1], so one threshold means the same for skills whose
+states have different dimensions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from skillcell.demonstrations import Demonstration
+from skillcell.errors import SkillcellError
+from skillcell.models.frames import POSE_DIM, Frame, Layout
+from skillcell.models.tpgmm import TPGMM, fit_tpgmm
+from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
+
+ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
+# The covariance prior (one pseudo-observation), per kind of coordinate: a few demonstrations in
+# 8 + 7n dimensions leave directions unseen, which it keeps from counting as impossible.
+PRIOR_POSITION = 1e-4     # m^2: 1 cm
+PRIOR_QUATERNION = 1e-3   # about 3.6 degrees
+PRIOR_GAP = 2.5e-5        # m^2: 5 mm
+
+
+def state_layout(n_objects: int) -> Layout:
+    """The layout of ``[ee pose, gap, object poses...]``: pose blocks at 0, 8, 15, ..."""
+    return Layout(POSE_DIM + 1 + POSE_DIM * n_objects, (0, *(8 + POSE_DIM * i for i in range(n_objects))))
+
+
+def state_vector(ee: np.ndarray, gap: float, poses: Mapping[str, np.ndarray],
+                 objects: Sequence[str]) -> np.ndarray:
+    """``(8 + 7 n,)`` system state of the objects ``objects`` (in that order)."""
+    return np.concatenate([ee, [gap], *(poses[o] for o in objects)])
+
+
+@dataclass(frozen=True)
+class ConditionModel:
+    """A TP-GMM over the state of ``objects``, in the frames ``frames`` (names, in order)."""
+
+    skill: str
+    objects: tuple[str, ...]
+    frames: tuple[str, ...]
+    model: TPGMM
+
+    @property
+    def layout(self) -> Layout:
+        return state_layout(len(self.objects))
+
+    def _gmm(self, frame_poses: Mapping[str, np.ndarray]):
+        missing = [n for n in self.frames if n not in frame_poses]
+        if missing:
+            raise SkillcellError(f"skill {self.skill} needs the poses of frames {', '.join(missing)}")
+        return self.model.in_frames([Frame.from_pose(frame_poses[n], self.layout) for n in self.frames])
+
+    def log_likelihood(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
+        """Log-density of ``state`` under the model put in these frames (nats)."""
+        return float(self._gmm(frame_poses).log_pdf(state[None])[0])
+
+    def confidence(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
+        """In [0, 1]: how typical ``state`` is of what the model has seen (see the module)."""
+        gmm = self._gmm(frame_poses)
+        at_state = gmm.component_log_pdf(state[None])[0]
+        at_peak = np.diag(gmm.component_log_pdf(gmm.means))
+        distance2 = 2 * (at_peak - at_state)
+        return float(chi2.sf(distance2.min(), df=gmm.dim))
+
+    def predict(self, frame_poses: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The expected state (mean of the heaviest component) in these frames."""
+        gmm = self._gmm(frame_poses)
+        return gmm.means[int(np.argmax(gmm.weights))]
+
+
+def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_components: int,
+         seed: int) -> ConditionModel:
+    if len(demos) < MIN_DEMONSTRATIONS:
+        raise SkillcellError(f"skill {demos[0].skill if demos else '?'} has {len(demos)} demonstrations; "
+                             f"at least {MIN_DEMONSTRATIONS} are needed to learn it")
+    objects = demos[0].objects
+    layout = state_layout(len(objects))
+    Z = []
+    for d in demos:
+        s = state_vector(d.ee[at], d.gripper[at], {o: d.poses[o][at] for o in objects}, objects)
+        Z.append([Frame.from_pose(d.frames[n], layout).to_local(s) for n in frames])
+    reg = np.full(layout.dim, PRIOR_GAP)
+    for pos, quat in zip(layout.position_slices, layout.quaternion_slices, strict=True):
+        reg[pos], reg[quat] = PRIOR_POSITION, PRIOR_QUATERNION
+    fit = fit_tpgmm(np.array(Z), n_components, layout, init="kmeans", reg_covar=reg, seed=seed)
+    return ConditionModel(demos[0].skill, objects, frames, fit.model)
+
+
+def learn_precondition(demos: Sequence[Demonstration], *, n_components: int = 1,
+                       seed: int = 0) -> ConditionModel:
+    """gamma_1: the state before the skill, in the frames of the robot and the objects involved."""
+    objects = demos[0].objects if demos else ()
+    return _fit(demos, 0, (ROBOT, *objects), n_components, seed)
+
+
+def learn_effect(demos: Sequence[Demonstration], *, n_components: int = 1, seed: int = 0) -> ConditionModel:
+    """gamma_T: the state after the skill, in the frames of the state before it and its free targets."""
+    return _fit(demos, -1, tuple(demos[0].frames) if demos else (), n_components, seed)
