@@ -1,4 +1,4 @@
-"""Demonstration recordings: the skillcell demonstration format, version 1.
+"""Demonstration recordings: the skillcell demonstration format, version 2.
 
 A recording is an MCAP file (zstd-compressed chunks, one per demonstration) with two channels
 of JSON messages, their JSON Schemas embedded (encoding ``jsonschema``) so Foxglove opens it:
@@ -7,7 +7,8 @@ of JSON messages, their JSON Schemas embedded (encoding ``jsonschema``) so Foxgl
   start: skill, index, objects, task-parameter frames, free parameters, seed, number of samples
   and duration;
 - ``/state`` (``schemas/demo-state.schema.json``): one message per sample: the demonstration's
-  index, t, end-effector pose, finger gap, grasp flag, joint angles and every object's pose.
+  index, t, end-effector pose, finger gap and the gap last commanded, grasp flag, joint angles and
+  every object's pose.
 
 Log times are integer ns on the file's own clock: the first demonstration starts at 0, each
 next one 1 s after the last sample of the one before, so the same demonstrations always give
@@ -46,7 +47,7 @@ from skillcell.errors import SkillcellError
 from skillcell.schema import schema, validate
 
 FORMAT = "skillcell-demonstrations"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2   # 2: the commanded finger gap of every sample
 METADATA = "skillcell"
 CHANNELS = {"/demo": "demo-info", "/state": "demo-state"}   # topic -> schema
 GAP_NS = 1_000_000_000      # ns between the last sample of a demonstration and the next one
@@ -68,6 +69,7 @@ class Demonstration:
     t : (T,) s from the start of the demonstration, increasing.
     ee : (T, 7) end-effector pose.
     gripper : (T,) finger gap, m.
+    gripper_command : (T,) finger gap last commanded, m (fingers closed on an object stop short).
     grasped : (T,) bool, the gripper reports that it holds something.
     joints : (T, 7) arm joint angles, rad.
     poses : object name -> (T, 7) pose, for every object in the cell.
@@ -82,6 +84,7 @@ class Demonstration:
     t: np.ndarray
     ee: np.ndarray
     gripper: np.ndarray
+    gripper_command: np.ndarray
     grasped: np.ndarray
     joints: np.ndarray
     poses: dict[str, np.ndarray]
@@ -156,9 +159,11 @@ class DemonstrationWriter:
         messages = [("/demo", self._clock, _encode(info, "demo-info", self.path, field))]
         ee, joints = np.asarray(demo.ee, float).tolist(), np.asarray(demo.joints, float).tolist()
         gripper, grasped = np.asarray(demo.gripper, float).tolist(), np.asarray(demo.grasped, bool).tolist()
+        command = np.asarray(demo.gripper_command, float).tolist()
         poses = {name: np.asarray(p, float).tolist() for name, p in demo.poses.items()}
         for i, ti in enumerate(t.tolist()):
-            state = {"demo": k, "t": ti, "ee": ee[i], "gripper": gripper[i], "grasped": grasped[i],
+            state = {"demo": k, "t": ti, "ee": ee[i], "gripper": gripper[i],
+                     "gripper_command": command[i], "grasped": grasped[i],
                      "joints": joints[i], "poses": {name: p[i] for name, p in poses.items()}}
             messages.append(("/state", self._clock + round(ti * 1e9),
                              _encode(state, "demo-state", self.path, f"/state/{self._states + i}")))
@@ -252,7 +257,8 @@ def _check(demo: Demonstration, path: Path, field: str) -> None:
     if t.ndim != 1 or len(t) == 0:
         raise SkillcellError("a demonstration needs a 1-D array of at least one sample time",
                              path=path, field=field, value=t.shape)
-    per_sample = {"ee": demo.ee, "gripper": demo.gripper, "grasped": demo.grasped,
+    per_sample = {"ee": demo.ee, "gripper": demo.gripper, "gripper_command": demo.gripper_command,
+                  "grasped": demo.grasped,
                   "joints": demo.joints} | {f"poses/{name}": p for name, p in demo.poses.items()}
     for name, values in per_sample.items():
         if len(values) != len(t):
@@ -398,6 +404,7 @@ def _demonstration(path: Path, k: int, info: dict[str, Any],
         free=tuple(info["free"]), t=np.array([s["t"] for s in states], float),
         ee=np.array([s["ee"] for s in states], float),
         gripper=np.array([s["gripper"] for s in states], float),
+        gripper_command=np.array([s["gripper_command"] for s in states], float),
         grasped=np.array([s["grasped"] for s in states], bool),
         joints=np.array([s["joints"] for s in states], float),
         poses={name: np.array([s["poses"][name] for s in states], float) for name in names},

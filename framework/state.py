@@ -19,6 +19,7 @@ class CellState:
     joints : (7,) arm joint angles, rad.
     ee : (7,) end-effector (grasp point) pose.
     gripper : finger gap, m.
+    gripper_command : finger gap last commanded, m (closed on an object, the fingers stop short).
     grasped : the gripper reports that it holds something.
     objects : object name -> (7,) pose.
     """
@@ -27,6 +28,7 @@ class CellState:
     joints: np.ndarray
     ee: np.ndarray
     gripper: float
+    gripper_command: float
     grasped: bool
     objects: dict[str, np.ndarray]
 

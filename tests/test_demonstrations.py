@@ -12,6 +12,7 @@ from mcap.writer import Writer
 from skillcell.cli import main
 from skillcell.demonstrations import (
     FORMAT,
+    FORMAT_VERSION,
     Demonstration,
     DemonstrationWriter,
     read_demonstrations,
@@ -39,6 +40,7 @@ def _demo(rng: np.random.Generator, skill: str, index: int, samples: int) -> Dem
     return Demonstration(
         skill=skill, index=index, objects=objects, frames=frames, free=free, t=t,
         ee=_poses(rng, samples), gripper=rng.uniform(0, 0.08, samples),
+        gripper_command=rng.uniform(0, 0.08, samples),
         grasped=rng.uniform(size=samples) < 0.5, joints=rng.uniform(-2, 2, (samples, 7)),
         poses={o: _poses(rng, samples) for o in OBJECTS}, seed=int(rng.integers(1000)))
 
@@ -91,7 +93,7 @@ def test_skill_filter_keeps_file_order(recording, demos):
 
 def test_metadata_and_layout(recording):
     meta = read_meta(recording)
-    assert meta["format"] == FORMAT and meta["format_version"] == 1 and meta["cell"] == "table"
+    assert meta["format"] == FORMAT and meta["format_version"] == FORMAT_VERSION and meta["cell"] == "table"
     assert meta["meta"] == {"seed": 7}
     assert meta["discarded"] == {"pick": {"grasp failed": 2}, "place": {"timeout": 1}}
     with open(recording, "rb") as f:
@@ -219,15 +221,16 @@ def _raw(path, infos: list[dict], states: list[dict], metadata: dict[str, str] |
 
 INFO = {"skill": "pick", "index": 0, "objects": ["tile_a"], "seed": 1, "samples": 2, "duration": 0.1,
         "frames": {"robot": [0, 0, 0, 0, 0, 0, 1], "tile_a": [0.5, 0, 0, 0, 0, 0, 1]}, "free": []}
-STATE = {"demo": 0, "t": 0.0, "ee": [0.3, 0, 0.4, 1, 0, 0, 0], "gripper": 0.08, "grasped": False,
+STATE = {"demo": 0, "t": 0.0, "ee": [0.3, 0, 0.4, 1, 0, 0, 0], "gripper": 0.08, "gripper_command": 0.08,
+         "grasped": False,
          "joints": [0.0] * 7, "poses": {"tile_a": [0.5, 0, 0, 0, 0, 0, 1]}}
-META = {"format": FORMAT, "format_version": "1", "skillcell_version": "0.1.0", "cell": "table",
-        "json": "{}", "discarded": "{}"}
+META = {"format": FORMAT, "format_version": str(FORMAT_VERSION), "skillcell_version": "0.1.0",
+        "cell": "table", "json": "{}", "discarded": "{}"}
 
 
 @pytest.mark.parametrize(("infos", "states", "metadata", "field", "message"), [
-    ([INFO], [STATE, STATE | {"t": 0.1}], META | {"format_version": "2"},
-     "/metadata/skillcell/format_version", "format version 2 is not supported"),
+    ([INFO], [STATE, STATE | {"t": 0.1}], META | {"format_version": "1"},
+     "/metadata/skillcell/format_version", "format version 1 is not supported"),
     ([INFO], [STATE, STATE | {"t": 0.1}], META | {"format": "rosbag"}, "/metadata/skillcell/format",
      "not a skillcell demonstration recording"),
     ([INFO], [STATE, STATE | {"t": 0.1}], None, None, "no 'skillcell' metadata record"),

@@ -272,6 +272,7 @@ class Teleoperator:
             skill=run.skill.name, index=index, objects=run.skill.objects, frames=frames,
             free=tuple(p.name for p in run.skill.free), t=np.arange(len(s)) / RATE_HZ,
             ee=np.array([x.ee for x in s]), gripper=np.array([x.gripper for x in s]),
+            gripper_command=np.array([x.gripper_command for x in s]),
             grasped=np.array([x.grasped for x in s]), joints=np.array([x.joints for x in s]),
             poses={name: np.array([x.objects[name] for x in s]) for name in start.objects}, seed=seed)
 

@@ -1,5 +1,6 @@
-"""A skill's trajectory model (paper eq. 2): a TP-HSMM over the end-effector pose and the finger
-gap, ``x = [x, y, z, qx, qy, qz, qw, gap]`` (m), in the task-parameter frames every demonstration
+"""A skill's trajectory model (paper eq. 2): a TP-HSMM over the end-effector pose and the
+commanded finger gap, ``x = [x, y, z, qx, qy, qz, qw, gap]`` (m; commanded, since fingers closed
+on an object stop short of it), in the task-parameter frames every demonstration
 records (the robot base, each object involved, each free target), learned only from recordings.
 """
 
@@ -48,8 +49,8 @@ class TrajectoryModel:
 
 
 def observed(demo: Demonstration) -> np.ndarray:
-    """(T, 8) end-effector pose and finger gap of a demonstration."""
-    return np.c_[demo.ee, demo.gripper]
+    """(T, 8) end-effector pose and commanded finger gap of a demonstration."""
+    return np.c_[demo.ee, demo.gripper_command]
 
 
 def learn_trajectory(demos: Sequence[Demonstration], *, n_components: int = DEFAULT_COMPONENTS,

@@ -138,7 +138,8 @@ class PyBulletCell:
         objects = {name: self._pose(name) for name in self.objects}
         return CellState(t=self._cycles * self.control_period, joints=joints,
                          ee=canonical_pose(np.r_[link[4], link[5]]),
-                         gripper=float(fingers[0][0] + fingers[1][0]), grasped=self.held is not None,
+                         gripper=float(fingers[0][0] + fingers[1][0]), gripper_command=self._gripper_ref,
+                         grasped=self.held is not None,
                          objects=objects)
 
     def command(self, joints: np.ndarray, gripper: float) -> None:
