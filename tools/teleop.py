@@ -70,6 +70,17 @@ class _Run:
             self.samples.append(driver.state())
 
 
+@dataclass
+class Trial:
+    """A start prepared for a skill: its random stream, the state, free targets and frames."""
+
+    skill: Skill
+    rng: np.random.Generator
+    start: CellState
+    free: dict[str, np.ndarray]          # free parameter -> point (3,) or yaw (1,)
+    frames: dict[str, np.ndarray]        # task-parameter frames, name -> (7,) pose
+
+
 class Teleoperator:
     """Demonstrates the skills of ``cell`` on ``driver`` through ``motion``."""
 
@@ -85,6 +96,14 @@ class Teleoperator:
     def demonstrate(self, skill_name: str, seed: int, index: int = 0) -> Demonstration:
         """One recorded demonstration of ``skill_name`` from a random start (``seed``); raises
         :class:`DemonstrationFailed` if it fails physically."""
+        trial = self.setup(skill_name, seed)
+        run = self._perform(trial.skill, trial.rng, record=True, free=trial.free)
+        return self._demonstration(run, seed, index)
+
+    def setup(self, skill_name: str, seed: int) -> Trial:
+        """A random start for ``skill_name`` (``seed``): objects placed, the script's prerequisite
+        skills performed, free targets drawn. For running a learned skill from the same starts as
+        its demonstrations, then :meth:`judge` the outcome."""
         skill = self.cell.skill(skill_name)
         assert skill.demo is not None, f"skill {skill_name} has no demonstration script"
         rng = np.random.default_rng(seed)
@@ -101,12 +120,19 @@ class Teleoperator:
                 self._perform(self.cell.skill(before), rng, record=False)
             except DemonstrationFailed as e:
                 raise DemonstrationFailed(f"setup {before} failed", str(e)) from None
-        run = self._perform(skill, rng, record=True)
-        return self._demonstration(run, seed, index)
+        state = self.driver.state()
+        free = self._draw_free(skill, rng, state)
+        return Trial(skill, rng, state, free, self._frames(skill, state, free))
+
+    def judge(self, trial: Trial) -> None:
+        """Let the cell settle and judge the outcome as a demonstration's; raises
+        :class:`DemonstrationFailed`."""
+        run = _Run(trial.skill, False, trial.start, trial.free, [], 1)
+        self.driver.step(round(SETTLE_S / self.driver.control_period))
+        self._check(run)
 
     # -- performing a skill -------------------------------------------------------------------
-    def _perform(self, skill: Skill, rng: np.random.Generator, record: bool) -> _Run:
-        state = self.driver.state()
+    def _draw_free(self, skill: Skill, rng: np.random.Generator, state: CellState) -> dict[str, np.ndarray]:
         free: dict[str, np.ndarray] = {}
         for p in skill.free:
             if p.kind == "position":
@@ -115,6 +141,12 @@ class Teleoperator:
                 free[p.name] = region_to_world(self.cell, region, xy, state.objects)
             else:
                 free[p.name] = np.array([rng.uniform(*p.range)])
+        return free
+
+    def _perform(self, skill: Skill, rng: np.random.Generator, record: bool,
+                 free: dict[str, np.ndarray] | None = None) -> _Run:
+        state = self.driver.state()
+        free = self._draw_free(skill, rng, state) if free is None else free
         run = _Run(skill, record, state, free, [state], round(1 / (RATE_HZ * self.driver.control_period)))
         gripper = state.gripper if not state.grasped else 0.0
         cursor = state.ee
@@ -253,20 +285,25 @@ class Teleoperator:
             if miss > POSITION_TOL:
                 raise DemonstrationFailed("arm not home", f"{miss * 100:.1f} cm off")
 
-    def _demonstration(self, run: _Run, seed: int, index: int) -> Demonstration:
-        start = run.start
+    def _frames(self, skill: Skill, start: CellState, free: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The task-parameter frames at the start: robot base, objects involved, free targets."""
         frames = {"robot": np.asarray(self.cell.robot.base, float)}
-        frames.update({name: start.objects[name] for name in run.skill.objects})
-        carried = next((s["move"]["carry"]["object"] for s in run.skill.demo["steps"]
+        frames.update({name: start.objects[name] for name in skill.objects})
+        carried = next((s["move"]["carry"]["object"] for s in skill.demo["steps"]
                         if "carry" in s.get("move", {})), None)
-        for p in run.skill.free:   # a free target as the pose it asks of the carried object
+        for p in skill.free:   # a free target as the pose it asks of the carried object
             obj = self.cell.objects[carried]
             now = stance_of(obj, start.objects[carried])
             if p.kind == "position":
-                frames[p.name] = rest_pose(obj, run.free[p.name], now.name, now.yaw)
+                frames[p.name] = rest_pose(obj, free[p.name], now.name, now.yaw)
             else:
-                turned = obj.orientation(now.name, float(run.free[p.name][0]))
+                turned = obj.orientation(now.name, float(free[p.name][0]))
                 frames[p.name] = np.r_[start.objects[carried][:3], turned]
+        return frames
+
+    def _demonstration(self, run: _Run, seed: int, index: int) -> Demonstration:
+        start = run.start
+        frames = self._frames(run.skill, start, run.free)
         s = run.samples
         return Demonstration(
             skill=run.skill.name, index=index, objects=run.skill.objects, frames=frames,
