@@ -9,6 +9,8 @@ robot:
   model: franka_panda/panda.urdf
   base: [0, 0, 0, 0, 0, 0, 1]
   home: [0.0, -0.5, 0.0, -2.3, 0.0, 1.8, 0.785]
+  ee_link: panda_grasptarget  # between the fingertips; z = approach, y = finger axis
+  hand_link: panda_hand
   limits:                     # Franka Panda datasheet
     velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
     acceleration: [15, 7.5, 10, 12.5, 15, 20, 20]

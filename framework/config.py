@@ -292,8 +292,8 @@ class _Builder:
             raise self.fail("robot model not found (looked next to the config and in pybullet_data)",
                             "/robot/model", r["model"])
         links, limits = _urdf_links_and_limits(model, r["model"], self.path)
-        for key, default in (("ee_link", "panda_grasptarget"), ("hand_link", "panda_hand")):
-            self.name_in(r.get(key, default), links, f"link of {model.name}", f"/robot/{key}")
+        for key in ("ee_link", "hand_link"):
+            self.name_in(r[key], links, f"link of {model.name}", f"/robot/{key}")
         home = np.asarray(r["home"], float)
         for j, (q, (lo, hi)) in enumerate(zip(home, limits, strict=False)):
             if not lo <= q <= hi:
@@ -303,7 +303,7 @@ class _Builder:
             raise self.fail(f"expected a URDF with 7 revolute arm joints, found {len(limits)}",
                             "/robot/model", r["model"])
         return Robot(model.resolve(), self.pose(r["base"], "/robot/base"), home,
-                     r.get("ee_link", "panda_grasptarget"), r.get("hand_link", "panda_hand"),
+                     r["ee_link"], r["hand_link"],
                      float(r.get("gripper_max", 0.08)), _limits(r["limits"]), _limits(r["gripper_limits"]))
 
     def cell(self) -> Cell:
