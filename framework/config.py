@@ -12,7 +12,7 @@ end-effector link (z = approach, y = finger axis) in the object frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
@@ -335,7 +335,7 @@ class _Builder:
             regions[name] = Region(name, r["surface"], self.range(r["x"], f"{f}/x"),
                                    self.range(r["y"], f"{f}/y"), r.get("height"))
         for i, b in enumerate(raw["objects"]):
-            objects[b["name"]] = _with_home(objects[b["name"]], self.placement(
+            objects[b["name"]] = replace(objects[b["name"]], home=self.placement(
                 b["home"], objects[b["name"]], regions, f"/objects/{i}/home"))
         skills = self.skills(objects, regions)
         bus = raw.get("bus", {})
@@ -499,8 +499,3 @@ def _urdf_links_and_limits(model: Path, given: str,
 
 def _limits(raw: dict) -> Limits:
     return Limits(*(np.asarray(raw[k], dtype=float) for k in ("velocity", "acceleration", "jerk")))
-
-
-def _with_home(obj: ObjectSpec, home: Placement) -> ObjectSpec:
-    return ObjectSpec(obj.name, obj.parts, obj.color, obj.mass, obj.friction, obj.stances, obj.grasps, home,
-                      obj.symmetry)

@@ -61,13 +61,20 @@ def surface_height(cell: Cell, region: Region, poses: dict[str, np.ndarray]) -> 
     return float(pose[2] + cell.objects[region.surface].extent_z(pose[3:])[1])
 
 
+def surface_yaw(cell: Cell, region: Region, poses: dict[str, np.ndarray]) -> float:
+    """Yaw (rad) of the frame ``region`` is given in: 0 on a fixture, the object's on an object."""
+    if region.surface in cell.fixtures:
+        return 0.0
+    return stance_of(cell.objects[region.surface], poses[region.surface]).yaw
+
+
 def region_to_world(cell: Cell, region: Region, xy: np.ndarray, poses: dict[str, np.ndarray]) -> np.ndarray:
     """(3,) world point of region coordinates ``xy`` (2,), on the surface."""
     z = surface_height(cell, region, poses)
     if region.surface in cell.fixtures:
         return np.r_[xy, z]
     pose = poses[region.surface]
-    yaw = stance_of(cell.objects[region.surface], pose).yaw
+    yaw = surface_yaw(cell, region, poses)
     c, s = math.cos(yaw), math.sin(yaw)
     return np.r_[pose[0] + c * xy[0] - s * xy[1], pose[1] + s * xy[0] + c * xy[1], z]
 
@@ -79,7 +86,7 @@ def in_region(cell: Cell, region: Region, point: np.ndarray, poses: dict[str, np
         local = point[:2]
     else:
         pose = poses[region.surface]
-        yaw = stance_of(cell.objects[region.surface], pose).yaw
+        yaw = surface_yaw(cell, region, poses)
         c, s = math.cos(yaw), math.sin(yaw)
         d = point[:2] - pose[:2]
         local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
@@ -145,8 +152,7 @@ def sample_placements(rng: np.random.Generator, cell: Cell, wanted: dict[str, Pl
 def _place(rng: np.random.Generator, cell: Cell, name: str, p: Placement, region: Region,
            poses: dict[str, np.ndarray], chosen: dict, clearance: float) -> np.ndarray:
     obj = cell.objects[name]
-    turn = 0.0 if region.surface in cell.fixtures else stance_of(cell.objects[region.surface],
-                                                                 poses[region.surface]).yaw
+    turn = surface_yaw(cell, region, poses)
     for _ in range(MAX_TRIES):
         xy = np.array([rng.uniform(*region.x), rng.uniform(*region.y)])
         pose = rest_pose(obj, region_to_world(cell, region, xy, poses), p.stance, turn + rng.uniform(*p.yaw))
@@ -161,23 +167,12 @@ def _place(rng: np.random.Generator, cell: Cell, name: str, p: Placement, region
 
 def home_placements(cell: Cell) -> dict[str, np.ndarray]:
     """Each object at its home: the centre of its (first) home region, the middle of its yaw range."""
-    poses: dict[str, np.ndarray] = {}
-    while len(poses) < len(cell.objects):
-        ready = [n for n, o in cell.objects.items() if n not in poses
-                 and (cell.regions[o.home.regions[0]].surface in cell.fixtures
-                      or cell.regions[o.home.regions[0]].surface in poses)]
-        if not ready:
-            raise SkillcellError("objects' home regions lie on each other in a circle", path=cell.path)
-        for name in ready:
-            poses[name] = _home(cell, name, poses)
-    return poses
+    return sample_placements(np.random.default_rng(0), cell, {})   # asks for nothing: draws nothing
 
 
 def _home(cell: Cell, name: str, poses: dict[str, np.ndarray]) -> np.ndarray:
     obj = cell.objects[name]
     region = cell.regions[obj.home.regions[0]]
     xy = np.array([sum(region.x) / 2, sum(region.y) / 2])
-    turn = 0.0 if region.surface in cell.fixtures else stance_of(cell.objects[region.surface],
-                                                                 poses[region.surface]).yaw
     point = region_to_world(cell, region, xy, poses)
-    return rest_pose(obj, point, obj.home.stance, turn + sum(obj.home.yaw) / 2)
+    return rest_pose(obj, point, obj.home.stance, surface_yaw(cell, region, poses) + sum(obj.home.yaw) / 2)

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from skillcell.models.frames import canonical_quaternion, normalize_quaternion
+
 
 @dataclass(frozen=True)
 class CellState:
@@ -36,6 +38,5 @@ class CellState:
 def canonical_pose(pose: np.ndarray) -> np.ndarray:
     """The same pose with its quaternion normalised and ``qw >= 0``."""
     pose = np.array(pose, dtype=float)
-    q = pose[3:] / np.linalg.norm(pose[3:])
-    pose[3:] = -q if q[3] < 0 else q
+    pose[3:] = canonical_quaternion(normalize_quaternion(pose[3:]))
     return pose

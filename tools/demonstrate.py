@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         for skill in skills:
             demos, discarded = results[skill]
             for demo in demos:
-                writer.write(_renumbered(demo, index))
+                writer.write(replace(demo, index=index))
                 index += 1
             for reason, n in discarded.items():
                 for _ in range(n):
@@ -127,10 +127,6 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{total} demonstrations in {time.perf_counter() - t0:.1f} s, "
           f"{out.stat().st_size / 1e6:.2f} MB" + (f"; too few for {', '.join(short)}" if short else ""))
     return 1 if short else 0
-
-
-def _renumbered(demo: Demonstration, index: int) -> Demonstration:
-    return replace(demo, index=index)
 
 
 if __name__ == "__main__":
