@@ -87,17 +87,19 @@ class MotionPath:
 
     def execute(self, reference: JointReference, *, on_cycle: Callable[[], None] | None = None) -> Execution:
         """Drive the arm through ``reference`` from its current state, jerk-limited; ``on_cycle()``
-        is called after every control cycle."""
+        is called after every control cycle. The fingers go on from the gap last commanded, not the
+        measured one, which an object between them holds open."""
         dt = self.driver.control_period
         state = self.driver.state()
+        now = np.r_[state.joints, state.gripper_command]
         targets = np.c_[reference.joints, reference.gripper]                      # (T, 8)
         times = np.r_[0.0, reference.t]
-        velocities = _waypoint_velocities(times, np.r_[[np.r_[state.joints, state.gripper]], targets])[1:]
+        velocities = _waypoint_velocities(times, np.r_[[now], targets])[1:]
         bound = VELOCITY_SHARE * self.max_velocity
         velocities = np.clip(velocities, -bound, bound)
         otg = Ruckig(8, dt)
         inp, out = InputParameter(8), OutputParameter(8)
-        inp.current_position = np.r_[state.joints, state.gripper].tolist()
+        inp.current_position = now.tolist()
         inp.current_velocity = [0.0] * 8
         inp.current_acceleration = [0.0] * 8
         inp.max_velocity = self.max_velocity.tolist()
