@@ -11,6 +11,7 @@ robot:
   home: [0.0, -0.5, 0.0, -2.3, 0.0, 1.8, 0.785]
   ee_link: panda_grasptarget  # between the fingertips; z = approach, y = finger axis
   hand_link: panda_hand
+  ee_symmetry: 2             # a parallel gripper: the same turned a half-turn
   limits:                     # Franka Panda datasheet
     velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
     acceleration: [15, 7.5, 10, 12.5, 15, 20, 20]

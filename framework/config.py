@@ -158,6 +158,7 @@ class Robot:
     home: np.ndarray          # (7,) joint angles, rad
     ee_link: str
     hand_link: str
+    ee_symmetry: int          # the same turned by 2 pi / ee_symmetry about the approach axis
     gripper_max: float        # m
     limits: Limits
     gripper_limits: Limits
@@ -303,7 +304,7 @@ class _Builder:
             raise self.fail(f"expected a URDF with 7 revolute arm joints, found {len(limits)}",
                             "/robot/model", r["model"])
         return Robot(model.resolve(), self.pose(r["base"], "/robot/base"), home,
-                     r["ee_link"], r["hand_link"],
+                     r["ee_link"], r["hand_link"], int(r.get("ee_symmetry", 1)),
                      float(r.get("gripper_max", 0.08)), _limits(r["limits"]), _limits(r["gripper_limits"]))
 
     def cell(self) -> Cell:

@@ -681,3 +681,32 @@ def test_tphsmm_rejects_a_chain_of_another_size():
     chain = fit_semi_markov([np.array([0, 0, 1])], 2)
     with pytest.raises(ValueError):
         TPHSMM(tpgmm, chain)
+
+
+def test_time_segmentation_gives_a_left_to_right_model_of_equal_stretches():
+    """Demonstrations whose middles differ wildly (here: a random detour) still give one component
+    per stretch of time and a chain 0 -> 1 -> ... -> K-1 with durations of the stretches."""
+    rng = np.random.default_rng(3)
+    layout = Layout.euclidean(2)
+    demos = []
+    for length in (20, 24, 22, 26):
+        s = np.linspace(0, 1, length)
+        detour = rng.normal(0, 1.0) * np.sin(np.pi * s)
+        demos.append(np.c_[s, detour][:, None, :] + rng.normal(0, 1e-3, (length, 1, 2)))
+    fit = fit_tphsmm(demos, 4, layout, segmentation="time")
+    for labels, z in zip(fit.labels, demos, strict=True):
+        assert np.all(np.diff(labels) >= 0) and labels[0] == 0 and labels[-1] == 3
+        assert np.bincount(labels, minlength=4).min() >= len(z) // 4
+    chain = fit.model.chain
+    assert np.allclose(np.exp(chain.log_initial), np.eye(4)[0])
+    assert np.allclose(np.exp(chain.log_transition[:3]), np.eye(4)[1:])
+    assert np.allclose(np.exp(chain.log_exit), np.eye(4)[3])
+    assert np.allclose(chain.duration_mean, 23 / 4, atol=0.6)
+
+
+def test_time_segmentation_refuses_demonstrations_shorter_than_the_components():
+    demos = [np.zeros((3, 1, 2)) + np.arange(3)[:, None, None] for _ in range(3)]
+    with pytest.raises(ValueError, match="cannot be cut into 4"):
+        fit_tphsmm(demos, 4, Layout.euclidean(2), segmentation="time")
+    with pytest.raises(ValueError, match="segmentation must be"):
+        fit_tphsmm(demos, 2, Layout.euclidean(2), segmentation="viterbi")

@@ -8,9 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from skillcell.demonstrations import read_demonstrations
 from skillcell.errors import SkillcellError
+from skillcell.skills.symmetry import canonical_turns, turn
 from skillcell.skills.trajectory import learn_trajectory, observed
 
 RECORDING = Path(__file__).resolve().parents[1] / "cells" / "demos" / "scrabble-task1.mcap"
@@ -53,3 +55,43 @@ def test_demonstrations_of_two_skills_are_not_mixed():
     b = read_demonstrations(RECORDING, skill="Reset")[:3]
     with pytest.raises(SkillcellError, match="mixed"):
         learn_trajectory(a + b)
+
+
+def angle_deg(a, b):
+    turn_between = Rotation.from_quat(a / np.linalg.norm(a)).inv() * Rotation.from_quat(b)
+    return float(np.degrees(turn_between.magnitude()))
+
+
+@pytest.mark.parametrize("skill", ["Ro_St", "Ro_Fl", "Tr_Fl"])
+def test_a_held_letter_is_turned_and_placed_as_demonstrated(skill):
+    """Skills that start holding the letter, with both grasp variants among their demonstrations:
+    the end effector's half-turn symmetry taken out, the reference ends in the held-out pose."""
+    demos = read_demonstrations(RECORDING, skill=skill)
+    model = learn_trajectory(demos[:10], ee_symmetry=2, seed=0)
+    for demo in demos[10:]:
+        x = observed(demo)
+        reference = model.retrieve(x[0], demo.frames)
+        assert np.linalg.norm(reference[-1, :3] - x[-1, :3]) < 0.01
+        # the same grasp: the reference ends in the demonstrated orientation or its half-turn
+        assert min(angle_deg(reference[-1, 3:7], turn(x[-1, :7], k, 2)[3:]) for k in (0, 1)) < 5
+
+
+def test_both_grasp_variants_are_demonstrated_and_made_to_agree():
+    demos = read_demonstrations(RECORDING, skill="Ro_St")
+    turns = canonical_turns(demos, 2)
+    assert set(turns) == {0, 1}                      # the teleoperator used both variants
+    grasps = []
+    for d, k in zip(demos, turns, strict=True):
+        ee = turn(d.ee[0], k, 2)
+        grasps.append(Rotation.from_quat(d.poses["letter"][0, 3:]).inv() * Rotation.from_quat(ee[3:]))
+    for g in grasps[1:]:
+        assert np.degrees((grasps[0].inv() * g).magnitude()) < 5
+
+
+def test_without_symmetry_a_half_turned_grasp_is_not_the_same():
+    demos = read_demonstrations(RECORDING, skill="Ro_St")
+    assert canonical_turns(demos, 1) == [0] * len(demos)
+    x = demos[0].ee[0]
+    assert angle_deg(turn(x, 1, 2)[3:], x[3:]) == pytest.approx(180, abs=1e-6)
+    assert angle_deg(turn(turn(x, 1, 2), 1, 2)[3:], x[3:]) < 1e-6   # two half-turns: the same
+    assert np.array_equal(turn(x, 1, 2)[:3], x[:3])

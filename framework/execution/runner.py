@@ -8,23 +8,33 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.motion import CartesianReference, Execution, MotionPath
 from skillcell.skills.trajectory import TrajectoryModel
 
 
-def reference_from(model: TrajectoryModel, x_now: np.ndarray, frame_poses: Mapping[str, np.ndarray],
-                   gripper_max: float) -> CartesianReference:
-    """The Cartesian reference (waypoints every ``model.dt`` from now) the model gives from the
-    end-effector pose and commanded gap ``x_now`` (8,) in these frames."""
-    x = model.retrieve(x_now, frame_poses)[1:]   # its first row is x_now
+def cartesian(x: np.ndarray, dt: float, gripper_max: float) -> CartesianReference:
+    """The Cartesian reference (waypoints every ``dt`` s from now) of a retrieved reference
+    ``x`` (T, 8) whose first row is the current end-effector pose and commanded gap."""
+    x = x[1:]
     q = x[:, 3:7] / np.linalg.norm(x[:, 3:7], axis=1, keepdims=True)
-    t = model.dt * np.arange(1, len(x) + 1)
+    t = dt * np.arange(1, len(x) + 1)
     return CartesianReference(t, np.c_[x[:, :3], q], np.clip(x[:, 7], 0.0, gripper_max))
 
 
 def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray]) -> Execution:
-    """Retrieve the skill's reference from the arm's current state and execute it; raises
-    :class:`~skillcell.execution.kinematics.Unreachable` (before moving) if a waypoint cannot be reached."""
+    """Retrieve the skill's references from the arm's current state and execute the most likely
+    one the arm can reach; raises :class:`~skillcell.execution.kinematics.Unreachable` (before
+    moving) if none can be."""
     state = motion.driver.state()
     x_now = np.r_[state.ee, state.gripper_command]
-    return motion.run(reference_from(model, x_now, frame_poses, motion.robot.gripper_max))
+    references = model.references(x_now, frame_poses)
+    for i, x in enumerate(references):
+        try:
+            joints = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), state.joints)
+        except Unreachable:
+            if i == len(references) - 1:
+                raise
+            continue
+        return motion.execute(joints)
+    raise AssertionError("a trajectory model gives at least one reference")

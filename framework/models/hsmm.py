@@ -402,13 +402,20 @@ class TPHSMMFit:
 
 def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *,
                duration_prior_var: float = 1.0, max_duration: int | None = None,
-               **tpgmm_options) -> TPHSMMFit:
+               segmentation: str = "em", **tpgmm_options) -> TPHSMMFit:
     """Learn a TP-HSMM from demonstrations, each ``(T_m, P, D)`` in local frame coordinates.
 
+    ``segmentation`` says which samples a component holds. ``"em"``: EM over all samples
+    (``init`` defaults to ``"kbins"``, which orders the components along time), then each sample
+    goes to its most responsible component. ``"time"``: component k holds the k-th of
+    ``n_components`` equal stretches of time of every demonstration, a left-to-right model whose
+    components never mix the start of one demonstration with the end of another, however much
+    they vary in between (EM would, and its chain then learns shortcuts).
     ``duration_prior_var`` and ``max_duration`` go to :func:`fit_semi_markov`;
-    ``tpgmm_options`` to :func:`~skillcell.models.tpgmm.fit_tpgmm` (``init`` defaults to
-    ``"kbins"``, which orders the components along time).
+    ``tpgmm_options`` to :func:`~skillcell.models.tpgmm.fit_tpgmm`.
     """
+    if segmentation not in ("em", "time"):
+        raise ValueError(f"segmentation must be 'em' or 'time', got {segmentation!r}")
     demos = [np.asarray(z, dtype=float) for z in demos]
     if not demos:
         raise ValueError("no demonstration to learn from")
@@ -422,8 +429,16 @@ def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *
         if len(bad):
             raise ValueError(f"demonstration {m} has non-finite values at step {bad[0]}")
     lengths = [len(z) for z in demos]
+    if segmentation == "time":
+        if min(lengths) < n_components:
+            raise ValueError(f"a demonstration of {min(lengths)} steps cannot be cut into "
+                             f"{n_components} stretches of time")
+        tpgmm_options.update(init="kbins", max_iter=0)
     fit = fit_tpgmm(np.concatenate(demos), n_components, layout, lengths=lengths, **tpgmm_options)
-    labels = np.split(fit.responsibilities.argmax(axis=1), np.cumsum(lengths)[:-1])
+    if segmentation == "time":
+        labels = [np.minimum(np.arange(t) * n_components // t, n_components - 1) for t in lengths]
+    else:
+        labels = np.split(fit.responsibilities.argmax(axis=1), np.cumsum(lengths)[:-1])
     chain = fit_semi_markov(labels, n_components, duration_prior_var=duration_prior_var,
                             max_duration=max_duration)
     return TPHSMMFit(TPHSMM(fit.model, chain), fit, labels)

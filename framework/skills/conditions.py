@@ -5,7 +5,8 @@ effect, the free targets too. Learned from the first and last sample of each dem
 
 The confidence of a state is the chi-square survival probability of its squared Mahalanobis
 distance to the nearest component, in [0, 1], so one threshold means the same for skills whose
-states have different dimensions.
+states have different dimensions. The end effector's symmetry is taken out as for the trajectory
+model: demonstrations are turned to agree before learning, a state is judged in its best variant.
 """
 
 from __future__ import annotations
@@ -20,14 +21,11 @@ from skillcell.demonstrations import Demonstration
 from skillcell.errors import SkillcellError
 from skillcell.models.frames import POSE_DIM, Frame, Layout
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
+from skillcell.skills.prior import covariance_prior
+from skillcell.skills.symmetry import canonical_turns, turn
 from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
 
 ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
-# The covariance prior (one pseudo-observation), per kind of coordinate: a few demonstrations in
-# 8 + 7n dimensions leave directions unseen, which it keeps from counting as impossible.
-PRIOR_POSITION = 1e-4     # m^2: 1 cm
-PRIOR_QUATERNION = 1e-3   # about 3.6 degrees
-PRIOR_GAP = 2.5e-5        # m^2: 5 mm
 
 
 def state_layout(n_objects: int) -> Layout:
@@ -43,12 +41,14 @@ def state_vector(ee: np.ndarray, gap: float, poses: Mapping[str, np.ndarray],
 
 @dataclass(frozen=True)
 class ConditionModel:
-    """A TP-GMM over the state of ``objects``, in the frames ``frames`` (names, in order)."""
+    """A TP-GMM over the state of ``objects``, in the frames ``frames`` (names, in order), of an
+    end effector that is the same turned by ``2 pi / ee_symmetry`` about its z."""
 
     skill: str
     objects: tuple[str, ...]
     frames: tuple[str, ...]
     model: TPGMM
+    ee_symmetry: int = 1
 
     @property
     def layout(self) -> Layout:
@@ -60,14 +60,20 @@ class ConditionModel:
             raise SkillcellError(f"skill {self.skill} needs the poses of frames {', '.join(missing)}")
         return self.model.in_frames([Frame.from_pose(frame_poses[n], self.layout) for n in self.frames])
 
+    def _variants(self, state: np.ndarray) -> np.ndarray:
+        """(n, D) the state with its end effector in each variant of its symmetry."""
+        return np.array([np.r_[turn(state[:7], k, self.ee_symmetry), state[7:]]
+                         for k in range(self.ee_symmetry)])
+
     def log_likelihood(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
-        """Log-density of ``state`` under the model put in these frames (nats)."""
-        return float(self._gmm(frame_poses).log_pdf(state[None])[0])
+        """Log-density (nats) of ``state`` (its likeliest end-effector variant) under the model put
+        in these frames."""
+        return float(self._gmm(frame_poses).log_pdf(self._variants(state)).max())
 
     def confidence(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
         """In [0, 1]: how typical ``state`` is of what the model has seen (see the module)."""
         gmm = self._gmm(frame_poses)
-        at_state = gmm.component_log_pdf(state[None])[0]
+        at_state = gmm.component_log_pdf(self._variants(state))
         at_peak = np.diag(gmm.component_log_pdf(gmm.means))
         distance2 = 2 * (at_peak - at_state)
         return float(chi2.sf(distance2.min(), df=gmm.dim))
@@ -79,30 +85,30 @@ class ConditionModel:
 
 
 def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_components: int,
-         seed: int) -> ConditionModel:
+         ee_symmetry: int, seed: int) -> ConditionModel:
     if len(demos) < MIN_DEMONSTRATIONS:
         raise SkillcellError(f"skill {demos[0].skill if demos else '?'} has {len(demos)} demonstrations; "
                              f"at least {MIN_DEMONSTRATIONS} are needed to learn it")
     objects = demos[0].objects
     layout = state_layout(len(objects))
     Z = []
-    for d in demos:
-        s = state_vector(d.ee[at], d.gripper[at], {o: d.poses[o][at] for o in objects}, objects)
+    for d, k in zip(demos, canonical_turns(demos, ee_symmetry), strict=True):
+        s = state_vector(turn(d.ee[at], k, ee_symmetry), d.gripper[at], {o: d.poses[o][at] for o in objects},
+                         objects)
         Z.append([Frame.from_pose(d.frames[n], layout).to_local(s) for n in frames])
-    reg = np.full(layout.dim, PRIOR_GAP)
-    for pos, quat in zip(layout.position_slices, layout.quaternion_slices, strict=True):
-        reg[pos], reg[quat] = PRIOR_POSITION, PRIOR_QUATERNION
-    fit = fit_tpgmm(np.array(Z), n_components, layout, init="kmeans", reg_covar=reg, seed=seed)
-    return ConditionModel(demos[0].skill, objects, frames, fit.model)
+    fit = fit_tpgmm(np.array(Z), n_components, layout, init="kmeans", reg_covar=covariance_prior(layout),
+                    seed=seed)
+    return ConditionModel(demos[0].skill, objects, frames, fit.model, ee_symmetry)
 
 
-def learn_precondition(demos: Sequence[Demonstration], *, n_components: int = 1,
+def learn_precondition(demos: Sequence[Demonstration], *, n_components: int = 1, ee_symmetry: int = 1,
                        seed: int = 0) -> ConditionModel:
     """gamma_1: the state before the skill, in the frames of the robot and the objects involved."""
     objects = demos[0].objects if demos else ()
-    return _fit(demos, 0, (ROBOT, *objects), n_components, seed)
+    return _fit(demos, 0, (ROBOT, *objects), n_components, ee_symmetry, seed)
 
 
-def learn_effect(demos: Sequence[Demonstration], *, n_components: int = 1, seed: int = 0) -> ConditionModel:
+def learn_effect(demos: Sequence[Demonstration], *, n_components: int = 1, ee_symmetry: int = 1,
+                 seed: int = 0) -> ConditionModel:
     """gamma_T: the state after the skill, in the frames of the state before it and its free targets."""
-    return _fit(demos, -1, tuple(demos[0].frames) if demos else (), n_components, seed)
+    return _fit(demos, -1, tuple(demos[0].frames) if demos else (), n_components, ee_symmetry, seed)

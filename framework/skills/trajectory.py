@@ -2,6 +2,8 @@
 commanded finger gap, ``x = [x, y, z, qx, qy, qz, qw, gap]`` (m; commanded, since fingers closed
 on an object stop short of it), in the task-parameter frames every demonstration
 records (the robot base, each object involved, each free target), learned only from recordings.
+The end effector's symmetry is taken out before learning and tried in each variant online
+(:mod:`skillcell.skills.symmetry`).
 """
 
 from __future__ import annotations
@@ -10,27 +12,33 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.special import logsumexp
 
 from skillcell.demonstrations import Demonstration
 from skillcell.errors import SkillcellError
 from skillcell.models.frames import Frame, Layout, project
 from skillcell.models.hsmm import TPHSMM, fit_tphsmm
 from skillcell.models.lqt import lqt_recursive, stepwise_targets
+from skillcell.skills.prior import covariance_prior
+from skillcell.skills.symmetry import canonical_turns, turn
 
 LAYOUT = Layout.pose_and(1)   # end-effector pose and finger gap, D = 8
 MIN_DEMONSTRATIONS = 3
 DEFAULT_COMPONENTS = 8
+VARIANT_NATS = 10.0   # a variant of the end effector this much less likely a start is not tried
 
 
 @dataclass(frozen=True)
 class TrajectoryModel:
-    """The TP-HSMM of a skill, the names of its frames in the order it takes them, and the
-    sample period (s) of the demonstrations it was learned from."""
+    """The TP-HSMM of a skill, the names of its frames in the order it takes them, the sample
+    period (s) of the demonstrations it was learned from, and the end effector's symmetry
+    (the same turned by ``2 pi / ee_symmetry`` about its z)."""
 
     skill: str
     model: TPHSMM
     frames: tuple[str, ...]
     dt: float
+    ee_symmetry: int = 1
 
     def frames_at(self, poses: Mapping[str, np.ndarray]) -> list[Frame]:
         """The task parameters for frame poses ``name -> (7,)`` (world)."""
@@ -40,23 +48,38 @@ class TrajectoryModel:
         return [Frame.from_pose(poses[n], LAYOUT) for n in self.frames]
 
     def retrieve(self, x_now: np.ndarray, poses: Mapping[str, np.ndarray]) -> np.ndarray:
-        """A reference (T, 8) from the current end-effector pose and gap ``x_now`` (8,) on: the most
-        likely stays of the TP-HSMM in these frames, tracked by LQT, one row per ``dt``."""
+        """The most likely of :meth:`references`."""
+        return self.references(x_now, poses)[0]
+
+    def references(self, x_now: np.ndarray, poses: Mapping[str, np.ndarray]) -> list[np.ndarray]:
+        """References (T, 8) from the current end-effector pose and gap ``x_now`` (8,) on, one per
+        variant of the end effector's symmetry as likely a start as the likeliest (within
+        ``VARIANT_NATS``; a held object's grasp leaves one), likeliest first: the most likely stays
+        of the TP-HSMM in these frames, tracked by LQT, one row per ``dt``, starting at ``x_now``."""
         frames = self.frames_at(poses)
-        gmm, stays = self.model.future_segments(x_now, frames)
-        means, covariances = stepwise_targets(gmm, stays)
-        return lqt_recursive(x_now, means, covariances, LAYOUT, dt=self.dt).x
+        gmm = self.model.in_frames(frames)
+        n = self.ee_symmetry
+        starts = [np.r_[turn(x_now[:7], k, n), x_now[7:]] for k in range(n)]
+        start_logp = logsumexp(gmm.component_log_pdf(np.array(starts)) + self.model.chain.log_initial, axis=1)
+        order = np.argsort(-start_logp, kind="stable")
+        out = []
+        for k in order[start_logp[order] >= start_logp[order[0]] - VARIANT_NATS]:
+            _, stays = self.model.future_segments(starts[k], frames)
+            means, covariances = stepwise_targets(gmm, stays)
+            x = lqt_recursive(starts[k], means, covariances, LAYOUT, dt=self.dt).x
+            out.append(np.c_[turn(x[:, :7], -k, n), x[:, 7:]])
+        return out
 
 
-def observed(demo: Demonstration) -> np.ndarray:
-    """(T, 8) end-effector pose and commanded finger gap of a demonstration."""
-    return np.c_[demo.ee, demo.gripper_command]
+def observed(demo: Demonstration, k: int = 0, n: int = 1) -> np.ndarray:
+    """(T, 8) end-effector pose (turned by ``2 pi k / n`` about its z) and commanded finger gap."""
+    return np.c_[turn(demo.ee, k, n), demo.gripper_command]
 
 
 def learn_trajectory(demos: Sequence[Demonstration], *, n_components: int = DEFAULT_COMPONENTS,
-                     seed: int = 0) -> TrajectoryModel:
+                     ee_symmetry: int = 1, seed: int = 0) -> TrajectoryModel:
     """Learn the trajectory model of one skill from its demonstrations (at least three, all with
-    the same frames and sample period)."""
+    the same frames and sample period); ``ee_symmetry`` as in :class:`TrajectoryModel`."""
     if not demos:
         raise SkillcellError("no demonstrations to learn from")
     skill = demos[0].skill
@@ -73,6 +96,9 @@ def learn_trajectory(demos: Sequence[Demonstration], *, n_components: int = DEFA
                                  f"the first had {list(names)}")
         if not np.allclose(np.diff(d.t), dt, atol=1e-9):
             raise SkillcellError(f"demonstration {d.index} of {skill} is not sampled every {dt} s")
-    data = [project(observed(d), [Frame.from_pose(d.frames[n], LAYOUT) for n in names]) for d in demos]
-    fit = fit_tphsmm(data, n_components, LAYOUT, seed=seed)
-    return TrajectoryModel(skill, fit.model, names, dt)
+    turns = canonical_turns(demos, ee_symmetry)
+    data = [project(observed(d, k, ee_symmetry), [Frame.from_pose(d.frames[n], LAYOUT) for n in names])
+            for d, k in zip(demos, turns, strict=True)]
+    fit = fit_tphsmm(data, n_components, LAYOUT, segmentation="time", reg_covar=covariance_prior(LAYOUT),
+                     seed=seed)
+    return TrajectoryModel(skill, fit.model, names, dt, ee_symmetry)
