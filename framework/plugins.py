@@ -7,13 +7,16 @@ declares. A missing or broken plugin is reported with its group, name, distribut
 from __future__ import annotations
 
 from importlib.metadata import EntryPoint, entry_points
+from pathlib import Path
 from typing import Any
 
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver
+from skillcell.skills.bundle import SkillBundle, load_bundle
 
 DRIVERS = "skillcell.drivers"
+SKILLS = "skillcell.skills"
 
 
 def entry_point(group: str, name: str) -> EntryPoint:
@@ -50,3 +53,27 @@ def load_driver(cell: Cell, **options: Any) -> Driver:
     except Exception as e:   # e.g. a GUI asked for where there is no display
         raise SkillcellError(f"driver {cell.driver.plugin!r} could not start: {type(e).__name__}: {e}",
                              path=cell.path, field="/driver") from e
+
+
+def skill_names() -> list[str]:
+    """The names of the skill plugins installed (entry point group ``skillcell.skills``)."""
+    return sorted(entry_points(group=SKILLS).names)
+
+
+def load_skill(name: str | Path, *, cell: str | None = None) -> SkillBundle:
+    """A skill bundle: ``name`` is a bundle directory, an installed skill plugin
+    (``<cell>.<skill>``), or with ``cell`` just the skill. A skill plugin's entry point refers to
+    a bundle directory (a path), to a :class:`SkillBundle`, or to a callable giving either."""
+    if isinstance(name, Path) or Path(name).is_dir():
+        return load_bundle(name)
+    installed = entry_points(group=SKILLS).names
+    key = f"{cell}.{name}" if cell is not None and f"{cell}.{name}" in installed else str(name)
+    found = load(SKILLS, key)
+    if callable(found) and not isinstance(found, SkillBundle):
+        found = found()
+    if isinstance(found, SkillBundle):
+        return found
+    if isinstance(found, str | Path):
+        return load_bundle(found)
+    raise SkillcellError(f"skill plugin {key!r} refers to a {type(found).__name__}; expected a bundle "
+                         "directory (a path), a SkillBundle or a callable giving one")
