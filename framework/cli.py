@@ -3,7 +3,9 @@
 ``skillcell models-demo`` learns a skill model from seeded synthetic demonstrations, saves it,
 loads it back and reproduces the skill in unseen situations; ``skillcell inspect`` checks a
 model archive and summarises it; ``skillcell demos show`` checks a demonstration recording and
-summarises it per skill; ``skillcell cell check`` validates a cell config and summarises it.
+summarises it per skill; ``skillcell cell check`` validates a cell config and summarises it;
+``skillcell skill learn|show|run`` learns skill bundles from recordings, summarises one, and runs
+a learned skill on the emulated arm.
 Errors a user can cause are printed as one line naming the
 file and field, with exit status 2.
 """
@@ -139,6 +141,119 @@ def _cell_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _skill_learn(args: argparse.Namespace) -> int:
+    from skillcell.skills.library import learn_recordings
+
+    t0 = time.perf_counter()
+
+    def progress(bundle, path):
+        ms = 1e3 * sum(bundle.provenance["learning_s"].values())
+        print(f"  {bundle.name}: {bundle.provenance['demonstrations']} demonstrations, learned in "
+              f"{ms:.1f} ms -> {path}", flush=True)
+
+    written = learn_recordings(args.recordings, args.out, skills=args.skills, ee_symmetry=args.ee_symmetry,
+                               seed=args.seed, progress=progress)
+    print(f"{len(written)} skill bundles in {args.out} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def _skill_show(args: argparse.Namespace) -> int:
+    from skillcell.plugins import load_skill
+
+    b = load_skill(args.name, cell=args.cell)
+    chain = b.trajectory.model.chain
+    if args.json:
+        print(json.dumps({"skill": b.name, "objects": list(b.objects), "frames": list(b.frames),
+                          "free": [f.to_dict() for f in b.free], "ee_symmetry": b.ee_symmetry,
+                          "components": chain.n_components,
+                          "durations_s": (chain.duration_mean * b.trajectory.dt).tolist(),
+                          "provenance": b.provenance}, indent=1))
+        return 0
+    p = b.provenance
+    recordings = ", ".join(f"{r['file']} ({r['sha256'][:12]})" for r in p["recordings"]) or "not recorded"
+    print(f"skill {b.name}: objects {', '.join(b.objects) or 'none'}; frames {', '.join(b.frames)}; "
+          f"end effector symmetry {b.ee_symmetry}")
+    print(f"  learned from {p['demonstrations']} demonstrations of {recordings}, seed {p['seed']}, "
+          f"skillcell {p['skillcell_version']}, in "
+          + ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in p["learning_s"].items()))
+    print(f"  trajectory: TP-HSMM, {chain.n_components} components, dt {b.trajectory.dt:g} s")
+    for k in range(chain.n_components):
+        mean, std = chain.duration_mean[k] * b.trajectory.dt, chain.duration_std[k] * b.trajectory.dt
+        nxt = np.exp(chain.log_transition[k])
+        to = ", ".join(f"{j} {nxt[j]:.2f}" for j in np.flatnonzero(nxt > 0.01)) or "-"
+        start, end = np.exp(chain.log_initial[k]), np.exp(chain.log_exit[k])
+        print(f"    component {k}: stays {mean:.2f} +- {std:.2f} s; start {start:.2f}, end {end:.2f}, "
+              f"next: {to}")
+    for kind, m in (("precondition", b.precondition), ("effect", b.effect)):
+        print(f"  {kind}: TP-GMM, {m.model.n_components} components over {m.model.dim} dimensions "
+              f"in frames {', '.join(m.frames)}")
+    for f in b.free:
+        pos = ", ".join(f"{a} [{lo:.3f}, {hi:.3f}]" for a, (lo, hi) in zip("xyz", f.position, strict=True))
+        print(f"  free {f.name}: {pos} m; yaw [{f.yaw[0]:.2f}, {f.yaw[1]:.2f}] rad (as demonstrated)")
+    if not b.free:
+        print("  free parameters: none")
+    return 0
+
+
+def _parse_params(texts: list[str]) -> dict[str, list[float]]:
+    out = {}
+    for text in texts:
+        name, sep, values = text.partition("=")
+        try:
+            numbers = [float(v) for v in values.split(",")]
+        except ValueError:
+            numbers = []
+        if not sep or not name or not numbers or not all(np.isfinite(numbers)):
+            raise SkillcellError(f"--param expects NAME=NUMBER[,NUMBER...], e.g. yaw=1.57 or target=0.5,0.1; "
+                                 f"got {text!r}")
+        out[name] = numbers
+    return out
+
+
+def _skill_run(args: argparse.Namespace) -> int:
+    from skillcell.config import load_cell
+    from skillcell.execution.motion import MotionPath
+    from skillcell.execution.trial import describe, try_skill
+    from skillcell.plugins import load_driver, load_skill
+
+    cell = load_cell(args.cell)
+    skill = cell.skill(args.name)
+    params = _parse_params(args.param)
+    unknown = sorted(set(params) - {p.name for p in skill.free})
+    if unknown:
+        known = ", ".join(p.name for p in skill.free) or "none"
+        raise SkillcellError(f"skill {skill.name} has no free parameter {', '.join(unknown)} "
+                             f"(it has: {known})")
+    bundles = {}
+
+    def load(name):
+        if name not in bundles:
+            bundles[name] = load_skill(args.bundles / name if args.bundles else name, cell=cell.name)
+        return bundles[name]
+
+    driver = load_driver(cell, gui=True) if args.gui else load_driver(cell)
+    try:
+        t0 = time.perf_counter()
+        motion = MotionPath(cell.robot, driver)
+        outcomes = try_skill(cell, skill.name, motion, load, free=params, seed=args.seed)
+        wall = time.perf_counter() - t0
+    finally:
+        driver.close()
+    for o in outcomes:
+        free = ", ".join(f"{k} {np.round(v, 3).tolist()}" for k, v in o.free.items()) or "no free parameters"
+        print(f"{o.skill}: {free}; precondition confidence {o.confidence:.3f}")
+        if o.unreachable:
+            print(f"  not run: {o.unreachable}")
+        for line in describe(cell, o.observed, cell.skill(o.skill).objects):
+            print(f"  {line}")
+        for obj, (cm, deg) in o.effect_errors(cell.skill(o.skill).objects).items():
+            print(f"  effect model predicted {obj} within {cm:.2f} cm and {deg:.1f} deg")
+        print(f"  gripper {'holds' if o.observed.grasped else 'holds nothing'}, "
+              f"end effector at {np.round(o.observed.ee[:3], 3).tolist()} m")
+    print(f"{len(outcomes)} learned skills run in {wall:.1f} s (seed {args.seed})")
+    return 1 if any(o.unreachable for o in outcomes) else 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -185,6 +300,36 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("path", type=Path, metavar="FILE", help="the recording (MCAP)")
     show.add_argument("--json", action="store_true", help="print the summary as JSON")
     show.set_defaults(run=_demos_show)
+
+    skill = sub.add_parser("skill", help="learned skills (bundles)")
+    skill_sub = skill.add_subparsers(dest="action", required=True)
+    learn = skill_sub.add_parser("learn", help="learn a bundle for every skill in recordings of one cell")
+    learn.add_argument("recordings", nargs="+", type=Path, metavar="RECORDING", help="MCAP recordings")
+    learn.add_argument("--out", type=Path, required=True, help="directory for the bundles (DIR/<skill>/)")
+    learn.add_argument("--skills", nargs="+", help="only these skills")
+    learn.add_argument("--ee-symmetry", type=_positive_int, default=1,
+                       help="the end effector grasps the same turned by 2 pi / N about its approach axis "
+                            "(2 for a parallel gripper; default 1)")
+    learn.add_argument("--seed", type=int, default=0)
+    learn.set_defaults(run=_skill_learn)
+    sshow = skill_sub.add_parser("show", help="summarise a bundle: components, frames, durations, "
+                                 "free parameters")
+    sshow.add_argument("name", metavar="NAME",
+                       help="a bundle directory or an installed skill (<cell>.<skill>)")
+    sshow.add_argument("--cell", help="the cell name, to give just the skill")
+    sshow.add_argument("--json", action="store_true")
+    sshow.set_defaults(run=_skill_show)
+    srun = skill_sub.add_parser("run", help="run a learned skill on the emulated arm from a random start")
+    srun.add_argument("name", metavar="NAME", help="the skill")
+    srun.add_argument("--cell", type=Path, required=True, metavar="CELL", help="the cell config (YAML)")
+    srun.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                      help="a free parameter: yaw=RAD, or target=X,Y (region coordinates) or X,Y,Z "
+                           "(world, m)")
+    srun.add_argument("--bundles", type=Path,
+                      help="a directory of bundles (DIR/<skill>/) instead of the installed plugins")
+    srun.add_argument("--seed", type=int, default=0, help="the random start")
+    srun.add_argument("--gui", action="store_true", help="show the PyBullet window")
+    srun.set_defaults(run=_skill_run)
     return ap
 
 

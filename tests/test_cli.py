@@ -9,7 +9,8 @@ import pytest
 
 from skillcell.cli import main
 
-TASK1 = Path(__file__).resolve().parents[1] / "cells" / "scrabble-task1.yaml"
+ROOT = Path(__file__).resolve().parents[1]
+TASK1 = ROOT / "cells" / "scrabble-task1.yaml"
 
 
 def test_models_demo_reproduces_skill_and_writes_report(tmp_path, capsys):
@@ -62,3 +63,43 @@ def test_cell_check_refuses_a_bad_config_naming_file_field_and_value(tmp_path, c
     assert main(["cell", "check", str(bad)]) == 2
     err = capsys.readouterr().err
     assert str(bad) in err and "/objects/0/mass" in err and "-1" in err
+
+
+def test_skill_learn_writes_a_bundle_per_skill_and_show_summarises_it(tmp_path, capsys):
+    recording = ROOT / "cells" / "demos" / "scrabble-task1.mcap"
+    assert main(["skill", "learn", str(recording), "--out", str(tmp_path), "--skills", "Pi_St", "Tr_St",
+                 "--ee-symmetry", "2"]) == 0
+    assert "2 skill bundles" in capsys.readouterr().out
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["Pi_St", "Tr_St"]
+    assert main(["skill", "show", str(tmp_path / "Tr_St")]) == 0
+    out = capsys.readouterr().out
+    assert "frames robot, letter, target" in out and "component 7" in out and "free target" in out
+    assert main(["skill", "show", "scrabble-task1.Tr_St", "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["skill"] == "Tr_St" and len(shown["durations_s"]) == shown["components"]
+
+
+def test_skill_run_runs_the_learned_prerequisites_and_the_skill(capsys):
+    cell = ROOT / "cells" / "scrabble-task1.yaml"
+    argv = ["skill", "run", "Tr_St", "--cell", str(cell), "--param", "target=0.5,0.1", "--seed", "1"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("Pi_St: no free parameters")               # the prerequisite, learned too
+    assert "Tr_St: target [0.5, 0.1, 0.05]" in out and "2 learned skills run" in out
+    assert out.count("holds nothing") == 1 and "standing" in out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["skill", "run", "Tr_St", "--param", "goal=1"], "Tr_St has no free parameter goal (it has: target)"),
+    (["skill", "run", "Tr_St", "--param", "target"], "--param expects NAME=NUMBER"),
+    (["skill", "run", "Fly"], "no skill 'Fly'|unknown skill|Fly"),
+    (["skill", "show", "scrabble-task1.Fly"],
+     "no plugin 'scrabble-task1.Fly' in entry point group skillcell.skills"),
+])
+def test_skill_commands_refuse_bad_input_in_one_line(argv, message, capsys):
+    if argv[1] == "run":
+        argv = [*argv, "--cell", str(ROOT / "cells" / "scrabble-task1.yaml")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("skillcell: error:") and err.count("\n") == 1
+    assert any(m in err for m in message.split("|"))

@@ -30,6 +30,7 @@ from skillcell.placement import (
     surface_below,
     wrap,
 )
+from skillcell.skills.parameters import draw_free, task_frames
 from skillcell.state import CellState
 
 RATE_HZ = 10.0            # waypoints and recorded samples per second
@@ -121,8 +122,8 @@ class Teleoperator:
             except DemonstrationFailed as e:
                 raise DemonstrationFailed(f"setup {before} failed", str(e)) from None
         state = self.driver.state()
-        free = self._draw_free(skill, rng, state)
-        return Trial(skill, rng, state, free, self._frames(skill, state, free))
+        free = draw_free(self.cell, skill, rng, state)
+        return Trial(skill, rng, state, free, task_frames(self.cell, skill, state, free))
 
     def judge(self, trial: Trial) -> None:
         """Let the cell settle and judge the outcome as a demonstration's; raises
@@ -132,21 +133,10 @@ class Teleoperator:
         self._check(run)
 
     # -- performing a skill -------------------------------------------------------------------
-    def _draw_free(self, skill: Skill, rng: np.random.Generator, state: CellState) -> dict[str, np.ndarray]:
-        free: dict[str, np.ndarray] = {}
-        for p in skill.free:
-            if p.kind == "position":
-                region = self.cell.regions[p.regions[rng.integers(len(p.regions))]]
-                xy = np.array([rng.uniform(*region.x), rng.uniform(*region.y)])
-                free[p.name] = region_to_world(self.cell, region, xy, state.objects)
-            else:
-                free[p.name] = np.array([rng.uniform(*p.range)])
-        return free
-
     def _perform(self, skill: Skill, rng: np.random.Generator, record: bool,
                  free: dict[str, np.ndarray] | None = None) -> _Run:
         state = self.driver.state()
-        free = self._draw_free(skill, rng, state) if free is None else free
+        free = draw_free(self.cell, skill, rng, state) if free is None else free
         run = _Run(skill, record, state, free, [state], round(1 / (RATE_HZ * self.driver.control_period)))
         gripper = state.gripper if not state.grasped else 0.0
         cursor = state.ee
@@ -285,25 +275,9 @@ class Teleoperator:
             if miss > POSITION_TOL:
                 raise DemonstrationFailed("arm not home", f"{miss * 100:.1f} cm off")
 
-    def _frames(self, skill: Skill, start: CellState, free: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The task-parameter frames at the start: robot base, objects involved, free targets."""
-        frames = {"robot": np.asarray(self.cell.robot.base, float)}
-        frames.update({name: start.objects[name] for name in skill.objects})
-        carried = next((s["move"]["carry"]["object"] for s in skill.demo["steps"]
-                        if "carry" in s.get("move", {})), None)
-        for p in skill.free:   # a free target as the pose it asks of the carried object
-            obj = self.cell.objects[carried]
-            now = stance_of(obj, start.objects[carried])
-            if p.kind == "position":
-                frames[p.name] = rest_pose(obj, free[p.name], now.name, now.yaw)
-            else:
-                turned = obj.orientation(now.name, float(free[p.name][0]))
-                frames[p.name] = np.r_[start.objects[carried][:3], turned]
-        return frames
-
     def _demonstration(self, run: _Run, seed: int, index: int) -> Demonstration:
         start = run.start
-        frames = self._frames(run.skill, start, run.free)
+        frames = task_frames(self.cell, run.skill, start, run.free)
         s = run.samples
         return Demonstration(
             skill=run.skill.name, index=index, objects=run.skill.objects, frames=frames,

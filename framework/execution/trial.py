@@ -1,0 +1,100 @@
+"""A learned skill tried in a cell (``skillcell skill run``): objects placed at random as for the
+skill's demonstrations, its prerequisite skills run as learned skills too, then the skill itself
+with the free parameters given (the rest drawn), and the outcome observed. Nothing here is
+scripted motion: every move comes from a bundle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from skillcell.config import Cell
+from skillcell.execution.kinematics import Unreachable
+from skillcell.execution.motion import MotionPath
+from skillcell.execution.runner import run_skill
+from skillcell.placement import sample_placements, stance_of
+from skillcell.skills.bundle import SkillBundle
+from skillcell.skills.parameters import draw_free, free_value, task_frames
+from skillcell.state import CellState
+
+SETTLE_S = 0.3   # s of physics after placing the objects and after each skill
+
+
+@dataclass
+class SkillOutcome:
+    """One skill run: its free parameters, start confidence, predicted and observed end state."""
+
+    skill: str
+    free: dict[str, np.ndarray]
+    confidence: float
+    predicted: CellState
+    observed: CellState
+    unreachable: str | None = None
+
+    def effect_errors(self, objects: tuple[str, ...]) -> dict[str, tuple[float, float]]:
+        """Object -> (cm, degrees) between its predicted and observed pose."""
+        out = {}
+        for o in objects:
+            p, q = self.predicted.objects[o], self.observed.objects[o]
+            turn = (Rotation.from_quat(p[3:]).inv() * Rotation.from_quat(q[3:])).magnitude()
+            out[o] = (100 * float(np.linalg.norm(p[:3] - q[:3])), float(np.degrees(turn)))
+        return out
+
+
+def settle(motion: MotionPath) -> CellState:
+    motion.driver.step(round(SETTLE_S / motion.driver.control_period))
+    return motion.driver.state()
+
+
+def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath,
+                free: Mapping[str, np.ndarray]) -> SkillOutcome:
+    """Run ``bundle`` from the arm's current state with these free parameter values."""
+    skill = cell.skill(bundle.name)
+    state = motion.driver.state()
+    frames = task_frames(cell, skill, state, free)
+    free_frames = {p.name: frames[p.name] for p in skill.free}
+    confidence = bundle.confidence(state, cell.robot.base)
+    predicted = bundle.predict_effect(state, cell.robot.base, free_frames)
+    unreachable = None
+    try:
+        run_skill(bundle.trajectory, motion, frames)
+    except Unreachable as e:
+        unreachable = str(e)
+    return SkillOutcome(bundle.name, dict(free), confidence, predicted, settle(motion), unreachable)
+
+
+def try_skill(cell: Cell, name: str, motion: MotionPath, load: Callable[[str], SkillBundle], *,
+              free: Mapping[str, list[float]] | None = None, seed: int = 0) -> list[SkillOutcome]:
+    """From a random start (``seed``) for skill ``name``, run its prerequisites and then it; the
+    outcome of each, the skill's last. ``load(skill)`` gives a bundle; ``free`` the operator's
+    numbers for some free parameters (:func:`~skillcell.skills.parameters.free_value`), the
+    others are drawn."""
+    skill = cell.skill(name)
+    rng = np.random.default_rng(seed)
+    poses = sample_placements(rng, cell, skill.start)
+    motion.driver.reset(cell.robot.home, cell.robot.gripper_max, poses)
+    state = settle(motion)
+    outcomes = []
+    for before in (skill.demo or {}).get("after", []):
+        drawn = draw_free(cell, cell.skill(before), rng, state)
+        outcomes.append(run_learned(cell, load(before), motion, drawn))
+        state = outcomes[-1].observed
+    chosen = draw_free(cell, skill, rng, state)
+    chosen |= {k: free_value(cell, skill, k, list(v), state) for k, v in (free or {}).items()}
+    outcomes.append(run_learned(cell, load(name), motion, chosen))
+    return outcomes
+
+
+def describe(cell: Cell, state: CellState, objects: tuple[str, ...]) -> list[str]:
+    """One line per object: where it is, its stance and heading."""
+    lines = []
+    for o in objects:
+        p = state.objects[o]
+        st = stance_of(cell.objects[o], p)
+        lines.append(f"{o}: at {np.round(p[:3], 3).tolist()} m, {st.name or 'tilted'} "
+                     f"(yaw {np.degrees(st.yaw):.0f} deg)")
+    return lines
