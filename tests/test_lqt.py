@@ -446,3 +446,24 @@ def test_a_full_turn_back_to_the_start_orientation_is_refused():
     covs = np.tile(np.diag([1e-4] * 8), (13, 1, 1))
     with pytest.raises(ValueError, match="full turn"):
         lqt_recursive(x0, means, covs, POSE_GRIPPER, dt=0.1)
+
+
+def test_extra_turns_take_a_turn_the_long_way_round():
+    """Targets at yaw 100 deg: the tracker turns +100 deg; with the last targets a full turn back
+    it turns -260 deg instead and ends in the same orientation."""
+    layout = Layout.pose_and(0)
+    T = 40
+    q_end = Rotation.from_euler("z", np.radians(100)).as_quat()
+    means = np.array([np.r_[0, 0, 0, 0, 0, 0, 1.0] if t < 5 else np.r_[0, 0, 0, q_end] for t in range(T)])
+    covariances = np.tile(np.eye(7) * 1e-4, (T, 1, 1))
+    x0 = means[0]
+    short = lqt_recursive(x0, means, covariances, layout, dt=0.1)
+    extra = np.r_[np.zeros(5, int), -np.ones(T - 5, int)]
+    long = lqt_recursive(x0, means, covariances, layout, dt=0.1, extra_turns=extra)
+    assert short.y[-1, 5] == pytest.approx(np.radians(100), abs=np.radians(3))
+    assert long.y[-1, 5] == pytest.approx(np.radians(-260), abs=np.radians(3))
+    assert long.y[:, 5].max() < 1e-3 and long.y[:, 5].min() < -np.pi   # the other way, past the half-turn
+    end = Rotation.from_quat(long.x[-1, 3:]).inv() * Rotation.from_quat(short.x[-1, 3:])
+    assert np.degrees(end.magnitude()) < 3
+    with pytest.raises(ValueError, match="one entry per target"):
+        lqt_recursive(x0, means, covariances, layout, dt=0.1, extra_turns=extra[:-1])

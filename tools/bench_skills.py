@@ -28,7 +28,7 @@ from demonstrate import attempt_seed  # noqa: E402
 from teleop import DemonstrationFailed, Teleoperator  # noqa: E402
 
 from skillcell.config import load_cell  # noqa: E402
-from skillcell.demonstrations import read_demonstrations  # noqa: E402
+from skillcell.demonstrations import read_demonstrations, read_meta  # noqa: E402
 from skillcell.execution.kinematics import Unreachable  # noqa: E402
 from skillcell.execution.motion import MotionPath  # noqa: E402
 from skillcell.execution.runner import run_skill  # noqa: E402
@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CELLS = [ROOT / "cells" / f"{c}.yaml"
          for c in ("scrabble-task1", "scrabble-task2", "scrabble-task3", "assembly")]
 NEW_SEED = 1_000_003   # the recordings use seed 0
+NOT_THE_SKILL = ("setup", "unstable start")   # discarded demonstrations that never tried the skill
 _RIGS: dict[str, tuple] = {}
 
 
@@ -69,6 +70,8 @@ def bench_skill(cell_path: str, recording: str, name: str, trials: int, verbose:
     cell, driver, motion, operator = _rig(cell_path)
     demos = read_demonstrations(recording, skill=name)
     bundle = learn_skill(demos, ee_symmetry=cell.robot.ee_symmetry, seed=0)
+    discarded = read_meta(recording)["discarded"].get(name, {})
+    failed = sum(n for reason, n in discarded.items() if not reason.startswith(NOT_THE_SKILL))
     ok, failures, errors, tried, log = 0, {}, [], 0, []
     t0 = time.perf_counter()
     for k in range(trials * 3):
@@ -96,6 +99,7 @@ def bench_skill(cell_path: str, recording: str, name: str, trials: int, verbose:
             "learn_trajectory_ms": 1e3 * learning["trajectory"],
             "learn_conditions_ms": 1e3 * (learning["precondition"] + learning["effect"]),
             "trials": tried, "success_rate": ok / max(tried, 1), "failures": failures,
+            "demonstrator_success_rate": len(demos) / (len(demos) + failed),
             "effect_cm_median": float(np.median(cm)), "effect_cm_p95": float(np.percentile(cm, 95)),
             "effect_cm_max": float(cm.max()), "effect_deg_median": float(np.median(deg)),
             "effect_deg_p95": float(np.percentile(deg, 95)), "effect_deg_max": float(deg.max()),
@@ -105,6 +109,7 @@ def bench_skill(cell_path: str, recording: str, name: str, trials: int, verbose:
 def _row(r: dict) -> str:
     return (f"{r['cell']:15s} {r['skill']:12s} {r['demonstrations']:5d} {r['learn_trajectory_ms']:6.1f}ms "
             f"{r['learn_conditions_ms']:6.1f}ms {100 * r['success_rate']:6.1f}% ({r['trials']:2d}) "
+            f"{100 * r['demonstrator_success_rate']:5.1f}% "
             f"{r['effect_cm_median']:4.2f}/{r['effect_cm_p95']:5.2f} {r['effect_deg_median']:4.1f}/"
             f"{r['effect_deg_p95']:5.1f}  {r['failures'] or ''}")
 
@@ -128,6 +133,7 @@ def main(argv: list[str] | None = None) -> int:
                  for s in cell.skills if not args.skills or s in args.skills]
     print(f"learned skills on {args.trials} new starts each ({len(work)} skills, {args.jobs} processes)")
     print(f"{'cell':15s} {'skill':12s} {'demos':>5s} {'learn θ':>8s} {'learn γ':>8s} {'success':>12s} "
+          f"{'teleop':>6s} "
           f"{'cm med/p95':>10s} {'deg med/p95':>10s}  failures", flush=True)
     rows = []
     t0 = time.perf_counter()
@@ -144,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{int((success >= 0.98).sum())} of {len(rows)} at 98 % or more; learning "
           f"{learn.max():.1f} ms at most per skill (median {np.median(learn):.1f}); effect error "
           f"median over skills {np.median(cm):.2f} cm, {np.median(deg):.1f} deg")
-    print("effect: median/p95 over the objects of each skill's trials (skills with no object show 0)")
+    print("effect: median/p95 over the objects of each skill's trials (skills with no object show 0); "
+          "teleop: the scripted demonstrator's success when recording (its physical ceiling)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"trials": args.trials, "seed": NEW_SEED, "wall_s": wall,

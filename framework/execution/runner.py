@@ -28,13 +28,13 @@ def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[s
     moving) if none can be."""
     state = motion.driver.state()
     x_now = np.r_[state.ee, state.gripper_command]
-    references = model.references(x_now, frame_poses)
-    for i, x in enumerate(references):
+    last: Unreachable | None = None
+    for x in model.references(x_now, frame_poses):
         try:
             joints = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), state.joints)
-        except Unreachable:
-            if i == len(references) - 1:
-                raise
+        except Unreachable as e:
+            last = e
             continue
         return motion.execute(joints)
-    raise AssertionError("a trajectory model gives at least one reference")
+    assert last is not None, "a trajectory model gives at least one reference"
+    raise last

@@ -127,11 +127,14 @@ class TangentSpace:
                 b += 1
         return H
 
-    def gaussians(self, means: np.ndarray, covariances: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def gaussians(self, means: np.ndarray, covariances: np.ndarray,
+                  extra_turns: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """A sequence of Gaussians ``(T, D)``, ``(T, D, D)`` as tangent means ``(T, D')`` and precisions.
 
         Each quaternion mean is first put on the hemisphere of its reference, then its rotation
-        vector on the branch nearest the previous step's (the start, ``r = 0``, for the first).
+        vector on the branch nearest the previous step's (the start, ``r = 0``, for the first),
+        then ``extra_turns`` (T,) full turns further about its own axis, if given: -1 on the
+        last targets of a turn asks for it the long way round.
         """
         means = np.array(means, dtype=float)
         for b, qs in enumerate(self.layout.quaternion_slices):
@@ -145,6 +148,10 @@ class TangentSpace:
         for kind, _, ys in self._pieces:
             if kind == "quat":
                 _unwrap(mu_y[:, ys], H[:, ys])
+                if extra_turns is not None:
+                    for t in np.flatnonzero(extra_turns):
+                        r, J = _on_branch(mu_y[t, ys], H[t, ys], int(extra_turns[t]))
+                        mu_y[t, ys], H[t, ys] = r, J
         cov_y = G.symmetrize(H @ covariances @ np.swapaxes(H, -1, -2))
         f = G.precision_cholesky(cov_y)
         return mu_y, f @ np.swapaxes(f, -1, -2)
@@ -161,19 +168,28 @@ def _unwrap(r: np.ndarray, J: np.ndarray) -> None:
     refused.
     """
     prev = np.zeros(3)
-    eye = np.eye(3)
     for t in range(len(r)):
         norm = np.linalg.norm(r[t])
         if norm > 1e-9:
-            u = r[t] / norm
-            k = int(np.round((prev @ u - norm) / (2.0 * np.pi)))
+            k = int(np.round((prev @ (r[t] / norm) - norm) / (2.0 * np.pi)))
             if k:
-                J[t] = (eye + 2.0 * np.pi * k * (eye - np.outer(u, u)) / norm) @ J[t]
-                r[t] = r[t] + 2.0 * np.pi * k * u
+                r[t], J[t] = _on_branch(r[t], J[t], k)
         elif np.linalg.norm(prev) > np.pi:
             raise ValueError(f"orientation target {t} is the start orientation after a full turn: "
                              "the tangent chart at the start cannot represent it")
         prev = r[t]
+
+
+def _on_branch(r: np.ndarray, J: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation vector ``r`` (3,) ``k`` full turns further about its axis, ``r + 2 pi k r/|r|``,
+    and its Jacobian ``J`` (3, D) carried by the branch map's derivative
+    ``I + 2 pi k (I - u u^T) / |r|``."""
+    norm = np.linalg.norm(r)
+    if norm < 1e-9:
+        raise ValueError("a target at the start orientation has no axis to turn about")
+    u = r / norm
+    eye = np.eye(3)
+    return r + 2.0 * np.pi * k * u, (eye + 2.0 * np.pi * k * (eye - np.outer(u, u)) / norm) @ J
 
 
 def stepwise_targets(gmm: GMM, segments: list[Segment]) -> tuple[np.ndarray, np.ndarray]:
@@ -207,7 +223,7 @@ class LQTResult:
     gains: np.ndarray | None = None
 
 
-def _setup(x0, means, covariances, layout, dt, v0):
+def _setup(x0, means, covariances, layout, dt, v0, extra_turns=None):
     x0 = np.asarray(x0, dtype=float)
     means = np.asarray(means, dtype=float)
     d = layout.dim
@@ -222,7 +238,9 @@ def _setup(x0, means, covariances, layout, dt, v0):
     chart = TangentSpace.at(x0, layout)
     if v0 is not None and np.shape(v0) != (chart.dim,):
         raise ValueError(f"v0 must be a tangent velocity of shape ({chart.dim},), got {np.shape(v0)}")
-    mu_y, q_y = chart.gaussians(means, covariances)
+    if extra_turns is not None and np.shape(extra_turns) != (len(means),):
+        raise ValueError(f"extra_turns must have one entry per target, shape ({len(means)},)")
+    mu_y, q_y = chart.gaussians(means, covariances, extra_turns)
     n = chart.dim
     s0 = np.concatenate([chart.to_tangent(x0)[0], np.zeros(n) if v0 is None else v0])
     return chart, mu_y, q_y, n, s0
@@ -270,13 +288,15 @@ def lqt_batch(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout
 
 
 def lqt_recursive(x0: np.ndarray, means: np.ndarray, covariances: np.ndarray, layout: Layout, *,
-                  dt: float, control_cost: float = 10.0, v0: np.ndarray | None = None) -> LQTResult:
-    """Same problem as :func:`lqt_batch`, by backward Riccati recursion and forward roll-out.
+                  dt: float, control_cost: float = 10.0, v0: np.ndarray | None = None,
+                  extra_turns: np.ndarray | None = None) -> LQTResult:
+    """Same problem as :func:`lqt_batch`, by backward Riccati recursion and forward roll-out;
+    ``extra_turns`` as in :meth:`TangentSpace.gaussians`.
 
     The cost-to-go is ``s^T V_t s - 2 w_t^T s + const``; the control law
     ``u_t = -K_t s_t + k_t`` is returned as ``gains`` (K_t) so a controller can close the loop.
     """
-    chart, mu_y, q_y, n, s0 = _setup(x0, means, covariances, layout, dt, v0)
+    chart, mu_y, q_y, n, s0 = _setup(x0, means, covariances, layout, dt, v0, extra_turns)
     T = len(means)
     A, B = double_integrator(n, dt)
     R = control_cost * np.eye(n)

@@ -24,7 +24,7 @@ import os
 import secrets
 import shutil
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -130,8 +130,8 @@ class SkillBundle:
                          gripper_command=float(s[7]), grasped=state.grasped, objects=poses)
 
     def references(self, state: CellState, robot_base: np.ndarray,
-                   free: Mapping[str, np.ndarray] | None = None) -> list[np.ndarray]:
-        """References (T, 8) from the state on (:meth:`TrajectoryModel.references`)."""
+                   free: Mapping[str, np.ndarray] | None = None) -> Iterator[np.ndarray]:
+        """References (T, 8) from the state on, to try in order (:meth:`TrajectoryModel.references`)."""
         x_now = np.r_[state.ee, state.gripper_command]
         return self.trajectory.references(x_now, self.frames_for(state, robot_base, free))
 

@@ -8,7 +8,7 @@ The end effector's symmetry is taken out before learning and tried in each varia
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +26,8 @@ LAYOUT = Layout.pose_and(1)   # end-effector pose and finger gap, D = 8
 MIN_DEMONSTRATIONS = 3
 DEFAULT_COMPONENTS = 8
 VARIANT_NATS = 10.0   # a variant of the end effector this much less likely a start is not tried
+LONG_WAY_FROM = np.radians(30)   # a turn this large is also tried the long way round
+FREE_ORIENTATION = 1e2   # variance added to an orientation target let free
 
 
 @dataclass(frozen=True)
@@ -48,27 +50,56 @@ class TrajectoryModel:
         return [Frame.from_pose(poses[n], LAYOUT) for n in self.frames]
 
     def retrieve(self, x_now: np.ndarray, poses: Mapping[str, np.ndarray]) -> np.ndarray:
-        """The most likely of :meth:`references`."""
-        return self.references(x_now, poses)[0]
+        """The first of :meth:`references`."""
+        return next(self.references(x_now, poses))
 
-    def references(self, x_now: np.ndarray, poses: Mapping[str, np.ndarray]) -> list[np.ndarray]:
-        """References (T, 8) from the current end-effector pose and gap ``x_now`` (8,) on, one per
-        variant of the end effector's symmetry as likely a start as the likeliest (within
-        ``VARIANT_NATS``; a held object's grasp leaves one), likeliest first: the most likely stays
-        of the TP-HSMM in these frames, tracked by LQT, one row per ``dt``, starting at ``x_now``."""
+    def references(self, x_now: np.ndarray, poses: Mapping[str, np.ndarray]) -> Iterator[np.ndarray]:
+        """References (T, 8) from the current end-effector pose and gap ``x_now`` (8,) on, to try
+        in order: the most likely stays of the TP-HSMM in these frames tracked by LQT, one row per
+        ``dt``, starting at ``x_now``. One per variant of the end effector's symmetry as likely a
+        start as the likeliest (within ``VARIANT_NATS``; a held object's grasp leaves one),
+        likeliest first. Then, for a turn of more than ``LONG_WAY_FROM``, the same with the
+        orientation of the stays between the first and the last let free (demonstrations that
+        turned different ways blur them), and the same the long way round (the wrist may reach
+        only that way, as a person then turns). Made as they are asked for."""
         frames = self.frames_at(poses)
         gmm = self.model.in_frames(frames)
         n = self.ee_symmetry
         starts = [np.r_[turn(x_now[:7], k, n), x_now[7:]] for k in range(n)]
         start_logp = logsumexp(gmm.component_log_pdf(np.array(starts)) + self.model.chain.log_initial, axis=1)
         order = np.argsort(-start_logp, kind="stable")
-        out = []
-        for k in order[start_logp[order] >= start_logp[order[0]] - VARIANT_NATS]:
+        likely = order[start_logp[order] >= start_logp[order[0]] - VARIANT_NATS]
+        targets = []
+        for k in likely:
             _, stays = self.model.future_segments(starts[k], frames)
             means, covariances = stepwise_targets(gmm, stays)
             x = lqt_recursive(starts[k], means, covariances, LAYOUT, dt=self.dt).x
-            out.append(np.c_[turn(x[:, :7], -k, n), x[:, 7:]])
-        return out
+            targets.append((k, stays, means, covariances))
+            yield np.c_[turn(x[:, :7], -k, n), x[:, 7:]]
+        for way in (0, -1):
+            for k, stays, means, covariances in targets:
+                if _angle(starts[k][3:7], means[-1, 3:7]) > LONG_WAY_FROM and len(stays) > 1:
+                    loose, extra = _loosened(covariances, stays, way)
+                    x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
+                    yield np.c_[turn(x[:, :7], -k, n), x[:, 7:]]
+
+
+def _angle(q0: np.ndarray, q1: np.ndarray) -> float:
+    """Rad between two orientations given as (possibly unnormalised) quaternions."""
+    c = abs(float(q0 @ q1)) / (np.linalg.norm(q0) * np.linalg.norm(q1))
+    return 2.0 * float(np.arccos(min(c, 1.0)))
+
+
+def _loosened(covariances: np.ndarray, stays: list, way: int) -> tuple[np.ndarray, np.ndarray]:
+    """LQT targets with the orientation of the stays between the first and the last let free,
+    and the last stay ``way`` full turns further (``extra_turns``: -1 for the long way round)."""
+    bounds = np.cumsum([0, *(s.duration for s in stays)])
+    extra = np.zeros(bounds[-1], dtype=int)
+    extra[bounds[-2]:] = way
+    covariances = np.array(covariances)
+    q = LAYOUT.quaternion_slices[0]
+    covariances[bounds[1]:bounds[-2], q, q] += FREE_ORIENTATION * np.eye(4)
+    return covariances, extra
 
 
 def observed(demo: Demonstration, k: int = 0, n: int = 1) -> np.ndarray:
@@ -99,6 +130,6 @@ def learn_trajectory(demos: Sequence[Demonstration], *, n_components: int = DEFA
     turns = canonical_turns(demos, ee_symmetry)
     data = [project(observed(d, k, ee_symmetry), [Frame.from_pose(d.frames[n], LAYOUT) for n in names])
             for d, k in zip(demos, turns, strict=True)]
-    fit = fit_tphsmm(data, n_components, LAYOUT, segmentation="time", reg_covar=covariance_prior(LAYOUT),
-                     seed=seed)
+    fit = fit_tphsmm(data, n_components, LAYOUT, segmentation="aligned",
+                     reg_covar=covariance_prior(LAYOUT), seed=seed)
     return TrajectoryModel(skill, fit.model, names, dt, ee_symmetry)
