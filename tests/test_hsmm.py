@@ -711,34 +711,3 @@ def test_time_segmentation_refuses_demonstrations_shorter_than_the_components():
     with pytest.raises(ValueError, match="segmentation must be"):
         fit_tphsmm(demos, 2, Layout.euclidean(2), segmentation="viterbi")
 
-
-def test_aligned_segmentation_keeps_a_phase_that_comes_at_different_times_in_one_component():
-    """A step from 0 to 1 at 30-70 % of each demonstration: equal stretches of time straddle the
-    step, the aligned cut puts it on a component boundary in every demonstration."""
-    rng = np.random.default_rng(5)
-    demos = []
-    for length, at in ((30, 9), (30, 21), (40, 14), (36, 24)):
-        x = (np.arange(length) >= at).astype(float)
-        demos.append(np.c_[x, np.zeros(length)][:, None, :] + rng.normal(0, 0.01, (length, 1, 2)))
-    layout = Layout.euclidean(2)
-    aligned = fit_tphsmm(demos, 2, layout, segmentation="aligned")
-    timed = fit_tphsmm(demos, 2, layout, segmentation="time")
-    for z, a, t in zip(demos, aligned.labels, timed.labels, strict=True):
-        step = int(np.argmax(z[:, 0, 0] > 0.5))
-        assert np.array_equal(a, (np.arange(len(z)) >= step).astype(int))
-        assert not np.array_equal(t, a)
-    means = aligned.model.tpgmm.means[:, 0, 0]
-    assert means[0] == pytest.approx(0, abs=0.02) and means[1] == pytest.approx(1, abs=0.02)
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.integers(1, 7), st.integers(1, 4), st.integers(0, 10_000))
-def test_the_left_to_right_cut_is_the_best_of_all_cuts(extra, k, seed):
-    from skillcell.models.hsmm import _left_to_right_viterbi
-    T = k + extra
-    ll = np.random.default_rng(seed).normal(0, 1, (T, k))
-    labels = _left_to_right_viterbi(ll)
-    assert labels[0] == 0 and labels[-1] == k - 1 and set(np.diff(labels)) <= {0, 1}
-    best = max(sum(ll[t, c] for t, c in enumerate(np.repeat(np.arange(k), np.diff([0, *cuts, T]))))
-               for cuts in itertools.combinations(range(1, T), k - 1))
-    assert ll[np.arange(T), labels].sum() == pytest.approx(best)

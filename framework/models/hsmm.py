@@ -26,8 +26,6 @@ from skillcell.models.gaussians import logsumexp, safe_log
 from skillcell.models.gmm import GMM
 from skillcell.models.tpgmm import TPGMM, TPGMMFit, fit_tpgmm
 
-ALIGN_ITERATIONS = 20   # at most this many re-cuts of "aligned" segmentation
-
 
 @dataclass(frozen=True)
 class Segment:
@@ -412,16 +410,12 @@ def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *
     goes to its most responsible component. ``"time"``: component k holds the k-th of
     ``n_components`` equal stretches of time of every demonstration, a left-to-right model whose
     components never mix the start of one demonstration with the end of another, however much
-    they vary in between (EM would, and its chain then learns shortcuts). ``"aligned"``: left to
-    right as ``"time"``, then each demonstration re-cut into the ``n_components`` consecutive
-    stretches its samples fit best (segmental k-means with a left-to-right Viterbi), until the
-    cuts settle (at most ``ALIGN_ITERATIONS``): a phase that comes earlier in one demonstration
-    than in another, such as a release, stays in one component.
+    they vary in between (EM would, and its chain then learns shortcuts).
     ``duration_prior_var`` and ``max_duration`` go to :func:`fit_semi_markov`;
     ``tpgmm_options`` to :func:`~skillcell.models.tpgmm.fit_tpgmm`.
     """
-    if segmentation not in ("em", "time", "aligned"):
-        raise ValueError(f"segmentation must be 'em', 'time' or 'aligned', got {segmentation!r}")
+    if segmentation not in ("em", "time"):
+        raise ValueError(f"segmentation must be 'em' or 'time', got {segmentation!r}")
     demos = [np.asarray(z, dtype=float) for z in demos]
     if not demos:
         raise ValueError("no demonstration to learn from")
@@ -435,46 +429,16 @@ def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *
         if len(bad):
             raise ValueError(f"demonstration {m} has non-finite values at step {bad[0]}")
     lengths = [len(z) for z in demos]
-    Z = np.concatenate(demos)
-    if segmentation != "em":
+    if segmentation == "time":
         if min(lengths) < n_components:
             raise ValueError(f"a demonstration of {min(lengths)} steps cannot be cut into "
                              f"{n_components} stretches of time")
+        tpgmm_options.update(init="kbins", max_iter=0)
+    fit = fit_tpgmm(np.concatenate(demos), n_components, layout, lengths=lengths, **tpgmm_options)
+    if segmentation == "time":
         labels = [np.minimum(np.arange(t) * n_components // t, n_components - 1) for t in lengths]
-        tpgmm_options.update(max_iter=0)
-        fit = fit_tpgmm(Z, n_components, layout, lengths=lengths, init=np.concatenate(labels),
-                        **tpgmm_options)
-        bounds = np.cumsum([0, *lengths])
-        for _ in range(ALIGN_ITERATIONS if segmentation == "aligned" else 0):
-            ll = fit.model.component_log_likelihood(Z)
-            cut = [_left_to_right_viterbi(ll[a:b]) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-            if all(np.array_equal(c, lab) for c, lab in zip(cut, labels, strict=True)):
-                break
-            labels = cut
-            fit = fit_tpgmm(Z, n_components, layout, lengths=lengths, init=np.concatenate(labels),
-                            **tpgmm_options)
     else:
-        fit = fit_tpgmm(Z, n_components, layout, lengths=lengths, **tpgmm_options)
         labels = np.split(fit.responsibilities.argmax(axis=1), np.cumsum(lengths)[:-1])
     chain = fit_semi_markov(labels, n_components, duration_prior_var=duration_prior_var,
                             max_duration=max_duration)
     return TPHSMMFit(TPHSMM(fit.model, chain), fit, labels)
-
-
-def _left_to_right_viterbi(log_lik: np.ndarray) -> np.ndarray:
-    """The components ``(T,)`` of the best cut of ``T`` samples into ``K`` consecutive stretches
-    of at least one sample each, in order 0..K-1, given ``log_lik`` (T, K)."""
-    T, K = log_lik.shape
-    score = np.full(K, -np.inf)
-    score[0] = log_lik[0, 0]
-    advanced = np.zeros((T, K), dtype=bool)
-    for t in range(1, T):
-        move = np.r_[-np.inf, score[:-1]]
-        advanced[t] = move > score
-        score = np.maximum(score, move) + log_lik[t]
-    labels = np.empty(T, dtype=int)
-    k = K - 1
-    for t in range(T - 1, -1, -1):
-        labels[t] = k
-        k -= int(advanced[t, k])
-    return labels

@@ -174,7 +174,7 @@ class TPGMMFit:
 
 
 def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
-              lengths: Sequence[int] | None = None, init: Init | np.ndarray = "kbins",
+              lengths: Sequence[int] | None = None, init: Init = "kbins",
               reg_covar: float | np.ndarray = 1e-6, tol: float = 1e-5, max_iter: int = 200,
               seed: int = 0) -> TPGMMFit:
     """Fit a TP-GMM to local data by EM.
@@ -186,8 +186,8 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     layout : pose blocks of the state; their quaternions are put on one hemisphere per frame.
     lengths : sample count of each demonstration (sums to N); ``kbins`` splits each in time.
         Without it, the data are one sequence.
-    init : ``"kbins"`` (equal time bins per demonstration), ``"kmeans"`` (k-means++ on the
-        stacked frame coordinates, seeded), or the component of every sample, ``(N,)`` ints.
+    init : ``"kbins"`` (equal time bins per demonstration) or ``"kmeans"`` (k-means++ on the
+        stacked frame coordinates, seeded).
     reg_covar : prior covariance (scalar or ``(D,)``, in the squared units of each dimension).
     tol : stop when the objective gains less than ``tol`` nats per sample (scikit-learn's
         GaussianMixture uses 1e-3 on the mean log-likelihood).
@@ -313,14 +313,10 @@ def _log_prior(cov_chol: np.ndarray, inv_l: np.ndarray, reg: np.ndarray) -> floa
     return float(-half_logdet - 0.5 * np.sum(prec_diag * reg))
 
 
-def _initial_responsibilities(Z: np.ndarray, k: int, lengths: list[int], init: Init | np.ndarray,
+def _initial_responsibilities(Z: np.ndarray, k: int, lengths: list[int], init: Init,
                               rng: np.random.Generator) -> np.ndarray:
     n = len(Z)
-    if isinstance(init, np.ndarray):
-        labels = init
-        if labels.shape != (n,) or labels.dtype.kind not in "iu" or labels.min() < 0 or labels.max() >= k:
-            raise ValueError(f"init labels must be ({n},) integers in [0, {k})")
-    elif init == "kbins":
+    if init == "kbins":
         labels = np.concatenate([np.minimum(np.arange(t) * k // t, k - 1) for t in lengths])
     elif init == "kmeans":
         flat = Z.reshape(n, -1)

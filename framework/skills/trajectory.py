@@ -130,6 +130,6 @@ def learn_trajectory(demos: Sequence[Demonstration], *, n_components: int = DEFA
     turns = canonical_turns(demos, ee_symmetry)
     data = [project(observed(d, k, ee_symmetry), [Frame.from_pose(d.frames[n], LAYOUT) for n in names])
             for d, k in zip(demos, turns, strict=True)]
-    fit = fit_tphsmm(data, n_components, LAYOUT, segmentation="aligned",
+    fit = fit_tphsmm(data, n_components, LAYOUT, segmentation="time",
                      reg_covar=covariance_prior(LAYOUT), seed=seed)
     return TrajectoryModel(skill, fit.model, names, dt, ee_symmetry)
