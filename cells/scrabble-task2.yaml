@@ -170,9 +170,9 @@ skills:
       expect: {letter: {held: false, stance: standing, position: target}}
 
   - name: Tr_Fl
-    description: put a held lying letter down at a position
+    description: put a held lying letter down at a position (not over the box's edge, where it falls off)
     objects: [letter]
-    free: [{name: target, kind: position, region: [workspace, box_edge, box_middle]}]
+    free: [{name: target, kind: position, region: [workspace, box_middle]}]
     demo:
       start: {letter: {region: platform, stance: lying}}
       after: [Pi_Fl]
