@@ -64,8 +64,8 @@ def load_skill(name: str | Path, *, cell: str | None = None) -> SkillBundle:
     """A skill bundle: ``name`` is a bundle directory, an installed skill plugin
     (``<cell>.<skill>``), or with ``cell`` just the skill. A skill plugin's entry point refers to
     a bundle directory (a path), to a :class:`SkillBundle`, or to a callable giving either."""
-    if isinstance(name, Path) or Path(name).is_dir():
-        return load_bundle(name)
+    if isinstance(name, Path) or Path(name).exists() or "/" in name:
+        return load_bundle(name)   # a path: its own errors say what is wrong with it
     installed = entry_points(group=SKILLS).names
     key = f"{cell}.{name}" if cell is not None and f"{cell}.{name}" in installed else str(name)
     found = load(SKILLS, key)

@@ -167,6 +167,8 @@ def test_the_shipped_bundles_are_what_the_recordings_rebuild(cell_name, tmp_path
 def test_an_unknown_skill_plugin_lists_what_is_installed():
     with pytest.raises(SkillcellError, match="no plugin 'Fly' in entry point group skillcell.skills"):
         load_skill("Fly", cell="scrabble-task1")
+    with pytest.raises(SkillcellError, match="no such skill bundle"):
+        load_skill("runs/none/Fly")
 
 
 def state_of(demo, at=0) -> CellState:
