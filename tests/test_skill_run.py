@@ -60,3 +60,29 @@ def test_a_learned_pick_and_place_reproduces_on_a_new_configuration(rig, seed):
     assert not placed.grasped
     assert np.linalg.norm(placed.objects["letter"][:2] - target[:2]) < 0.015
     assert stance_of(letter, placed.objects["letter"]).name == "standing"
+
+
+@pytest.mark.parametrize("skill, free, seed", [("Ro_St", {"yaw": [2.0]}, 11), ("Re_St2Fl", {}, 12)])
+def test_shipped_bundles_run_with_their_learned_prerequisites(skill, free, seed):
+    """From a new random start, the prerequisite (a learned pick) and the skill, both from their
+    shipped bundles: a held letter is turned to the yaw asked for, a side-picked one laid down."""
+    from skillcell.execution.trial import try_skill
+    from skillcell.placement import wrap
+    from skillcell.plugins import load_skill
+
+    driver = load_driver(CELL)
+    try:
+        outcomes = try_skill(CELL, skill, MotionPath(CELL.robot, driver),
+                             lambda s: load_skill(s, cell=CELL.name), free=free, seed=seed)
+    finally:
+        driver.close()
+    assert [o.unreachable for o in outcomes] == [None, None]
+    assert outcomes[0].confidence > 0.5 and outcomes[1].confidence > 0.5   # each applied where it applies
+    end = outcomes[-1].observed
+    stance = stance_of(CELL.objects["letter"], end.objects["letter"])
+    if skill == "Ro_St":
+        assert end.grasped and stance.name == "standing" and abs(wrap(stance.yaw - 2.0)) < np.radians(10)
+    else:
+        assert not end.grasped and stance.name == "lying"
+    for cm, deg in outcomes[-1].effect_errors(("letter",)).values():
+        assert cm < 2 and deg < 10
