@@ -151,7 +151,19 @@ def _skill_learn(args: argparse.Namespace) -> int:
         print(f"  {bundle.name}: {bundle.provenance['demonstrations']} demonstrations, learned in "
               f"{ms:.1f} ms -> {path}", flush=True)
 
-    written = learn_recordings(args.recordings, args.out, skills=args.skills, ee_symmetry=args.ee_symmetry,
+    symmetry = args.ee_symmetry
+    if args.cell is not None:
+        from skillcell.config import load_cell
+        from skillcell.demonstrations import read_meta
+
+        cell = load_cell(args.cell)
+        symmetry = symmetry or cell.robot.ee_symmetry
+        for r in args.recordings:
+            recorded = read_meta(r)["cell"]
+            if recorded != cell.name:
+                raise SkillcellError(f"recorded in cell {recorded!r}, not {cell.name!r} of {args.cell}",
+                                     path=r)
+    written = learn_recordings(args.recordings, args.out, skills=args.skills, ee_symmetry=symmetry or 1,
                                seed=args.seed, progress=progress)
     print(f"{len(written)} skill bundles in {args.out} ({time.perf_counter() - t0:.1f} s)")
     return 0
@@ -307,9 +319,11 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("recordings", nargs="+", type=Path, metavar="RECORDING", help="MCAP recordings")
     learn.add_argument("--out", type=Path, required=True, help="directory for the bundles (DIR/<skill>/)")
     learn.add_argument("--skills", nargs="+", help="only these skills")
-    learn.add_argument("--ee-symmetry", type=_positive_int, default=1,
+    learn.add_argument("--cell", type=Path, metavar="CELL",
+                       help="the cell config the recordings were made in (gives --ee-symmetry)")
+    learn.add_argument("--ee-symmetry", type=_positive_int,
                        help="the end effector grasps the same turned by 2 pi / N about its approach axis "
-                            "(2 for a parallel gripper; default 1)")
+                            "(2 for a parallel gripper); default: the cell's, else 1")
     learn.add_argument("--seed", type=int, default=0)
     learn.set_defaults(run=_skill_learn)
     sshow = skill_sub.add_parser("show", help="summarise a bundle: components, frames, durations, "

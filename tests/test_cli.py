@@ -68,11 +68,12 @@ def test_cell_check_refuses_a_bad_config_naming_file_field_and_value(tmp_path, c
 def test_skill_learn_writes_a_bundle_per_skill_and_show_summarises_it(tmp_path, capsys):
     recording = ROOT / "cells" / "demos" / "scrabble-task1.mcap"
     assert main(["skill", "learn", str(recording), "--out", str(tmp_path), "--skills", "Pi_St", "Tr_St",
-                 "--ee-symmetry", "2"]) == 0
+                 "--cell", str(TASK1)]) == 0
     assert "2 skill bundles" in capsys.readouterr().out
     assert sorted(p.name for p in tmp_path.iterdir()) == ["Pi_St", "Tr_St"]
     assert main(["skill", "show", str(tmp_path / "Tr_St")]) == 0
     out = capsys.readouterr().out
+    assert "end effector symmetry 2" in out                              # from the cell config
     assert "frames robot, letter, target" in out and "component 7" in out and "free target" in out
     assert main(["skill", "show", "scrabble-task1.Tr_St", "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
@@ -93,6 +94,8 @@ def test_skill_run_runs_the_learned_prerequisites_and_the_skill(capsys):
     (["skill", "run", "Tr_St", "--param", "goal=1"], "Tr_St has no free parameter goal (it has: target)"),
     (["skill", "run", "Tr_St", "--param", "target"], "--param expects NAME=NUMBER"),
     (["skill", "run", "Fly"], "no skill 'Fly'|unknown skill|Fly"),
+    (["skill", "learn", str(ROOT / "cells" / "demos" / "assembly.mcap"), "--out", "unused", "--cell",
+      str(TASK1)], "recorded in cell 'assembly', not 'scrabble-task1'"),
     (["skill", "show", "scrabble-task1.Fly"],
      "no plugin 'scrabble-task1.Fly' in entry point group skillcell.skills"),
 ])
