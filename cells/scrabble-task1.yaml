@@ -53,6 +53,10 @@ regions:
   edge: {surface: platform, x: [0.40, 0.50], y: [-0.188, -0.182]}         # standing, foot over the edge
   edge_lying: {surface: platform, x: [0.40, 0.50], y: [-0.162, -0.156]}   # lying, foot at the edge
 
+problems:   # the benchmark's random problems: the letter anywhere on the platform, standing or lying
+  initial: {letter: [{region: platform, stance: standing}, {region: platform, stance: lying}]}
+  goal: {letter: [{region: platform, stance: standing}, {region: platform, stance: lying}]}
+
 skills:
   - name: Pi_St
     description: pick a standing letter from the top

@@ -66,6 +66,10 @@ regions:
   box_middle: {surface: box, x: [-0.003, 0.003], y: [-0.003, 0.003]}      # lying on the box
   box_top: {surface: box, x: [-0.03, 0.03], y: [-0.03, 0.03]}
 
+problems:   # the benchmark's random problems: the letter anywhere on the platform, standing or lying
+  initial: {letter: [{region: platform, stance: standing}, {region: platform, stance: lying}]}
+  goal: {letter: [{region: platform, stance: standing}, {region: platform, stance: lying}]}
+
 skills:
   - name: Pi_St
     description: pick a standing letter from the top

@@ -181,6 +181,16 @@ class BusConfig:
 
 
 @dataclass(frozen=True)
+class ProblemSpace:
+    """How a task's problems are drawn: object -> the placements its initial and its goal pose are
+    drawn from (one chosen at random). An object not in ``initial`` starts at home; one not in
+    ``goal`` must end where it started."""
+
+    initial: dict[str, tuple[Placement, ...]]
+    goal: dict[str, tuple[Placement, ...]]
+
+
+@dataclass(frozen=True)
 class Cell:
     """A validated cell config."""
 
@@ -194,6 +204,7 @@ class Cell:
     objects: dict[str, ObjectSpec]
     regions: dict[str, Region]
     skills: dict[str, Skill]
+    problems: ProblemSpace | None = None
 
     def skill(self, name: str) -> Skill:
         try:
@@ -347,7 +358,22 @@ class _Builder:
                                 int(d.get("solver_iterations", 50))),
             bus=BusConfig(bus.get("mode", "peer"), bool(bus.get("multicast_scouting", False)),
                           tuple(bus.get("connect", [])), tuple(bus.get("listen", []))),
-            fixtures=fixtures, objects=objects, regions=regions, skills=skills)
+            fixtures=fixtures, objects=objects, regions=regions, skills=skills,
+            problems=self.problems(objects, regions))
+
+    def problems(self, objects: dict[str, ObjectSpec], regions: dict[str, Region]) -> ProblemSpace | None:
+        raw = self.raw.get("problems")
+        if raw is None:
+            return None
+        space = {}
+        for part in ("initial", "goal"):
+            space[part] = {}
+            for name, placements in raw[part].items():
+                f = f"/problems/{part}/{name}"
+                self.name_in(name, objects, "object", f)
+                space[part][name] = tuple(self.placement(p, objects[name], regions, f"{f}/{i}")
+                                          for i, p in enumerate(placements))
+        return ProblemSpace(space["initial"], space["goal"])
 
     def regions(self, names: str | list[str], regions: dict, field: str) -> tuple[str, ...]:
         listed = isinstance(names, list)

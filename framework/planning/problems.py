@@ -1,0 +1,127 @@
+"""A task's problems (paper Sec. IV): an initial and a goal state drawn at random from the cell
+config's ``problems`` section under a seed, and the goal test of the benchmark (every object
+within 1.5 cm and 10 degrees of its goal, in its goal stance, and the arm home).
+
+Problem ``k`` of a split is drawn from its own random stream ``(seed, split, k)``, so the training
+and validation sets are disjoint and any problem can be redrawn alone. With a driver, each
+drawn state is first checked physically: placed, left to settle, and redrawn (counted) if any
+object moves or tips, so every goal is one the objects can rest in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from skillcell.config import Cell, Placement
+from skillcell.errors import SkillcellError
+from skillcell.execution.driver import Driver
+from skillcell.placement import sample_placements, stance_of, wrap
+from skillcell.state import CellState
+
+POSITION_TOL = 0.015            # m
+ANGLE_TOL = math.radians(10)    # rad, the goal's yaw
+SPLITS = {"training": 0, "validation": 1}
+SETTLE_S = 0.5                  # s an object is left to settle when a drawn state is checked
+MAX_DRAWS = 20                  # draws of one state before the cell config is blamed
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem: object -> (7,) world pose at the start and in the goal."""
+
+    split: str
+    index: int
+    seed: int
+    initial: dict[str, np.ndarray]
+    goal: dict[str, np.ndarray]
+    redraws: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"split": self.split, "index": self.index, "seed": self.seed, "redraws": self.redraws,
+                "initial": {k: v.tolist() for k, v in self.initial.items()},
+                "goal": {k: v.tolist() for k, v in self.goal.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Problem:
+        poses = {part: {k: np.array(v, float) for k, v in d[part].items()} for part in ("initial", "goal")}
+        return cls(d["split"], d["index"], d["seed"], poses["initial"], poses["goal"], d.get("redraws", 0))
+
+
+def _choose(rng: np.random.Generator, options: dict[str, tuple[Placement, ...]]) -> dict[str, Placement]:
+    return {name: placements[rng.integers(len(placements))] for name, placements in options.items()}
+
+
+def _settles(cell: Cell, driver: Driver, poses: dict[str, np.ndarray]) -> bool:
+    """Whether objects placed at ``poses`` stay there (within the goal tolerances)."""
+    driver.reset(cell.robot.home, cell.robot.gripper_max, poses)
+    driver.step(round(SETTLE_S / driver.control_period))
+    return not unmet(cell, driver.state().objects, poses)
+
+
+def draw_problem(cell: Cell, split: str, index: int, seed: int, driver: Driver | None = None) -> Problem:
+    """Problem ``index`` of ``split`` (``"training"`` or ``"validation"``) under ``seed``."""
+    if cell.problems is None:
+        raise SkillcellError("the cell config has no problems section to draw problems from", path=cell.path,
+                             field="/problems")
+    if split not in SPLITS:
+        raise SkillcellError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
+    rng = np.random.default_rng([seed, SPLITS[split], index])
+    redraws = 0
+    for _ in range(MAX_DRAWS):
+        initial = sample_placements(rng, cell, _choose(rng, cell.problems.initial))
+        if driver is not None and not _settles(cell, driver, initial):
+            redraws += 1
+            continue
+        kept = {o: initial[o] for o in cell.objects if o not in cell.problems.goal}
+        goal = sample_placements(rng, cell, _choose(rng, cell.problems.goal))
+        goal |= kept   # not named in the goal: stays where it started (and supports the same)
+        if driver is not None and not _settles(cell, driver, goal):
+            redraws += 1
+            continue
+        return Problem(split, index, seed, initial, goal, redraws)
+    raise SkillcellError(f"no physically stable {split} problem {index} in {MAX_DRAWS} draws; the "
+                         "problems section asks for placements the objects cannot rest in",
+                         path=cell.path, field="/problems")
+
+
+def generate_problems(cell: Cell, split: str, count: int, seed: int,
+                      driver: Driver | None = None) -> list[Problem]:
+    """Problems ``0 .. count-1`` of ``split``."""
+    return [draw_problem(cell, split, k, seed, driver) for k in range(count)]
+
+
+def unmet(cell: Cell, poses: dict[str, np.ndarray], goal: dict[str, np.ndarray]) -> list[str]:
+    """What keeps ``poses`` from the goal: one line per object off by more than the tolerances
+    (position, stance, yaw; symmetric objects in their nearest turn); empty when it is reached."""
+    out = []
+    for name, target in goal.items():
+        obj, pose = cell.objects[name], poses[name]
+        miss = float(np.linalg.norm(pose[:3] - target[:3]))
+        want, have = stance_of(obj, target), stance_of(obj, pose)
+        if miss > POSITION_TOL:
+            out.append(f"{name} is {100 * miss:.1f} cm from its goal")
+        if have.name != want.name:
+            out.append(f"{name} is {have.name or 'tilted'}, not {want.name}")
+        elif _yaw_miss(have.yaw, want.yaw, obj.symmetry) > ANGLE_TOL:
+            out.append(f"{name} is {math.degrees(_yaw_miss(have.yaw, want.yaw, obj.symmetry)):.0f} deg "
+                       "from its goal yaw")
+    return out
+
+
+def goal_reached(cell: Cell, state: CellState, goal: dict[str, np.ndarray], home_ee: np.ndarray) -> list[str]:
+    """:func:`unmet` and, if the arm is not home (``home_ee`` (7,) its pose there), that too."""
+    out = unmet(cell, state.objects, goal)
+    miss = float(np.linalg.norm(state.ee[:3] - home_ee[:3]))
+    if miss > POSITION_TOL:
+        out.append(f"the arm is {100 * miss:.1f} cm from home")
+    return out
+
+
+def _yaw_miss(a: float, b: float, symmetry: int) -> float:
+    step = 2 * math.pi / symmetry
+    d = wrap(a - b)
+    return min(abs(wrap(d - k * step)) for k in range(symmetry))

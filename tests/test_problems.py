@@ -1,0 +1,87 @@
+"""A task's problems: drawn from the cell config under a seed, reproducible one by one, training
+and validation disjoint, physically stable when checked in PyBullet DIRECT; the goal test."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy.spatial.transform import Rotation
+
+from skillcell.config import build_cell, load_cell
+from skillcell.errors import SkillcellError
+from skillcell.placement import in_region, stance_of
+from skillcell.planning.problems import Problem, draw_problem, generate_problems, unmet
+from skillcell.plugins import load_driver
+
+ROOT = Path(__file__).resolve().parents[1]
+TASK1 = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+TASK2 = load_cell(ROOT / "cells" / "scrabble-task2.yaml")
+
+
+def test_problems_follow_the_config_and_are_reproducible_one_by_one():
+    problems = generate_problems(TASK1, "training", 30, seed=7)
+    stances = set()
+    for p in problems:
+        for pose in (p.initial["letter"], p.goal["letter"]):
+            st = stance_of(TASK1.objects["letter"], pose)
+            stances.add(st.name)
+            assert in_region(TASK1, TASK1.regions["platform"], pose, p.initial, margin=1e-6)
+    assert stances == {"standing", "lying"}
+    again = draw_problem(TASK1, "training", 17, seed=7)
+    assert all(np.array_equal(again.goal[o], problems[17].goal[o]) for o in again.goal)
+    assert Problem.from_dict(problems[3].to_dict()).to_dict() == problems[3].to_dict()
+
+
+def test_training_and_validation_sets_are_disjoint():
+    train = generate_problems(TASK1, "training", 50, seed=0)
+    valid = generate_problems(TASK1, "validation", 50, seed=0)
+    starts = {tuple(np.round(p.initial["letter"], 9)) for p in train}
+    assert not starts & {tuple(np.round(p.initial["letter"], 9)) for p in valid}
+    assert len(starts) == 50
+
+
+def test_an_object_the_goal_does_not_name_stays_where_it_started():
+    for p in generate_problems(TASK2, "validation", 5, seed=1):
+        assert np.array_equal(p.goal["box"], p.initial["box"])
+
+
+def test_checked_problems_rest_where_they_were_drawn():
+    driver = load_driver(TASK2)
+    try:
+        for p in generate_problems(TASK2, "training", 4, seed=3, driver=driver):
+            for poses in (p.initial, p.goal):
+                driver.reset(TASK2.robot.home, TASK2.robot.gripper_max, poses)
+                driver.step(500)
+                assert unmet(TASK2, driver.state().objects, poses) == []
+    finally:
+        driver.close()
+
+
+def test_the_goal_test_names_what_is_off():
+    goal = draw_problem(TASK1, "validation", 0, seed=0).goal
+    pose = goal["letter"].copy()
+    assert unmet(TASK1, {"letter": pose}, goal) == []
+    moved = pose + np.r_[0.02, 0, 0, 0, 0, 0, 0]
+    assert unmet(TASK1, {"letter": moved}, goal) == ["letter is 2.0 cm from its goal"]
+    turned = pose.copy()
+    turned[3:] = (Rotation.from_euler("z", 0.3) * Rotation.from_quat(pose[3:])).as_quat()
+    assert unmet(TASK1, {"letter": turned}, goal) == ["letter is 17 deg from its goal yaw"]
+    tipped = pose.copy()
+    tipped[3:] = (Rotation.from_quat(pose[3:]) * Rotation.from_euler("x", 0.8)).as_quat()
+    assert "letter is tilted" in unmet(TASK1, {"letter": tipped}, goal)[0]
+
+
+def test_a_bad_problems_section_is_refused_naming_the_field(tmp_path):
+    raw = yaml.safe_load((ROOT / "cells" / "scrabble-task1.yaml").read_text())
+    raw["problems"]["goal"] = {"ghost": [{"region": "platform", "stance": "standing"}]}
+    with pytest.raises(SkillcellError, match="/problems/goal/ghost"):
+        build_cell(raw, tmp_path / "x.yaml")
+    raw["problems"]["goal"] = {"letter": [{"region": "platform", "stance": "upside_down"}]}
+    with pytest.raises(SkillcellError, match="/problems/goal/letter/0/stance"):
+        build_cell(raw, tmp_path / "x.yaml")
+    del raw["problems"]
+    with pytest.raises(SkillcellError, match="no problems section"):
+        draw_problem(build_cell(raw, ROOT / "cells" / "x.yaml"), "training", 0, seed=0)
