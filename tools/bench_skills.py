@@ -135,10 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'cell':15s} {'skill':12s} {'demos':>5s} {'learn θ':>8s} {'learn γ':>8s} {'success':>12s} "
           f"{'teleop':>6s} "
           f"{'cm med/p95':>10s} {'deg med/p95':>10s}  failures", flush=True)
-    rows = []
+    rows, crashed = [], []
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
-        for r in pool.map(bench_skill, *zip(*work, strict=True)):
+        futures = [pool.submit(bench_skill, *w) for w in work]
+        for w, future in zip(work, futures, strict=True):
+            try:
+                r = future.result()
+            except Exception as e:   # a defect: reported, and the other skills still measured
+                crashed.append(f"{w[2]} of {Path(w[0]).stem}: {type(e).__name__}: {e}")
+                print(f"{Path(w[0]).stem:15s} {w[2]:12s} CRASHED: {crashed[-1]}", flush=True)
+                continue
             rows.append(r)
             print("\n".join([_row(r), *r.pop("log")]), flush=True)
     wall = time.perf_counter() - t0
@@ -155,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"trials": args.trials, "seed": NEW_SEED, "wall_s": wall,
-                                         "skills": rows}, indent=1))
-    return 0
+                                         "skills": rows, "crashed": crashed}, indent=1))
+    return 1 if crashed else 0
 
 
 if __name__ == "__main__":

@@ -123,7 +123,11 @@ class Teleoperator:
                 raise DemonstrationFailed(f"setup {before} failed", str(e)) from None
         state = self.driver.state()
         free = draw_free(self.cell, skill, rng, state)
-        return Trial(skill, rng, state, free, task_frames(self.cell, skill, state, free))
+        try:
+            frames = task_frames(self.cell, skill, state, free)
+        except SkillcellError as e:   # the prerequisite left the object tilted in the hand
+            raise DemonstrationFailed("object tilted in the hand", str(e)) from None
+        return Trial(skill, rng, state, free, frames)
 
     def judge(self, trial: Trial) -> None:
         """Let the cell settle and judge the outcome as a demonstration's; raises

@@ -51,6 +51,9 @@ def task_frames(cell: Cell, skill: Skill, state: CellState,
     for p in skill.free:
         obj = cell.objects[carried]
         now = stance_of(obj, state.objects[carried])
+        if now.name is None:
+            raise SkillcellError(f"{carried} is tilted {np.degrees(now.tilt):.0f} deg out of every "
+                                 f"stance: no target of skill {skill.name} can be set for it")
         if p.kind == "position":
             frames[p.name] = rest_pose(obj, np.asarray(free[p.name], float), now.name, now.yaw)
         else:
