@@ -88,6 +88,13 @@ regions:
   pallet: {surface: pallet, x: [0.58, 0.58], y: [0.18, 0.18]}
   pallet_inside: {surface: pallet, x: [0.53, 0.63], y: [0.13, 0.23]}
 
+problems:   # a cap anywhere on the platform; it ends lying in the pallet (defective) or standing on the
+  # peg, and the peg is always inserted into the station
+  initial: {cap: [{region: platform, stance: standing}, {region: platform, stance: lying}]}
+  goal:
+    cap: [{region: pallet_inside, stance: lying}, {region: peg_top, stance: standing}]
+    peg: [{region: hole, stance: standing}]
+
 skills:
   - name: Pi_St
     description: pick a standing cap from the top

@@ -102,6 +102,18 @@ regions:
   on_C: {surface: letter_C, x: [-0.004, 0.004], y: [-0.004, 0.004]}      # stacked on letter_C
   on_J: {surface: letter_J, x: [-0.004, 0.004], y: [-0.004, 0.004]}      # stacked on letter_J
 
+problems:   # the letters anywhere on the platform, standing or lying; goals may stack C on L and J on C
+  initial:
+    letter_L: [{region: platform, stance: standing}, {region: platform, stance: lying}]
+    letter_C: [{region: platform, stance: standing}, {region: platform, stance: lying}]
+    letter_J: [{region: platform, stance: standing}, {region: platform, stance: lying}]
+  goal:
+    letter_L: [{region: platform, stance: standing}, {region: platform, stance: lying}]
+    letter_C: [{region: platform, stance: standing}, {region: platform, stance: lying},
+               {region: on_L, stance: lying}]
+    letter_J: [{region: platform, stance: standing}, {region: platform, stance: lying},
+               {region: on_C, stance: lying}]
+
 skills:
   - name: Pi_St_L
     description: pick the standing letter_L from the top

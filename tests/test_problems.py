@@ -48,14 +48,18 @@ def test_an_object_the_goal_does_not_name_stays_where_it_started():
         assert np.array_equal(p.goal["box"], p.initial["box"])
 
 
-def test_checked_problems_rest_where_they_were_drawn():
-    driver = load_driver(TASK2)
+@pytest.mark.parametrize("name", ["scrabble-task1", "scrabble-task2", "scrabble-task3", "assembly"])
+def test_checked_problems_rest_where_they_are(name):
+    """Made physical, a problem's states are where the objects rest: placed there again they stay
+    (a cap drawn on top of the peg is kept where it slid down to)."""
+    cell = load_cell(ROOT / "cells" / f"{name}.yaml")
+    driver = load_driver(cell)
     try:
-        for p in generate_problems(TASK2, "training", 4, seed=3, driver=driver):
+        for p in generate_problems(cell, "training", 3, seed=3, driver=driver):
             for poses in (p.initial, p.goal):
-                driver.reset(TASK2.robot.home, TASK2.robot.gripper_max, poses)
+                driver.reset(cell.robot.home, cell.robot.gripper_max, poses)
                 driver.step(500)
-                assert unmet(TASK2, driver.state().objects, poses) == []
+                assert unmet(cell, driver.state().objects, poses) == []
     finally:
         driver.close()
 

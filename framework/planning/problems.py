@@ -4,8 +4,10 @@ within 1.5 cm and 10 degrees of its goal, in its goal stance, and the arm home).
 
 Problem ``k`` of a split is drawn from its own random stream ``(seed, split, k)``, so the training
 and validation sets are disjoint and any problem can be redrawn alone. With a driver, each
-drawn state is first checked physically: placed, left to settle, and redrawn (counted) if any
-object moves or tips, so every goal is one the objects can rest in.
+drawn state is made physical: placed, left to settle, and kept as it settled (a cap put on a peg
+slides down over it) if it then holds still, every object in the stance drawn and within
+``SETTLE_MOVE`` of where it was put; else it is redrawn (counted). So every state is one the
+objects rest in.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ POSITION_TOL = 0.015            # m
 ANGLE_TOL = math.radians(10)    # rad, the goal's yaw
 SPLITS = {"training": 0, "validation": 1}
 SETTLE_S = 0.5                  # s an object is left to settle when a drawn state is checked
+SETTLE_MOVE = 0.05              # m an object may settle from where it was drawn
 MAX_DRAWS = 20                  # draws of one state before the cell config is blamed
 
 
@@ -55,11 +58,18 @@ def _choose(rng: np.random.Generator, options: dict[str, tuple[Placement, ...]])
     return {name: placements[rng.integers(len(placements))] for name, placements in options.items()}
 
 
-def _settles(cell: Cell, driver: Driver, poses: dict[str, np.ndarray]) -> bool:
-    """Whether objects placed at ``poses`` stay there (within the goal tolerances)."""
+def _settled(cell: Cell, driver: Driver, poses: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+    """Where objects placed at ``poses`` come to rest, or None if they do not (see the module)."""
     driver.reset(cell.robot.home, cell.robot.gripper_max, poses)
-    driver.step(round(SETTLE_S / driver.control_period))
-    return not unmet(cell, driver.state().objects, poses)
+    steps = round(SETTLE_S / driver.control_period)
+    driver.step(steps)
+    settled = driver.state().objects
+    driver.step(steps)
+    still = not unmet(cell, driver.state().objects, settled)
+    kept = all(np.linalg.norm(settled[o][:3] - p[:3]) <= SETTLE_MOVE
+               and stance_of(cell.objects[o], settled[o]).name == stance_of(cell.objects[o], p).name
+               for o, p in poses.items())
+    return settled if still and kept else None
 
 
 def draw_problem(cell: Cell, split: str, index: int, seed: int, driver: Driver | None = None) -> Problem:
@@ -73,13 +83,13 @@ def draw_problem(cell: Cell, split: str, index: int, seed: int, driver: Driver |
     redraws = 0
     for _ in range(MAX_DRAWS):
         initial = sample_placements(rng, cell, _choose(rng, cell.problems.initial))
-        if driver is not None and not _settles(cell, driver, initial):
+        if driver is not None and (initial := _settled(cell, driver, initial)) is None:
             redraws += 1
             continue
         kept = {o: initial[o] for o in cell.objects if o not in cell.problems.goal}
         goal = sample_placements(rng, cell, _choose(rng, cell.problems.goal))
         goal |= kept   # not named in the goal: stays where it started (and supports the same)
-        if driver is not None and not _settles(cell, driver, goal):
+        if driver is not None and (goal := _settled(cell, driver, goal)) is None:
             redraws += 1
             continue
         return Problem(split, index, seed, initial, goal, redraws)
