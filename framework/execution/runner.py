@@ -1,6 +1,7 @@
 """Running a learned skill on the arm: the observed state and the task-parameter frames go to the
-skill's trajectory model, whose reference (TP-HSMM stays tracked by LQT) goes down the motion
-path. The outcome is whatever the driver observes afterwards."""
+skill's trajectory model, whose references (TP-HSMM stays tracked by LQT) are solved by IK in
+turn until one is reachable, and that one goes down the motion path. The outcome is whatever the
+driver observes afterwards."""
 
 from __future__ import annotations
 
@@ -23,9 +24,9 @@ def cartesian(x: np.ndarray, dt: float, gripper_max: float) -> CartesianReferenc
 
 
 def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray]) -> Execution:
-    """Retrieve the skill's references from the arm's current state and execute the most likely
-    one the arm can reach; raises :class:`~skillcell.execution.kinematics.Unreachable` (before
-    moving) if none can be."""
+    """Retrieve the skill's references from the arm's current state and execute the first (in the
+    order :meth:`TrajectoryModel.references` gives them) the arm can reach; raises the last
+    :class:`~skillcell.execution.kinematics.Unreachable` (before moving) if none can be."""
     state = motion.driver.state()
     x_now = np.r_[state.ee, state.gripper_command]
     last: Unreachable | None = None
