@@ -20,7 +20,6 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -32,6 +31,7 @@ from skillcell.demonstrations import read_demonstrations, read_meta  # noqa: E40
 from skillcell.execution.kinematics import Unreachable  # noqa: E402
 from skillcell.execution.motion import MotionPath  # noqa: E402
 from skillcell.execution.runner import run_skill  # noqa: E402
+from skillcell.execution.trial import pose_error  # noqa: E402
 from skillcell.skills.bundle import learn_skill  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,14 +44,8 @@ _RIGS: dict[str, tuple] = {}
 
 def effect_errors(predicted: np.ndarray, final: dict[str, np.ndarray],
                   objects: tuple[str, ...]) -> list[tuple[float, float]]:
-    """(cm, degrees) between the predicted and observed pose of each object."""
-    out = []
-    for i, name in enumerate(objects):
-        p = predicted[8 + 7 * i:15 + 7 * i]
-        turn = Rotation.from_quat(p[3:] / np.linalg.norm(p[3:])).inv() * Rotation.from_quat(final[name][3:])
-        cm = 100 * float(np.linalg.norm(p[:3] - final[name][:3]))
-        out.append((cm, float(np.degrees(turn.magnitude()))))
-    return out
+    """(cm, degrees) between the predicted (a condition-model state) and observed pose of each object."""
+    return [pose_error(predicted[8 + 7 * i:15 + 7 * i], final[name]) for i, name in enumerate(objects)]
 
 
 def _rig(cell_path: str):

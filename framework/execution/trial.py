@@ -37,12 +37,13 @@ class SkillOutcome:
 
     def effect_errors(self, objects: tuple[str, ...]) -> dict[str, tuple[float, float]]:
         """Object -> (cm, degrees) between its predicted and observed pose."""
-        out = {}
-        for o in objects:
-            p, q = self.predicted.objects[o], self.observed.objects[o]
-            turn = (Rotation.from_quat(p[3:]).inv() * Rotation.from_quat(q[3:])).magnitude()
-            out[o] = (100 * float(np.linalg.norm(p[:3] - q[:3])), float(np.degrees(turn)))
-        return out
+        return {o: pose_error(self.predicted.objects[o], self.observed.objects[o]) for o in objects}
+
+
+def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(cm, degrees) between two poses (7,); ``a``'s quaternion need not be unit."""
+    turn = Rotation.from_quat(a[3:] / np.linalg.norm(a[3:])).inv() * Rotation.from_quat(b[3:])
+    return 100 * float(np.linalg.norm(a[:3] - b[:3])), float(np.degrees(turn.magnitude()))
 
 
 def settle(motion: MotionPath) -> CellState:

@@ -40,12 +40,7 @@ from skillcell.models.storage import load_model, save_model
 from skillcell.models.tpgmm import TPGMM
 from skillcell.schema import validate
 from skillcell.skills.conditions import ROBOT, ConditionModel, learn_effect, learn_precondition, state_vector
-from skillcell.skills.trajectory import (
-    DEFAULT_COMPONENTS,
-    MIN_DEMONSTRATIONS,
-    TrajectoryModel,
-    learn_trajectory,
-)
+from skillcell.skills.trajectory import DEFAULT_COMPONENTS, TrajectoryModel, learn_trajectory
 from skillcell.state import CellState
 
 FORMAT = "skillcell-skill-bundle"
@@ -201,14 +196,9 @@ def learn_skill(demos: Sequence[Demonstration], *, recordings: Sequence[Mapping[
                 ee_symmetry: int = 1, n_components: int = DEFAULT_COMPONENTS, seed: int = 0) -> SkillBundle:
     """Learn the bundle of one skill from its demonstrations (at least three); ``recordings``
     (file name, sha256, ...) go into the provenance."""
-    if not demos:
-        raise SkillcellError("no demonstrations to learn from")
-    if len(demos) < MIN_DEMONSTRATIONS:
-        raise SkillcellError(f"skill {demos[0].skill} has {len(demos)} demonstrations; at least "
-                             f"{MIN_DEMONSTRATIONS} are needed to learn it")
     if ee_symmetry < 1:
         raise SkillcellError(f"the end effector's symmetry must be at least 1, got {ee_symmetry}")
-    t0 = time.perf_counter()
+    t0 = time.perf_counter()   # learn_trajectory refuses too few demonstrations, naming the skill
     trajectory = learn_trajectory(demos, n_components=n_components, ee_symmetry=ee_symmetry, seed=seed)
     t1 = time.perf_counter()
     precondition = learn_precondition(demos, ee_symmetry=ee_symmetry, seed=seed)

@@ -22,7 +22,7 @@ from skillcell.errors import SkillcellError
 from skillcell.models.frames import POSE_DIM, Frame, Layout
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.skills.prior import covariance_prior
-from skillcell.skills.symmetry import canonical_turns, turn
+from skillcell.skills.symmetry import canonical_turns, turn_state, variants
 from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
 
 ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
@@ -60,20 +60,15 @@ class ConditionModel:
             raise SkillcellError(f"skill {self.skill} needs the poses of frames {', '.join(missing)}")
         return self.model.in_frames([Frame.from_pose(frame_poses[n], self.layout) for n in self.frames])
 
-    def _variants(self, state: np.ndarray) -> np.ndarray:
-        """(n, D) the state with its end effector in each variant of its symmetry."""
-        return np.array([np.r_[turn(state[:7], k, self.ee_symmetry), state[7:]]
-                         for k in range(self.ee_symmetry)])
-
     def log_likelihood(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
         """Log-density (nats) of ``state`` (its likeliest end-effector variant) under the model put
         in these frames."""
-        return float(self._gmm(frame_poses).log_pdf(self._variants(state)).max())
+        return float(self._gmm(frame_poses).log_pdf(variants(state, self.ee_symmetry)).max())
 
     def confidence(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
         """In [0, 1]: how typical ``state`` is of what the model has seen (see the module)."""
         gmm = self._gmm(frame_poses)
-        at_state = gmm.component_log_pdf(self._variants(state))
+        at_state = gmm.component_log_pdf(variants(state, self.ee_symmetry))
         at_peak = np.diag(gmm.component_log_pdf(gmm.means))
         distance2 = 2 * (at_peak - at_state)
         return float(chi2.sf(distance2.min(), df=gmm.dim))
@@ -93,8 +88,8 @@ def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_com
     layout = state_layout(len(objects))
     Z = []
     for d, k in zip(demos, canonical_turns(demos, ee_symmetry), strict=True):
-        s = state_vector(turn(d.ee[at], k, ee_symmetry), d.gripper[at], {o: d.poses[o][at] for o in objects},
-                         objects)
+        s = turn_state(state_vector(d.ee[at], d.gripper[at], {o: d.poses[o][at] for o in objects}, objects),
+                       k, ee_symmetry)
         Z.append([Frame.from_pose(d.frames[n], layout).to_local(s) for n in frames])
     fit = fit_tpgmm(np.array(Z), n_components, layout, init="kmeans", reg_covar=covariance_prior(layout),
                     seed=seed)

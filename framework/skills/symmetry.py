@@ -30,6 +30,17 @@ def turn(poses: np.ndarray, k: int, n: int) -> np.ndarray:
     return poses
 
 
+def turn_state(x: np.ndarray, k: int, n: int) -> np.ndarray:
+    """``(..., D)`` states whose first 7 coordinates are an end-effector pose, that pose turned."""
+    x = np.asarray(x, dtype=float)
+    return np.concatenate([turn(x[..., :7], k, n), x[..., 7:]], axis=-1)
+
+
+def variants(x: np.ndarray, n: int) -> np.ndarray:
+    """``(n, D)`` the state ``x`` (D,) with its end effector in each of the ``n`` variants."""
+    return np.array([turn_state(x, k, n) for k in range(n)])
+
+
 def _grasp(demo: Demonstration) -> Rotation | None:
     """The hand's orientation in the frame of the object it holds, at the first sample it holds
     one (the involved object nearest the hand); None if it holds none."""

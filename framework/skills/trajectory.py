@@ -20,7 +20,7 @@ from skillcell.models.frames import Frame, Layout, project
 from skillcell.models.hsmm import TPHSMM, fit_tphsmm
 from skillcell.models.lqt import lqt_recursive, stepwise_targets
 from skillcell.skills.prior import covariance_prior
-from skillcell.skills.symmetry import canonical_turns, turn
+from skillcell.skills.symmetry import canonical_turns, turn, turn_state, variants
 
 LAYOUT = Layout.pose_and(1)   # end-effector pose and finger gap, D = 8
 MIN_DEMONSTRATIONS = 3
@@ -62,27 +62,26 @@ class TrajectoryModel:
         orientation of the stays between the first and the last let free (demonstrations that
         turned different ways blur them), and the same the long way round (the wrist may reach
         only that way, as a person then turns). Made as they are asked for."""
-        frames = self.frames_at(poses)
-        gmm = self.model.in_frames(frames)
-        n = self.ee_symmetry
-        starts = [np.r_[turn(x_now[:7], k, n), x_now[7:]] for k in range(n)]
-        start_logp = logsumexp(gmm.component_log_pdf(np.array(starts)) + self.model.chain.log_initial, axis=1)
+        gmm = self.model.in_frames(self.frames_at(poses))
+        chain, n = self.model.chain, self.ee_symmetry
+        starts = variants(x_now, n)
+        log_obs = gmm.component_log_pdf(starts)                     # (n, K)
+        start_logp = logsumexp(log_obs + chain.log_initial, axis=1)
         order = np.argsort(-start_logp, kind="stable")
         likely = order[start_logp[order] >= start_logp[order[0]] - VARIANT_NATS]
         targets = []
         for k in likely:
-            _, stays = self.model.future_segments(starts[k], frames)
+            stays = chain.most_likely_segments(log_obs[k])
             means, covariances = stepwise_targets(gmm, stays)
             x = lqt_recursive(starts[k], means, covariances, LAYOUT, dt=self.dt).x
             targets.append((k, stays, means, covariances))
-            yield np.c_[turn(x[:, :7], -k, n), x[:, 7:]]
+            yield turn_state(x, -k, n)
         for way in (0, -1):
             for k, stays, means, covariances in targets:
                 if _angle(starts[k][3:7], means[-1, 3:7]) > LONG_WAY_FROM and len(stays) > 1:
                     loose, extra = _loosened(covariances, stays, way)
                     x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
-                    yield np.c_[turn(x[:, :7], -k, n), x[:, 7:]]
-
+                    yield turn_state(x, -k, n)
 
 def _angle(q0: np.ndarray, q1: np.ndarray) -> float:
     """Rad between two orientations given as (possibly unnormalised) quaternions."""
