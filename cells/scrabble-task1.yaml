@@ -173,7 +173,11 @@ skills:
     description: send the arm home
     objects: []
     demo:
-      start: {letter: {region: platform, stance: standing}}
-      after: [Pi_St, Tr_St]
+      count: 40
+      setups:   # from wherever a skill leaves the arm
+        - {start: {letter: {region: platform, stance: standing}}, after: [Pi_St, Tr_St]}
+        - {start: {letter: {region: platform, stance: lying}}, after: [Pi_Fl, Tr_Fl]}
+        - {start: {letter: {region: edge, stance: standing, yaw: [-1.65, -1.49]}}, after: [Pi_Si, Re_St2Fl]}
+        - {start: {letter: {region: edge_lying, stance: lying, yaw: [3.06, 3.22]}}, after: [Pi_Fl, Re_Fl2St]}
       steps:
         - {move: {home: true}, gripper: open, duration: 2.5}

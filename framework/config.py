@@ -133,13 +133,25 @@ class FreeParameter:
 
 
 @dataclass(frozen=True)
+class DemoSetup:
+    """Where a demonstration starts: objects placed at random, then skills performed unrecorded."""
+
+    start: dict[str, Placement] = field(default_factory=dict)
+    after: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class Skill:
     name: str
     objects: tuple[str, ...]
     free: tuple[FreeParameter, ...]
     description: str = ""
     demo: dict[str, Any] | None = None   # the teleoperator's script, as validated; never learned from
-    start: dict[str, Placement] = field(default_factory=dict)   # the script's random start
+    setups: tuple[DemoSetup, ...] = (DemoSetup(),)   # the script's random starts, used in turn
+
+    def setup(self, k: int) -> DemoSetup:
+        """The setup of demonstration ``k`` (the setups in turn)."""
+        return self.setups[k % len(self.setups)]
 
 
 @dataclass(frozen=True)
@@ -412,27 +424,39 @@ class _Builder:
                 else:
                     yaw_range = self.range(p["range"], f"{f}/free/{j}/range")
                     free.append(FreeParameter(p["name"], "yaw", range=yaw_range))
-            start = {}
+            setups = (DemoSetup(),)
             if "demo" in s:
-                start = {name: self.placement(p, objects[self.name_in(name, objects, "object",
-                                                                      f"{f}/demo/start/{name}")],
-                                              regions, f"{f}/demo/start/{name}")
-                         for name, p in s["demo"].get("start", {}).items()}
+                setups = tuple(self.setup(raw, objects, regions, names, s["name"], g)
+                               for raw, g in self.setup_fields(s["demo"], f"{f}/demo"))
             skill = Skill(s["name"], tuple(s["objects"]), tuple(free), s.get("description", ""),
-                          s.get("demo"), start)
+                          s.get("demo"), setups)
             if skill.demo is not None:
                 self.demo(skill, objects, regions, names, f"{f}/demo")
             skills[skill.name] = skill
         self.no_cycles(skills)
         return skills
 
+    @staticmethod
+    def setup_fields(demo: dict, f: str) -> list[tuple[dict, str]]:
+        """The raw setups of a demo script with their fields: its ``setups``, else the script itself."""
+        if "setups" in demo:
+            return [(raw, f"{f}/setups/{i}") for i, raw in enumerate(demo["setups"])]
+        return [(demo, f)]
+
+    def setup(self, raw: dict, objects: dict, regions: dict, skill_names: list[str], skill: str,
+              f: str) -> DemoSetup:
+        start = {name: self.placement(p, objects[self.name_in(name, objects, "object", f"{f}/start/{name}")],
+                                      regions, f"{f}/start/{name}")
+                 for name, p in raw.get("start", {}).items()}
+        for j, a in enumerate(raw.get("after", [])):
+            self.name_in(a, set(skill_names) - {skill}, "skill other than this one", f"{f}/after/{j}")
+            if "demo" not in self.raw["skills"][skill_names.index(a)]:
+                raise self.fail("expected a skill with a demo script to perform first", f"{f}/after/{j}", a)
+        return DemoSetup(start, tuple(raw.get("after", [])))
+
     def demo(self, skill: Skill, objects: dict, regions: dict, skill_names: list[str], f: str) -> None:
         demo = skill.demo
         free = {p.name: p for p in skill.free}
-        for j, a in enumerate(demo.get("after", [])):
-            self.name_in(a, set(skill_names) - {skill.name}, "skill other than this one", f"{f}/after/{j}")
-            if "demo" not in self.raw["skills"][skill_names.index(a)]:
-                raise self.fail("expected a skill with a demo script to perform first", f"{f}/after/{j}", a)
         used = set()
         for j, step in enumerate(demo["steps"]):
             move = step.get("move", {})
@@ -486,11 +510,14 @@ class _Builder:
         index = {s["name"]: i for i, s in enumerate(self.raw["skills"])}
 
         def visit(name: str, trail: tuple[str, ...]) -> None:
-            for j, a in enumerate((skills[name].demo or {}).get("after", [])):
-                if a in trail:   # the field is the `after` entry that closes the cycle
-                    raise self.fail("demonstration prerequisites form a cycle: " + " -> ".join(trail + (a,)),
-                                    f"/skills/{index[trail[-1]]}/demo/after/{j}", a)
-                visit(a, trail + (a,))
+            demo = skills[name].demo or {}
+            for raw, g in self.setup_fields(demo, f"/skills/{index[name]}/demo"):
+                for j, a in enumerate(raw.get("after", [])):
+                    if a in trail:   # the field is the `after` entry that closes the cycle
+                        cycle = " -> ".join(trail + (a,))
+                        raise self.fail(f"demonstration prerequisites form a cycle: {cycle}",
+                                        f"{g}/after/{j}", a)
+                    visit(a, trail + (a,))
 
         for name in skills:
             visit(name, (name,))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -35,22 +36,26 @@ def wrap(angle: float) -> float:
 
 def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
     """The stance ``obj`` is in at ``pose`` and its yaw, or ``name=None`` if it is tilted."""
-    best = None
-    for k in range(obj.symmetry):   # the same object turned about its own axis
-        rot = Rotation.from_quat(pose[3:]) * Rotation.from_euler("z", 2 * math.pi * k / obj.symmetry)
-        for name, q in obj.stances.items():
-            best = _closer(best, name, rot * Rotation.from_quat(q).inv())   # Rz(yaw) if in this stance
-    assert best is not None
+    names, turns = _stance_turns(obj.symmetry, tuple((n, tuple(q)) for n, q in obj.stances.items()))
+    m = Rotation.from_quat(pose[3:]).as_matrix() @ turns   # Rz(yaw) where the object is in that stance
+    tilts = np.arccos(np.clip(m[:, 2, 2], -1.0, 1.0))
+    i = int(np.argmax(tilts <= tilts.min() + TIE))   # a symmetric object's turns tie: keep the first
+    best = Stance(names[i], wrap(math.atan2(m[i, 1, 0], m[i, 0, 0])), float(tilts[i]))
     return best if best.tilt <= STANCE_TOLERANCE else Stance(None, best.yaw, best.tilt)
 
 
-def _closer(best: Stance | None, name: str, turn: Rotation) -> Stance:
-    """``best``, or stance ``name`` if ``turn`` (object times stance inverse) is closer to upright."""
-    tilt = float(math.acos(np.clip(turn.apply([0.0, 0.0, 1.0])[2], -1.0, 1.0)))
-    if best is not None and best.tilt <= tilt + TIE:   # a symmetric object's turns tie: keep the first
-        return best
-    x = turn.apply([1.0, 0.0, 0.0])
-    return Stance(name, wrap(math.atan2(x[1], x[0])), tilt)
+@cache
+def _stance_turns(symmetry: int, stances: tuple[tuple[str, tuple[float, ...]], ...]
+                  ) -> tuple[tuple[str, ...], np.ndarray]:
+    """For each turn of the object about its own axis and each stance: the stance's name and the
+    rotation (3, 3) that takes the object's orientation to a pure yaw if it is in that stance."""
+    names, turns = [], []
+    for k in range(symmetry):
+        own = Rotation.from_euler("z", 2 * math.pi * k / symmetry)
+        for name, q in stances:
+            names.append(name)
+            turns.append((own * Rotation.from_quat(q).inv()).as_matrix())
+    return tuple(names), np.array(turns)
 
 
 def surface_height(cell: Cell, region: Region, poses: dict[str, np.ndarray]) -> float:

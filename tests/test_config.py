@@ -14,7 +14,7 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from skillcell.config import Cell, load_cell
+from skillcell.config import Cell, build_cell, load_cell
 from skillcell.errors import SkillcellError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -258,9 +258,23 @@ def test_cycle_among_demo_prerequisites_is_refused(tmp_path):
     error = refusal(path)
     text = str(error)
     assert text.startswith(f"{path}: field /skills/"), text
-    assert error.field.endswith("/demo/after/0")
+    assert error.field.endswith("/after/0")
     assert "demonstration prerequisites form a cycle: Pi_St -> Reset -> Pi_St" in text
     assert error.value in ("Pi_St", "Reset")
+
+
+def test_demo_setups_are_used_in_turn_and_checked_by_field(tmp_path):
+    raw = task1()
+    cell = build_cell(raw, tmp_path / "cell.yaml")
+    reset = cell.skill("Reset")
+    assert [s.after for s in reset.setups[:2]] == [("Pi_St", "Tr_St"), ("Pi_Fl", "Tr_Fl")]
+    assert reset.setup(len(reset.setups)) == reset.setups[0]
+    skill(raw, "Reset")["demo"]["setups"][1]["after"][1] = "Tr_Nowhere"
+    error = refusal(write(tmp_path, raw))
+    assert error.field == "/skills/9/demo/setups/1/after/1" and error.value == "Tr_Nowhere", error
+    raw = task1()
+    skill(raw, "Reset")["demo"]["after"] = ["Pi_St"]   # setups replace start and after: not both
+    assert "/skills/9/demo" in str(refusal(write(tmp_path, raw)))
 
 
 def test_longer_cycle_is_refused(tmp_path):
@@ -374,7 +388,7 @@ def test_home_outside_the_joint_limits_is_refused(tmp_path):
 @pytest.mark.parametrize("change, field", [
     (lambda raw: skill(raw, "Tr_St")["demo"]["steps"][0]["move"]["carry"].update(object="box"),
      "carry/object"),
-    (lambda raw: skill(raw, "Reset")["demo"]["after"].append("Pi_Bx"), "after/2"),
+    (lambda raw: skill(raw, "Reset")["demo"]["setups"][0]["after"].append("Pi_Bx"), "setups/0/after/2"),
     (lambda raw: skill(raw, "Pi_St").update(free=[{"name": "yaw", "kind": "yaw", "range": [0, 1]}]),
      "free/0/name"),
     (lambda raw: raw["regions"]["platform"]["x"].__setitem__(0, float("nan")), "regions/platform/x/0"),

@@ -96,7 +96,7 @@ def test_objects_not_asked_for_stay_exactly_at_home():
 
 def test_a_letter_on_the_box_edge_takes_its_yaw_from_the_box():
     rng = np.random.default_rng(1)
-    start = TASK3.skill("Pi_Si_L").start
+    start = TASK3.skill("Pi_Si_L").setup(0).start
     for _ in range(10):
         poses = sample_placements(rng, TASK3, start)
         box_yaw = stance_of(TASK3.objects["box"], poses["box"]).yaw

@@ -66,7 +66,7 @@ def test_provenance_names_the_recordings_and_their_hash(tmp_path):
     p = load_bundle(tmp_path / "Reset").provenance
     [rec] = p["recordings"]
     assert rec["file"] == RECORDING.name and rec["cell"] == "scrabble-task1" and len(rec["sha256"]) == 64
-    assert p["seed"] == 0 and len(p["demonstration_seeds"]) == 12 and p["skillcell_version"]
+    assert p["seed"] == 0 and len(p["demonstration_seeds"]) == 40 and p["skillcell_version"]
     assert set(p["learning_s"]) == {"trajectory", "precondition", "effect"}
 
 

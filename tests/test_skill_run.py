@@ -37,7 +37,7 @@ def rig():
 def test_a_learned_pick_and_place_reproduces_on_a_new_configuration(rig, seed):
     driver, motion, models = rig
     rng = np.random.default_rng(seed)
-    poses = sample_placements(rng, CELL, CELL.skill("Pi_St").start)
+    poses = sample_placements(rng, CELL, CELL.skill("Pi_St").setup(0).start)
     driver.reset(CELL.robot.home, CELL.robot.gripper_max, poses)
     driver.step(300)
     robot = CELL.robot.base

@@ -58,7 +58,7 @@ def record_skill(cell_path: str, skill: str, count: int | None,
             if len(demos) == wanted:
                 break
             try:
-                demos.append(operator.demonstrate(skill, attempt_seed(seed, skill, attempt)))
+                demos.append(operator.demonstrate(skill, attempt_seed(seed, skill, attempt), len(demos)))
             except DemonstrationFailed as e:
                 discarded[e.reason] += 1
             except SkillcellError as e:   # the script cannot run in this cell: no use trying again

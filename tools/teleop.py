@@ -97,18 +97,22 @@ class Teleoperator:
     def demonstrate(self, skill_name: str, seed: int, index: int = 0) -> Demonstration:
         """One recorded demonstration of ``skill_name`` from a random start (``seed``); raises
         :class:`DemonstrationFailed` if it fails physically."""
-        trial = self.setup(skill_name, seed)
+        trial = self.setup(skill_name, seed, index)
         run = self._perform(trial.skill, trial.rng, record=True, free=trial.free)
         return self._demonstration(run, seed, index)
 
-    def setup(self, skill_name: str, seed: int) -> Trial:
-        """A random start for ``skill_name`` (``seed``): objects placed, the script's prerequisite
-        skills performed, free targets drawn. For running a learned skill from the same starts as
-        its demonstrations, then :meth:`judge` the outcome."""
+    def setup(self, skill_name: str, seed: int, index: int | None = None) -> Trial:
+        """A random start for ``skill_name`` (``seed``) from the script's setup ``index`` (or one
+        drawn): objects placed, the setup's prerequisite skills performed, free targets drawn. For
+        running a learned skill from the same starts as its demonstrations, then :meth:`judge`
+        the outcome."""
         skill = self.cell.skill(skill_name)
         assert skill.demo is not None, f"skill {skill_name} has no demonstration script"
         rng = np.random.default_rng(seed)
-        poses = sample_placements(rng, self.cell, skill.start)
+        if index is None:
+            index = int(rng.integers(len(skill.setups))) if len(skill.setups) > 1 else 0
+        setup = skill.setup(index)
+        poses = sample_placements(rng, self.cell, setup.start)
         self.driver.reset(self.cell.robot.home, self.cell.robot.gripper_max, poses)
         self.driver.step(round(START_SETTLE_S / self.driver.control_period))
         settled = self.driver.state().objects
@@ -116,7 +120,7 @@ class Teleoperator:
             moved = float(np.linalg.norm(settled[name][:3] - pose[:3]))
             if moved > UNDISTURBED or stance_of(self.cell.objects[name], settled[name]).name is None:
                 raise DemonstrationFailed("unstable start", f"{name} moved {moved * 100:.1f} cm when placed")
-        for before in skill.demo.get("after", []):
+        for before in setup.after:
             try:
                 self._perform(self.cell.skill(before), rng, record=False)
             except DemonstrationFailed as e:

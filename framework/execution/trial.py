@@ -76,11 +76,12 @@ def try_skill(cell: Cell, name: str, motion: MotionPath, load: Callable[[str], S
     others are drawn."""
     skill = cell.skill(name)
     rng = np.random.default_rng(seed)
-    poses = sample_placements(rng, cell, skill.start)
+    setup = skill.setup(int(rng.integers(len(skill.setups))) if len(skill.setups) > 1 else 0)
+    poses = sample_placements(rng, cell, setup.start)
     motion.driver.reset(cell.robot.home, cell.robot.gripper_max, poses)
     state = settle(motion)
     outcomes = []
-    for before in (skill.demo or {}).get("after", []):
+    for before in setup.after:
         drawn = draw_free(cell, cell.skill(before), rng, state)
         outcomes.append(run_learned(cell, load(before), motion, drawn))
         state = outcomes[-1].observed

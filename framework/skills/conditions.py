@@ -26,6 +26,7 @@ from skillcell.skills.symmetry import canonical_turns, turn_state, variants
 from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
 
 ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
+DEMOS_PER_COMPONENT = 8   # demonstrations per precondition component, at least
 
 
 def state_layout(n_objects: int) -> Layout:
@@ -79,7 +80,7 @@ class ConditionModel:
         return gmm.means[int(np.argmax(gmm.weights))]
 
 
-def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_components: int,
+def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_components: int | None,
          ee_symmetry: int, seed: int) -> ConditionModel:
     if len(demos) < MIN_DEMONSTRATIONS:
         raise SkillcellError(f"skill {demos[0].skill if demos else '?'} has {len(demos)} demonstrations; "
@@ -91,14 +92,30 @@ def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_com
         s = turn_state(state_vector(d.ee[at], d.gripper[at], {o: d.poses[o][at] for o in objects}, objects),
                        k, ee_symmetry)
         Z.append([Frame.from_pose(d.frames[n], layout).to_local(s) for n in frames])
-    fit = fit_tpgmm(np.array(Z), n_components, layout, init="kmeans", reg_covar=covariance_prior(layout),
-                    seed=seed)
-    return ConditionModel(demos[0].skill, objects, frames, fit.model, ee_symmetry)
+    Z = np.array(Z)
+    if n_components is not None:
+        model = fit_tpgmm(Z, n_components, layout, init="kmeans", reg_covar=covariance_prior(layout),
+                          seed=seed).model
+    else:
+        fits = [fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=covariance_prior(layout), seed=seed).model
+                for k in range(1, max(1, len(demos) // DEMOS_PER_COMPONENT) + 1)]
+        model = min(fits, key=lambda m: _bic(m, Z))
+    return ConditionModel(demos[0].skill, objects, frames, model, ee_symmetry)
 
 
-def learn_precondition(demos: Sequence[Demonstration], *, n_components: int = 1, ee_symmetry: int = 1,
-                       seed: int = 0) -> ConditionModel:
-    """gamma_1: the state before the skill, in the frames of the robot and the objects involved."""
+def _bic(model: TPGMM, Z: np.ndarray) -> float:
+    """Bayesian information criterion of ``model`` on ``Z`` (N, P, D): lower is better."""
+    k, p, d = model.means.shape
+    parameters = k - 1 + k * p * (d + d * (d + 1) // 2)
+    return parameters * np.log(len(Z)) - 2 * float(model.log_likelihood(Z).sum())
+
+
+def learn_precondition(demos: Sequence[Demonstration], *, n_components: int | None = None,
+                       ee_symmetry: int = 1, seed: int = 0) -> ConditionModel:
+    """gamma_1: the state before the skill, in the frames of the robot and the objects involved.
+    Without ``n_components``, as many components as the Bayesian information criterion prefers,
+    with at least ``DEMOS_PER_COMPONENT`` demonstrations each (a skill started from several
+    kinds of situation, such as a reset, needs one per kind)."""
     objects = demos[0].objects if demos else ()
     return _fit(demos, 0, (ROBOT, *objects), n_components, ee_symmetry, seed)
 

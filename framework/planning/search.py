@@ -1,0 +1,223 @@
+"""The hybrid task-and-motion search over skill models (paper Sec. V-A-2, the Hb-lfd planner).
+
+Best-first search over states *predicted* by the skills' effect models, never simulated. At each
+state every skill whose precondition holds (confidence at least ``precondition``) is expanded,
+with the task parameters the state gives and, for each free parameter, a few candidate values:
+
+- the carried object's goal (its goal position, its goal heading when in the goal stance);
+- where the other skills' preconditions want the object (the mean of their robot-frame Gaussian
+  over it): the paper samples free parameters "from the precondition models";
+- ``samples`` values drawn uniformly from the parameter's admissible set.
+
+An edge costs ``1 - log(confidence)``: a step, plus how atypical its start is for the skill. The
+search is ordered by cost so far plus ``heuristic`` times the number of unmet goal conditions
+(:func:`~skillcell.planning.problems.unmet`, the arm's way home counted too); states are merged
+when they agree to ``MERGE`` (position, heading, gap). Nothing here names a task, skill or object:
+all comes from the cell config and the bundles.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from skillcell.config import Cell, Skill
+from skillcell.errors import SkillcellError
+from skillcell.execution.kinematics import ArmKinematics
+from skillcell.models.frames import Frame, Layout
+from skillcell.placement import stance_of, surface_below
+from skillcell.planning.problems import POSITION_TOL, goal_reached
+from skillcell.skills.bundle import SkillBundle
+from skillcell.skills.conditions import ROBOT
+from skillcell.skills.parameters import carried_object, draw_free, task_frames
+from skillcell.state import CellState
+
+MERGE = (0.01, math.radians(10), 0.01)   # m, rad, m: states closer than this are one search node
+MIN_CONFIDENCE = 1e-300
+PINNED = 0.01                             # m: a precondition this narrow in x or y names a place
+
+
+@dataclass(frozen=True)
+class Step:
+    """One skill of a plan: its free values (a point (3,) m or a yaw (1,) rad), the frames (7,)
+    the models see for them, the start's confidence and the state predicted after it."""
+
+    skill: str
+    free: dict[str, np.ndarray]
+    frames: dict[str, np.ndarray]
+    confidence: float
+    state: CellState
+
+
+@dataclass
+class Plan:
+    """``s0 (a0, TP0) s1 ... sG`` (paper eq. 3) and how the search went."""
+
+    initial: CellState
+    steps: list[Step]
+    cost: float
+    expanded: int
+    seconds: float
+
+    @property
+    def skills(self) -> tuple[str, ...]:
+        """The discrete plan ``xi_d``."""
+        return tuple(s.skill for s in self.steps)
+
+
+class NoPlan(SkillcellError):
+    """The search ended without reaching the goal (time limit or nothing left to expand)."""
+
+
+@dataclass(order=True)
+class _Node:
+    priority: float
+    order: int
+    cost: float = field(compare=False)
+    state: CellState = field(compare=False)
+    steps: tuple[Step, ...] = field(compare=False)
+    unmet: list[str] = field(compare=False)
+
+
+def initial_state(cell: Cell, objects: Mapping[str, np.ndarray], kinematics: ArmKinematics) -> CellState:
+    """The state a problem starts in: the arm at home, the gripper open, the objects at their poses."""
+    home = np.asarray(cell.robot.home, float)
+    return CellState(0.0, home, kinematics.fk(home), cell.robot.gripper_max, cell.robot.gripper_max,
+                     False, {k: np.asarray(v, float) for k, v in objects.items()})
+
+
+class HybridSearch:
+    """The exhaustive planner over ``bundles`` (skill name -> bundle) of ``cell``."""
+
+    def __init__(self, cell: Cell, bundles: Mapping[str, SkillBundle], *, precondition: float = 0.01,
+                 samples: int = 1, heuristic: float = 1.0, time_limit: float = 5.0, seed: int = 0) -> None:
+        missing = [s for s in cell.skills if s not in bundles]
+        if missing:
+            raise SkillcellError(f"no skill bundle for {', '.join(missing)} of cell {cell.name}")
+        self.cell, self.bundles = cell, dict(bundles)
+        self.precondition, self.samples, self.heuristic = precondition, samples, heuristic
+        self.time_limit, self.seed = time_limit, seed
+        self.kinematics = ArmKinematics(cell.robot)
+        self.home_ee = self.kinematics.fk(np.asarray(cell.robot.home, float))
+        self.base = np.asarray(cell.robot.base, float)
+        self._wanted = self._precondition_poses()
+
+    def _precondition_poses(self) -> dict[str, list[np.ndarray]]:
+        """object -> the poses (7,) (world) skills' preconditions pin it to: the mean of each
+        robot-frame Gaussian over the object's block that is narrower than ``PINNED`` (m, standard
+        deviation) in x or y (a precondition that holds anywhere adds nothing to random values)."""
+        out: dict[str, list[np.ndarray]] = {}
+        robot = Frame.from_pose(self.base, Layout.pose_and(0))
+        for bundle in self.bundles.values():
+            model = bundle.precondition
+            p = model.frames.index(ROBOT)
+            for i, o in enumerate(model.objects):
+                block = slice(8 + 7 * i, 15 + 7 * i)
+                for mean, cov in zip(model.model.means[:, p], model.model.covariances[:, p], strict=True):
+                    if np.sqrt(np.diag(cov)[block][:2]).min() < PINNED:
+                        out.setdefault(o, []).append(robot.to_world(mean[block]))
+        return out
+
+    # -- the search -----------------------------------------------------------------------------
+    def solve(self, state: CellState, goal: Mapping[str, np.ndarray], *, seed: int | None = None) -> Plan:
+        """A plan from ``state`` to ``goal`` (object -> (7,) pose), the arm home at the end;
+        raises :class:`NoPlan`."""
+        rng = np.random.default_rng(self.seed if seed is None else seed)
+        t0 = time.perf_counter()
+        order = itertools.count()
+        unmet = goal_reached(self.cell, state, dict(goal), self.home_ee)
+        frontier = [_Node(self.heuristic * len(unmet), next(order), 0.0, state, (), unmet)]
+        seen: set = set()
+        expanded = 0
+        while frontier:
+            node = heapq.heappop(frontier)
+            if not node.unmet:
+                return Plan(state, list(node.steps), node.cost, expanded, time.perf_counter() - t0)
+            key = self._key(node.state)
+            if key in seen:
+                continue
+            seen.add(key)
+            if time.perf_counter() - t0 > self.time_limit:
+                raise NoPlan(f"no plan within the time limit of {self.time_limit:g} s "
+                             f"({expanded} states expanded)")
+            expanded += 1
+            for step in self.successors(node.state, goal, rng):
+                cost = node.cost + 1.0 - math.log(max(step.confidence, MIN_CONFIDENCE))
+                unmet = goal_reached(self.cell, step.state, dict(goal), self.home_ee)
+                heapq.heappush(frontier, _Node(cost + self.heuristic * len(unmet), next(order), cost,
+                                               step.state, (*node.steps, step), unmet))
+        raise NoPlan(f"no plan: every reachable state was expanded ({expanded}) without reaching the goal")
+
+    def successors(self, state: CellState, goal: Mapping[str, np.ndarray],
+                   rng: np.random.Generator) -> Iterator[Step]:
+        """Every skill whose precondition holds at ``state``, with each candidate of its free values."""
+        for name, bundle in self.bundles.items():
+            confidence = bundle.confidence(state, self.base)
+            if confidence < self.precondition:
+                continue
+            skill = self.cell.skill(name)
+            for free in self.candidates(skill, state, goal, rng):
+                try:
+                    frames = task_frames(self.cell, skill, state, free)
+                except SkillcellError:   # the object is out of every stance: no target can be set
+                    continue
+                free_frames = {p.name: frames[p.name] for p in skill.free}
+                after = bundle.predict_effect(state, self.base, free_frames)
+                yield Step(name, free, free_frames, confidence, after)
+
+    def candidates(self, skill: Skill, state: CellState, goal: Mapping[str, np.ndarray],
+                   rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
+        """Candidate free values of ``skill`` at ``state`` (see the module); ``[{}]`` if it has none."""
+        if not skill.free:
+            return [{}]
+        carried = carried_object(skill)
+        obj = self.cell.objects[carried]
+        now = stance_of(obj, state.objects[carried])
+        wanted = ([goal[carried]] if carried in goal else []) + self._wanted.get(carried, [])
+        options: dict[str, list[np.ndarray]] = {}
+        for p in skill.free:
+            values = []
+            for pose in wanted:
+                if stance_of(obj, pose).name != now.name and pose is not goal.get(carried):
+                    continue   # another stance: not reached by this skill
+                if p.kind == "position":
+                    point = np.r_[pose[:2], surface_below(self.cell, pose, state.objects, exclude=carried)]
+                    values.append(point)
+                else:
+                    there = stance_of(obj, pose)
+                    if there.name == now.name and p.range[0] <= there.yaw <= p.range[1]:
+                        values.append(np.array([there.yaw]))
+            values += [draw_free(self.cell, skill, rng, state)[p.name] for _ in range(self.samples)]
+            options[p.name] = _distinct(values, p.kind)
+        names = list(options)
+        return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*options.values())]
+
+    def _key(self, state: CellState) -> tuple:
+        """What makes two predicted states the same search node (see ``MERGE``)."""
+        dp, dyaw, dgap = MERGE
+        parts = [tuple(np.round(state.ee[:3] / dp).astype(int)), round(state.gripper / dgap)]
+        for name in sorted(state.objects):
+            pose, obj = state.objects[name], self.cell.objects[name]
+            st = stance_of(obj, pose)
+            yaw = st.yaw % (2 * math.pi / obj.symmetry)
+            parts += [tuple(np.round(pose[:3] / dp).astype(int)), st.name, round(yaw / dyaw)]
+        return tuple(parts)
+
+
+def _distinct(values: list[np.ndarray], kind: str) -> list[np.ndarray]:
+    """``values`` without near-repeats (1.5 cm apart, or 5 degrees)."""
+    out: list[np.ndarray] = []
+    for v in values:
+        if kind == "position":
+            close = any(np.linalg.norm(v[:2] - u[:2]) < POSITION_TOL for u in out)
+        else:
+            close = any(abs(math.remainder(float(v[0] - u[0]), 2 * math.pi)) < math.radians(5) for u in out)
+        if not close:
+            out.append(v)
+    return out
