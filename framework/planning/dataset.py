@@ -1,0 +1,185 @@
+"""The plan dataset Xi (paper Sec. V-A-2): the hybrid search's plans for a set of problems.
+
+A JSON file, format ``skillcell-plan-dataset`` version 1, checked against
+``schemas/plan-dataset.schema.json``: the cell, the seed, provenance (skillcell version, the
+search's options, the SHA-256 of every skill bundle's manifest), and for each problem either its
+plan ``s0 (a0, TP0) s1 ... sG`` (states as end-effector pose, gap and object poses; each action
+with its free values, their frames and the start's confidence) with the search's effort, or why
+no plan was found. Written atomically; :func:`load_dataset` refuses a damaged file by field.
+
+:func:`generate` solves problems in parallel over local processes, with a progress bar.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from skillcell import __version__
+from skillcell.config import Cell, load_cell
+from skillcell.errors import SkillcellError
+from skillcell.planning.problems import Problem
+from skillcell.planning.search import HybridSearch, NoPlan, Plan, Step, initial_state
+from skillcell.schema import validate
+from skillcell.skills.bundle import SkillBundle
+from skillcell.state import CellState
+
+FORMAT = "skillcell-plan-dataset"
+FORMAT_VERSION = 1
+
+
+@dataclass
+class Solved:
+    """One problem of the dataset: its plan, or why there is none."""
+
+    problem: Problem
+    plan: Plan | None
+    reason: str | None = None
+
+
+@dataclass
+class Dataset:
+    cell: str
+    seed: int
+    solved: list[Solved]
+    provenance: dict[str, Any]
+
+    @property
+    def plans(self) -> list[tuple[Problem, Plan]]:
+        return [(s.problem, s.plan) for s in self.solved if s.plan is not None]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"format": FORMAT, "format_version": FORMAT_VERSION, "cell": self.cell, "seed": self.seed,
+                "provenance": self.provenance, "problems": [_solved_dict(s) for s in self.solved]}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the dataset to ``path`` (JSON), atomically."""
+        path = Path(path)
+        data = self.to_dict()
+        validate(data, "plan-dataset", path=path, what="dataset to write:")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(data, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+        return path
+
+
+def state_dict(s: CellState) -> dict[str, Any]:
+    return {"ee": s.ee.tolist(), "gripper": float(s.gripper), "objects": {k: v.tolist() for k, v in s.objects.items()}}
+
+
+def state_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> CellState:
+    return CellState(0.0, joints, np.array(d["ee"], float), float(d["gripper"]), float(d["gripper"]), False,
+                     {k: np.array(v, float) for k, v in d["objects"].items()})
+
+
+def _solved_dict(s: Solved) -> dict[str, Any]:
+    out: dict[str, Any] = {"problem": s.problem.to_dict()}
+    if s.plan is None:
+        out["reason"] = s.reason
+        return out
+    p = s.plan
+    out["plan"] = {
+        "states": [state_dict(p.initial)] + [state_dict(step.state) for step in p.steps],
+        "actions": [{"skill": step.skill, "confidence": step.confidence,
+                     "free": {k: v.tolist() for k, v in step.free.items()},
+                     "frames": {k: v.tolist() for k, v in step.frames.items()}} for step in p.steps],
+        "cost": p.cost, "expanded": p.expanded, "seconds": p.seconds,
+    }
+    return out
+
+
+def _plan_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> Plan:
+    states = [state_from_dict(s, joints) for s in d["states"]]
+    steps = [Step(a["skill"], {k: np.array(v, float) for k, v in a["free"].items()},
+                  {k: np.array(v, float) for k, v in a["frames"].items()}, a["confidence"], s)
+             for a, s in zip(d["actions"], states[1:], strict=True)]
+    return Plan(states[0], steps, d["cost"], d["expanded"], d["seconds"])
+
+
+def load_dataset(path: str | Path, cell: Cell) -> Dataset:
+    """Read a dataset written for ``cell``; refuses another format, version or cell, or a file
+    that breaks the schema, naming the field."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SkillcellError("no such plan dataset", path=path) from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise SkillcellError(f"not a plan dataset: not valid JSON ({e})", path=path) from None
+    _check_header(data, path, FORMAT, FORMAT_VERSION, "plan dataset")
+    validate(data, "plan-dataset", path=path, what="does not match its schema:")
+    if data["cell"] != cell.name:
+        raise SkillcellError(f"the dataset is for cell {data['cell']}, not {cell.name}", path=path,
+                             field="/cell", value=data["cell"])
+    joints = np.asarray(cell.robot.home, float)
+    solved = []
+    for i, s in enumerate(data["problems"]):
+        if len(s.get("plan", {}).get("states", [None])) != len(s.get("plan", {}).get("actions", [])) + 1:
+            raise SkillcellError("a plan has one state more than it has actions", path=path,
+                                 field=f"/problems/{i}/plan/states")
+        plan = _plan_from_dict(s["plan"], joints) if "plan" in s else None
+        solved.append(Solved(Problem.from_dict(s["problem"]), plan, s.get("reason")))
+    return Dataset(data["cell"], data["seed"], solved, data["provenance"])
+
+
+def _check_header(data: Any, path: Path, fmt: str, version: int, what: str) -> None:
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise SkillcellError(f"not a {what} (format should be {fmt!r})", path=path, field="/format",
+                             value=data.get("format") if isinstance(data, dict) else None)
+    v = data.get("format_version")
+    if v != version:
+        raise SkillcellError(f"format version {v} is not supported: this skillcell {__version__} reads "
+                             f"version {version}", path=path, field="/format_version", value=v)
+
+
+# -- generating ---------------------------------------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(cell_path: str, bundles: Mapping[str, SkillBundle], options: Mapping[str, Any]) -> None:
+    cell = load_cell(cell_path)
+    _WORKER["search"] = HybridSearch(cell, bundles, **options)
+
+
+def _solve(problem: Problem) -> Solved:
+    search: HybridSearch = _WORKER["search"]
+    start = initial_state(search.cell, problem.initial, search.kinematics)
+    try:
+        return Solved(problem, search.solve(start, problem.goal, seed=problem.index))
+    except NoPlan as e:
+        return Solved(problem, None, e.message)
+
+
+def generate(cell: Cell, bundles: Mapping[str, SkillBundle], problems: Sequence[Problem], *, seed: int,
+             jobs: int = 2, progress: bool = True, **options: Any) -> tuple[Dataset, float]:
+    """Solve ``problems`` with the hybrid search (``options`` for :class:`HybridSearch`) over
+    ``jobs`` processes; the dataset and the wall time (s)."""
+    t0 = time.perf_counter()
+    init = (str(cell.path), dict(bundles), options)
+    bar = tqdm(total=len(problems), desc="hybrid search", unit="problem", disable=not progress, leave=False)
+    if jobs > 1:
+        with multiprocessing.get_context("spawn").Pool(jobs, _init_worker, init) as pool:
+            solved = []
+            for s in pool.imap(_solve, problems):
+                solved.append(s)
+                bar.update()
+    else:
+        _init_worker(*init)
+        solved = []
+        for p in problems:
+            solved.append(_solve(p))
+            bar.update()
+    bar.close()
+    provenance = {"skillcell_version": __version__, "search": dict(options),
+                  "skills": {n: b.provenance.get("recordings", []) for n, b in bundles.items()}}
+    return Dataset(cell.name, seed, solved, provenance), time.perf_counter() - t0
