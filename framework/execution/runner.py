@@ -5,7 +5,7 @@ driver observes afterwards."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
@@ -23,7 +23,8 @@ def cartesian(x: np.ndarray, dt: float, gripper_max: float) -> CartesianReferenc
     return CartesianReference(t, np.c_[x[:, :3], q], np.clip(x[:, 7], 0.0, gripper_max))
 
 
-def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray]) -> Execution:
+def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray], *,
+              on_cycle: Callable[[], None] | None = None) -> Execution:
     """Retrieve the skill's references from the arm's current state and execute the first (in the
     order :meth:`TrajectoryModel.references` gives them) the arm can reach; raises the last
     :class:`~skillcell.execution.kinematics.Unreachable` (before moving) if none can be."""
@@ -36,6 +37,6 @@ def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[s
         except Unreachable as e:
             last = e
             continue
-        return motion.execute(joints)
+        return motion.execute(joints, on_cycle=on_cycle)
     assert last is not None, "a trajectory model gives at least one reference"
     raise last

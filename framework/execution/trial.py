@@ -51,9 +51,10 @@ def settle(motion: MotionPath) -> CellState:
     return motion.driver.state()
 
 
-def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath,
-                free: Mapping[str, np.ndarray]) -> SkillOutcome:
-    """Run ``bundle`` from the arm's current state with these free parameter values."""
+def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mapping[str, np.ndarray], *,
+                on_cycle: Callable[[], None] | None = None) -> SkillOutcome:
+    """Run ``bundle`` from the arm's current state with these free parameter values;
+    ``on_cycle()`` after every control cycle of its motion."""
     skill = cell.skill(bundle.name)
     state = motion.driver.state()
     frames = task_frames(cell, skill, state, free)
@@ -62,7 +63,7 @@ def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath,
     predicted = bundle.predict_effect(state, cell.robot.base, free_frames)
     unreachable = None
     try:
-        run_skill(bundle.trajectory, motion, frames)
+        run_skill(bundle.trajectory, motion, frames, on_cycle=on_cycle)
     except Unreachable as e:
         unreachable = str(e)
     return SkillOutcome(bundle.name, dict(free), confidence, predicted, settle(motion), unreachable)

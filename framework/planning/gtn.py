@@ -1,0 +1,419 @@
+"""Geometric Task Networks (paper Sec. V-A-3, Alg. 1, and V-B, Alg. 2).
+
+A GTN is a graph of skills with a virtual start and end node; each edge ``(a_k, a_l)`` holds
+TP-GMMs (eq. 4) over what follows ``a_k`` when ``a_l`` comes next:
+
+- one per free parameter ``p`` of ``a_l``: the frame (7,) it was given, in the frames of the robot
+  base and of ``a_l``'s objects in the current state and in the goal;
+- one per object ``o`` of ``a_l``: its pose (7,) in the frames of the robot base, ``a_l``'s other
+  objects, ``a_l``'s free parameters and ``a_l``'s objects in the goal. A skill that involves no
+  object is judged by the end effector's pose and gap (8,) instead, in the frames of the robot
+  base and of every object's goal; the end node by every object's pose in the frames of the robot
+  base and its goal, and by the end effector's.
+
+Each TP-GMM has one component per distinct discrete plan that holds the edge (eq. 5), fitted to
+that plan's samples, so component ``m`` of every TP-GMM of an edge is the same mode. Online
+(:meth:`GTN.decide`), for each outgoing edge and mode the free parameters are the component's
+mean (eq. 6) and the mode's score is the harmonic mean over the judged entities (eq. 7) of the
+chi-square confidence of each one's state in that component, in [0, 1] whatever its dimension.
+The best edge is chosen (eq. 8); if none scores ``threshold`` (eq. 9), every edge is scored
+(eq. 10); if none scores it then either, the state is reported unrecoverable.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from skillcell import __version__
+from skillcell.config import Cell
+from skillcell.errors import SkillcellError
+from skillcell.models.frames import Frame, Layout
+from skillcell.models.tpgmm import TPGMM, fit_tpgmm
+from skillcell.placement import stance_of, surface_below
+from skillcell.planning.dataset import _check_header
+from skillcell.planning.problems import Problem
+from skillcell.planning.search import Plan
+from skillcell.skills.parameters import carried_object
+from skillcell.skills.symmetry import variants
+from skillcell.state import CellState
+
+START, END = "<start>", "<end>"
+FORMAT = "skillcell-gtn"
+FORMAT_VERSION = 1
+EE = "<ee>"                   # the end effector, judged for skills without objects
+THRESHOLD = 1e-3              # eq. (9): a score below this means the state is not as learned
+# covariance prior (squared units): 2 cm, about 10 degrees, 1 cm of gap
+PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
+
+FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
+
+
+@dataclass(frozen=True)
+class EdgeModel:
+    """What follows ``source`` when ``target`` comes next: one TP-GMM per free parameter and one
+    per judged entity, their frames, and the discrete plans (the modes) that hold the edge."""
+
+    source: str
+    target: str
+    modes: tuple[tuple[str, ...], ...]
+    counts: tuple[int, ...]
+    params: dict[str, tuple[tuple[FrameRef, ...], TPGMM]]
+    entities: dict[str, tuple[tuple[FrameRef, ...], TPGMM]]
+
+
+@dataclass
+class Option:
+    """One scored edge and mode: free values (point (3,) m or yaw (1,) rad) and their frames."""
+
+    source: str
+    skill: str
+    mode: int
+    plan: tuple[str, ...]
+    score: float
+    entities: dict[str, float]
+    free: dict[str, np.ndarray] = field(default_factory=dict)
+    frames: dict[str, np.ndarray] = field(default_factory=dict)
+    pulls: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"from": self.source, "skill": self.skill, "mode": self.mode, "plan": list(self.plan),
+                "score": self.score, "entities": self.entities,
+                "free": {k: v.tolist() for k, v in self.free.items()}, "pulls": self.pulls}
+
+
+@dataclass
+class Decision:
+    """The next skill and its parameters, or ``skill is None`` for an unrecoverable state; with
+    what makes it explainable (Sec. V-B-4)."""
+
+    node: str
+    chosen: Option | None
+    alternatives: list[Option]
+    threshold: float
+    recovery: dict[str, Any] | None
+    seconds: float
+
+    @property
+    def skill(self) -> str | None:
+        return self.chosen.skill if self.chosen else None
+
+    def to_dict(self) -> dict[str, Any]:
+        chosen = self.chosen.to_dict() if self.chosen else None
+        decided_by = min(self.chosen.entities, key=self.chosen.entities.get) if self.chosen else None
+        return {"node": self.node, "chosen": chosen, "decided_by": decided_by, "threshold": self.threshold,
+                "alternatives": [o.to_dict() for o in self.alternatives], "recovery": self.recovery,
+                "t_ms": 1e3 * self.seconds}
+
+
+def _layout(entity_dim: int) -> Layout:
+    return Layout.pose_and(entity_dim - 7)
+
+
+def _prior(layout: Layout) -> np.ndarray:
+    reg = np.full(layout.dim, PRIOR_GAP)
+    for s in layout.position_slices:
+        reg[s] = PRIOR_POSITION
+    for s in layout.quaternion_slices:
+        reg[s] = PRIOR_QUATERNION
+    return reg
+
+
+def _canonical(pose: np.ndarray) -> np.ndarray:
+    pose = np.array(pose, float)
+    pose[3:7] /= np.linalg.norm(pose[3:7])
+    return pose
+
+
+class GTN:
+    """``(V, E, f)``: nodes, edges and their models, for ``cell``."""
+
+    def __init__(self, cell: Cell, edges: Sequence[EdgeModel], plans: Sequence[tuple[str, ...]],
+                 provenance: Mapping[str, Any], threshold: float = THRESHOLD) -> None:
+        self.cell, self.edges, self.plans = cell, list(edges), [tuple(p) for p in plans]
+        self.provenance, self.threshold = dict(provenance), threshold
+        self.out: dict[str, list[EdgeModel]] = {}
+        for e in self.edges:
+            self.out.setdefault(e.source, []).append(e)
+        self.base = np.asarray(cell.robot.base, float)
+
+    @property
+    def nodes(self) -> list[str]:
+        return sorted({e.source for e in self.edges} | {e.target for e in self.edges})
+
+    @property
+    def n_tpgmms(self) -> int:
+        return sum(len(e.params) + len(e.entities) for e in self.edges)
+
+    # -- Alg. 2 ---------------------------------------------------------------------------------
+    def decide(self, node: str, state: CellState, goal: Mapping[str, np.ndarray]) -> Decision:
+        """The next skill after ``node`` at ``state`` towards ``goal`` (object -> (7,) pose)."""
+        t0 = time.perf_counter()
+        options = [o for e in self.out.get(node, []) for o in self.score_edge(e, state, goal)]
+        best = max(options, key=lambda o: o.score, default=None)
+        recovery = None
+        if best is None or best.score < self.threshold:
+            everywhere = [o for e in self.edges for o in self.score_edge(e, state, goal)]
+            found = max(everywhere, key=lambda o: o.score, default=None)
+            recovery = {"reason": (f"no edge out of {node} scores {self.threshold:g} "
+                                   f"(best {best.score:.3g})" if best else f"{node} has no outgoing edge"),
+                        "edges_scored": len(self.edges),
+                        "best": found.to_dict() if found else None,
+                        "recovered": bool(found and found.score >= self.threshold)}
+            options, best = everywhere, found if found and found.score >= self.threshold else None
+        per_skill: dict[str, Option] = {}
+        for o in sorted(options, key=lambda o: -o.score):
+            per_skill.setdefault(f"{o.source}->{o.skill}", o)
+        return Decision(node, best, list(per_skill.values()), self.threshold, recovery, time.perf_counter() - t0)
+
+    def score_edge(self, edge: EdgeModel, state: CellState, goal: Mapping[str, np.ndarray]) -> list[Option]:
+        """Each mode of ``edge`` with its optimal free parameters (eq. 6) and score (eq. 7)."""
+        try:
+            refs = self._frame_poses(state, goal)
+        except KeyError:
+            return []
+        n_modes = len(edge.modes)
+        frames_of: list[dict[str, np.ndarray]] = [{} for _ in range(n_modes)]
+        pulls: list[dict[str, dict[str, dict[str, float]]]] = [{} for _ in range(n_modes)]
+        for name, (spec, model) in edge.params.items():
+            try:
+                frames = [Frame.from_pose(refs[r], model.layout) for r in spec]
+            except KeyError:
+                return []
+            gmm = model.in_frames(frames)
+            _, covs = model.frame_gaussians(frames)
+            for m in range(n_modes):
+                frames_of[m][name] = _canonical(gmm.means[m])
+                pulls[m][name] = _pulls(covs[m], spec, model.layout)
+        options = []
+        for m in range(n_modes):
+            scores = {}
+            for entity, (spec, model) in edge.entities.items():
+                x = self._entity_state(entity, state)
+                try:
+                    frames = [Frame.from_pose(frames_of[m][r[1]] if r[0] == "free" else refs[r], model.layout)
+                              for r in spec]
+                except KeyError:
+                    return []
+                scores[entity] = max(_confidence(model, m, frames, v) for v in self._variants(entity, x))
+            score = len(scores) / sum(1 / max(s, 1e-300) for s in scores.values()) if scores else 0.0
+            if min(scores.values(), default=0.0) == 0.0:
+                score = 0.0
+            free = {}
+            if edge.target != END:
+                free = {k: free_value(self.cell, edge.target, k, v, state) for k, v in frames_of[m].items()}
+            options.append(Option(edge.source, edge.target, m, edge.modes[m], score, scores, free,
+                                  frames_of[m], pulls[m]))
+        return options
+
+    def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:
+        refs: dict[FrameRef, np.ndarray] = {("robot", ""): self.base}
+        refs.update({("now", o): p for o, p in state.objects.items()})
+        refs.update({("goal", o): np.asarray(p, float) for o, p in goal.items()})
+        return refs
+
+    def _variants(self, entity: str, x: np.ndarray) -> np.ndarray:
+        """The end effector's state in each of its symmetric variants; an object's as it is."""
+        return variants(x, self.cell.robot.ee_symmetry) if entity == EE else x[None]
+
+    @staticmethod
+    def _entity_state(entity: str, state: CellState) -> np.ndarray:
+        if entity == EE:
+            return np.r_[state.ee, state.gripper]
+        return state.objects[entity]
+
+    # -- files ----------------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        def tpgmm(spec: tuple[FrameRef, ...], m: TPGMM) -> dict[str, Any]:
+            return {"frames": [list(r) for r in spec], "dim": m.dim, "weights": m.weights.tolist(),
+                    "means": m.means.tolist(), "covariances": m.covariances.tolist()}
+        return {"format": FORMAT, "format_version": FORMAT_VERSION, "cell": self.cell.name,
+                "threshold": self.threshold, "provenance": self.provenance,
+                "plans": [list(p) for p in self.plans],
+                "edges": [{"from": e.source, "to": e.target, "modes": [list(m) for m in e.modes],
+                           "counts": list(e.counts),
+                           "params": {k: tpgmm(*v) for k, v in e.params.items()},
+                           "entities": {k: tpgmm(*v) for k, v in e.entities.items()}} for e in self.edges]}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the GTN to ``path`` (JSON), atomically."""
+        from skillcell.schema import validate
+        path = Path(path)
+        data = self.to_dict()
+        validate(data, "gtn", path=path, what="GTN to write:")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(data, allow_nan=False) + "\n")
+        os.replace(tmp, path)
+        return path
+
+
+def _confidence(model: TPGMM, m: int, frames: Sequence[Frame], x: np.ndarray) -> float:
+    """Chi-square confidence of ``x`` under component ``m`` in the frame that finds it least
+    typical: the entity must keep every relation the mode holds to (an irrelevant frame's broad
+    Gaussian never objects, where a product of broad Gaussians would be narrow)."""
+    worst = 0.0
+    q = model.layout.quaternion_slices[0]
+    for f, frame in enumerate(frames):
+        diff = frame.to_local(x) - model.means[m, f]
+        if np.dot(frame.to_local(x)[q], model.means[m, f][q]) < 0:   # q and -q are one rotation
+            diff[q] = -frame.to_local(x)[q] - model.means[m, f][q]
+        worst = max(worst, float(diff @ np.linalg.solve(model.covariances[m, f], diff)))
+    return float(chi2.sf(worst, df=model.dim))
+
+
+def _pulls(covs: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
+    """How much each frame pulls a product mean: its share of the precision (trace) over the
+    position and over the orientation block; ``covs`` (P, D, D) the frames' Gaussians in the world."""
+    prec = np.linalg.inv(covs)
+    out = {}
+    for block, s in (("position", layout.position_slices[0]), ("orientation", layout.quaternion_slices[0])):
+        share = np.array([np.trace(p[s, s]) for p in prec])
+        share /= share.sum()
+        for r, w in zip(spec, share, strict=True):
+            out.setdefault(":".join(x for x in r if x), {})[block] = round(float(w), 3)
+    return out
+
+
+def free_value(cell: Cell, skill_name: str, name: str, frame: np.ndarray, state: CellState) -> np.ndarray:
+    """The free value (a point (3,) on the surface under it, or a yaw (1,)) that gives the
+    carried object the frame ``frame`` (7,)."""
+    skill = cell.skill(skill_name)
+    param = next(p for p in skill.free if p.name == name)
+    carried = carried_object(skill)
+    if param.kind == "position":
+        return np.r_[frame[:2], surface_below(cell, frame, state.objects, exclude=carried)]
+    return np.array([stance_of(cell.objects[carried], frame).yaw])
+
+
+# -- Alg. 1 -------------------------------------------------------------------------------------
+def _edge_specs(cell: Cell, target: str, goal_objects: Sequence[str]
+                ) -> tuple[dict[str, tuple[FrameRef, ...]], dict[str, tuple[FrameRef, ...]]]:
+    robot: FrameRef = ("robot", "")
+    every_goal = tuple(("goal", o) for o in goal_objects)
+    if target == END:
+        return {}, {**{o: (robot, ("goal", o)) for o in goal_objects}, EE: (robot, *every_goal)}
+    skill = cell.skill(target)
+    goals = tuple(("goal", o) for o in skill.objects if o in goal_objects)
+    params = {p.name: (robot, *(("now", o) for o in skill.objects), *goals) for p in skill.free}
+    free = tuple(("free", p.name) for p in skill.free)
+    if not skill.objects:
+        return params, {EE: (robot, *every_goal)}
+    entities = {o: (robot, *(("now", q) for q in skill.objects if q != o), *free, *goals) for o in skill.objects}
+    return params, entities
+
+
+def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Mapping[str, Any] | None = None,
+              threshold: float = THRESHOLD) -> GTN:
+    """Alg. 1 from the hybrid search's plans."""
+    if not plans:
+        raise SkillcellError("no plans to learn a GTN from")
+    samples: dict[tuple[str, str], list[tuple[tuple[str, ...], CellState, dict, dict]]] = {}
+    discrete = []
+    for problem, plan in plans:
+        skills = plan.skills
+        discrete.append(skills)
+        states = [plan.initial] + [s.state for s in plan.steps]
+        sequence = [START, *skills, END]
+        for n in range(len(sequence) - 1):
+            frames = plan.steps[n].frames if n < len(plan.steps) else {}
+            samples.setdefault((sequence[n], sequence[n + 1]), []).append((skills, states[n], frames, problem.goal))
+    goal_objects = sorted({o for p, _ in plans for o in p.goal})
+    base = np.asarray(cell.robot.base, float)
+    edges = []
+    for (source, target), rows in samples.items():
+        modes = tuple(dict.fromkeys(r[0] for r in rows))   # eq. (5): the distinct discrete plans
+        params_spec, entities_spec = _edge_specs(cell, target, goal_objects)
+        params, entities = {}, {}
+        for name, spec in params_spec.items():
+            params[name] = (spec, _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base))
+        for entity, spec in entities_spec.items():
+            value = (lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE else (lambda r, o=entity: r[1].objects[o])
+            entities[entity] = (spec, _fit_modes(rows, modes, spec, value, base))
+        counts = tuple(sum(r[0] == m for r in rows) for m in modes)
+        edges.append(EdgeModel(source, target, modes, counts, params, entities))
+    prov = {"skillcell_version": __version__, "plans": len(plans), **(provenance or {})}
+    return GTN(cell, edges, list(dict.fromkeys(discrete)), prov, threshold)
+
+
+def _fit_modes(rows, modes, spec, value, base: np.ndarray) -> TPGMM:
+    """One component per mode, fitted to that mode's rows: ``value(row)`` seen from the frames ``spec``."""
+    dim = len(value(rows[0]))
+    layout = _layout(dim)
+    weights, means, covs = [], [], []
+    for m in modes:
+        mine = [r for r in rows if r[0] == m]
+        Z = []
+        for r in mine:
+            x = value(r)
+            Z.append([_frame(ref, r, layout, base).to_local(x) for ref in spec])
+        fit = fit_tpgmm(np.array(Z), 1, layout, init="kmeans", reg_covar=_prior(layout)).model
+        weights.append(len(mine))
+        means.append(fit.means[0])
+        covs.append(fit.covariances[0])
+    w = np.array(weights, float)
+    return TPGMM(w / w.sum(), np.array(means), np.array(covs), layout)
+
+
+def _frame(ref: FrameRef, row, layout: Layout, base: np.ndarray) -> Frame:
+    kind, name = ref
+    _, state, frames, goal = row
+    pose = {"robot": lambda: base, "now": lambda: state.objects[name],
+            "goal": lambda: goal[name], "free": lambda: frames[name]}[kind]()
+    return Frame.from_pose(pose, layout)
+
+
+def load_gtn(path: str | Path, cell: Cell) -> GTN:
+    """Read a GTN file written for ``cell``; refuses another format, version or cell, a file
+    that breaks the schema, or arrays that disagree with their frames, naming the field."""
+    from skillcell.schema import validate
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SkillcellError("no such GTN file", path=path) from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise SkillcellError(f"not a GTN file: not valid JSON ({e})", path=path) from None
+    _check_header(data, path, FORMAT, FORMAT_VERSION, "GTN file")
+    validate(data, "gtn", path=path, what="does not match its schema:")
+    if data["cell"] != cell.name:
+        raise SkillcellError(f"the GTN is for cell {data['cell']}, not {cell.name}", path=path,
+                             field="/cell", value=data["cell"])
+    edges = []
+    for i, e in enumerate(data["edges"]):
+        models = {}
+        for part in ("params", "entities"):
+            models[part] = {}
+            for name, t in e[part].items():
+                field_ = f"/edges/{i}/{part}/{name}"
+                try:
+                    w, mu, cov = (np.array(t[k], float) for k in ("weights", "means", "covariances"))
+                    model = TPGMM(w, mu, cov, _layout(t["dim"]))
+                except ValueError as err:
+                    raise SkillcellError(f"inconsistent arrays: {err}", path=path, field=field_) from None
+                if model.n_frames != len(t["frames"]) or model.n_components != len(e["modes"]):
+                    raise SkillcellError(f"{model.n_frames} frames and {model.n_components} components for "
+                                         f"{len(t['frames'])} frames and {len(e['modes'])} modes",
+                                         path=path, field=field_)
+                models[part][name] = (tuple(tuple(r) for r in t["frames"]), model)
+        for skill in (e["from"], e["to"]):
+            if skill not in (START, END) and skill not in cell.skills:
+                raise SkillcellError(f"the GTN names skill {skill}, which cell {cell.name} does not have",
+                                     path=path, field=f"/edges/{i}", value=skill)
+        edges.append(EdgeModel(e["from"], e["to"], tuple(tuple(m) for m in e["modes"]), tuple(e["counts"]),
+                               models["params"], models["entities"]))
+    return GTN(cell, edges, [tuple(p) for p in data["plans"]], data["provenance"], data["threshold"])
+
+
+def distinct_plans(plans: Sequence[tuple[Problem, Plan]]) -> list[tuple[str, ...]]:
+    """The distinct discrete plans ``xi_d`` in order of first appearance."""
+    return list(dict.fromkeys(p.skills for _, p in plans))
+

@@ -1,0 +1,81 @@
+"""The online loop (paper Alg. 2 with physical execution): the GTN decides the next skill and its
+parameters from the observed state, the skill's reference is retrieved from its bundle and
+executed on the arm, the new observed state comes back, until the GTN reaches its end node or
+finds the state unrecoverable. Success is judged physically, by the benchmark's goal test.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from skillcell.config import Cell
+from skillcell.execution.motion import MotionPath
+from skillcell.execution.trial import run_learned, settle
+from skillcell.planning.gtn import END, GTN, START
+from skillcell.planning.problems import Problem, goal_reached
+from skillcell.skills.bundle import SkillBundle
+
+MAX_STEPS = 30   # skills per problem before the loop is called stuck
+
+
+@dataclass
+class Episode:
+    """One problem solved online: the outcome, every decision (as explanation records) and times."""
+
+    problem: Problem
+    success: bool
+    reason: str | None
+    decisions: list[dict[str, Any]] = field(default_factory=list)
+    skills: list[str] = field(default_factory=list)
+    planning_s: float = 0.0
+    total_s: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"problem": self.problem.to_dict(), "success": self.success, "reason": self.reason,
+                "skills": self.skills, "planning_s": self.planning_s, "total_s": self.total_s,
+                "decisions": self.decisions}
+
+
+def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
+                 problem: Problem, *, max_steps: int = MAX_STEPS,
+                 on_cycle: Callable[[str, int], None] | None = None) -> Episode:
+    """Put the cell in ``problem``'s initial state and solve it with ``gtn``; ``on_cycle(skill,
+    cycle)`` is called after every control cycle (for faults injected in tests)."""
+    t0 = time.perf_counter()
+    driver = motion.driver
+    driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
+    state = settle(motion)
+    home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
+    episode = Episode(problem, False, None)
+    node = START
+    for _ in range(max_steps):
+        decision = gtn.decide(node, state, problem.goal)
+        episode.planning_s += decision.seconds
+        episode.decisions.append(decision.to_dict())
+        if decision.chosen is None:
+            episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}"
+            break
+        if decision.skill == END:
+            missing = goal_reached(cell, state, problem.goal, home)
+            episode.success = not missing
+            episode.reason = "; ".join(missing) or None
+            break
+        skill = decision.skill
+        episode.skills.append(skill)
+        cycles = iter(range(10**9))
+        hook = (lambda s=skill: on_cycle(s, next(cycles))) if on_cycle else None
+        outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook)
+        if outcome.unreachable:   # nothing moved: the same decision would come again
+            episode.decisions[-1]["unreachable"] = outcome.unreachable
+            episode.reason = f"{skill} unreachable: {outcome.unreachable}"
+            break
+        node, state = skill, outcome.observed
+    else:
+        episode.reason = f"no end after {max_steps} skills"
+    episode.total_s = time.perf_counter() - t0
+    return episode
