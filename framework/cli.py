@@ -344,7 +344,54 @@ def build_parser() -> argparse.ArgumentParser:
     srun.add_argument("--seed", type=int, default=0, help="the random start")
     srun.add_argument("--gui", action="store_true", help="show the PyBullet window")
     srun.set_defaults(run=_skill_run)
+
+    bench = sub.add_parser("bench", help="a task end to end: training plans by hybrid search, the GTN, "
+                                         "validation problems solved online on the emulated arm")
+    bench.add_argument("task", help="task1, task2, task3, assembly, or a cell config file")
+    bench.add_argument("--train", type=int, default=100, help="training problems (default 100)")
+    bench.add_argument("--validation", type=int, default=100, help="validation problems (default 100)")
+    bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
+    bench.add_argument("--time-limit", type=float, default=5.0,
+                       help="s of hybrid search per training problem (default 5)")
+    bench.add_argument("--out", type=Path,
+                       help="directory for the dataset, GTN and episodes (default runs/<cell>)")
+    bench.add_argument("--json", type=Path, help="also write the report here")
+    bench.add_argument("--quiet", action="store_true", help="no progress bars")
+    bench.set_defaults(run=_bench)
+    expl = sub.add_parser("explain", help="why the GTN chose what it did: the decisions of solved problems")
+    expl.add_argument("episodes", type=Path, help="episodes.json written by skillcell bench")
+    expl.add_argument("--problem", type=int, help="only this validation problem")
+    expl.add_argument("--failed", action="store_true", help="only the problems that failed")
+    expl.set_defaults(run=_explain)
     return ap
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from skillcell.config import load_cell
+    from skillcell.planning import benchmark
+    from skillcell.plugins import load_skill
+    name = benchmark.TASKS.get(args.task, args.task)
+    shipped = Path(__file__).resolve().parents[1] / "cells" / f"{name}.yaml"
+    path = Path(args.task) if Path(args.task).is_file() else shipped
+    cell = load_cell(path)
+    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    out = args.out or Path("runs") / cell.name
+    report = benchmark.run(cell, bundles, out, train=args.train, validation=args.validation, seed=args.seed,
+                           jobs=args.jobs, time_limit=args.time_limit, progress=not args.quiet)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    print(f"{cell.name}: {args.train} training and {args.validation} validation problems (seed {args.seed}); "
+          f"files in {out}/")
+    print(benchmark.table(report))
+    return 0
+
+
+def _explain(args: argparse.Namespace) -> int:
+    from skillcell.planning.explain import explain_episodes
+    print(explain_episodes(args.episodes, problem=args.problem, failed_only=args.failed))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -74,7 +74,8 @@ class Dataset:
 
 
 def state_dict(s: CellState) -> dict[str, Any]:
-    return {"ee": s.ee.tolist(), "gripper": float(s.gripper), "objects": {k: v.tolist() for k, v in s.objects.items()}}
+    return {"ee": s.ee.tolist(), "gripper": float(s.gripper),
+            "objects": {k: v.tolist() for k, v in s.objects.items()}}
 
 
 def state_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> CellState:

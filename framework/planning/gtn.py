@@ -172,7 +172,8 @@ class GTN:
         per_skill: dict[str, Option] = {}
         for o in sorted(options, key=lambda o: -o.score):
             per_skill.setdefault(f"{o.source}->{o.skill}", o)
-        return Decision(node, best, list(per_skill.values()), self.threshold, recovery, time.perf_counter() - t0)
+        return Decision(node, best, list(per_skill.values()), self.threshold, recovery,
+                        time.perf_counter() - t0)
 
     def score_edge(self, edge: EdgeModel, state: CellState, goal: Mapping[str, np.ndarray]) -> list[Option]:
         """Each mode of ``edge`` with its optimal free parameters (eq. 6) and score (eq. 7)."""
@@ -189,10 +190,10 @@ class GTN:
             except KeyError:
                 return []
             gmm = model.in_frames(frames)
-            _, covs = model.frame_gaussians(frames)
+            _, precisions = model.frame_gaussians(frames)
             for m in range(n_modes):
                 frames_of[m][name] = _canonical(gmm.means[m])
-                pulls[m][name] = _pulls(covs[m], spec, model.layout)
+                pulls[m][name] = _pulls(precisions[m], spec, model.layout)
         options = []
         for m in range(n_modes):
             scores = {}
@@ -270,10 +271,9 @@ def _confidence(model: TPGMM, m: int, frames: Sequence[Frame], x: np.ndarray) ->
     return float(chi2.sf(worst, df=model.dim))
 
 
-def _pulls(covs: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
+def _pulls(prec: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
     """How much each frame pulls a product mean: its share of the precision (trace) over the
-    position and over the orientation block; ``covs`` (P, D, D) the frames' Gaussians in the world."""
-    prec = np.linalg.inv(covs)
+    position and over the orientation block; ``prec`` (P, D, D) the frames' precisions in the world."""
     out = {}
     for block, s in (("position", layout.position_slices[0]), ("orientation", layout.quaternion_slices[0])):
         share = np.array([np.trace(p[s, s]) for p in prec])
@@ -307,7 +307,8 @@ def _edge_specs(cell: Cell, target: str, goal_objects: Sequence[str]
     free = tuple(("free", p.name) for p in skill.free)
     if not skill.objects:
         return params, {EE: (robot, *every_goal)}
-    entities = {o: (robot, *(("now", q) for q in skill.objects if q != o), *free, *goals) for o in skill.objects}
+    entities = {o: (robot, *(("now", q) for q in skill.objects if q != o), *free, *goals)
+                for o in skill.objects}
     return params, entities
 
 
@@ -325,7 +326,8 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
         sequence = [START, *skills, END]
         for n in range(len(sequence) - 1):
             frames = plan.steps[n].frames if n < len(plan.steps) else {}
-            samples.setdefault((sequence[n], sequence[n + 1]), []).append((skills, states[n], frames, problem.goal))
+            edge = (sequence[n], sequence[n + 1])
+            samples.setdefault(edge, []).append((skills, states[n], frames, problem.goal))
     goal_objects = sorted({o for p, _ in plans for o in p.goal})
     base = np.asarray(cell.robot.base, float)
     edges = []
@@ -336,7 +338,8 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
         for name, spec in params_spec.items():
             params[name] = (spec, _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base))
         for entity, spec in entities_spec.items():
-            value = (lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE else (lambda r, o=entity: r[1].objects[o])
+            value = ((lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE
+                     else (lambda r, o=entity: r[1].objects[o]))
             entities[entity] = (spec, _fit_modes(rows, modes, spec, value, base))
         counts = tuple(sum(r[0] == m for r in rows) for m in modes)
         edges.append(EdgeModel(source, target, modes, counts, params, entities))
@@ -374,7 +377,6 @@ def _frame(ref: FrameRef, row, layout: Layout, base: np.ndarray) -> Frame:
 def load_gtn(path: str | Path, cell: Cell) -> GTN:
     """Read a GTN file written for ``cell``; refuses another format, version or cell, a file
     that breaks the schema, or arrays that disagree with their frames, naming the field."""
-    from skillcell.schema import validate
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -382,6 +384,12 @@ def load_gtn(path: str | Path, cell: Cell) -> GTN:
         raise SkillcellError("no such GTN file", path=path) from None
     except (ValueError, UnicodeDecodeError) as e:
         raise SkillcellError(f"not a GTN file: not valid JSON ({e})", path=path) from None
+    return load_gtn_data(data, cell, path)
+
+
+def load_gtn_data(data: Any, cell: Cell, path: Path | None = None) -> GTN:
+    """The GTN of parsed file contents ``data`` (see :func:`load_gtn`)."""
+    from skillcell.schema import validate
     _check_header(data, path, FORMAT, FORMAT_VERSION, "GTN file")
     validate(data, "gtn", path=path, what="does not match its schema:")
     if data["cell"] != cell.name:

@@ -68,7 +68,7 @@ def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motio
         skill = decision.skill
         episode.skills.append(skill)
         cycles = iter(range(10**9))
-        hook = (lambda s=skill: on_cycle(s, next(cycles))) if on_cycle else None
+        hook = (lambda s=skill, c=cycles: on_cycle(s, next(c))) if on_cycle else None
         outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook)
         if outcome.unreachable:   # nothing moved: the same decision would come again
             episode.decisions[-1]["unreachable"] = outcome.unreachable

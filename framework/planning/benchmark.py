@@ -1,0 +1,155 @@
+"""The task benchmark (shared BENCHMARK.md): training plans by the hybrid search, the GTN learned
+from them, and validation problems solved online with physical execution; one JSON report and a
+table beside the paper's row.
+
+Everything it makes goes to ``out/``: ``plans.json`` (the dataset Xi), ``gtn.json``,
+``episodes.json`` (each validation problem's decisions, for ``skillcell explain``) and
+``report.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from skillcell import __version__
+from skillcell.config import Cell, load_cell
+from skillcell.execution.motion import MotionPath
+from skillcell.planning.dataset import Dataset, generate
+from skillcell.planning.gtn import GTN, learn_gtn
+from skillcell.planning.online import Episode, solve_online
+from skillcell.planning.problems import draw_problem, generate_problems
+from skillcell.skills.bundle import SkillBundle
+
+TASKS = {"task1": "scrabble-task1", "task2": "scrabble-task2", "task3": "scrabble-task3",
+         "assembly": "assembly"}
+PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
+    "scrabble-task1": (100, 7.3, (12, 20, 28), 2.8, 5.8, 0.7, 1.00),
+    "scrabble-task2": (150, 18.1, (15, 27, 32), 7.8, 8.9, 0.8, 0.96),
+    "scrabble-task3": (500, 101, (29, 53, 256), 245, 19.5, 1.5, 0.95),
+    "assembly": (80, 2.5, (12, 19, 27), 1.3, 3.8, 0.3, 1.00),
+}
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_validation(cell_path: str, gtn_data: dict, bundles: Mapping[str, SkillBundle]) -> None:
+    from skillcell.planning.gtn import load_gtn_data
+    from skillcell.plugins import load_driver
+    cell = load_cell(cell_path)
+    driver = load_driver(cell)
+    _WORKER.update(cell=cell, gtn=load_gtn_data(gtn_data, cell), bundles=bundles,
+                   motion=MotionPath(cell.robot, driver))
+
+
+def _validate(job: tuple[int, int]) -> Episode:
+    index, seed = job
+    w = _WORKER
+    problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
+    return solve_online(w["cell"], w["gtn"], w["bundles"], w["motion"], problem)
+
+
+def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
+        seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True) -> dict[str, Any]:
+    """The whole benchmark; returns the report (also written to ``out/report.json``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    problems = generate_problems(cell, "training", train, seed)
+    dataset, t_d = generate(cell, bundles, problems, seed=seed, jobs=jobs, progress=progress,
+                            time_limit=time_limit)
+    dataset.save(out / "plans.json")
+    plans = dataset.plans
+    t0 = time.perf_counter()
+    gtn = learn_gtn(cell, plans, {"dataset": "plans.json", "seed": seed})
+    t_l = time.perf_counter() - t0
+    gtn.save(out / "gtn.json")
+    episodes = _run_validation(cell, gtn, bundles, validation, seed, jobs, progress)
+    (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
+    report = _report(cell, dataset, t_d, gtn, t_l, episodes, seed)
+    (out / "report.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    return report
+
+
+def _run_validation(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], count: int, seed: int,
+                    jobs: int, progress: bool) -> list[Episode]:
+    jobs_list = [(k, seed) for k in range(count)]
+    init = (str(cell.path), gtn.to_dict(), dict(bundles))
+    bar = tqdm(total=count, desc="validation", unit="problem", disable=not progress, leave=False)
+    episodes = []
+    if jobs > 1:
+        with multiprocessing.get_context("spawn").Pool(jobs, _init_validation, init) as pool:
+            for e in pool.imap(_validate, jobs_list):
+                episodes.append(e)
+                bar.update()
+    else:
+        _init_validation(*init)
+        for j in jobs_list:
+            episodes.append(_validate(j))
+            bar.update()
+        _WORKER["motion"].driver.close()
+    bar.close()
+    return episodes
+
+
+def _stats(x: list[float]) -> dict[str, float]:
+    a = np.asarray(x, float) if x else np.zeros(1)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, episodes: list[Episode],
+            seed: int) -> dict:
+    per_problem = [s.plan.seconds for s in dataset.solved if s.plan is not None]
+    t_e = [d["t_ms"] for e in episodes for d in e.decisions]
+    return {
+        "cell": cell.name, "seed": seed, "skillcell_version": __version__,
+        "train": len(dataset.solved), "validation": len(episodes),
+        "t_D_s": {"total": t_d, "per_problem": _stats(per_problem),
+                  "unsolved": [{"problem": s.problem.index, "reason": s.reason}
+                               for s in dataset.solved if s.plan is None]},
+        "gtn": {"nodes": len(gtn.nodes), "edges": len(gtn.edges), "tpgmms": gtn.n_tpgmms,
+                "plans": [list(p) for p in gtn.plans]},
+        "t_L_s": t_l,
+        "t_E_ms": _stats(t_e),
+        "t_V_s": {"planning": _stats([e.planning_s for e in episodes]),
+                  "with_execution": _stats([e.total_s for e in episodes])},
+        "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+                     for e in episodes if not e.success],
+    }
+
+
+def table(report: dict[str, Any]) -> str:
+    """The report as a table beside the paper's row for the same task."""
+    xi, t_d, g, t_l, t_v, t_e, success = PAPER.get(report["cell"], (None,) * 7)
+    gtn = report["gtn"]
+    rows = [
+        ("training problems (Xi)", f"{report['train']}", f"{xi}"),
+        ("t_D: plan generation", f"{report['t_D_s']['total']:.1f} s "
+         f"({report['t_D_s']['per_problem']['median']:.2f} s/problem median)", f"{t_d} h"),
+        ("|G|: nodes, edges, TP-GMMs", f"({gtn['nodes']}, {gtn['edges']}, {gtn['tpgmms']}), "
+         f"{len(gtn['plans'])} plans", f"{g}"),
+        ("t_L: GTN learning", f"{report['t_L_s']:.3f} s", f"{t_l} s"),
+        ("t_E: one GTN query", f"{report['t_E_ms']['median']:.2f} ms median, "
+         f"{report['t_E_ms']['p99']:.2f} ms p99", f"{t_e} s"),
+        ("t_V: per problem, planning", f"{report['t_V_s']['planning']['median'] * 1e3:.1f} ms median", ""),
+        ("t_V: per problem, with execution", f"{report['t_V_s']['with_execution']['median']:.1f} s median",
+         f"{t_v} s"),
+        ("success", f"{100 * report['success_rate']:.0f} % of {report['validation']}",
+         f"{100 * success:.0f} %" if success is not None else ""),
+    ]
+    w = max(len(r[0]) for r in rows)
+    v = max(len(r[1]) for r in rows)
+    lines = [f"{'':{w}}  {'skillcell':{v}}  paper", f"{'-' * w}  {'-' * v}  -----"]
+    lines += [f"{a:{w}}  {b:{v}}  {c}" for a, b, c in rows]
+    for f in report["failures"]:
+        lines.append(f"  failed: validation problem {f['problem']}: {f['reason']}")
+    for f in report["t_D_s"]["unsolved"]:
+        lines.append(f"  no training plan: problem {f['problem']}: {f['reason']}")
+    return "\n".join(lines)
+

@@ -1,0 +1,68 @@
+"""Explanations (paper Sec. V-B-4), readable: for every decision, why this skill and these
+parameters, the alternatives with their scores, which entity's constraint decided, how each
+frame of the current and goal state pulled each free parameter, and what recovery did.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from skillcell.errors import SkillcellError
+
+
+def explain_decision(d: dict[str, Any]) -> list[str]:
+    """Lines explaining one decision record (:meth:`skillcell.planning.gtn.Decision.to_dict`)."""
+    lines = []
+    c = d["chosen"]
+    if d["recovery"]:
+        r = d["recovery"]
+        lines.append(f"  failure detected after {d['node']}: {r['reason']}; scored all {r['edges_scored']} "
+                     "edges (eq. 10)")
+        if not r["recovered"]:
+            best = r["best"]
+            which = f"{best['from']} -> {best['skill']} scores {best['score']:.3g}" if best else "is none"
+            lines.append(f"  unrecoverable: the best edge {which}, below {d['threshold']:g}")
+            return lines
+        lines.append(f"  recovered: resuming as after {c['from']}")
+    free = ", ".join(f"{k} = [{', '.join(f'{x:.3f}' for x in v)}]" for k, v in c["free"].items()) or "none"
+    lines.append(f"  {c['from']} -> {c['skill']}  score {c['score']:.3g} (threshold {d['threshold']:g}), "
+                 f"mode {c['mode']} (as in plan {' '.join(c['plan'])}), free: {free}  [{d['t_ms']:.2f} ms]")
+    lines.append("    confidence per entity: " + ", ".join(f"{k} {v:.3g}" for k, v in c["entities"].items()) +
+                 f"; decided by {d['decided_by']}")
+    for name, frames in c["pulls"].items():
+        pulls = ", ".join(f"{f} {w['position']:.0%}/{w['orientation']:.0%}" for f, w in frames.items())
+        lines.append(f"    {name} pulled by (position/orientation): {pulls}")
+    others = [a for a in d["alternatives"] if (a["from"], a["skill"]) != (c["from"], c["skill"])][:4]
+    if others:
+        listed = ", ".join(f"{a['from']} -> {a['skill']} {a['score']:.3g}" for a in others)
+        lines.append(f"    alternatives: {listed}")
+    return lines
+
+
+def explain_episodes(path: str | Path, *, problem: int | None = None, failed_only: bool = False) -> str:
+    """The decisions of the episodes in ``path`` (``episodes.json`` of ``skillcell bench``)."""
+    path = Path(path)
+    try:
+        episodes = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SkillcellError("no such episodes file", path=path) from None
+    except ValueError as e:
+        raise SkillcellError(f"not an episodes file: not valid JSON ({e})", path=path) from None
+    if not isinstance(episodes, list) or not all(isinstance(e, dict) and "decisions" in e for e in episodes):
+        raise SkillcellError("not an episodes file: expected a list of episodes with decisions", path=path)
+    chosen = [e for e in episodes if (problem is None or e["problem"]["index"] == problem)
+              and not (failed_only and e["success"])]
+    if problem is not None and not chosen:
+        raise SkillcellError(f"no validation problem {problem} in the file", path=path)
+    out = []
+    for e in chosen:
+        verdict = "solved" if e["success"] else f"FAILED: {e['reason']}"
+        out.append(f"problem {e['problem']['index']}: {verdict}; {len(e['skills'])} skills, "
+                   f"planning {1e3 * e['planning_s']:.1f} ms, {e['total_s']:.1f} s in all")
+        for d in e["decisions"]:
+            out += explain_decision(d)
+            if "unreachable" in d:
+                out.append(f"    execution: {d['unreachable']}")
+    return "\n".join(out)

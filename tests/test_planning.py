@@ -1,0 +1,165 @@
+"""Planning on Task-1's shipped skill bundles: the hybrid search, the plan dataset, the GTN
+(learning, choice, files) and explanations. Small seeded problem sets; the full sizes are
+`skillcell bench task1`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skillcell.config import load_cell
+from skillcell.errors import SkillcellError
+from skillcell.planning.dataset import generate, load_dataset
+from skillcell.planning.explain import explain_episodes
+from skillcell.planning.gtn import END, START, distinct_plans, learn_gtn, load_gtn
+from skillcell.planning.problems import generate_problems, goal_reached
+from skillcell.planning.search import HybridSearch, NoPlan, initial_state
+from skillcell.plugins import load_skill
+from skillcell.skills.bundle import SkillBundle
+
+ROOT = Path(__file__).resolve().parents[1]
+CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+
+
+@pytest.fixture(scope="module")
+def bundles() -> dict[str, SkillBundle]:
+    return {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+
+
+@pytest.fixture(scope="module")
+def dataset(bundles):
+    problems = generate_problems(CELL, "training", 12, seed=3)
+    data, _ = generate(CELL, bundles, problems, seed=3, jobs=2, progress=False, time_limit=20.0)
+    return data
+
+
+def test_search_reaches_the_goal_in_prediction_with_a_stance_change(bundles, dataset):
+    search = HybridSearch(CELL, bundles)
+    lengths = set()
+    for problem, plan in dataset.plans:
+        last = plan.steps[-1].state
+        assert not goal_reached(CELL, last, problem.goal, search.home_ee), problem.index
+        assert all(step.confidence >= search.precondition for step in plan.steps)
+        lengths.add(len(plan.steps))
+    assert len(dataset.plans) == len(dataset.solved), [s.reason for s in dataset.solved if s.plan is None]
+    # the same stance needs a pick, a turn, a put-down and a reset; a stance change re-orients
+    assert min(lengths) <= 4 and max(lengths) >= 9, lengths
+    assert any("Re_St2Fl" in p.skills or "Re_Fl2St" in p.skills for _, p in dataset.plans)
+
+
+def test_search_stops_at_its_time_limit(bundles, dataset):
+    problem, plan = max(dataset.plans, key=lambda pp: len(pp[1].steps))
+    search = HybridSearch(CELL, bundles, time_limit=0.05)
+    with pytest.raises(NoPlan, match="time limit"):
+        search.solve(initial_state(CELL, problem.initial, search.kinematics), problem.goal)
+
+
+def test_dataset_round_trip_and_refusals(dataset, tmp_path):
+    path = dataset.save(tmp_path / "plans.json")
+    again = load_dataset(path, CELL)
+    assert [p.skills for _, p in again.plans] == [p.skills for _, p in dataset.plans]
+    a, b = again.plans[0][1].steps[-1], dataset.plans[0][1].steps[-1]
+    assert np.allclose(a.state.objects["letter"], b.state.objects["letter"])
+    raw = json.loads(path.read_text())
+    cases = {
+        "bad JSON": (lambda p: p.write_text(path.read_text()[:-50]), "not valid JSON"),
+        "version": (lambda p: p.write_text(json.dumps({**raw, "format_version": 9})), "/format_version"),
+        "field": (lambda p: p.write_text(json.dumps(
+            _set(raw, ["problems", 0, "plan", "actions", 0, "confidence"], 7))),
+                  "/problems/0/plan/actions/0/confidence"),
+        "cell": (lambda p: p.write_text(json.dumps({**raw, "cell": "elsewhere"})), "not scrabble-task1"),
+    }
+    for name, (damage, expected) in cases.items():
+        bad = tmp_path / f"{name}.json"
+        damage(bad)
+        with pytest.raises(SkillcellError) as e:
+            load_dataset(bad, CELL)
+        assert expected in str(e.value) and str(bad) in str(e.value), (name, str(e.value))
+
+
+def test_gtn_holds_the_distinct_plans_and_replays_them(dataset):
+    gtn = learn_gtn(CELL, dataset.plans)
+    assert gtn.plans == distinct_plans(dataset.plans)
+    assert START in gtn.nodes and END in gtn.nodes
+    for edge in gtn.edges:   # eq. (5): one component per distinct plan holding the edge
+        holding = [p for p in gtn.plans if any((a, b) == (edge.source, edge.target)
+                                               for a, b in zip((START, *p), (*p, END), strict=True))]
+        assert list(edge.modes) == holding
+        for _, model in [*edge.params.values(), *edge.entities.values()]:
+            assert model.n_components == len(holding)
+    for problem, plan in dataset.plans:   # on the states the plans predict, the GTN makes their choices
+        node, states = START, [plan.initial] + [s.state for s in plan.steps]
+        for state, want in zip(states, [*plan.skills, END], strict=True):
+            decision = gtn.decide(node, state, problem.goal)
+            assert decision.skill == want and decision.recovery is None, (problem.index, node,
+                                                                          decision.to_dict())
+            node = want
+
+
+def test_gtn_detects_a_state_it_has_not_learned_and_reports_it_unrecoverable(dataset):
+    gtn = learn_gtn(CELL, dataset.plans)
+    problem, plan = dataset.plans[0]
+    state = plan.steps[0].state                 # just after the pick: held up high
+    tilted = dict(state.objects)
+    tilted["letter"] = np.r_[0.3, 0.6, 0.3, 0.3826834, 0, 0, 0.9238795]   # off the platform, tipped 45 deg
+    from dataclasses import replace
+    decision = gtn.decide(plan.skills[0], replace(state, objects=tilted), problem.goal)
+    assert decision.skill is None and decision.recovery and not decision.recovery["recovered"]
+    assert decision.recovery["edges_scored"] == len(gtn.edges)
+
+
+def test_gtn_file_round_trip_and_refusals(dataset, tmp_path):
+    gtn = learn_gtn(CELL, dataset.plans)
+    path = gtn.save(tmp_path / "gtn.json")
+    again = load_gtn(path, CELL)
+    problem, plan = dataset.plans[0]
+    assert again.decide(START, plan.initial, problem.goal).to_dict()["chosen"]["score"] == pytest.approx(
+        gtn.decide(START, plan.initial, problem.goal).to_dict()["chosen"]["score"])
+    raw = json.loads(path.read_text())
+    edge = next(i for i, e in enumerate(raw["edges"]) if e["params"])
+    name = next(iter(raw["edges"][edge]["params"]))
+    means = raw["edges"][edge]["params"][name]["means"]
+    truncated = _set(raw, ["edges", edge, "params", name, "means"], means[:1] if len(means) > 1 else [])
+    cases = {
+        "bad JSON": (path.read_text()[:100], "not valid JSON"),
+        "format": (json.dumps({**raw, "format": "skillcell-plan-dataset"}), "/format"),
+        "schema": (json.dumps(_set(raw, ["edges", 0, "from"], "")), "/edges/0/from"),
+        "arrays": (json.dumps(truncated), f"/edges/{edge}/params/{name}"),
+        "skill": (json.dumps(_set(raw, ["edges", 1, "to"], "Fly")), "/edges/1"),
+    }
+    for case, (text, expected) in cases.items():
+        bad = tmp_path / f"{case}.json"
+        bad.write_text(text)
+        with pytest.raises(SkillcellError) as e:
+            load_gtn(bad, CELL)
+        assert expected in str(e.value) and str(bad) in str(e.value), (case, str(e.value))
+
+
+def test_explain_prints_choices_alternatives_and_frame_pulls(dataset, tmp_path):
+    gtn = learn_gtn(CELL, dataset.plans)
+    problem, plan = max(dataset.plans, key=lambda pp: len(pp[1].steps))
+    node, decisions = START, []
+    for state, want in zip([plan.initial] + [s.state for s in plan.steps], [*plan.skills, END], strict=True):
+        decisions.append(gtn.decide(node, state, problem.goal).to_dict())
+        node = want
+    episode = {"problem": problem.to_dict(), "success": True, "reason": None, "skills": list(plan.skills),
+               "planning_s": 0.01, "total_s": 1.0, "decisions": decisions}
+    path = tmp_path / "episodes.json"
+    path.write_text(json.dumps([episode]))
+    text = explain_episodes(path)
+    assert f"problem {problem.index}: solved" in text
+    assert "Ro_" in text and "pulled by" in text and "decided by letter" in text and "alternatives" in text
+    with pytest.raises(SkillcellError, match="no validation problem 999"):
+        explain_episodes(path, problem=999)
+
+
+def _set(raw, keys, value):
+    out = json.loads(json.dumps(raw))
+    node = out
+    for k in keys[:-1]:
+        node = node[k]
+    node[keys[-1]] = value
+    return out
