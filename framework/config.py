@@ -185,6 +185,14 @@ class DriverConfig:
 
 
 @dataclass(frozen=True)
+class PlannerConfig:
+    """The planner plugins: ``search`` makes training plans, ``online`` is learned from them."""
+
+    search: str = "hybrid-search"
+    online: str = "gtn"
+
+
+@dataclass(frozen=True)
 class BusConfig:
     mode: str
     multicast_scouting: bool
@@ -217,6 +225,7 @@ class Cell:
     regions: dict[str, Region]
     skills: dict[str, Skill]
     problems: ProblemSpace | None = None
+    planner: PlannerConfig = PlannerConfig()
 
     def skill(self, name: str) -> Skill:
         try:
@@ -371,7 +380,7 @@ class _Builder:
             bus=BusConfig(bus.get("mode", "peer"), bool(bus.get("multicast_scouting", False)),
                           tuple(bus.get("connect", [])), tuple(bus.get("listen", []))),
             fixtures=fixtures, objects=objects, regions=regions, skills=skills,
-            problems=self.problems(objects, regions))
+            problems=self.problems(objects, regions), planner=PlannerConfig(**raw.get("planner", {})))
 
     def problems(self, objects: dict[str, ObjectSpec], regions: dict[str, Region]) -> ProblemSpace | None:
         raw = self.raw.get("problems")

@@ -6,6 +6,7 @@ declares. A missing or broken plugin is reported with its group, name, distribut
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ from skillcell.execution.driver import Driver
 from skillcell.skills.bundle import SkillBundle, load_bundle
 
 DRIVERS = "skillcell.drivers"
+PLANNERS = "skillcell.planners"
 SKILLS = "skillcell.skills"
 
 
@@ -77,3 +79,13 @@ def load_skill(name: str | Path, *, cell: str | None = None) -> SkillBundle:
         return load_bundle(found)
     raise SkillcellError(f"skill plugin {key!r} refers to a {type(found).__name__}; expected a bundle "
                          "directory (a path), a SkillBundle or a callable giving one")
+
+
+def load_planner(cell: Cell, role: str, bundles: Mapping[str, SkillBundle], **options: Any) -> Any:
+    """The planner ``cell.planner.<role>`` (``"search"`` or ``"online"``) made for ``cell``."""
+    name = getattr(cell.planner, role)
+    try:
+        factory = load(PLANNERS, name)
+    except SkillcellError as e:
+        raise SkillcellError(e.message, path=cell.path, field=f"/planner/{role}", value=name) from None
+    return factory(cell, bundles, **options)

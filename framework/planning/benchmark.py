@@ -23,9 +23,10 @@ from skillcell import __version__
 from skillcell.config import Cell, load_cell
 from skillcell.execution.motion import MotionPath
 from skillcell.planning.dataset import Dataset, generate
-from skillcell.planning.gtn import GTN, learn_gtn
+from skillcell.planning.gtn import GTN
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems
+from skillcell.plugins import load_planner
 from skillcell.skills.bundle import SkillBundle
 
 TASKS = {"task1": "scrabble-task1", "task2": "scrabble-task2", "task3": "scrabble-task3",
@@ -40,13 +41,11 @@ PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
 _WORKER: dict[str, Any] = {}
 
 
-def _init_validation(cell_path: str, gtn_data: dict, bundles: Mapping[str, SkillBundle]) -> None:
-    from skillcell.planning.gtn import load_gtn_data
+def _init_validation(cell_path: str, model_path: str, bundles: Mapping[str, SkillBundle]) -> None:
     from skillcell.plugins import load_driver
     cell = load_cell(cell_path)
-    driver = load_driver(cell)
-    _WORKER.update(cell=cell, gtn=load_gtn_data(gtn_data, cell), bundles=bundles,
-                   motion=MotionPath(cell.robot, driver))
+    model = load_planner(cell, "online", bundles).load(model_path)
+    _WORKER.update(cell=cell, gtn=model, bundles=bundles, motion=MotionPath(cell.robot, load_driver(cell)))
 
 
 def _validate(job: tuple[int, int]) -> Episode:
@@ -65,21 +64,22 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
                             time_limit=time_limit)
     dataset.save(out / "plans.json")
     plans = dataset.plans
+    planner = load_planner(cell, "online", bundles)
     t0 = time.perf_counter()
-    gtn = learn_gtn(cell, plans, {"dataset": "plans.json", "seed": seed})
+    gtn = planner.learn(plans, {"dataset": "plans.json", "seed": seed})
     t_l = time.perf_counter() - t0
     gtn.save(out / "gtn.json")
-    episodes = _run_validation(cell, gtn, bundles, validation, seed, jobs, progress)
+    episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, jobs, progress)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
     report = _report(cell, dataset, t_d, gtn, t_l, episodes, seed)
     (out / "report.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
     return report
 
 
-def _run_validation(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], count: int, seed: int,
+def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle], count: int, seed: int,
                     jobs: int, progress: bool) -> list[Episode]:
     jobs_list = [(k, seed) for k in range(count)]
-    init = (str(cell.path), gtn.to_dict(), dict(bundles))
+    init = (str(cell.path), str(model), dict(bundles))
     bar = tqdm(total=count, desc="validation", unit="problem", disable=not progress, leave=False)
     episodes = []
     if jobs > 1:

@@ -27,8 +27,9 @@ from tqdm import tqdm
 from skillcell import __version__
 from skillcell.config import Cell, load_cell
 from skillcell.errors import SkillcellError
+from skillcell.execution.kinematics import ArmKinematics
 from skillcell.planning.problems import Problem
-from skillcell.planning.search import HybridSearch, NoPlan, Plan, Step, initial_state
+from skillcell.planning.search import NoPlan, Plan, Step, initial_state
 from skillcell.schema import validate
 from skillcell.skills.bundle import SkillBundle
 from skillcell.state import CellState
@@ -148,23 +149,25 @@ _WORKER: dict[str, Any] = {}
 
 
 def _init_worker(cell_path: str, bundles: Mapping[str, SkillBundle], options: Mapping[str, Any]) -> None:
+    from skillcell.plugins import load_planner
     cell = load_cell(cell_path)
-    _WORKER["search"] = HybridSearch(cell, bundles, **options)
+    _WORKER.update(cell=cell, kinematics=ArmKinematics(cell.robot),
+                   search=load_planner(cell, "search", bundles, **options))
 
 
 def _solve(problem: Problem) -> Solved:
-    search: HybridSearch = _WORKER["search"]
-    start = initial_state(search.cell, problem.initial, search.kinematics)
+    start = initial_state(_WORKER["cell"], problem.initial, _WORKER["kinematics"])
     try:
-        return Solved(problem, search.solve(start, problem.goal, seed=problem.index))
+        return Solved(problem, _WORKER["search"].solve(start, problem.goal, seed=problem.index))
     except NoPlan as e:
         return Solved(problem, None, e.message)
 
 
 def generate(cell: Cell, bundles: Mapping[str, SkillBundle], problems: Sequence[Problem], *, seed: int,
              jobs: int = 2, progress: bool = True, **options: Any) -> tuple[Dataset, float]:
-    """Solve ``problems`` with the hybrid search (``options`` for :class:`HybridSearch`) over
-    ``jobs`` processes; the dataset and the wall time (s)."""
+    """Solve ``problems`` with the cell's search planner (``options`` for it, for example the
+    :class:`~skillcell.planning.search.HybridSearch` time limit) over ``jobs`` processes; the
+    dataset and the wall time (s)."""
     t0 = time.perf_counter()
     init = (str(cell.path), dict(bundles), options)
     bar = tqdm(total=len(problems), desc="hybrid search", unit="problem", disable=not progress, leave=False)
@@ -181,6 +184,6 @@ def generate(cell: Cell, bundles: Mapping[str, SkillBundle], problems: Sequence[
             solved.append(_solve(p))
             bar.update()
     bar.close()
-    provenance = {"skillcell_version": __version__, "search": dict(options),
+    provenance = {"skillcell_version": __version__, "search": {"plugin": cell.planner.search, **options},
                   "skills": {n: b.provenance.get("recordings", []) for n, b in bundles.items()}}
     return Dataset(cell.name, seed, solved, provenance), time.perf_counter() - t0
