@@ -88,8 +88,10 @@ def test_gtn_holds_the_distinct_plans_and_replays_them(dataset):
         holding = [p for p in gtn.plans if any((a, b) == (edge.source, edge.target)
                                                for a, b in zip((START, *p), (*p, END), strict=True))]
         assert list(edge.modes) == holding
-        for _, model in [*edge.params.values(), *edge.entities.values()]:
-            assert model.n_components == len(holding)
+        for t in edge.params.values():
+            assert t.model.n_components == len(holding) and t.modes == tuple(range(len(holding)))
+        for t in edge.entities.values():   # a mode may take a few components to follow a curved relation
+            assert set(t.modes) == set(range(len(holding))) and t.model.n_components >= len(holding)
     for problem, plan in dataset.plans:   # on the states the plans predict, the GTN makes their choices
         node, states = START, [plan.initial] + [s.state for s in plan.steps]
         for state, want in zip(states, [*plan.skills, END], strict=True):

@@ -74,7 +74,8 @@ def draw(gtn: GTN, out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("gtn", type=Path, help="GTN file (gtn.json)")
     parser.add_argument("cell", type=Path, help="the cell config it was learned for")
     parser.add_argument("--out", type=Path, help="image to write (default: next to the GTN, .png)")

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtrc
 
 from skillcell import __version__
 from skillcell.config import Cell
@@ -50,11 +50,22 @@ START, END = "<start>", "<end>"
 FORMAT = "skillcell-gtn"
 FORMAT_VERSION = 1
 EE = "<ee>"                   # the end effector, judged for skills without objects
-THRESHOLD = 1e-3              # eq. (9): a score below this means the state is not as learned
+THRESHOLD = 1e-9              # eq. (9): a score below this means the state is not as learned
 # covariance prior (squared units): 2 cm, about 10 degrees, 1 cm of gap
 PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
 
 FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
+PER_MODE = 1                  # components per mode of an entity (more over-fit the few samples of a mode)
+SAMPLES_PER_COMPONENT = 6     # samples of a mode per component, at least
+
+
+@dataclass(frozen=True)
+class EdgeTPGMM:
+    """One TP-GMM of an edge: its frames, the model, and the mode each component belongs to."""
+
+    frames: tuple[FrameRef, ...]
+    model: TPGMM
+    modes: tuple[int, ...]
 
 
 @dataclass(frozen=True)
@@ -66,8 +77,8 @@ class EdgeModel:
     target: str
     modes: tuple[tuple[str, ...], ...]
     counts: tuple[int, ...]
-    params: dict[str, tuple[tuple[FrameRef, ...], TPGMM]]
-    entities: dict[str, tuple[tuple[FrameRef, ...], TPGMM]]
+    params: dict[str, EdgeTPGMM]
+    entities: dict[str, EdgeTPGMM]
 
 
 @dataclass
@@ -184,7 +195,8 @@ class GTN:
         n_modes = len(edge.modes)
         frames_of: list[dict[str, np.ndarray]] = [{} for _ in range(n_modes)]
         pulls: list[dict[str, dict[str, dict[str, float]]]] = [{} for _ in range(n_modes)]
-        for name, (spec, model) in edge.params.items():
+        for name, t in edge.params.items():
+            spec, model = t.frames, t.model
             try:
                 frames = [Frame.from_pose(refs[r], model.layout) for r in spec]
             except KeyError:
@@ -197,14 +209,16 @@ class GTN:
         options = []
         for m in range(n_modes):
             scores = {}
-            for entity, (spec, model) in edge.entities.items():
+            for entity, t in edge.entities.items():
+                spec, model = t.frames, t.model
                 x = self._entity_state(entity, state)
                 try:
                     frames = [Frame.from_pose(frames_of[m][r[1]] if r[0] == "free" else refs[r], model.layout)
                               for r in spec]
                 except KeyError:
                     return []
-                scores[entity] = max(_confidence(model, m, frames, v) for v in self._variants(entity, x))
+                scores[entity] = max(_confidence(model, c, frames, v) for v in self._variants(entity, x)
+                                     for c, mode in enumerate(t.modes) if mode == m)
             score = len(scores) / sum(1 / max(s, 1e-300) for s in scores.values()) if scores else 0.0
             if min(scores.values(), default=0.0) == 0.0:
                 score = 0.0
@@ -233,16 +247,18 @@ class GTN:
 
     # -- files ----------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        def tpgmm(spec: tuple[FrameRef, ...], m: TPGMM) -> dict[str, Any]:
-            return {"frames": [list(r) for r in spec], "dim": m.dim, "weights": m.weights.tolist(),
-                    "means": m.means.tolist(), "covariances": m.covariances.tolist()}
+        def tpgmm(t: EdgeTPGMM) -> dict[str, Any]:
+            m = t.model
+            return {"frames": [list(r) for r in t.frames], "dim": m.dim, "modes": list(t.modes),
+                    "weights": m.weights.tolist(), "means": m.means.tolist(),
+                    "covariances": m.covariances.tolist()}
         return {"format": FORMAT, "format_version": FORMAT_VERSION, "cell": self.cell.name,
                 "threshold": self.threshold, "provenance": self.provenance,
                 "plans": [list(p) for p in self.plans],
                 "edges": [{"from": e.source, "to": e.target, "modes": [list(m) for m in e.modes],
                            "counts": list(e.counts),
-                           "params": {k: tpgmm(*v) for k, v in e.params.items()},
-                           "entities": {k: tpgmm(*v) for k, v in e.entities.items()}} for e in self.edges]}
+                           "params": {k: tpgmm(v) for k, v in e.params.items()},
+                           "entities": {k: tpgmm(v) for k, v in e.entities.items()}} for e in self.edges]}
 
     def save(self, path: str | Path) -> Path:
         """Write the GTN to ``path`` (JSON), atomically."""
@@ -258,7 +274,7 @@ class GTN:
 
 
 def _confidence(model: TPGMM, m: int, frames: Sequence[Frame], x: np.ndarray) -> float:
-    """Chi-square confidence of ``x`` under component ``m`` in the frame that finds it least
+    """Chi-square confidence of ``x`` (D,) under component ``m`` in the frame that finds it least
     typical: the entity must keep every relation the mode holds to (an irrelevant frame's broad
     Gaussian never objects, where a product of broad Gaussians would be narrow)."""
     worst = 0.0
@@ -268,7 +284,7 @@ def _confidence(model: TPGMM, m: int, frames: Sequence[Frame], x: np.ndarray) ->
         if np.dot(frame.to_local(x)[q], model.means[m, f][q]) < 0:   # q and -q are one rotation
             diff[q] = -frame.to_local(x)[q] - model.means[m, f][q]
         worst = max(worst, float(diff @ np.linalg.solve(model.covariances[m, f], diff)))
-    return float(chi2.sf(worst, df=model.dim))
+    return float(chdtrc(model.dim, worst))
 
 
 def _pulls(prec: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
@@ -336,34 +352,43 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
         params_spec, entities_spec = _edge_specs(cell, target, goal_objects)
         params, entities = {}, {}
         for name, spec in params_spec.items():
-            params[name] = (spec, _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base))
+            params[name] = _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base, per_mode=1)
         for entity, spec in entities_spec.items():
             value = ((lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE
                      else (lambda r, o=entity: r[1].objects[o]))
-            entities[entity] = (spec, _fit_modes(rows, modes, spec, value, base))
+            entities[entity] = _fit_modes(rows, modes, spec, value, base, per_mode=PER_MODE)
         counts = tuple(sum(r[0] == m for r in rows) for m in modes)
         edges.append(EdgeModel(source, target, modes, counts, params, entities))
     prov = {"skillcell_version": __version__, "plans": len(plans), **(provenance or {})}
     return GTN(cell, edges, list(dict.fromkeys(discrete)), prov, threshold)
 
 
-def _fit_modes(rows, modes, spec, value, base: np.ndarray) -> TPGMM:
-    """One component per mode, fitted to that mode's rows: ``value(row)`` seen from the frames ``spec``."""
-    dim = len(value(rows[0]))
-    layout = _layout(dim)
-    weights, means, covs = [], [], []
-    for m in modes:
+def _fit_modes(rows, modes, spec, value, base: np.ndarray, per_mode: int) -> EdgeTPGMM:
+    """Components for each mode, fitted to that mode's rows only (up to ``per_mode``, with
+    ``SAMPLES_PER_COMPONENT`` rows each): ``value(row)`` seen from the frames ``spec``."""
+    layout = _layout(len(value(rows[0])))
+    weights, means, covs, of_mode = [], [], [], []
+    for i, m in enumerate(modes):
         mine = [r for r in rows if r[0] == m]
-        Z = []
-        for r in mine:
-            x = value(r)
-            Z.append([_frame(ref, r, layout, base).to_local(x) for ref in spec])
-        fit = fit_tpgmm(np.array(Z), 1, layout, init="kmeans", reg_covar=_prior(layout)).model
-        weights.append(len(mine))
-        means.append(fit.means[0])
-        covs.append(fit.covariances[0])
+        Z = np.array([[_frame(ref, r, layout, base).to_local(value(r)) for ref in spec] for r in mine])
+        fit = _fit_up_to(Z, min(per_mode, max(1, len(mine) // SAMPLES_PER_COMPONENT)), layout)
+        k = fit.n_components
+        weights += list(len(mine) * fit.weights)
+        means += list(fit.means)
+        covs += list(fit.covariances)
+        of_mode += [i] * k
     w = np.array(weights, float)
-    return TPGMM(w / w.sum(), np.array(means), np.array(covs), layout)
+    return EdgeTPGMM(tuple(spec), TPGMM(w / w.sum(), np.array(means), np.array(covs), layout), tuple(of_mode))
+
+
+def _fit_up_to(Z: np.ndarray, k: int, layout: Layout) -> TPGMM:
+    """A TP-GMM with ``k`` components, or fewer where the samples form fewer clusters."""
+    try:
+        return fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=_prior(layout)).model
+    except ValueError:   # k-means found fewer clusters (for example identical samples)
+        if k == 1:
+            raise
+        return _fit_up_to(Z, k - 1, layout)
 
 
 def _frame(ref: FrameRef, row, layout: Layout, base: np.ndarray) -> Frame:
@@ -407,11 +432,13 @@ def load_gtn_data(data: Any, cell: Cell, path: Path | None = None) -> GTN:
                     model = TPGMM(w, mu, cov, _layout(t["dim"]))
                 except ValueError as err:
                     raise SkillcellError(f"inconsistent arrays: {err}", path=path, field=field_) from None
-                if model.n_frames != len(t["frames"]) or model.n_components != len(e["modes"]):
+                modes = t["modes"]
+                if (model.n_frames != len(t["frames"]) or model.n_components != len(modes)
+                        or set(modes) != set(range(len(e["modes"])))):
                     raise SkillcellError(f"{model.n_frames} frames and {model.n_components} components for "
-                                         f"{len(t['frames'])} frames and {len(e['modes'])} modes",
-                                         path=path, field=field_)
-                models[part][name] = (tuple(tuple(r) for r in t["frames"]), model)
+                                         f"{len(t['frames'])} frames, {len(modes)} component modes and "
+                                         f"{len(e['modes'])} modes", path=path, field=field_)
+                models[part][name] = EdgeTPGMM(tuple(tuple(r) for r in t["frames"]), model, tuple(modes))
         for skill in (e["from"], e["to"]):
             if skill not in (START, END) and skill not in cell.skills:
                 raise SkillcellError(f"the GTN names skill {skill}, which cell {cell.name} does not have",

@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtrc
 
 from skillcell.demonstrations import Demonstration
 from skillcell.errors import SkillcellError
@@ -72,7 +72,7 @@ class ConditionModel:
         at_state = gmm.component_log_pdf(variants(state, self.ee_symmetry))
         at_peak = np.diag(gmm.component_log_pdf(gmm.means))
         distance2 = 2 * (at_peak - at_state)
-        return float(chi2.sf(distance2.min(), df=gmm.dim))
+        return float(chdtrc(gmm.dim, distance2.min()))
 
     def predict(self, frame_poses: Mapping[str, np.ndarray]) -> np.ndarray:
         """The expected state (mean of the heaviest component) in these frames."""
