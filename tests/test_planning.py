@@ -52,7 +52,7 @@ def test_search_reaches_the_goal_in_prediction_with_a_stance_change(bundles, dat
 
 def test_search_stops_at_its_time_limit(bundles, dataset):
     problem, plan = max(dataset.plans, key=lambda pp: len(pp[1].steps))
-    search = HybridSearch(CELL, bundles, time_limit=0.05)
+    search = HybridSearch(CELL, bundles, time_limit=1e-4)
     with pytest.raises(NoPlan, match="time limit"):
         search.solve(initial_state(CELL, problem.initial, search.kinematics), problem.goal)
 

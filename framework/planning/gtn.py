@@ -7,17 +7,26 @@ TP-GMMs (eq. 4) over what follows ``a_k`` when ``a_l`` comes next:
   base and of ``a_l``'s objects in the current state and in the goal;
 - one per object ``o`` of ``a_l``: its pose (7,) in the frames of the robot base, ``a_l``'s other
   objects, ``a_l``'s free parameters and ``a_l``'s objects in the goal. A skill that involves no
-  object is judged by the end effector's pose and gap (8,) instead, in the frames of the robot
-  base and of every object's goal; the end node by every object's pose in the frames of the robot
-  base and its goal, and by the end effector's.
+  object, and the end node, are judged by every object's pose in the frames of the robot base and
+  its goal, and by the end effector's pose and gap (8,) in the frames of the robot base and of
+  every object's goal.
 
 Each TP-GMM has one component per distinct discrete plan that holds the edge (eq. 5), fitted to
-that plan's samples, so component ``m`` of every TP-GMM of an edge is the same mode. Online
-(:meth:`GTN.decide`), for each outgoing edge and mode the free parameters are the component's
-mean (eq. 6) and the mode's score is the harmonic mean over the judged entities (eq. 7) of the
-chi-square confidence of each one's state in that component, in [0, 1] whatever its dimension.
-The best edge is chosen (eq. 8); if none scores ``threshold`` (eq. 9), every edge is scored
-(eq. 10); if none scores it then either, the state is reported unrecoverable.
+that plan's samples only, so component ``m`` of every TP-GMM of an edge is the same mode; its
+covariance has a floor (``PRIOR_*``) under the scatter of the predicted states the plans hold,
+which is narrower than a physical cell's. Online (:meth:`GTN.decide`), for each outgoing edge
+and mode the free parameters are the component's mean in the current and goal frames (eq. 6);
+each judged entity gets
+
+- a *confidence*: the chi-square tail of its squared Mahalanobis distance in the frame that finds
+  it least typical, in [0, 1] whatever its dimension, so one ``threshold`` means the same for
+  every edge (eq. 9); and
+- a *density*: the product Gaussian's density at it (eq. 7's pdf), per dimension (the geometric
+  mean over its dimensions), which prefers the edge whose constraint is specific.
+
+The mode's score and density are their harmonic means over the entities (eq. 7). Among the
+options whose score passes the threshold the densest is chosen (eq. 8); if none passes, every edge
+is scored (eq. 10); if none passes then either, the state is reported unrecoverable.
 """
 
 from __future__ import annotations
@@ -94,10 +103,11 @@ class Option:
     free: dict[str, np.ndarray] = field(default_factory=dict)
     frames: dict[str, np.ndarray] = field(default_factory=dict)
     pulls: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
+    density: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"from": self.source, "skill": self.skill, "mode": self.mode, "plan": list(self.plan),
-                "score": self.score, "entities": self.entities,
+                "score": self.score, "density": self.density, "entities": self.entities,
                 "free": {k: v.tolist() for k, v in self.free.items()}, "pulls": self.pulls}
 
 
@@ -169,22 +179,29 @@ class GTN:
         """The next skill after ``node`` at ``state`` towards ``goal`` (object -> (7,) pose)."""
         t0 = time.perf_counter()
         options = [o for e in self.out.get(node, []) for o in self.score_edge(e, state, goal)]
-        best = max(options, key=lambda o: o.score, default=None)
+        best = self._best(options)
         recovery = None
-        if best is None or best.score < self.threshold:
+        if best is None:
             everywhere = [o for e in self.edges for o in self.score_edge(e, state, goal)]
-            found = max(everywhere, key=lambda o: o.score, default=None)
-            recovery = {"reason": (f"no edge out of {node} scores {self.threshold:g} "
-                                   f"(best {best.score:.3g})" if best else f"{node} has no outgoing edge"),
+            found = self._best(everywhere)
+            highest = max(options, key=lambda o: o.score, default=None)
+            recovery = {"reason": (f"no edge out of {node} scores {self.threshold:g} (best "
+                                   f"{highest.score:.3g})" if highest else f"{node} has no outgoing edge"),
                         "edges_scored": len(self.edges),
-                        "best": found.to_dict() if found else None,
-                        "recovered": bool(found and found.score >= self.threshold)}
-            options, best = everywhere, found if found and found.score >= self.threshold else None
+                        "best": (found or max(everywhere, key=lambda o: o.score, default=None) or Option(
+                            node, "", 0, (), 0.0, {})).to_dict(),
+                        "recovered": found is not None}
+            options, best = everywhere, found
         per_skill: dict[str, Option] = {}
         for o in sorted(options, key=lambda o: -o.score):
             per_skill.setdefault(f"{o.source}->{o.skill}", o)
         return Decision(node, best, list(per_skill.values()), self.threshold, recovery,
                         time.perf_counter() - t0)
+
+    def _best(self, options: Sequence[Option]) -> Option | None:
+        """Eq. (8) among the options that pass eq. (9): the likeliest (density per dimension)."""
+        passing = [o for o in options if o.score >= self.threshold]
+        return max(passing, key=lambda o: o.density, default=None)
 
     def score_edge(self, edge: EdgeModel, state: CellState, goal: Mapping[str, np.ndarray]) -> list[Option]:
         """Each mode of ``edge`` with its optimal free parameters (eq. 6) and score (eq. 7)."""
@@ -208,7 +225,7 @@ class GTN:
                 pulls[m][name] = _pulls(precisions[m], spec, model.layout)
         options = []
         for m in range(n_modes):
-            scores = {}
+            scores, densities = {}, {}
             for entity, t in edge.entities.items():
                 spec, model = t.frames, t.model
                 x = self._entity_state(entity, state)
@@ -217,16 +234,17 @@ class GTN:
                               for r in spec]
                 except KeyError:
                     return []
-                scores[entity] = max(_confidence(model, c, frames, v) for v in self._variants(entity, x)
-                                     for c, mode in enumerate(t.modes) if mode == m)
-            score = len(scores) / sum(1 / max(s, 1e-300) for s in scores.values()) if scores else 0.0
-            if min(scores.values(), default=0.0) == 0.0:
-                score = 0.0
+                mine = [c for c, mode in enumerate(t.modes) if mode == m]
+                xs = self._variants(entity, x)
+                scores[entity] = max(_confidence(model, c, frames, v) for v in xs for c in mine)
+                log_pdf = model.in_frames(frames).component_log_pdf(xs)[:, mine].max()
+                densities[entity] = float(np.exp(log_pdf / model.dim))
+            score, density = _harmonic_mean(scores.values()), _harmonic_mean(densities.values())
             free = {}
             if edge.target != END:
                 free = {k: free_value(self.cell, edge.target, k, v, state) for k, v in frames_of[m].items()}
             options.append(Option(edge.source, edge.target, m, edge.modes[m], score, scores, free,
-                                  frames_of[m], pulls[m]))
+                                  frames_of[m], pulls[m], density))
         return options
 
     def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:
@@ -273,6 +291,13 @@ class GTN:
         return path
 
 
+def _harmonic_mean(values) -> float:
+    values = list(values)
+    if not values or min(values) <= 0.0:
+        return 0.0
+    return len(values) / sum(1 / v for v in values)
+
+
 def _confidence(model: TPGMM, m: int, frames: Sequence[Frame], x: np.ndarray) -> float:
     """Chi-square confidence of ``x`` (D,) under component ``m`` in the frame that finds it least
     typical: the entity must keep every relation the mode holds to (an irrelevant frame's broad
@@ -315,14 +340,15 @@ def _edge_specs(cell: Cell, target: str, goal_objects: Sequence[str]
                 ) -> tuple[dict[str, tuple[FrameRef, ...]], dict[str, tuple[FrameRef, ...]]]:
     robot: FrameRef = ("robot", "")
     every_goal = tuple(("goal", o) for o in goal_objects)
+    judged_by_goal = {**{o: (robot, ("goal", o)) for o in goal_objects}, EE: (robot, *every_goal)}
     if target == END:
-        return {}, {**{o: (robot, ("goal", o)) for o in goal_objects}, EE: (robot, *every_goal)}
+        return {}, judged_by_goal
     skill = cell.skill(target)
     goals = tuple(("goal", o) for o in skill.objects if o in goal_objects)
     params = {p.name: (robot, *(("now", o) for o in skill.objects), *goals) for p in skill.free}
     free = tuple(("free", p.name) for p in skill.free)
     if not skill.objects:
-        return params, {EE: (robot, *every_goal)}
+        return params, judged_by_goal
     entities = {o: (robot, *(("now", q) for q in skill.objects if q != o), *free, *goals)
                 for o in skill.objects}
     return params, entities
@@ -352,26 +378,32 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
         params_spec, entities_spec = _edge_specs(cell, target, goal_objects)
         params, entities = {}, {}
         for name, spec in params_spec.items():
-            params[name] = _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base, per_mode=1)
+            params[name] = _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base, per_mode=1,
+                                      floor=False)
         for entity, spec in entities_spec.items():
             value = ((lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE
                      else (lambda r, o=entity: r[1].objects[o]))
-            entities[entity] = _fit_modes(rows, modes, spec, value, base, per_mode=PER_MODE)
+            entities[entity] = _fit_modes(rows, modes, spec, value, base, per_mode=PER_MODE, floor=True)
         counts = tuple(sum(r[0] == m for r in rows) for m in modes)
         edges.append(EdgeModel(source, target, modes, counts, params, entities))
     prov = {"skillcell_version": __version__, "plans": len(plans), **(provenance or {})}
     return GTN(cell, edges, list(dict.fromkeys(discrete)), prov, threshold)
 
 
-def _fit_modes(rows, modes, spec, value, base: np.ndarray, per_mode: int) -> EdgeTPGMM:
+def _fit_modes(rows, modes, spec, value, base: np.ndarray, per_mode: int, floor: bool) -> EdgeTPGMM:
     """Components for each mode, fitted to that mode's rows only (up to ``per_mode``, with
-    ``SAMPLES_PER_COMPONENT`` rows each): ``value(row)`` seen from the frames ``spec``."""
+    ``SAMPLES_PER_COMPONENT`` rows each): ``value(row)`` seen from the frames ``spec``. With
+    ``floor`` the prior is a floor under the covariances (for judging physical states), else one
+    pseudo-sample (for choosing parameters as sharply as the plans do)."""
     layout = _layout(len(value(rows[0])))
     weights, means, covs, of_mode = [], [], [], []
     for i, m in enumerate(modes):
         mine = [r for r in rows if r[0] == m]
         Z = np.array([[_frame(ref, r, layout, base).to_local(value(r)) for ref in spec] for r in mine])
-        fit = _fit_up_to(Z, min(per_mode, max(1, len(mine) // SAMPLES_PER_COMPONENT)), layout)
+        # the prior is one pseudo-sample; times (n + 1) it is a floor under the covariance instead, so
+        # that many near-identical predicted states do not make the physical scatter look atypical
+        reg = _prior(layout) * (len(mine) + 1 if floor else 1)
+        fit = _fit_up_to(Z, min(per_mode, max(1, len(mine) // SAMPLES_PER_COMPONENT)), layout, reg)
         k = fit.n_components
         weights += list(len(mine) * fit.weights)
         means += list(fit.means)
@@ -381,14 +413,14 @@ def _fit_modes(rows, modes, spec, value, base: np.ndarray, per_mode: int) -> Edg
     return EdgeTPGMM(tuple(spec), TPGMM(w / w.sum(), np.array(means), np.array(covs), layout), tuple(of_mode))
 
 
-def _fit_up_to(Z: np.ndarray, k: int, layout: Layout) -> TPGMM:
+def _fit_up_to(Z: np.ndarray, k: int, layout: Layout, reg: np.ndarray) -> TPGMM:
     """A TP-GMM with ``k`` components, or fewer where the samples form fewer clusters."""
     try:
-        return fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=_prior(layout)).model
+        return fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=reg).model
     except ValueError:   # k-means found fewer clusters (for example identical samples)
         if k == 1:
             raise
-        return _fit_up_to(Z, k - 1, layout)
+        return _fit_up_to(Z, k - 1, layout, reg)
 
 
 def _frame(ref: FrameRef, row, layout: Layout, base: np.ndarray) -> Frame:

@@ -7,7 +7,8 @@ with the task parameters the state gives and, for each free parameter, a few can
 - the carried object's goal (its goal position, its goal heading when in the goal stance);
 - where the other skills' preconditions want the object (the mean of their robot-frame Gaussian
   over it): the paper samples free parameters "from the precondition models";
-- ``samples`` values drawn uniformly from the parameter's admissible set.
+- values drawn uniformly from the parameter's admissible set: none at first; each time the
+  search runs out of states it starts again with one more, up to ``samples``.
 
 An edge costs ``1 - log(confidence)``: a step, plus how atypical its start is for the skill. The
 search is ordered by cost so far plus ``heuristic`` times the number of unmet goal conditions
@@ -127,9 +128,25 @@ class HybridSearch:
     # -- the search -----------------------------------------------------------------------------
     def solve(self, state: CellState, goal: Mapping[str, np.ndarray], *, seed: int | None = None) -> Plan:
         """A plan from ``state`` to ``goal`` (object -> (7,) pose), the arm home at the end;
-        raises :class:`NoPlan`."""
+        raises :class:`NoPlan`. Searched first with the informed candidates only, then, each time
+        the search runs out of states, again with one more uniform draw per free parameter (up to
+        ``samples``), all within the time limit."""
         rng = np.random.default_rng(self.seed if seed is None else seed)
         t0 = time.perf_counter()
+        expanded = 0
+        for draws in range(self.samples + 1):
+            plan, n = self._search(state, goal, rng, draws, t0)
+            expanded += n
+            if plan is not None:
+                plan.expanded, plan.seconds = expanded, time.perf_counter() - t0
+                return plan
+        raise NoPlan(f"no plan: every reachable state was expanded ({expanded}, with up to {self.samples} "
+                     "uniform draws per free parameter) without reaching the goal")
+
+    def _search(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
+                draws: int, t0: float) -> tuple[Plan | None, int]:
+        """One best-first search with ``draws`` uniform draws per free parameter: the plan (None if
+        the frontier empties) and the states expanded."""
         order = itertools.count()
         unmet = goal_reached(self.cell, state, dict(goal), self.home_ee)
         frontier = [_Node(self.heuristic * len(unmet), next(order), 0.0, state, (), unmet)]
@@ -138,31 +155,32 @@ class HybridSearch:
         while frontier:
             node = heapq.heappop(frontier)
             if not node.unmet:
-                return Plan(state, list(node.steps), node.cost, expanded, time.perf_counter() - t0)
+                return Plan(state, list(node.steps), node.cost, expanded, 0.0), expanded
             key = self._key(node.state)
             if key in seen:
                 continue
             seen.add(key)
             if time.perf_counter() - t0 > self.time_limit:
                 raise NoPlan(f"no plan within the time limit of {self.time_limit:g} s "
-                             f"({expanded} states expanded)")
+                             f"({expanded} states expanded with {draws} uniform draws)")
             expanded += 1
-            for step in self.successors(node.state, goal, rng):
+            for step in self.successors(node.state, goal, rng, draws):
                 cost = node.cost + 1.0 - math.log(max(step.confidence, MIN_CONFIDENCE))
                 unmet = goal_reached(self.cell, step.state, dict(goal), self.home_ee)
                 heapq.heappush(frontier, _Node(cost + self.heuristic * len(unmet), next(order), cost,
                                                step.state, (*node.steps, step), unmet))
-        raise NoPlan(f"no plan: every reachable state was expanded ({expanded}) without reaching the goal")
+        return None, expanded
 
-    def successors(self, state: CellState, goal: Mapping[str, np.ndarray],
-                   rng: np.random.Generator) -> Iterator[Step]:
-        """Every skill whose precondition holds at ``state``, with each candidate of its free values."""
+    def successors(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
+                   draws: int = 0) -> Iterator[Step]:
+        """Every skill whose precondition holds at ``state``, with each candidate of its free values
+        (``draws`` of them uniform)."""
         for name, bundle in self.bundles.items():
             confidence = bundle.confidence(state, self.base)
             if confidence < self.precondition:
                 continue
             skill = self.cell.skill(name)
-            for free in self.candidates(skill, state, goal, rng):
+            for free in self.candidates(skill, state, goal, rng, draws):
                 try:
                     frames = task_frames(self.cell, skill, state, free)
                 except SkillcellError:   # the object is out of every stance: no target can be set
@@ -172,7 +190,7 @@ class HybridSearch:
                 yield Step(name, free, free_frames, confidence, after)
 
     def candidates(self, skill: Skill, state: CellState, goal: Mapping[str, np.ndarray],
-                   rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
+                   rng: np.random.Generator, draws: int = 0) -> list[dict[str, np.ndarray]]:
         """Candidate free values of ``skill`` at ``state`` (see the module); ``[{}]`` if it has none."""
         if not skill.free:
             return [{}]
@@ -193,7 +211,7 @@ class HybridSearch:
                     there = stance_of(obj, pose)
                     if there.name == now.name and p.range[0] <= there.yaw <= p.range[1]:
                         values.append(np.array([there.yaw]))
-            values += [draw_free(self.cell, skill, rng, state)[p.name] for _ in range(self.samples)]
+            values += [draw_free(self.cell, skill, rng, state)[p.name] for _ in range(draws)]
             options[p.name] = _distinct(values, p.kind)
         names = list(options)
         return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*options.values())]
