@@ -60,8 +60,8 @@ FORMAT = "skillcell-gtn"
 FORMAT_VERSION = 1
 EE = "<ee>"                   # the end effector, judged for skills without objects
 THRESHOLD = 1e-9              # eq. (9): a score below this means the state is not as learned
-# covariance prior (squared units): 2 cm, about 10 degrees, 1 cm of gap
-PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
+# covariance prior (squared units): 1 cm, about 10 degrees, 1 cm of gap
+PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 1e-4, 8e-3, 1e-4
 
 FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
 PER_MODE = 1                  # components per mode of an entity (more over-fit the few samples of a mode)

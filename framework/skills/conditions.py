@@ -97,8 +97,13 @@ def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_com
         model = fit_tpgmm(Z, n_components, layout, init="kmeans", reg_covar=covariance_prior(layout),
                           seed=seed).model
     else:
-        fits = [fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=covariance_prior(layout), seed=seed).model
-                for k in range(1, max(1, len(demos) // DEMOS_PER_COMPONENT) + 1)]
+        fits = []
+        for k in range(1, max(1, len(demos) // DEMOS_PER_COMPONENT) + 1):
+            try:
+                fits.append(fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=covariance_prior(layout),
+                                      seed=seed).model)
+            except ValueError:   # the starts form fewer than k clusters
+                break
         model = min(fits, key=lambda m: _bic(m, Z))
     return ConditionModel(demos[0].skill, objects, frames, model, ee_symmetry)
 

@@ -1,0 +1,109 @@
+"""The GTN online on the emulated arm (PyBullet DIRECT): Task-1 problems solved physically, and
+the paper's two faults (Sec. VI-B): the letter re-oriented by hand after a pick has started, and
+a re-orientation that fails so the letter falls back. Each is detected (no edge out of the last
+skill passes the threshold), recovered by scoring every edge (eq. 10), and the task completed;
+the explanation records say so."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skillcell.config import load_cell
+from skillcell.execution.motion import MotionPath
+from skillcell.placement import rest_pose, stance_of
+from skillcell.planning.dataset import generate
+from skillcell.planning.explain import explain_decision
+from skillcell.planning.gtn import learn_gtn
+from skillcell.planning.online import solve_online
+from skillcell.planning.problems import Problem, draw_problem, generate_problems
+from skillcell.plugins import load_driver, load_skill
+
+ROOT = Path(__file__).resolve().parents[1]
+CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+LETTER = CELL.objects["letter"]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    data, _ = generate(CELL, bundles, generate_problems(CELL, "training", 60, seed=11), seed=11, jobs=2,
+                       progress=False)
+    gtn = learn_gtn(CELL, data.plans)
+    driver = load_driver(CELL)
+    yield gtn, bundles, MotionPath(CELL.robot, driver)
+    driver.close()
+
+
+def _problem(rig, initial: str, goal: str) -> Problem:
+    """The first validation problem (seed 7) from stance ``initial`` to stance ``goal`` that the
+    cell solves without a fault (a fault test needs one: some skills still fail physically now
+    and then, see skillcell bench)."""
+    gtn, bundles, motion = rig
+    for k in range(60):
+        p = draw_problem(CELL, "validation", k, 7, motion.driver)
+        stances = stance_of(LETTER, p.initial["letter"]).name, stance_of(LETTER, p.goal["letter"]).name
+        if stances == (initial, goal) and solve_online(CELL, gtn, bundles, motion, p).success:
+            return p
+    raise AssertionError(f"no validation problem from {initial} to {goal} is solved")
+
+
+def _recoveries(episode) -> list[dict]:
+    return [d for d in episode.decisions if d["recovery"]]
+
+
+def test_problems_without_faults_are_solved_physically(rig):
+    gtn, bundles, motion = rig
+    solved = []
+    for k in range(8):
+        problem = draw_problem(CELL, "validation", k, 7, motion.driver)
+        episode = solve_online(CELL, gtn, bundles, motion, problem)
+        if episode.success:
+            solved.append(episode)
+            assert not _recoveries(episode)
+            assert episode.skills[-1] == "Reset" and episode.decisions[-1]["chosen"]["skill"] == "<end>"
+        else:   # a failure is reported with its reason, never left open
+            assert episode.reason
+    assert len(solved) >= 6, [(e.problem.index, e.reason) for e in solved]
+
+
+def test_letter_reoriented_by_hand_during_the_pick_is_detected_and_recovered(rig):
+    gtn, bundles, motion = rig
+    problem = _problem(rig, "standing", "standing")
+    moved = []
+
+    def fault(skill: str, cycle: int) -> None:   # while the arm comes down to pick it standing
+        if skill == "Pi_St" and cycle == 800 and not moved:
+            where = problem.initial["letter"]
+            motion.driver.move_object("letter", rest_pose(LETTER, np.r_[where[:2], 0.05], "lying", 0.5))
+            moved.append(cycle)
+
+    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    assert moved, "the fault was not injected"
+    assert episode.success, (episode.reason, episode.skills)
+    first = _recoveries(episode)[0]
+    assert first["node"] == "Pi_St" and first["recovery"]["recovered"]
+    assert first["chosen"]["skill"] == "Pi_Fl"   # it now lies: picked as a lying letter
+    text = "\n".join(explain_decision(first))
+    assert "failure detected after Pi_St" in text and "recovered" in text
+
+
+def test_reorientation_that_drops_the_letter_is_detected_and_recovered(rig):
+    gtn, bundles, motion = rig
+    problem = _problem(rig, "lying", "standing")
+    dropped = []
+
+    def fault(skill: str, cycle: int) -> None:   # the letter slips as it is being stood up
+        if skill == "Re_Fl2St" and cycle == 30 and not dropped:
+            motion.driver.drop_grasp()
+            dropped.append(cycle)
+
+    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    assert dropped, "the fault was not injected"
+    assert episode.success, (episode.reason, episode.skills)
+    first = _recoveries(episode)[0]
+    assert first["node"] == "Re_Fl2St" and first["recovery"]["recovered"]
+    assert episode.skills.count("Re_Fl2St") == 2   # stood up again after picking it again
+    assert "failure detected after Re_Fl2St" in "\n".join(explain_decision(first))
