@@ -62,8 +62,7 @@ skills:
     description: pick a standing letter from the top
     objects: [letter]
     demo:
-      count: 16
-      start: {letter: {region: workspace, stance: standing}}   # as far as the edge, where re-orientations leave it
+      start: {letter: {region: platform, stance: standing}}
       steps:
         - {move: {grasp: [letter, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
         - {move: {grasp: [letter, top]}, duration: 1.0}
@@ -88,8 +87,7 @@ skills:
     description: pick a lying letter from the top
     objects: [letter]
     demo:
-      count: 16
-      start: {letter: {region: workspace, stance: lying}}   # as far as the edge, where re-orientations leave it
+      start: {letter: {region: platform, stance: lying}}
       steps:
         - {move: {grasp: [letter, flat], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
         - {move: {grasp: [letter, flat]}, duration: 1.0}

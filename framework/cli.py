@@ -356,6 +356,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="s of hybrid search per training problem (default 5)")
     bench.add_argument("--out", type=Path,
                        help="directory for the dataset, GTN and episodes (default runs/<cell>)")
+    bench.add_argument("--skills", choices=["recording", "plugins"], default="recording",
+                       help="learn the skill bundles from the cell's recording first (default), or use "
+                            "the installed skill plugins")
+    bench.add_argument("--recording", type=Path,
+                       help="recording to learn from (default cells/demos/<cell>.mcap beside the config)")
     bench.add_argument("--json", type=Path, help="also write the report here")
     bench.add_argument("--quiet", action="store_true", help="no progress bars")
     bench.set_defaults(run=_bench)
@@ -375,10 +380,23 @@ def _bench(args: argparse.Namespace) -> int:
     shipped = Path(__file__).resolve().parents[1] / "cells" / f"{name}.yaml"
     path = Path(args.task) if Path(args.task).is_file() else shipped
     cell = load_cell(path)
-    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
     out = args.out or Path("runs") / cell.name
+    t0 = time.perf_counter()
+    if args.skills == "recording":   # demonstrations to bundles, as the paper's Alg. 1 starts
+        from skillcell.skills.bundle import load_bundle
+        from skillcell.skills.library import learn_recordings
+        recording = args.recording or path.parent / "demos" / f"{cell.name}.mcap"
+        learned = learn_recordings([recording], out / "skills", ee_symmetry=cell.robot.ee_symmetry)
+        bundles = {b.name: load_bundle(b) for b in learned}
+        missing = [s for s in cell.skills if s not in bundles]
+        if missing:
+            raise SkillcellError(f"{recording} has no demonstrations of {', '.join(missing)}")
+    else:
+        bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    t_skills = time.perf_counter() - t0
     report = benchmark.run(cell, bundles, out, train=args.train, validation=args.validation, seed=args.seed,
-                           jobs=args.jobs, time_limit=args.time_limit, progress=not args.quiet)
+                           jobs=args.jobs, time_limit=args.time_limit, progress=not args.quiet,
+                           extra={"skills_from": args.skills, "t_skills_s": t_skills})
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")

@@ -56,7 +56,8 @@ def _validate(job: tuple[int, int]) -> Episode:
 
 
 def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
-        seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True) -> dict[str, Any]:
+        seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True,
+        extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``)."""
     out.mkdir(parents=True, exist_ok=True)
     problems = generate_problems(cell, "training", train, seed)
@@ -71,7 +72,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     gtn.save(out / "gtn.json")
     episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, jobs, progress)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
-    report = _report(cell, dataset, t_d, gtn, t_l, episodes, seed)
+    report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed)}
     (out / "report.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
     return report
 
@@ -128,7 +129,11 @@ def table(report: dict[str, Any]) -> str:
     """The report as a table beside the paper's row for the same task."""
     xi, t_d, g, t_l, t_v, t_e, success = PAPER.get(report["cell"], (None,) * 7)
     gtn = report["gtn"]
-    rows = [
+    rows = []
+    if report.get("skills_from") == "recording":
+        rows.append(("skills: bundles from the recording", f"{report['t_skills_s']:.1f} s",
+                     "about 7 s per skill"))
+    rows += [
         ("training problems (Xi)", f"{report['train']}", f"{xi}"),
         ("t_D: plan generation", f"{report['t_D_s']['total']:.1f} s "
          f"({report['t_D_s']['per_problem']['median']:.2f} s/problem median)", f"{t_d} h"),

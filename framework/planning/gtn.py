@@ -36,6 +36,7 @@ import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +62,7 @@ FORMAT_VERSION = 1
 EE = "<ee>"                   # the end effector, judged for skills without objects
 THRESHOLD = 1e-9              # eq. (9): a score below this means the state is not as learned
 # covariance prior (squared units): 1 cm, about 10 degrees, 1 cm of gap
-PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 1e-4, 8e-3, 1e-4
+PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
 
 FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
 PER_MODE = 1                  # components per mode of an entity (more over-fit the few samples of a mode)
@@ -75,6 +76,11 @@ class EdgeTPGMM:
     frames: tuple[FrameRef, ...]
     model: TPGMM
     modes: tuple[int, ...]
+
+    @cached_property
+    def precisions(self) -> np.ndarray:
+        """``(K, P, D, D)`` the inverse of every local covariance."""
+        return np.linalg.inv(self.model.covariances)
 
 
 @dataclass(frozen=True)
@@ -164,6 +170,7 @@ class GTN:
         self.out: dict[str, list[EdgeModel]] = {}
         for e in self.edges:
             self.out.setdefault(e.source, []).append(e)
+        self._edge = {(e.source, e.target): e for e in self.edges}
         self.base = np.asarray(cell.robot.base, float)
 
     @property
@@ -192,11 +199,25 @@ class GTN:
                             node, "", 0, (), 0.0, {})).to_dict(),
                         "recovered": found is not None}
             options, best = everywhere, found
+        if best is not None:
+            self._complete(best, state, goal)
         per_skill: dict[str, Option] = {}
         for o in sorted(options, key=lambda o: -o.score):
             per_skill.setdefault(f"{o.source}->{o.skill}", o)
         return Decision(node, best, list(per_skill.values()), self.threshold, recovery,
                         time.perf_counter() - t0)
+
+    def _complete(self, option: Option, state: CellState, goal: Mapping[str, np.ndarray]) -> None:
+        """The chosen option's free values (for execution) and how each frame pulled them."""
+        if option.skill == END:
+            return
+        edge = self._edge[(option.source, option.skill)]
+        refs = self._frame_poses(state, goal)
+        for name, t in edge.params.items():
+            frames = [Frame.from_pose(refs[r], t.model.layout) for r in t.frames]
+            _, precisions = t.model.frame_gaussians(frames)
+            option.pulls[name] = _pulls(precisions[option.mode], t.frames, t.model.layout)
+            option.free[name] = free_value(self.cell, option.skill, name, option.frames[name], state)
 
     def _best(self, options: Sequence[Option]) -> Option | None:
         """Eq. (8) among the options that pass eq. (9): the likeliest (density per dimension)."""
@@ -211,7 +232,6 @@ class GTN:
             return []
         n_modes = len(edge.modes)
         frames_of: list[dict[str, np.ndarray]] = [{} for _ in range(n_modes)]
-        pulls: list[dict[str, dict[str, dict[str, float]]]] = [{} for _ in range(n_modes)]
         for name, t in edge.params.items():
             spec, model = t.frames, t.model
             try:
@@ -219,10 +239,8 @@ class GTN:
             except KeyError:
                 return []
             gmm = model.in_frames(frames)
-            _, precisions = model.frame_gaussians(frames)
             for m in range(n_modes):
                 frames_of[m][name] = _canonical(gmm.means[m])
-                pulls[m][name] = _pulls(precisions[m], spec, model.layout)
         options = []
         for m in range(n_modes):
             scores, densities = {}, {}
@@ -236,15 +254,13 @@ class GTN:
                     return []
                 mine = [c for c, mode in enumerate(t.modes) if mode == m]
                 xs = self._variants(entity, x)
-                scores[entity] = max(_confidence(model, c, frames, v) for v in xs for c in mine)
+                local = [np.array([f.to_local(v) for f in frames]) for v in xs]   # variant -> (P, D)
+                scores[entity] = max(_confidence(t, c, z) for z in local for c in mine)
                 log_pdf = model.in_frames(frames).component_log_pdf(xs)[:, mine].max()
                 densities[entity] = float(np.exp(log_pdf / model.dim))
             score, density = _harmonic_mean(scores.values()), _harmonic_mean(densities.values())
-            free = {}
-            if edge.target != END:
-                free = {k: free_value(self.cell, edge.target, k, v, state) for k, v in frames_of[m].items()}
-            options.append(Option(edge.source, edge.target, m, edge.modes[m], score, scores, free,
-                                  frames_of[m], pulls[m], density))
+            options.append(Option(edge.source, edge.target, m, edge.modes[m], score, scores, {},
+                                  frames_of[m], {}, density))
         return options
 
     def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:
@@ -298,18 +314,18 @@ def _harmonic_mean(values) -> float:
     return len(values) / sum(1 / v for v in values)
 
 
-def _confidence(model: TPGMM, m: int, frames: Sequence[Frame], x: np.ndarray) -> float:
-    """Chi-square confidence of ``x`` (D,) under component ``m`` in the frame that finds it least
-    typical: the entity must keep every relation the mode holds to (an irrelevant frame's broad
-    Gaussian never objects, where a product of broad Gaussians would be narrow)."""
-    worst = 0.0
-    q = model.layout.quaternion_slices[0]
-    for f, frame in enumerate(frames):
-        diff = frame.to_local(x) - model.means[m, f]
-        if np.dot(frame.to_local(x)[q], model.means[m, f][q]) < 0:   # q and -q are one rotation
-            diff[q] = -frame.to_local(x)[q] - model.means[m, f][q]
-        worst = max(worst, float(diff @ np.linalg.solve(model.covariances[m, f], diff)))
-    return float(chdtrc(model.dim, worst))
+def _confidence(t: EdgeTPGMM, m: int, local: np.ndarray) -> float:
+    """Chi-square confidence of an entity seen from each frame, ``local`` (P, D), under component
+    ``m`` in the frame that finds it least typical: the entity must keep every relation the mode
+    holds to (an irrelevant frame's broad Gaussian never objects, where a product of broad
+    Gaussians would be narrow)."""
+    q = t.model.layout.quaternion_slices[0]
+    means = t.model.means[m]
+    diff = local - means
+    flip = np.einsum("pd,pd->p", local[:, q], means[:, q]) < 0   # q and -q are one rotation
+    diff[flip, q] = -local[flip, q] - means[flip, q]
+    d2 = np.einsum("pd,pde,pe->p", diff, t.precisions[m], diff)
+    return float(chdtrc(t.model.dim, d2.max()))
 
 
 def _pulls(prec: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
