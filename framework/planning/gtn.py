@@ -82,6 +82,19 @@ class EdgeTPGMM:
         """``(K, P, D, D)`` the inverse of every local covariance."""
         return np.linalg.inv(self.model.covariances)
 
+    def mode_model(self, mode: int) -> TPGMM:
+        """The TP-GMM of the components of ``mode`` alone (cached)."""
+        if mode not in self._by_mode:
+            c = [i for i, m in enumerate(self.modes) if m == mode]
+            w = self.model.weights[c]
+            self._by_mode[mode] = TPGMM(w / w.sum(), self.model.means[c], self.model.covariances[c],
+                                        self.model.layout)
+        return self._by_mode[mode]
+
+    @cached_property
+    def _by_mode(self) -> dict[int, TPGMM]:
+        return {}
+
 
 @dataclass(frozen=True)
 class EdgeModel:
@@ -109,7 +122,17 @@ class Option:
     free: dict[str, np.ndarray] = field(default_factory=dict)
     frames: dict[str, np.ndarray] = field(default_factory=dict)
     pulls: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
-    density: float = 0.0
+    judged: list = field(default_factory=list, repr=False)   # (TP-GMM, mode, frames, states) per entity
+
+    @cached_property
+    def density(self) -> float:
+        """Harmonic mean over the judged entities of the product Gaussian's density at each (eq.
+        7's pdf), per dimension (the geometric mean over its dimensions)."""
+        values = []
+        for t, m, frames, states in self.judged:
+            log_pdf = t.mode_model(m).in_frames(frames).component_log_pdf(states).max()
+            values.append(float(np.exp(log_pdf / t.model.dim)))
+        return _harmonic_mean(values)
 
     def to_dict(self) -> dict[str, Any]:
         return {"from": self.source, "skill": self.skill, "mode": self.mode, "plan": list(self.plan),
@@ -185,11 +208,12 @@ class GTN:
     def decide(self, node: str, state: CellState, goal: Mapping[str, np.ndarray]) -> Decision:
         """The next skill after ``node`` at ``state`` towards ``goal`` (object -> (7,) pose)."""
         t0 = time.perf_counter()
-        options = [o for e in self.out.get(node, []) for o in self.score_edge(e, state, goal)]
+        cache: dict = {}
+        options = [o for e in self.out.get(node, []) for o in self.score_edge(e, state, goal, cache)]
         best = self._best(options)
         recovery = None
         if best is None:
-            everywhere = [o for e in self.edges for o in self.score_edge(e, state, goal)]
+            everywhere = [o for e in self.edges for o in self.score_edge(e, state, goal, cache)]
             found = self._best(everywhere)
             highest = max(options, key=lambda o: o.score, default=None)
             recovery = {"reason": (f"no edge out of {node} scores {self.threshold:g} (best "
@@ -222,20 +246,29 @@ class GTN:
     def _best(self, options: Sequence[Option]) -> Option | None:
         """Eq. (8) among the options that pass eq. (9): the likeliest (density per dimension)."""
         passing = [o for o in options if o.score >= self.threshold]
+        if len(passing) == 1:
+            return passing[0]
         return max(passing, key=lambda o: o.density, default=None)
 
-    def score_edge(self, edge: EdgeModel, state: CellState, goal: Mapping[str, np.ndarray]) -> list[Option]:
-        """Each mode of ``edge`` with its optimal free parameters (eq. 6) and score (eq. 7)."""
-        try:
-            refs = self._frame_poses(state, goal)
-        except KeyError:
-            return []
+    def score_edge(self, edge: EdgeModel, state: CellState, goal: Mapping[str, np.ndarray],
+                   cache: dict | None = None) -> list[Option]:
+        """Each mode of ``edge`` with its optimal free parameters (eq. 6) and score (eq. 7);
+        ``cache`` keeps the frames of the state and goal between the edges of one decision."""
+        refs = self._frame_poses(state, goal)
+        cache = {} if cache is None else cache
+
+        def frame(ref: FrameRef, layout: Layout) -> Frame:
+            key = (ref, layout.dim)
+            if key not in cache:
+                cache[key] = Frame.from_pose(refs[ref], layout)
+            return cache[key]
+
         n_modes = len(edge.modes)
         frames_of: list[dict[str, np.ndarray]] = [{} for _ in range(n_modes)]
         for name, t in edge.params.items():
             spec, model = t.frames, t.model
             try:
-                frames = [Frame.from_pose(refs[r], model.layout) for r in spec]
+                frames = [frame(r, model.layout) for r in spec]
             except KeyError:
                 return []
             gmm = model.in_frames(frames)
@@ -243,24 +276,23 @@ class GTN:
                 frames_of[m][name] = _canonical(gmm.means[m])
         options = []
         for m in range(n_modes):
-            scores, densities = {}, {}
+            scores, judged = {}, []
             for entity, t in edge.entities.items():
                 spec, model = t.frames, t.model
                 x = self._entity_state(entity, state)
                 try:
-                    frames = [Frame.from_pose(frames_of[m][r[1]] if r[0] == "free" else refs[r], model.layout)
-                              for r in spec]
+                    frames = [Frame.from_pose(frames_of[m][r[1]], model.layout) if r[0] == "free"
+                              else frame(r, model.layout) for r in spec]
                 except KeyError:
                     return []
                 mine = [c for c, mode in enumerate(t.modes) if mode == m]
-                xs = self._variants(entity, x)
-                local = [np.array([f.to_local(v) for f in frames]) for v in xs]   # variant -> (P, D)
+                if ("variants", entity) not in cache:
+                    cache[("variants", entity)] = self._variants(entity, x)
+                local = [np.array([f.to_local(v) for f in frames]) for v in cache[("variants", entity)]]
                 scores[entity] = max(_confidence(t, c, z) for z in local for c in mine)
-                log_pdf = model.in_frames(frames).component_log_pdf(xs)[:, mine].max()
-                densities[entity] = float(np.exp(log_pdf / model.dim))
-            score, density = _harmonic_mean(scores.values()), _harmonic_mean(densities.values())
-            options.append(Option(edge.source, edge.target, m, edge.modes[m], score, scores, {},
-                                  frames_of[m], {}, density))
+                judged.append((t, m, frames, cache[("variants", entity)]))
+            options.append(Option(edge.source, edge.target, m, edge.modes[m], _harmonic_mean(scores.values()),
+                                  scores, {}, frames_of[m], {}, judged=judged))
         return options
 
     def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:
