@@ -61,7 +61,9 @@ class TrajectoryModel:
         likeliest first. Then, for a turn of more than ``LONG_WAY_FROM``, the same with the
         orientation of the stays between the first and the last let free (demonstrations that
         turned different ways blur them), and the same the long way round (the wrist may reach
-        only that way, as a person then turns). Made as they are asked for."""
+        only that way, as a person then turns). Then all of that again from the end effector's
+        unlikely variants, whose motion the symmetric gripper makes the same way (from a wrist
+        at its limit only the turned motion may be reachable). Made as they are asked for."""
         gmm = self.model.in_frames(self.frames_at(poses))
         chain, n = self.model.chain, self.ee_symmetry
         starts = variants(x_now, n)
@@ -69,19 +71,20 @@ class TrajectoryModel:
         start_logp = logsumexp(log_obs + chain.log_initial, axis=1)
         order = np.argsort(-start_logp, kind="stable")
         likely = order[start_logp[order] >= start_logp[order[0]] - VARIANT_NATS]
-        targets = []
-        for k in likely:
-            stays = chain.most_likely_segments(log_obs[k])
-            means, covariances = stepwise_targets(gmm, stays)
-            x = lqt_recursive(starts[k], means, covariances, LAYOUT, dt=self.dt).x
-            targets.append((k, stays, means, covariances))
-            yield turn_state(x, -k, n)
-        for way in (0, -1):
-            for k, stays, means, covariances in targets:
-                if _angle(starts[k][3:7], means[-1, 3:7]) > LONG_WAY_FROM and len(stays) > 1:
-                    loose, extra = _loosened(covariances, stays, way)
-                    x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
-                    yield turn_state(x, -k, n)
+        for group in (likely, order[len(likely):]):   # the unlikely variants last: the same motion turned
+            targets = []
+            for k in group:
+                stays = chain.most_likely_segments(log_obs[k])
+                means, covariances = stepwise_targets(gmm, stays)
+                x = lqt_recursive(starts[k], means, covariances, LAYOUT, dt=self.dt).x
+                targets.append((k, stays, means, covariances))
+                yield turn_state(x, -k, n)
+            for way in (0, -1):
+                for k, stays, means, covariances in targets:
+                    if _angle(starts[k][3:7], means[-1, 3:7]) > LONG_WAY_FROM and len(stays) > 1:
+                        loose, extra = _loosened(covariances, stays, way)
+                        x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
+                        yield turn_state(x, -k, n)
 
 def _angle(q0: np.ndarray, q1: np.ndarray) -> float:
     """Rad between two orientations given as (possibly unnormalised) quaternions."""
