@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from skillcell.config import Cell
+from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import run_learned, settle
 from skillcell.planning.gtn import END, GTN, START
@@ -69,7 +70,12 @@ def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motio
         episode.skills.append(skill)
         cycles = iter(range(10**9))
         hook = (lambda s=skill, c=cycles: on_cycle(s, next(c))) if on_cycle else None
-        outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook)
+        try:
+            outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook)
+        except SkillcellError as e:   # its task parameters cannot be set in this state
+            episode.decisions[-1]["not_started"] = e.message
+            episode.reason = f"{skill} could not start: {e.message}"
+            break
         if outcome.unreachable:   # nothing moved: the same decision would come again
             episode.decisions[-1]["unreachable"] = outcome.unreachable
             episode.reason = f"{skill} unreachable: {outcome.unreachable}"
