@@ -12,9 +12,7 @@ no plan was found. Written atomically; :func:`load_dataset` refuses a damaged fi
 
 from __future__ import annotations
 
-import json
 import multiprocessing
-import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -28,9 +26,9 @@ from skillcell import __version__
 from skillcell.config import Cell, load_cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
+from skillcell.jsonfile import read_checked, write_checked
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import NoPlan, Plan, Step, initial_state
-from skillcell.schema import validate
 from skillcell.skills.bundle import SkillBundle
 from skillcell.state import CellState
 
@@ -64,14 +62,7 @@ class Dataset:
 
     def save(self, path: str | Path) -> Path:
         """Write the dataset to ``path`` (JSON), atomically."""
-        path = Path(path)
-        data = self.to_dict()
-        validate(data, "plan-dataset", path=path, what="dataset to write:")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(data, allow_nan=False) + "\n")
-        os.replace(tmp, path)
-        return path
+        return write_checked(path, self.to_dict(), "plan-dataset", "plan dataset")
 
 
 def state_dict(s: CellState) -> dict[str, Any]:
@@ -112,14 +103,7 @@ def load_dataset(path: str | Path, cell: Cell) -> Dataset:
     """Read a dataset written for ``cell``; refuses another format, version or cell, or a file
     that breaks the schema, naming the field."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise SkillcellError("no such plan dataset", path=path) from None
-    except (ValueError, UnicodeDecodeError) as e:
-        raise SkillcellError(f"not a plan dataset: not valid JSON ({e})", path=path) from None
-    _check_header(data, path, FORMAT, FORMAT_VERSION, "plan dataset")
-    validate(data, "plan-dataset", path=path, what="does not match its schema:")
+    data = read_checked(path, "plan-dataset", FORMAT, FORMAT_VERSION, "plan dataset")
     if data["cell"] != cell.name:
         raise SkillcellError(f"the dataset is for cell {data['cell']}, not {cell.name}", path=path,
                              field="/cell", value=data["cell"])
@@ -127,21 +111,11 @@ def load_dataset(path: str | Path, cell: Cell) -> Dataset:
     solved = []
     for i, s in enumerate(data["problems"]):
         if len(s.get("plan", {}).get("states", [None])) != len(s.get("plan", {}).get("actions", [])) + 1:
-            raise SkillcellError("a plan has one state more than it has actions", path=path,
+            raise SkillcellError("a plan must have one state more than it has actions", path=path,
                                  field=f"/problems/{i}/plan/states")
         plan = _plan_from_dict(s["plan"], joints) if "plan" in s else None
         solved.append(Solved(Problem.from_dict(s["problem"]), plan, s.get("reason")))
     return Dataset(data["cell"], data["seed"], solved, data["provenance"])
-
-
-def _check_header(data: Any, path: Path, fmt: str, version: int, what: str) -> None:
-    if not isinstance(data, dict) or data.get("format") != fmt:
-        raise SkillcellError(f"not a {what} (format should be {fmt!r})", path=path, field="/format",
-                             value=data.get("format") if isinstance(data, dict) else None)
-    v = data.get("format_version")
-    if v != version:
-        raise SkillcellError(f"format version {v} is not supported: this skillcell {__version__} reads "
-                             f"version {version}", path=path, field="/format_version", value=v)
 
 
 # -- generating ---------------------------------------------------------------------------------

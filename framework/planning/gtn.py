@@ -31,8 +31,6 @@ is scored (eq. 10); if none passes then either, the state is reported unrecovera
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -46,10 +44,10 @@ from scipy.special import chdtrc
 from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
+from skillcell.jsonfile import read_checked, write_checked
 from skillcell.models.frames import Frame, Layout
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
-from skillcell.planning.dataset import _check_header
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import Plan
 from skillcell.skills.parameters import carried_object
@@ -328,15 +326,7 @@ class GTN:
 
     def save(self, path: str | Path) -> Path:
         """Write the GTN to ``path`` (JSON), atomically."""
-        from skillcell.schema import validate
-        path = Path(path)
-        data = self.to_dict()
-        validate(data, "gtn", path=path, what="GTN to write:")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(data, allow_nan=False) + "\n")
-        os.replace(tmp, path)
-        return path
+        return write_checked(path, self.to_dict(), "gtn", "GTN file")
 
 
 def _harmonic_mean(values) -> float:
@@ -483,20 +473,7 @@ def load_gtn(path: str | Path, cell: Cell) -> GTN:
     """Read a GTN file written for ``cell``; refuses another format, version or cell, a file
     that breaks the schema, or arrays that disagree with their frames, naming the field."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise SkillcellError("no such GTN file", path=path) from None
-    except (ValueError, UnicodeDecodeError) as e:
-        raise SkillcellError(f"not a GTN file: not valid JSON ({e})", path=path) from None
-    return load_gtn_data(data, cell, path)
-
-
-def load_gtn_data(data: Any, cell: Cell, path: Path | None = None) -> GTN:
-    """The GTN of parsed file contents ``data`` (see :func:`load_gtn`)."""
-    from skillcell.schema import validate
-    _check_header(data, path, FORMAT, FORMAT_VERSION, "GTN file")
-    validate(data, "gtn", path=path, what="does not match its schema:")
+    data = read_checked(path, "gtn", FORMAT, FORMAT_VERSION, "GTN file")
     if data["cell"] != cell.name:
         raise SkillcellError(f"the GTN is for cell {data['cell']}, not {cell.name}", path=path,
                              field="/cell", value=data["cell"])
