@@ -110,7 +110,7 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
     return {
         "cell": cell.name, "seed": seed, "skillcell_version": __version__,
         "train": len(dataset.solved), "validation": len(episodes),
-        "t_D_s": {"total": t_d, "per_problem": _stats(per_problem),
+        "t_D_s": {"total": t_d, "per_problem": _stats(per_problem), "each": per_problem,
                   "unsolved": [{"problem": s.problem.index, "reason": s.reason}
                                for s in dataset.solved if s.plan is None]},
         "gtn": {"nodes": len(gtn.nodes), "edges": len(gtn.edges), "tpgmms": gtn.n_tpgmms,
@@ -118,7 +118,9 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
         "t_L_s": t_l,
         "t_E_ms": _stats(t_e),
         "t_V_s": {"planning": _stats([e.planning_s for e in episodes]),
-                  "with_execution": _stats([e.total_s for e in episodes])},
+                  "with_execution": _stats([e.total_s for e in episodes]),
+                  "each": [{"problem": e.problem.index, "planning": e.planning_s, "with_execution": e.total_s}
+                           for e in episodes]},
         "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in episodes if not e.success],
