@@ -95,3 +95,16 @@ def test_without_symmetry_a_half_turned_grasp_is_not_the_same():
     assert angle_deg(turn(x, 1, 2)[3:], x[3:]) == pytest.approx(180, abs=1e-6)
     assert angle_deg(turn(turn(x, 1, 2), 1, 2)[3:], x[3:]) < 1e-6   # two half-turns: the same
     assert np.array_equal(turn(x, 1, 2)[:3], x[:3])
+
+
+def test_a_held_letter_is_not_turned_the_long_way_against_the_surface():
+    """Holding a letter, a lay-down (a turn that tilts the vertical) is offered neither the long
+    way round nor from the gripper's unlikely variant, which would roll the letter over; a turn
+    about the vertical keeps both, and so does a motion that holds nothing."""
+    def count(skill: str, holding: bool) -> int:
+        demos = read_demonstrations(RECORDING, skill=skill)
+        model = learn_trajectory(demos, ee_symmetry=2, seed=0)
+        return len(list(model.references(observed(demos[0])[0], demos[0].frames, holding=holding)))
+
+    assert count("Re_St2Fl", holding=True) < count("Re_St2Fl", holding=False)
+    assert count("Ro_St", holding=True) == count("Ro_St", holding=False)

@@ -31,7 +31,7 @@ def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[s
     state = motion.driver.state()
     x_now = np.r_[state.ee, state.gripper_command]
     last: Unreachable | None = None
-    for x in model.references(x_now, frame_poses):
+    for x in model.references(x_now, frame_poses, holding=state.grasped):
         try:
             joints = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), state.joints)
         except Unreachable as e:

@@ -128,7 +128,8 @@ class SkillBundle:
                    free: Mapping[str, np.ndarray] | None = None) -> Iterator[np.ndarray]:
         """References (T, 8) from the state on, to try in order (:meth:`TrajectoryModel.references`)."""
         x_now = np.r_[state.ee, state.gripper_command]
-        return self.trajectory.references(x_now, self.frames_for(state, robot_base, free))
+        frames = self.frames_for(state, robot_base, free)
+        return self.trajectory.references(x_now, frames, holding=state.grasped)
 
     # -- files ------------------------------------------------------------------------------------
     def manifest(self, files: Mapping[str, str]) -> dict[str, Any]:

@@ -12,6 +12,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.special import logsumexp
 
 from skillcell.demonstrations import Demonstration
@@ -27,6 +28,7 @@ MIN_DEMONSTRATIONS = 3
 DEFAULT_COMPONENTS = 8
 VARIANT_NATS = 10.0   # a variant of the end effector this much less likely a start is not tried
 LONG_WAY_FROM = np.radians(30)   # a turn this large is also tried the long way round
+TILT_KEPT = np.radians(20)   # a turn that tilts the vertical less than this is a turn about it
 FREE_ORIENTATION = 1e2   # variance added to an orientation target let free
 
 
@@ -53,7 +55,8 @@ class TrajectoryModel:
         """The first of :meth:`references`."""
         return next(self.references(x_now, poses))
 
-    def references(self, x_now: np.ndarray, poses: Mapping[str, np.ndarray]) -> Iterator[np.ndarray]:
+    def references(self, x_now: np.ndarray, poses: Mapping[str, np.ndarray], *,
+                   holding: bool = False) -> Iterator[np.ndarray]:
         """References (T, 8) from the current end-effector pose and gap ``x_now`` (8,) on, to try
         in order: the most likely stays of the TP-HSMM in these frames tracked by LQT, one row per
         ``dt``, starting at ``x_now``. One per variant of the end effector's symmetry as likely a
@@ -63,7 +66,10 @@ class TrajectoryModel:
         turned different ways blur them), and the same the long way round (the wrist may reach
         only that way, as a person then turns). Then all of that again from the end effector's
         unlikely variants, whose motion the symmetric gripper makes the same way (from a wrist
-        at its limit only the turned motion may be reachable). Made as they are asked for."""
+        at its limit only the turned motion may be reachable). While ``holding`` an object,
+        neither is the same motion for the object unless the turn is about the vertical (it
+        would roll against the surface, or be held the other way up), so then both are only
+        taken for such a turn. Made as they are asked for."""
         gmm = self.model.in_frames(self.frames_at(poses))
         chain, n = self.model.chain, self.ee_symmetry
         starts = variants(x_now, n)
@@ -71,16 +77,20 @@ class TrajectoryModel:
         start_logp = logsumexp(log_obs + chain.log_initial, axis=1)
         order = np.argsort(-start_logp, kind="stable")
         likely = order[start_logp[order] >= start_logp[order[0]] - VARIANT_NATS]
-        for group in (likely, order[len(likely):]):   # the unlikely variants last: the same motion turned
+        for unlikely, group in ((False, likely), (True, order[len(likely):])):   # unlikely: the motion turned
             targets = []
             for k in group:
                 stays = chain.most_likely_segments(log_obs[k])
                 means, covariances = stepwise_targets(gmm, stays)
+                if unlikely and holding and not _about_vertical(starts[k][3:7], means[-1, 3:7]):
+                    continue
                 x = lqt_recursive(starts[k], means, covariances, LAYOUT, dt=self.dt).x
                 targets.append((k, stays, means, covariances))
                 yield turn_state(x, -k, n)
             for way in (0, -1):
                 for k, stays, means, covariances in targets:
+                    if way and holding and not _about_vertical(starts[k][3:7], means[-1, 3:7]):
+                        continue
                     if _angle(starts[k][3:7], means[-1, 3:7]) > LONG_WAY_FROM and len(stays) > 1:
                         loose, extra = _loosened(covariances, stays, way)
                         x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
@@ -90,6 +100,14 @@ def _angle(q0: np.ndarray, q1: np.ndarray) -> float:
     """Rad between two orientations given as (possibly unnormalised) quaternions."""
     c = abs(float(q0 @ q1)) / (np.linalg.norm(q0) * np.linalg.norm(q1))
     return 2.0 * float(np.arccos(min(c, 1.0)))
+
+
+def _about_vertical(q0: np.ndarray, q1: np.ndarray) -> bool:
+    """Whether the turn from orientation ``q0`` to ``q1`` keeps the vertical (within ``TILT_KEPT``)."""
+    r0 = Rotation.from_quat(q0 / np.linalg.norm(q0))
+    r1 = Rotation.from_quat(q1 / np.linalg.norm(q1))
+    up = (r1 * r0.inv()).apply([0.0, 0.0, 1.0])
+    return float(up[2]) >= np.cos(TILT_KEPT)
 
 
 def _loosened(covariances: np.ndarray, stays: list, way: int) -> tuple[np.ndarray, np.ndarray]:
