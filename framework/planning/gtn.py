@@ -63,8 +63,6 @@ THRESHOLD = 1e-9              # eq. (9): a score below this means the state is n
 PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
 
 FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
-PER_MODE = 1                  # components per mode of an entity (more over-fit the few samples of a mode)
-SAMPLES_PER_COMPONENT = 6     # samples of a mode per component, at least
 
 
 @dataclass(frozen=True)
@@ -416,23 +414,23 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
         params_spec, entities_spec = _edge_specs(cell, target, goal_objects)
         params, entities = {}, {}
         for name, spec in params_spec.items():
-            params[name] = _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base, per_mode=1,
-                                      floor=False)
+            params[name] = _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base, floor=False)
         for entity, spec in entities_spec.items():
             value = ((lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE
                      else (lambda r, o=entity: r[1].objects[o]))
-            entities[entity] = _fit_modes(rows, modes, spec, value, base, per_mode=PER_MODE, floor=True)
+            entities[entity] = _fit_modes(rows, modes, spec, value, base, floor=True)
         counts = tuple(sum(r[0] == m for r in rows) for m in modes)
         edges.append(EdgeModel(source, target, modes, counts, params, entities))
     prov = {"skillcell_version": __version__, "plans": len(plans), **(provenance or {})}
     return GTN(cell, edges, list(dict.fromkeys(discrete)), prov, threshold)
 
 
-def _fit_modes(rows, modes, spec, value, base: np.ndarray, per_mode: int, floor: bool) -> EdgeTPGMM:
-    """Components for each mode, fitted to that mode's rows only (up to ``per_mode``, with
-    ``SAMPLES_PER_COMPONENT`` rows each): ``value(row)`` seen from the frames ``spec``. With
-    ``floor`` the prior is a floor under the covariances (for judging physical states), else one
-    pseudo-sample (for choosing parameters as sharply as the plans do)."""
+def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeTPGMM:
+    """One component per mode, fitted to that mode's rows only: ``value(row)`` seen from the
+    frames ``spec``. With ``floor`` the prior is a floor under the covariances (for judging
+    physical states), else one pseudo-sample (for choosing parameters as sharply as the plans do).
+    (More components per mode, tried to follow relations that curve, over-fit the few samples a
+    mode has: 17 of 40 validation problems solved against 24.)"""
     layout = _layout(len(value(rows[0])))
     weights, means, covs, of_mode = [], [], [], []
     for i, m in enumerate(modes):
@@ -441,24 +439,13 @@ def _fit_modes(rows, modes, spec, value, base: np.ndarray, per_mode: int, floor:
         # the prior is one pseudo-sample; times (n + 1) it is a floor under the covariance instead, so
         # that many near-identical predicted states do not make the physical scatter look atypical
         reg = _prior(layout) * (len(mine) + 1 if floor else 1)
-        fit = _fit_up_to(Z, min(per_mode, max(1, len(mine) // SAMPLES_PER_COMPONENT)), layout, reg)
-        k = fit.n_components
-        weights += list(len(mine) * fit.weights)
-        means += list(fit.means)
-        covs += list(fit.covariances)
-        of_mode += [i] * k
+        fit = fit_tpgmm(Z, 1, layout, init="kmeans", reg_covar=reg).model
+        weights.append(len(mine))
+        means.append(fit.means[0])
+        covs.append(fit.covariances[0])
+        of_mode.append(i)
     w = np.array(weights, float)
     return EdgeTPGMM(tuple(spec), TPGMM(w / w.sum(), np.array(means), np.array(covs), layout), tuple(of_mode))
-
-
-def _fit_up_to(Z: np.ndarray, k: int, layout: Layout, reg: np.ndarray) -> TPGMM:
-    """A TP-GMM with ``k`` components, or fewer where the samples form fewer clusters."""
-    try:
-        return fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=reg).model
-    except ValueError:   # k-means found fewer clusters (for example identical samples)
-        if k == 1:
-            raise
-        return _fit_up_to(Z, k - 1, layout, reg)
 
 
 def _frame(ref: FrameRef, row, layout: Layout, base: np.ndarray) -> Frame:
