@@ -153,6 +153,10 @@ class Skill:
         """The setup of demonstration ``k`` (the setups in turn)."""
         return self.setups[k % len(self.setups)]
 
+    def setup_index(self, rng: np.random.Generator) -> int:
+        """A setup drawn from ``rng`` (which is left untouched when there is only one)."""
+        return int(rng.integers(len(self.setups))) if len(self.setups) > 1 else 0
+
 
 @dataclass(frozen=True)
 class Limits:

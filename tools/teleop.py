@@ -110,7 +110,7 @@ class Teleoperator:
         assert skill.demo is not None, f"skill {skill_name} has no demonstration script"
         rng = np.random.default_rng(seed)
         if index is None:
-            index = int(rng.integers(len(skill.setups))) if len(skill.setups) > 1 else 0
+            index = skill.setup_index(rng)
         setup = skill.setup(index)
         poses = sample_placements(rng, self.cell, setup.start)
         self.driver.reset(self.cell.robot.home, self.cell.robot.gripper_max, poses)

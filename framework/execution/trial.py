@@ -77,7 +77,7 @@ def try_skill(cell: Cell, name: str, motion: MotionPath, load: Callable[[str], S
     others are drawn."""
     skill = cell.skill(name)
     rng = np.random.default_rng(seed)
-    setup = skill.setup(int(rng.integers(len(skill.setups))) if len(skill.setups) > 1 else 0)
+    setup = skill.setup(skill.setup_index(rng))
     poses = sample_placements(rng, cell, setup.start)
     motion.driver.reset(cell.robot.home, cell.robot.gripper_max, poses)
     state = settle(motion)

@@ -59,7 +59,7 @@ FORMAT = "skillcell-gtn"
 FORMAT_VERSION = 1
 EE = "<ee>"                   # the end effector, judged for skills without objects
 THRESHOLD = 1e-9              # eq. (9): a score below this means the state is not as learned
-# covariance prior (squared units): 1 cm, about 10 degrees, 1 cm of gap
+# covariance prior (squared units): 2 cm, about 10 degrees, 1 cm of gap
 PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
 
 FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
@@ -132,7 +132,8 @@ class Option:
 
     def to_dict(self) -> dict[str, Any]:
         return {"from": self.source, "skill": self.skill, "mode": self.mode, "plan": list(self.plan),
-                "score": self.score, "density": self.density, "entities": self.entities,
+                "score": self.score, "density": self.__dict__.get("density"),   # only if it was ranked
+                "entities": self.entities,
                 "free": {k: v.tolist() for k, v in self.free.items()}, "pulls": self.pulls}
 
 
@@ -396,10 +397,8 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
     if not plans:
         raise SkillcellError("no plans to learn a GTN from")
     samples: dict[tuple[str, str], list[tuple[tuple[str, ...], CellState, dict, dict]]] = {}
-    discrete = []
     for problem, plan in plans:
         skills = plan.skills
-        discrete.append(skills)
         states = [plan.initial] + [s.state for s in plan.steps]
         sequence = [START, *skills, END]
         for n in range(len(sequence) - 1):
@@ -422,7 +421,7 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
         counts = tuple(sum(r[0] == m for r in rows) for m in modes)
         edges.append(EdgeModel(source, target, modes, counts, params, entities))
     prov = {"skillcell_version": __version__, "plans": len(plans), **(provenance or {})}
-    return GTN(cell, edges, list(dict.fromkeys(discrete)), prov, threshold)
+    return GTN(cell, edges, distinct_plans(plans), prov, threshold)
 
 
 def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeTPGMM:
