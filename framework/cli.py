@@ -364,6 +364,11 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", type=Path, help="also write the report here")
     bench.add_argument("--quiet", action="store_true", help="no progress bars")
     bench.set_defaults(run=_bench)
+    plug = sub.add_parser("plugins", help="the installed plugins of every entry point group, where each "
+                          "comes from, and why any failed to load")
+    plug.add_argument("--json", action="store_true", help="print the list as JSON")
+    plug.set_defaults(run=_plugins)
+
     expl = sub.add_parser("explain", help="why the GTN chose what it did: the decisions of solved problems")
     expl.add_argument("episodes", type=Path, help="episodes.json written by skillcell bench")
     expl.add_argument("--problem", type=int, help="only this validation problem")
@@ -409,6 +414,25 @@ def _bench(args: argparse.Namespace) -> int:
 def _explain(args: argparse.Namespace) -> int:
     from skillcell.planning.explain import explain_episodes
     print(explain_episodes(args.episodes, problem=args.problem, failed_only=args.failed))
+    return 0
+
+
+def _plugins(args: argparse.Namespace) -> int:
+    from skillcell.plugins import inventory
+    records = inventory()
+    if args.json:
+        print(json.dumps([r.to_dict() for r in records], indent=1))
+        return 0
+    groups: dict[str, list] = {}
+    for r in records:
+        groups.setdefault(r.group, []).append(r)
+    for group, rows in groups.items():
+        print(f"{group} ({len(rows)})")
+        for r in rows:
+            status = "ok" if r.loaded else f"FAILED: {r.error}"
+            print(f"  {r.name:<28} {r.distribution:<24} {r.value}  {status}")
+    failed = [r for r in records if not r.loaded]
+    print(f"{len(records)} plugins, {len(failed)} failed to load")
     return 0
 
 

@@ -1,16 +1,22 @@
 """Finding plugins through their entry points (the groups of DESIGN.md).
 
 Built-in plugins are found exactly as an integrator's: by the entry points their distribution
-declares. A missing or broken plugin is reported with its group, name, distribution and error.
+declares. A missing or broken plugin is reported with its group, name, distribution and error;
+it never stops the others from loading (:func:`inventory`, :func:`load_hooks`).
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 from typing import Any
 
+import pluggy
+
+from skillcell import hookspecs
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver
@@ -19,6 +25,102 @@ from skillcell.skills.bundle import SkillBundle, load_bundle
 DRIVERS = "skillcell.drivers"
 PLANNERS = "skillcell.planners"
 SKILLS = "skillcell.skills"
+HOOKS = "skillcell.plugins"
+GROUPS = (SKILLS, PLANNERS, DRIVERS, HOOKS)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PluginRecord:
+    """One entry point found: where it comes from and whether it loads (``error`` if not)."""
+
+    group: str
+    name: str
+    value: str
+    distribution: str
+    error: str | None = None
+
+    @property
+    def loaded(self) -> bool:
+        return self.error is None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**asdict(self), "loaded": self.loaded}
+
+
+def _distribution(ep: EntryPoint) -> str:
+    return f"{ep.dist.name} {ep.dist.version}" if ep.dist else "an unknown distribution"
+
+
+def _record(ep: EntryPoint, error: BaseException | None = None) -> PluginRecord:
+    text = None if error is None else f"{type(error).__name__}: {error}"
+    return PluginRecord(ep.group, ep.name, ep.value, _distribution(ep), text)
+
+
+def inventory(groups: tuple[str, ...] = GROUPS) -> list[PluginRecord]:
+    """Every installed entry point of ``groups``, each loaded on its own (a skill plugin's bundle
+    is read and checked too), with the error of each that fails."""
+    records = []
+    for group in groups:
+        for ep in sorted(entry_points(group=group), key=lambda e: e.name):
+            try:
+                if group == SKILLS:
+                    load_skill(ep.name)
+                else:
+                    ep.load()
+            except SkillcellError as e:   # load() has wrapped the plugin's own error
+                cause = e.__cause__
+                records.append(_record(ep, cause) if cause is not None else
+                               PluginRecord(ep.group, ep.name, ep.value, _distribution(ep), e.message))
+                continue
+            except Exception as e:   # a broken plugin must not stop the others
+                records.append(_record(ep, e))
+                continue
+            records.append(_record(ep))
+    return records
+
+
+class Hooks:
+    """The lifecycle hook implementations (:mod:`skillcell.hookspecs`) of the ``skillcell.plugins``
+    entry points, and of any object :meth:`register` is given. :meth:`call` runs each on its own:
+    one that raises is logged with its plugin name and kept in :attr:`errors`, and the rest run."""
+
+    def __init__(self) -> None:
+        self.manager = pluggy.PluginManager(hookspecs.PROJECT)
+        self.manager.add_hookspecs(hookspecs)
+        self.failed: list[PluginRecord] = []    # entry points that did not load
+        self.errors: list[str] = []             # hook calls that raised
+
+    def register(self, plugin: object, name: str | None = None) -> None:
+        self.manager.register(plugin, name)
+
+    def call(self, hook: str, **kwargs: Any) -> None:
+        """Call every implementation of ``skillcell_<hook>`` with ``kwargs``."""
+        caller = getattr(self.manager.hook, f"skillcell_{hook}")
+        for impl in caller.get_hookimpls():
+            try:
+                impl.function(**{k: kwargs[k] for k in impl.argnames})
+            except Exception as e:   # a broken hook must not stop the kernel or the other hooks
+                text = f"hook skillcell_{hook} of plugin {impl.plugin_name!r} raised {type(e).__name__}: {e}"
+                log.error(text)
+                self.errors.append(text)
+
+
+def load_hooks() -> Hooks:
+    """The hook implementations installed (entry point group ``skillcell.plugins``); each entry
+    point refers to a module or an object with ``@hookimpl`` functions. One that fails to load is
+    logged and kept in ``Hooks.failed``; the others are registered."""
+    hooks = Hooks()
+    for ep in sorted(entry_points(group=HOOKS), key=lambda e: e.name):
+        try:
+            hooks.register(ep.load(), ep.name)
+        except Exception as e:   # a broken plugin: reported, the rest load
+            record = _record(ep, e)
+            log.error("plugin %s (%s: %s, from %s) failed to load: %s",
+                      ep.name, ep.group, ep.value, record.distribution, record.error)
+            hooks.failed.append(record)
+    return hooks
 
 
 def entry_point(group: str, name: str) -> EntryPoint:
@@ -36,9 +138,8 @@ def load(group: str, name: str) -> Any:
     try:
         return ep.load()
     except Exception as e:   # a broken plugin: whatever it raises is reported, not fatal to the caller
-        dist = f"{ep.dist.name} {ep.dist.version}" if ep.dist else "an unknown distribution"
-        raise SkillcellError(f"plugin {name!r} ({group}: {ep.value}, from {dist}) failed to load: "
-                             f"{type(e).__name__}: {e}") from e
+        raise SkillcellError(f"plugin {name!r} ({group}: {ep.value}, from {_distribution(ep)}) failed "
+                             f"to load: {type(e).__name__}: {e}") from e
 
 
 def load_driver(cell: Cell, **options: Any) -> Driver:

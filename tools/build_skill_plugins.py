@@ -1,7 +1,9 @@
 """Rebuild the built-in skill plugins from the shipped recordings: for every cell, the bundle of
 each skill in ``plugins/skills/<cell>/<skill>/`` (learned from ``cells/demos/<cell>.mcap`` with
 the cell's end-effector symmetry, seed 0), and the ``skillcell.skills`` entry points in
-``pyproject.toml`` that register them. Deterministic: a rebuild gives the same models.
+``pyproject.toml`` that register them; and the copy of Task-1's Pi_St that the third-party
+example distribution ships (``tests/thirdparty/skillcell-example``). Deterministic: a rebuild
+gives the same models.
 
     python tools/build_skill_plugins.py [cells/scrabble-task1.yaml ...]
 """
@@ -21,6 +23,8 @@ from skillcell.skills.library import learn_recordings
 ROOT = Path(__file__).resolve().parents[1]
 PLUGINS = ROOT / "plugins" / "skills"
 PYPROJECT = ROOT / "pyproject.toml"
+EXAMPLE = ROOT / "tests" / "thirdparty" / "skillcell-example" / "skillcell_example" / "Pi_St"
+EXAMPLE_FROM = PLUGINS / "scrabble_task1" / "Pi_St"
 BEGIN = "# begin skill plugins (written by tools/build_skill_plugins.py)"
 END = "# end skill plugins"
 SEED = 0
@@ -74,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     entries = "\n".join(sorted(kept + lines))
     new = f'{BEGIN}\n[project.entry-points."skillcell.skills"]\n{entries}\n{END}\n'
     PYPROJECT.write_text(block.sub(new, text) if block.search(text) else text.rstrip("\n") + "\n\n" + new)
+    if EXAMPLE_FROM.is_dir():
+        shutil.rmtree(EXAMPLE, ignore_errors=True)
+        shutil.copytree(EXAMPLE_FROM, EXAMPLE)
     print("entry points written to pyproject.toml; reinstall (pip install -e .) to register new ones")
     return 0
 

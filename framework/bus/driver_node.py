@@ -1,0 +1,122 @@
+"""A device driver on the bus, in real time: every control period it applies the newest joint
+reference (``cmd/joints``), steps the device one cycle and publishes what it observes
+(``state/observed``, numbered by cycle). It declares its liveliness token, and it holds the arm
+where it is, ignoring references until ``cmd/resume``, on ``cmd/stop`` (from the cycle after the
+stop arrives) and when the kernel's token disappears.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from skillcell.bus.codec import BusMessageError, decode, encode, state_message
+from skillcell.bus.keys import Keys
+from skillcell.config import Cell
+from skillcell.execution.driver import Driver
+
+log = logging.getLogger(__name__)
+
+
+class DriverNode:
+    """``driver`` of ``cell`` on ``session`` under the name ``name``."""
+
+    def __init__(self, cell: Cell, driver: Driver, session: zenoh.Session, name: str = "driver") -> None:
+        self.cell, self.driver, self.session = cell, driver, session
+        self.keys = Keys(cell.name)
+        self._lock = threading.Lock()
+        self._reference: tuple[np.ndarray, float] | None = None
+        self._stop_reason: str | None = None      # a stop waiting for the next cycle
+        self._stopped = False
+        self._resume = False
+        self._closing = threading.Event()
+        self.seq = 0
+        self.overruns = 0                         # cycles that started later than one period late
+        self._state_pub = session.declare_publisher(self.keys.state)
+        self._event_pub = session.declare_publisher(self.keys.event("driver"))
+        self._subs = [
+            session.declare_subscriber(self.keys.cmd("joints"), self._on_joints),
+            session.declare_subscriber(self.keys.cmd("stop"), lambda s: self._request_stop("operator stop")),
+            session.declare_subscriber(self.keys.cmd("resume"), self._on_resume),
+            session.liveliness().declare_subscriber(self.keys.alive_kernel, self._on_kernel),
+        ]
+        self._token = session.liveliness().declare_token(self.keys.alive_driver(name))
+
+    # -- callbacks (zenoh's threads: they only record; the device is touched in run()) ----------
+    def _on_joints(self, sample: zenoh.Sample) -> None:
+        try:
+            m = decode(sample.payload.to_bytes(), "bus-joints", str(sample.key_expr))
+        except BusMessageError as e:
+            self._event("error", reason=str(e), key=str(sample.key_expr))
+            return
+        with self._lock:
+            self._reference = (np.asarray(m["joints"], float), float(m["gripper"]))
+
+    def _request_stop(self, reason: str) -> None:
+        with self._lock:
+            self._stop_reason = reason
+            self._reference = None
+
+    def _on_resume(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self._resume = True
+
+    def _on_kernel(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self._request_stop("kernel lost")
+
+    def _event(self, kind: str, **fields: Any) -> None:
+        self._event_pub.put(encode({"kind": kind, "time": time.time(), **fields}))
+
+    # -- the control loop ------------------------------------------------------------------------
+    def cycle(self) -> None:
+        """One control cycle: apply the reference (or hold), step, publish the state."""
+        with self._lock:
+            reference, stop, resume = self._reference, self._stop_reason, self._resume
+            self._stop_reason, self._resume = None, False
+            if stop:
+                self._reference = None
+        if stop is not None:
+            held = self.driver.state()
+            self.driver.command(held.joints, held.gripper_command)   # hold where it is now
+            if not self._stopped:
+                self._event("stopped", reason=stop, details={"at_seq": self.seq})
+            self._stopped = True
+        elif resume and self._stopped:
+            self._stopped = False
+            self._event("resumed", details={"at_seq": self.seq})
+        elif reference is not None and not self._stopped:
+            self.driver.command(*reference)
+        self.driver.step(1)
+        self._state_pub.put(encode(state_message(self.driver.state(), self.seq, self._stopped)))
+        self.seq += 1
+
+    def run(self, duration: float | None = None) -> None:
+        """Cycle at the control rate until :meth:`close` (or ``duration`` s)."""
+        period = self.driver.control_period
+        start = time.perf_counter()
+        due = start
+        while not self._closing.is_set():
+            if duration is not None and time.perf_counter() - start >= duration:
+                break
+            self.cycle()
+            due += period
+            delay = due - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:   # far behind (a slow cycle): start the schedule again from now
+                self.overruns += 1
+                due = time.perf_counter()
+
+    def close(self) -> None:
+        self._closing.set()
+
+    def undeclare(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._token.undeclare()

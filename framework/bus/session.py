@@ -1,0 +1,49 @@
+"""Zenoh sessions from a cell config's ``bus`` section.
+
+Peer mode with multicast scouting off by default: nothing to start besides the cell's own
+processes. The kernel listens on ``bus.listen`` (default ``DEFAULT_ENDPOINT``, loopback); every
+other process of the cell (driver, operator's client, recorder) connects to ``bus.connect`` if
+the config names endpoints (a router), else to the kernel's ``listen`` endpoints.
+"""
+
+from __future__ import annotations
+
+import json
+
+import zenoh
+
+from skillcell.config import Cell
+from skillcell.errors import SkillcellError
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+ROLES = ("kernel", "driver", "client")
+
+zenoh.init_log_from_env_or("error")
+
+
+def zenoh_config(cell: Cell, role: str) -> zenoh.Config:
+    """The zenoh configuration of ``role`` (``kernel`` listens; ``driver`` and ``client`` connect)."""
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    bus = cell.bus
+    listen = list(bus.listen) or [DEFAULT_ENDPOINT]
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(bus.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    if role == "kernel":
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
+    else:
+        conf.insert_json5("listen/endpoints", "[]")
+        conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect) or listen))
+    return conf
+
+
+def open_session(cell: Cell, role: str) -> zenoh.Session:
+    """A zenoh session of ``role`` for ``cell``; a clear error if it cannot open (for example a
+    kernel's endpoint already taken by another kernel)."""
+    try:
+        return zenoh.open(zenoh_config(cell, role))
+    except zenoh.ZError as e:
+        raise SkillcellError(f"zenoh session ({role}) could not open: {e}", path=cell.path,
+                             field="/bus") from None

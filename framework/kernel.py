@@ -1,0 +1,300 @@
+"""The kernel: one cell's skills, online planner and motion path, driven from the bus.
+
+It takes goals (``cmd/goal``), stop, pause and resume; answers the ``status`` and ``plan``
+queries; publishes lifecycle events (``events/<kind>``) and every decision's explanation
+(``explain``), and calls the installed lifecycle hooks with the same. Goals are pursued one at a
+time by :func:`skillcell.planning.online.pursue`, the same loop the benchmark runs in lock-step;
+here the motion path's driver is the cell's driver across the bus
+(:class:`~skillcell.bus.remote_driver.BusDriver`), whose rate sets the clock.
+
+A malformed or unknown message is answered with an ``events/error`` (a query with an error
+reply) and logged; nothing a message holds can stop the kernel. When the driver's liveliness
+token disappears, the skill under way is aborted and the goal fails; the driver holds the arm
+when the kernel disappears.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from skillcell.bus.codec import BusMessageError, decode, encode
+from skillcell.bus.keys import Keys
+from skillcell.bus.remote_driver import BusDriver, DriverLost
+from skillcell.config import Cell
+from skillcell.errors import SkillcellError
+from skillcell.execution.motion import MotionPath
+from skillcell.hookspecs import hookimpl
+from skillcell.planning.gtn import GTN, START
+from skillcell.planning.online import pursue
+from skillcell.planning.problems import Problem
+from skillcell.plugins import Hooks
+from skillcell.skills.bundle import SkillBundle
+
+log = logging.getLogger(__name__)
+
+
+class Stopped(Exception):
+    """The operator stopped the cell."""
+
+
+class BusEvents:
+    """Lifecycle hooks that publish to the bus: events, and each decision on ``explain``."""
+
+    def __init__(self, kernel: Kernel) -> None:
+        self.kernel = kernel
+
+    @hookimpl
+    def skillcell_decision_made(self, decision: dict[str, Any]) -> None:
+        self.kernel.publish_explain(decision)
+
+    @hookimpl
+    def skillcell_recovery(self, recovery: dict[str, Any]) -> None:
+        self.kernel.event("recovery", reason=recovery["reason"], details=recovery)
+
+    @hookimpl
+    def skillcell_skill_started(self, skill: str, free: dict[str, list[float]]) -> None:
+        self.kernel.skill = skill
+        self.kernel.event("skill_started", skill=skill, free=free)
+
+    @hookimpl
+    def skillcell_skill_finished(self, skill: str, state: dict[str, Any]) -> None:
+        self.kernel.node, self.kernel.skill = skill, None
+        self.kernel.event("skill_finished", skill=skill, details={"objects": state["objects"]})
+
+    @hookimpl
+    def skillcell_skill_failed(self, skill: str, reason: str) -> None:
+        self.kernel.skill = None
+        self.kernel.event("skill_failed", skill=skill, reason=reason)
+
+
+class Kernel:
+    """The kernel of ``cell`` on ``session``, planning with ``gtn`` over ``bundles``. ``hooks``:
+    the installed lifecycle hooks (:func:`skillcell.plugins.load_hooks`)."""
+
+    def __init__(self, cell: Cell, session: zenoh.Session, gtn: GTN, bundles: Mapping[str, SkillBundle],
+                 hooks: Hooks | None = None) -> None:
+        self.cell, self.session, self.gtn, self.bundles = cell, session, gtn, dict(bundles)
+        self.keys = Keys(cell.name)
+        self.hooks = hooks or Hooks()
+        self.hooks.register(BusEvents(self), "skillcell-bus")
+        self.driver = BusDriver(cell, session)
+        self.motion = MotionPath(cell.robot, self.driver)
+        self.mode = "idle"              # idle, running, paused, stopped
+        self.goal: str | None = None
+        self.node: str | None = None
+        self.skill: str | None = None
+        self.driver_status = "unknown"
+        self.results = {"reached": 0, "failed": 0}
+        self.last_result: dict[str, Any] | None = None
+        self._goals: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._resume = threading.Event()
+        self._paused = False
+        self._closing = threading.Event()
+        self._pub_lock = threading.Lock()
+        self._event_pubs: dict[str, zenoh.Publisher] = {}
+        self._explain = session.declare_publisher(self.keys.explain)
+        self._decls = [
+            session.declare_subscriber(self.keys.commands, self._on_command),
+            session.declare_queryable(self.keys.status, self._on_status),
+            session.declare_queryable(self.keys.plan, self._on_plan),
+            session.liveliness().declare_subscriber(self.keys.alive_drivers, self._on_driver, history=True),
+        ]
+        self._token = session.liveliness().declare_token(self.keys.alive_kernel)
+        self._worker = threading.Thread(target=self._serve, name="skillcell-kernel", daemon=True)
+        self._worker.start()
+
+    # -- out ----------------------------------------------------------------------------------
+    def event(self, kind: str, **fields: Any) -> None:
+        """Publish ``events/<kind>`` (validated)."""
+        message = {"kind": kind, "time": time.time(), "goal": self.goal, **fields}
+        with self._pub_lock:
+            if kind not in self._event_pubs:
+                self._event_pubs[kind] = self.session.declare_publisher(self.keys.event(kind))
+            self._event_pubs[kind].put(encode(_plain(message), "bus-event"))
+
+    def publish_explain(self, decision: dict[str, Any]) -> None:
+        message = {"goal": self.goal or "", **{k: decision[k] for k in (
+            "node", "chosen", "decided_by", "threshold", "alternatives", "recovery", "t_ms")}}
+        self._explain.put(encode(_plain(message), "bus-explain"))
+
+    def refuse(self, key: str, reason: str) -> None:
+        log.warning("refused a message on %s: %s", key, reason)
+        self.event("error", key=key, reason=reason)
+
+    # -- in -----------------------------------------------------------------------------------
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        name = self.keys.relative(key).removeprefix("cmd/")
+        if name == "joints":
+            return   # the driver's
+        try:
+            schema = self.keys.schema_of(key)
+            if schema is None:
+                raise BusMessageError(f"unknown command {name!r} (known: goal, stop, pause, resume)")
+            message = decode(sample.payload.to_bytes() if sample.payload is not None else b"", schema, key)
+            getattr(self, f"_cmd_{name}")(message)
+        except SkillcellError as e:
+            self.refuse(key, str(e))
+        except Exception as e:   # whatever a message does, the kernel goes on
+            log.exception("command on %s", key)
+            self.refuse(key, f"{type(e).__name__}: {e}")
+
+    def _cmd_goal(self, m: dict[str, Any]) -> None:
+        unknown = sorted(set(m["objects"]) - set(self.cell.objects))
+        if unknown:
+            raise BusMessageError(f"goal {m['id']!r} names objects the cell has not: {', '.join(unknown)}",
+                                  field="/objects", value=unknown)
+        if self.mode == "stopped":
+            raise BusMessageError(f"goal {m['id']!r} refused: the cell is stopped; send resume first")
+        goal = {k: np.asarray(v, float) for k, v in m["objects"].items()}
+        for k, v in goal.items():
+            if np.linalg.norm(v[3:]) < 1e-9:
+                raise BusMessageError(f"goal {m['id']!r}: the quaternion of {k} is zero",
+                                      field=f"/objects/{k}")
+        self._goals.put((m["id"], goal))
+        self.event("goal_accepted", goal=m["id"], details={"queued": self._goals.qsize()})
+
+    def _cmd_stop(self, m: dict[str, Any]) -> None:
+        self._stop.set()
+        while not self._goals.empty():   # queued goals go too
+            gid, _ = self._goals.get_nowait()
+            self.event("goal_finished", goal=gid, reached=False, reason="stopped before it started")
+        self.mode = "stopped"
+        self.event("stopped", reason=m.get("reason", "operator stop"))
+
+    def _cmd_pause(self, m: dict[str, Any]) -> None:
+        self._paused = True
+        self._resume.clear()
+        if self.mode == "running":
+            self.mode = "paused"
+        self.event("paused", reason=m.get("reason", "operator pause"))
+
+    def _cmd_resume(self, m: dict[str, Any]) -> None:
+        self._paused = False
+        self._stop.clear()
+        self._resume.set()
+        self.mode = "running" if self.goal else "idle"
+        self.event("resumed", reason=m.get("reason", "operator resume"))
+
+    def _on_driver(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.driver_status = "lost"
+            self.driver.lost = f"driver {name} of {self.cell.name} disappeared"
+            self.event("driver_lost", reason=self.driver.lost)
+        else:
+            self.driver_status = "alive"
+            self.driver.lost = None
+            self.event("driver_found", details={"driver": name})
+
+    def status(self) -> dict[str, Any]:
+        last = self.driver.last_received
+        age = None if last is None else round(time.monotonic() - last, 4)
+        return {"cell": self.cell.name, "kernel": self.mode, "goal": self.goal, "node": self.node,
+                "skill": self.skill, "driver": self.driver_status, "state_age_s": age,
+                "goals": dict(self.results), "last_result": self.last_result}
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        query.reply(self.keys.status, encode(_plain(self.status()), "bus-status"))
+
+    def _on_plan(self, query: zenoh.Query) -> None:
+        key = self.keys.plan
+        try:
+            goal = self._current_goal
+            if query.payload is not None and query.payload.to_bytes():
+                m = decode(query.payload.to_bytes(), "bus-goal", key)
+                goal = {k: np.asarray(v, float) for k, v in m["objects"].items()}
+            if goal is None:
+                raise BusMessageError("no goal: give one in the query (a bus-goal message) or send one")
+            node = self.node or START
+            decision = self.gtn.decide(node, self.driver.state(), goal)
+            query.reply(key, encode(_plain({"node": node, "decision": decision.to_dict()}), "bus-plan"))
+        except SkillcellError as e:
+            self.refuse(key, str(e))
+            query.reply_err(encode({"error": str(e)}))
+        except Exception as e:
+            log.exception("plan query")
+            query.reply_err(encode({"error": f"{type(e).__name__}: {e}"}))
+
+    # -- the goals ----------------------------------------------------------------------------
+    _current_goal: dict[str, np.ndarray] | None = None
+
+    def _serve(self) -> None:
+        while not self._closing.is_set():
+            try:
+                gid, goal = self._goals.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self._pursue(gid, goal)
+
+    def _between(self) -> None:
+        """Before each decision: wait out a pause, end on a stop."""
+        while self._paused and not self._stop.is_set() and not self._closing.is_set():
+            self._resume.wait(0.05)
+        if self._stop.is_set():
+            raise Stopped("stopped by the operator")
+
+    def _on_cycle(self, skill: str, cycle: int) -> None:
+        if self._stop.is_set():
+            raise Stopped(f"stopped by the operator during {skill}")
+        if self._closing.is_set():
+            raise Stopped("the kernel is shutting down")
+
+    def _pursue(self, gid: str, goal: dict[str, np.ndarray]) -> None:
+        self.goal, self.node, self.skill, self._current_goal = gid, START, None, goal
+        self.mode = "paused" if self._paused else "running"
+        self.event("goal_started", goal=gid)
+        result: dict[str, Any]
+        try:
+            state = self.driver.state()
+            problem = Problem("bus", 0, 0, dict(state.objects), goal)
+            episode = pursue(self.cell, self.gtn, self.bundles, self.motion, problem, hooks=self.hooks,
+                             on_cycle=self._on_cycle, before_decision=self._between)
+            result = {"reached": episode.success, "reason": episode.reason, "skills": episode.skills,
+                      "planning_s": episode.planning_s, "total_s": episode.total_s}
+        except (Stopped, DriverLost) as e:
+            result = {"reached": False, "reason": str(e), "skills": []}
+        except Exception as e:   # a bug must not take the kernel down: the goal fails, said why
+            log.exception("goal %s", gid)
+            result = {"reached": False, "reason": f"{type(e).__name__}: {e}", "skills": []}
+        self.results["reached" if result["reached"] else "failed"] += 1
+        self.last_result = {"goal": gid, **result}
+        self.event("goal_finished", goal=gid, reached=result["reached"], reason=result["reason"] or "",
+                   skills=result["skills"],
+                   details={k: result[k] for k in ("planning_s", "total_s") if k in result})
+        self.hooks.call("goal_finished", cell=self.cell.name, goal=gid, result=_plain(result))
+        self.goal, self.skill, self._current_goal = None, None, None
+        if self.mode != "stopped":
+            self.mode = "idle"
+
+    def close(self) -> None:
+        self._closing.set()
+        self._worker.join(timeout=5)
+        for d in self._decls:
+            d.undeclare()
+        self._token.undeclare()
+        self.driver.close()
+
+
+def _plain(x: Any) -> Any:
+    """JSON-ready: arrays to lists, non-finite numbers to None."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, np.generic):
+        return _plain(x.item())
+    if isinstance(x, float) and not np.isfinite(x):
+        return None
+    return x
