@@ -369,12 +369,107 @@ def build_parser() -> argparse.ArgumentParser:
     plug.add_argument("--json", action="store_true", help="print the list as JSON")
     plug.set_defaults(run=_plugins)
 
+    cell_help = "cell config (a path, or the name of a shipped cell: scrabble-task1, task1, ...)"
+    run = sub.add_parser("run", help="operate a cell: its kernel and its driver (a child process) on "
+                         "an embedded zenoh bus, until Ctrl-C")
+    run.add_argument("cell", help=cell_help)
+    _kernel_options(run)
+    run.add_argument("--gui", action="store_true", help="show the emulated cell (PyBullet GUI)")
+    run.set_defaults(run=_run)
+
+    kern = sub.add_parser("kernel", help="the kernel alone: it finds the cell's driver over zenoh")
+    kern.add_argument("cell", help=cell_help)
+    _kernel_options(kern)
+    kern.set_defaults(run=_kernel)
+
+    drv = sub.add_parser("driver", help="the cell's driver alone, in real time on the bus")
+    drv.add_argument("cell", help=cell_help)
+    drv.add_argument("--problem", type=int, metavar="K",
+                     help="start the emulated cell in validation problem K's initial state")
+    drv.add_argument("--gui", action="store_true", help="show the emulated cell (PyBullet GUI)")
+    drv.add_argument("--name", default="driver", help="its name on the bus (default driver)")
+    drv.set_defaults(run=_driver)
+
+    rem = sub.add_parser("remote", help="the operator's client: goal, stop, pause, resume, status, plan, "
+                         "watch, from any process that reaches the cell's bus")
+    rem.add_argument("cell", help=cell_help)
+    rem.add_argument("action", choices=["goal", "stop", "pause", "resume", "status", "plan", "watch"])
+    rem.add_argument("--pose", action="append", metavar="OBJECT=x,y,z,qx,qy,qz,qw",
+                     help="goal pose of an object (m; repeatable)")
+    rem.add_argument("--problem", type=int, metavar="K", help="the goal of validation problem K")
+    rem.add_argument("--no-wait", action="store_true", help="goal: return once sent")
+    rem.add_argument("--timeout", type=_positive_float, default=300.0, help="goal: s to wait (default 300)")
+    rem.add_argument("--reason", help="stop, pause, resume: why (logged)")
+    rem.add_argument("--for", dest="duration", type=_positive_float, help="watch: s (default: until Ctrl-C)")
+    rem.add_argument("--json", action="store_true", help="print JSON")
+    rem.set_defaults(run=_remote)
+
+    rep = sub.add_parser("replay", help="an execution log (MCAP) printed, or published again on a cell's bus")
+    rep.add_argument("log", type=Path, help="a log written by run/kernel --log")
+    rep.add_argument("--cell", help="publish on this cell's bus (it stands in for the kernel's endpoint)")
+    rep.add_argument("--speed", type=float, default=1.0, help="times real time; 0: as fast as possible")
+    rep.add_argument("--keys", help="only keys containing this text (e.g. events)")
+    rep.add_argument("--print", dest="printing", action="store_true", help="print key and payload per line")
+    rep.set_defaults(run=_replay)
+
     expl = sub.add_parser("explain", help="why the GTN chose what it did: the decisions of solved problems")
     expl.add_argument("episodes", type=Path, help="episodes.json written by skillcell bench")
     expl.add_argument("--problem", type=int, help="only this validation problem")
     expl.add_argument("--failed", action="store_true", help="only the problems that failed")
     expl.set_defaults(run=_explain)
     return ap
+
+
+def _kernel_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gtn", type=Path,
+                   help="the GTN file (default runs/<cell>/gtn.json, as skillcell bench writes)")
+    p.add_argument("--log", type=Path, help="record everything on the cell's bus to this MCAP file")
+    p.add_argument("--problem", type=int, metavar="K",
+                   help="start in validation problem K and pursue its goal")
+    p.add_argument("--once", action="store_true", help="exit when the first goal ends (status 0 if reached)")
+
+
+def _load(text: str):
+    """A cell config from a path or a shipped cell's name."""
+    from skillcell.config import load_cell
+    from skillcell.planning.benchmark import TASKS
+    if Path(text).is_file():
+        return load_cell(text)
+    shipped = Path(__file__).resolve().parents[1] / "cells" / f"{TASKS.get(text, text)}.yaml"
+    if not shipped.is_file():
+        raise SkillcellError(f"no cell config {text!r}: neither a file nor a shipped cell")
+    return load_cell(shipped)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from skillcell import operate
+    cell = _load(args.cell)
+    return operate.run_kernel(cell, gtn=args.gtn, log=args.log, goal_problem=args.problem, once=args.once,
+                              driver=operate.driver_command(cell, args.problem, args.gui))
+
+
+def _kernel(args: argparse.Namespace) -> int:
+    from skillcell import operate
+    return operate.run_kernel(_load(args.cell), gtn=args.gtn, log=args.log, goal_problem=args.problem,
+                              once=args.once)
+
+
+def _driver(args: argparse.Namespace) -> int:
+    from skillcell import operate
+    return operate.run_driver(_load(args.cell), problem=args.problem, gui=args.gui or None, name=args.name)
+
+
+def _remote(args: argparse.Namespace) -> int:
+    from skillcell import operate
+    return operate.remote(_load(args.cell), args.action, poses=args.pose, problem=args.problem,
+                          wait=not args.no_wait, timeout=args.timeout, reason=args.reason,
+                          duration=args.duration, as_json=args.json)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from skillcell import operate
+    cell = _load(args.cell) if args.cell else None
+    return operate.replay_log(args.log, cell, speed=args.speed, keys=args.keys, printing=args.printing)
 
 
 def _bench(args: argparse.Namespace) -> int:

@@ -2,12 +2,13 @@
 reference (``cmd/joints``), steps the device one cycle and publishes what it observes
 (``state/observed``, numbered by cycle). It declares its liveliness token, and it holds the arm
 where it is, ignoring references until ``cmd/resume``, on ``cmd/stop`` (from the cycle after the
-stop arrives) and when the kernel's token disappears.
+stop arrives) and when the kernel's token disappears; each hold and release is an event
+(``events/driver_held``, ``events/driver_released``), as are malformed references
+(``events/driver_error``, at most one a second).
 """
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from typing import Any
@@ -20,7 +21,7 @@ from skillcell.bus.keys import Keys
 from skillcell.config import Cell
 from skillcell.execution.driver import Driver
 
-log = logging.getLogger(__name__)
+ERROR_EVERY_S = 1.0   # s between two reports of malformed references
 
 
 class DriverNode:
@@ -38,7 +39,9 @@ class DriverNode:
         self.seq = 0
         self.overruns = 0                         # cycles that started later than one period late
         self._state_pub = session.declare_publisher(self.keys.state)
-        self._event_pub = session.declare_publisher(self.keys.event("driver"))
+        self._event_pubs: dict[str, zenoh.Publisher] = {}
+        self._refused_since = 0          # malformed references not yet reported
+        self._reported = -np.inf         # time.monotonic() of the last error event
         self._subs = [
             session.declare_subscriber(self.keys.cmd("joints"), self._on_joints),
             session.declare_subscriber(self.keys.cmd("stop"), lambda s: self._request_stop("operator stop")),
@@ -51,8 +54,13 @@ class DriverNode:
     def _on_joints(self, sample: zenoh.Sample) -> None:
         try:
             m = decode(sample.payload.to_bytes(), "bus-joints", str(sample.key_expr))
-        except BusMessageError as e:
-            self._event("error", reason=str(e), key=str(sample.key_expr))
+        except BusMessageError as e:   # reported at most once a second, with the count
+            self._refused_since += 1
+            if time.monotonic() - self._reported >= ERROR_EVERY_S:
+                self._reported = time.monotonic()
+                self._event("driver_error", reason=str(e), key=str(sample.key_expr),
+                            details={"refused": self._refused_since})
+                self._refused_since = 0
             return
         with self._lock:
             self._reference = (np.asarray(m["joints"], float), float(m["gripper"]))
@@ -71,7 +79,11 @@ class DriverNode:
             self._request_stop("kernel lost")
 
     def _event(self, kind: str, **fields: Any) -> None:
-        self._event_pub.put(encode({"kind": kind, "time": time.time(), **fields}))
+        with self._lock:
+            if kind not in self._event_pubs:
+                self._event_pubs[kind] = self.session.declare_publisher(self.keys.event(kind))
+            pub = self._event_pubs[kind]
+        pub.put(encode({"kind": kind, "time": time.time(), **fields}, "bus-event"))
 
     # -- the control loop ------------------------------------------------------------------------
     def cycle(self) -> None:
@@ -85,11 +97,11 @@ class DriverNode:
             held = self.driver.state()
             self.driver.command(held.joints, held.gripper_command)   # hold where it is now
             if not self._stopped:
-                self._event("stopped", reason=stop, details={"at_seq": self.seq})
+                self._event("driver_held", reason=stop, details={"at_seq": self.seq})
             self._stopped = True
         elif resume and self._stopped:
             self._stopped = False
-            self._event("resumed", details={"at_seq": self.seq})
+            self._event("driver_released", details={"at_seq": self.seq})
         elif reference is not None and not self._stopped:
             self.driver.command(*reference)
         self.driver.step(1)

@@ -1,0 +1,229 @@
+"""Operating a cell from the command line: ``skillcell run`` (kernel and driver in one go),
+``skillcell kernel``, ``skillcell driver``, ``skillcell remote`` (the operator's client) and
+``skillcell replay`` (an execution log back onto the bus, or printed)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skillcell.bus.keys import Keys
+from skillcell.bus.log import BusRecorder, replay
+from skillcell.bus.remote import Remote
+from skillcell.bus.session import open_session
+from skillcell.config import Cell
+from skillcell.errors import SkillcellError
+from skillcell.planning.problems import draw_problem
+from skillcell.plugins import load_driver, load_hooks, load_planner, load_skill
+
+PROBLEM_SEED = 0   # --problem K: validation problem K under this seed, as `skillcell bench` draws them
+
+
+def default_gtn(cell: Cell) -> Path:
+    """Where ``skillcell bench`` writes the cell's GTN."""
+    return Path("runs") / cell.name / "gtn.json"
+
+
+def problem_goal(cell: Cell, index: int) -> dict[str, np.ndarray]:
+    """The goal of validation problem ``index`` (drawn on an emulated cell of the config)."""
+    driver = load_driver(cell, gui=False)
+    try:
+        return draw_problem(cell, "validation", index, PROBLEM_SEED, driver).goal
+    finally:
+        driver.close()
+
+
+def _until_signalled(stop: threading.Event) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+
+def run_driver(cell: Cell, *, problem: int | None = None, gui: bool | None = None,
+               name: str = "driver") -> int:
+    """The cell's driver on the bus in real time until SIGINT/SIGTERM; with ``problem``, the
+    emulated cell starts in validation problem ``problem``'s initial state."""
+    from skillcell.bus.driver_node import DriverNode
+    driver = load_driver(cell, gui=gui)
+    if problem is not None:
+        p = draw_problem(cell, "validation", problem, PROBLEM_SEED, driver)
+        driver.reset(cell.robot.home, cell.robot.gripper_max, p.initial)
+    session = open_session(cell, "driver")
+    node = DriverNode(cell, driver, session, name)
+    stop = threading.Event()
+    _until_signalled(stop)
+    loop = threading.Thread(target=node.run, daemon=True)
+    loop.start()
+    print(f"driver {name} of {cell.name}: {cell.driver.plugin} at {cell.driver.control_rate_hz:g} Hz "
+          f"on {Keys(cell.name).state}", flush=True)
+    while not stop.wait(0.2) and loop.is_alive():
+        pass
+    node.close()
+    loop.join(timeout=2)
+    node.undeclare()
+    session.close()
+    driver.close()
+    print(f"driver {name}: {node.seq} cycles, {node.overruns} overruns", flush=True)
+    return 0
+
+
+def _print_event(event: dict[str, Any]) -> None:
+    bits = [event["kind"]] + [str(event[k]) for k in ("goal", "skill", "reason") if event.get(k)]
+    if event["kind"] == "goal_finished":
+        bits.append("reached" if event.get("reached") else "NOT reached")
+        bits.append(" ".join(event.get("skills", [])))
+    print(time.strftime("%H:%M:%S", time.localtime(event["time"])), " ".join(bits), flush=True)
+
+
+def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
+               driver: list[str] | None = None, goal_problem: int | None = None, once: bool = False) -> int:
+    """The kernel on the bus until SIGINT/SIGTERM (or, with ``once``, until its first goal ends).
+    ``driver``: a command line started as the cell's driver beside it (``skillcell run``) and
+    stopped with it. ``goal_problem``: pursue validation problem K's goal as soon as the driver
+    is up. ``log``: record the bus to this MCAP file."""
+    from skillcell.kernel import Kernel
+    gtn_path = gtn or default_gtn(cell)
+    if not gtn_path.is_file():
+        raise SkillcellError(f"no GTN at {gtn_path}: learn one with `skillcell bench` (it writes "
+                             f"{default_gtn(cell)}) or name one with --gtn")
+    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    model = load_planner(cell, "online", bundles).load(gtn_path)
+    hooks = load_hooks()
+    for failed in hooks.failed:
+        print(f"plugin {failed.name} ({failed.distribution}) failed to load: {failed.error}", file=sys.stderr)
+    session = open_session(cell, "kernel")
+    recorder = BusRecorder(session, cell.name, log) if log else None
+    kernel = Kernel(cell, session, model, bundles, hooks)
+    child = subprocess.Popen(driver) if driver else None
+    stop = threading.Event()
+    _until_signalled(stop)
+    remote = Remote(cell, session)
+    print(f"kernel of {cell.name}: GTN {gtn_path}, {len(bundles)} skills; bus {cell.bus.mode} mode, "
+          f"listening on {list(cell.bus.listen) or 'tcp/127.0.0.1:7447'}", flush=True)
+    code = 0
+    try:
+        goal_id = None
+        if goal_problem is not None:
+            goal = problem_goal(cell, goal_problem)
+            deadline = time.monotonic() + 60
+            while kernel.driver_status != "alive" and time.monotonic() < deadline and not stop.is_set():
+                time.sleep(0.1)
+            goal_id = remote.send_goal(goal, f"problem-{goal_problem}")
+        for event in remote.events():
+            _print_event(event)
+            if stop.is_set() or (child is not None and child.poll() is not None):
+                break
+            if once and event["kind"] == "goal_finished" and (goal_id is None or event["goal"] == goal_id):
+                code = 0 if event.get("reached") else 1
+                break
+    finally:
+        remote.close()
+        kernel.close()
+        if recorder is not None:
+            recorder.close()
+            print(f"execution log: {log} ({recorder.written} messages)", flush=True)
+        if child is not None:
+            child.send_signal(signal.SIGTERM)
+            try:
+                child.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+        session.close()
+    return code
+
+
+def driver_command(cell: Cell, problem: int | None, gui: bool | None) -> list[str]:
+    """The command line of ``skillcell driver`` for ``cell`` (its own process: the driver's
+    control loop then never waits on the kernel's interpreter)."""
+    cmd = [sys.executable, "-m", "skillcell", "driver", str(cell.path)]
+    if problem is not None:
+        cmd += ["--problem", str(problem)]
+    if gui:
+        cmd += ["--gui"]
+    return cmd
+
+
+def parse_poses(texts: list[str], cell: Cell) -> dict[str, np.ndarray]:
+    """``OBJECT=x,y,z,qx,qy,qz,qw`` (m) -> object -> pose (7,)."""
+    poses = {}
+    for text in texts:
+        name, _, values = text.partition("=")
+        if name not in cell.objects:
+            raise SkillcellError(f"--pose {text!r}: the cell has no object {name!r} "
+                                 f"(objects: {', '.join(cell.objects)})")
+        try:
+            pose = np.array([float(v) for v in values.split(",")])
+        except ValueError:
+            pose = np.zeros(0)
+        if pose.shape != (7,) or np.linalg.norm(pose[3:]) < 1e-9:
+            raise SkillcellError(f"--pose {text!r}: expected {name}=x,y,z,qx,qy,qz,qw "
+                                 "(m, a nonzero quaternion)")
+        poses[name] = pose
+    return poses
+
+
+def remote(cell: Cell, action: str, *, poses: list[str] | None = None, problem: int | None = None,
+           wait: bool = True, timeout: float = 300.0, reason: str | None = None,
+           duration: float | None = None, as_json: bool = False) -> int:
+    """The operator's client: one action against the cell's kernel."""
+    client = Remote(cell)
+    try:
+        client.wait_for_kernel()
+        if action == "status" or action == "plan":
+            goal = None
+            if action == "plan" and (poses or problem is not None):
+                goal = parse_poses(poses or [], cell) if poses else problem_goal(cell, problem)
+            answer = client.status() if action == "status" else client.plan(goal)
+            print(json.dumps(answer, indent=None if as_json else 1))
+            return 0
+        if action == "watch":
+            for event in client.events(duration):
+                print(json.dumps(event)) if as_json else _print_event(event)
+            return 0
+        if action == "goal":
+            if bool(poses) == (problem is not None):
+                raise SkillcellError("goal needs either --pose OBJECT=x,y,z,qx,qy,qz,qw (repeatable) "
+                                     "or --problem K")
+            goal = parse_poses(poses, cell) if poses else problem_goal(cell, problem)
+            gid = client.send_goal(goal)
+            print(f"goal {gid} sent", flush=True)
+            if not wait:
+                return 0
+            event = client.wait_goal(gid, timeout, on_event=None if as_json else _print_event)
+            if as_json:
+                print(json.dumps(event))
+            return 0 if event.get("reached") else 1
+        client.command(action, reason)
+        print(f"{action} sent", flush=True)
+        return 0
+    finally:
+        client.close()
+
+
+def replay_log(path: Path, cell: Cell | None, *, speed: float, keys: str | None, printing: bool) -> int:
+    """Print an execution log, or publish it again on ``cell``'s bus (standing in for the
+    kernel's endpoint, so run it while the cell's kernel is down)."""
+    if printing:
+        def emit(key: str, data: bytes) -> None:
+            print(key, data.decode())
+        n = replay(path, emit, speed=speed, keys=keys)
+        print(f"{n} messages", file=sys.stderr)
+        return 0
+    if cell is None:
+        raise SkillcellError("replay onto a bus needs --cell CELL (its bus settings); or --print")
+    session = open_session(cell, "kernel")
+    try:
+        n = replay(path, lambda key, data: session.put(key, data), speed=speed, keys=keys)
+    finally:
+        session.close()
+    print(f"{n} messages replayed from {path}", file=sys.stderr)
+    return 0
+
+
