@@ -410,6 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--speed", type=float, default=1.0, help="times real time; 0: as fast as possible")
     rep.add_argument("--keys", help="only keys containing this text (e.g. events)")
     rep.add_argument("--print", dest="printing", action="store_true", help="print key and payload per line")
+    rep.add_argument("--wait", type=float, default=1.0, help="s for subscribers to connect first (default 1)")
     rep.set_defaults(run=_replay)
 
     expl = sub.add_parser("explain", help="why the GTN chose what it did: the decisions of solved problems")
@@ -469,7 +470,8 @@ def _remote(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from skillcell import operate
     cell = _load(args.cell) if args.cell else None
-    return operate.replay_log(args.log, cell, speed=args.speed, keys=args.keys, printing=args.printing)
+    return operate.replay_log(args.log, cell, speed=args.speed, keys=args.keys, printing=args.printing,
+                              wait=args.wait)
 
 
 def _bench(args: argparse.Namespace) -> int:

@@ -116,10 +116,11 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
             while kernel.driver_status != "alive" and time.monotonic() < deadline and not stop.is_set():
                 time.sleep(0.1)
             goal_id = remote.send_goal(goal, f"problem-{goal_problem}")
-        for event in remote.events():
+        def ended() -> bool:
+            return stop.is_set() or (child is not None and child.poll() is not None)
+
+        for event in remote.events(until=ended):
             _print_event(event)
-            if stop.is_set() or (child is not None and child.poll() is not None):
-                break
             if once and event["kind"] == "goal_finished" and (goal_id is None or event["goal"] == goal_id):
                 code = 0 if event.get("reached") else 1
                 break
@@ -207,9 +208,11 @@ def remote(cell: Cell, action: str, *, poses: list[str] | None = None, problem: 
         client.close()
 
 
-def replay_log(path: Path, cell: Cell | None, *, speed: float, keys: str | None, printing: bool) -> int:
+def replay_log(path: Path, cell: Cell | None, *, speed: float, keys: str | None, printing: bool,
+               wait: float = 1.0) -> int:
     """Print an execution log, or publish it again on ``cell``'s bus (standing in for the
-    kernel's endpoint, so run it while the cell's kernel is down)."""
+    kernel's endpoint, so run it while the cell's kernel is down), ``wait`` s after opening the
+    session so that subscribers can connect."""
     if printing:
         def emit(key: str, data: bytes) -> None:
             print(key, data.decode())
@@ -219,6 +222,7 @@ def replay_log(path: Path, cell: Cell | None, *, speed: float, keys: str | None,
     if cell is None:
         raise SkillcellError("replay onto a bus needs --cell CELL (its bus settings); or --print")
     session = open_session(cell, "kernel")
+    time.sleep(wait)
     try:
         n = replay(path, lambda key, data: session.put(key, data), speed=speed, keys=keys)
     finally:

@@ -1,6 +1,24 @@
-"""Shared test setup: the tools folder (teleoperator, demonstrator) is importable."""
+"""Shared test setup: the tools folder (teleoperator, demonstrator) is importable; a Task-1 GTN
+file for the tests that run a kernel."""
 
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
+
+@pytest.fixture(scope="session")
+def task1_gtn_file(tmp_path_factory) -> Path:
+    """A Task-1 GTN learned from 60 training plans (seed 11), saved as a file."""
+    from skillcell.config import load_cell
+    from skillcell.planning.dataset import generate
+    from skillcell.planning.gtn import learn_gtn
+    from skillcell.planning.problems import generate_problems
+    from skillcell.plugins import load_skill
+    cell = load_cell(Path(__file__).resolve().parents[1] / "cells" / "scrabble-task1.yaml")
+    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    data, _ = generate(cell, bundles, generate_problems(cell, "training", 60, seed=11), seed=11, jobs=2,
+                       progress=False)
+    return learn_gtn(cell, data.plans).save(tmp_path_factory.mktemp("gtn") / "gtn.json")

@@ -33,6 +33,7 @@ class DriverNode:
         self._lock = threading.Lock()
         self._reference: tuple[np.ndarray, float] | None = None
         self._stop_reason: str | None = None      # a stop waiting for the next cycle
+        self._stop_seq = -1                       # the cycle it arrived in
         self._stopped = False
         self._resume = False
         self._closing = threading.Event()
@@ -67,7 +68,7 @@ class DriverNode:
 
     def _request_stop(self, reason: str) -> None:
         with self._lock:
-            self._stop_reason = reason
+            self._stop_reason, self._stop_seq = reason, self.seq
             self._reference = None
 
     def _on_resume(self, sample: zenoh.Sample) -> None:
@@ -97,7 +98,8 @@ class DriverNode:
             held = self.driver.state()
             self.driver.command(held.joints, held.gripper_command)   # hold where it is now
             if not self._stopped:
-                self._event("driver_held", reason=stop, details={"at_seq": self.seq})
+                self._event("driver_held", reason=stop,
+                            details={"arrived_at_seq": self._stop_seq, "at_seq": self.seq})
             self._stopped = True
         elif resume and self._stopped:
             self._stopped = False

@@ -85,10 +85,12 @@ class Remote:
             if event.get("goal") == gid and event["kind"] == "goal_finished":
                 return event
 
-    def events(self, timeout: float | None = None) -> Iterator[dict[str, Any]]:
-        """The events as they come (for ``timeout`` s, or for ever)."""
+    def events(self, timeout: float | None = None, until: Callable[[], bool] | None = None
+               ) -> Iterator[dict[str, Any]]:
+        """The events as they come, for ``timeout`` s (or for ever), or until ``until()`` (asked
+        at least every 0.2 s)."""
         deadline = None if timeout is None else time.monotonic() + timeout
-        while deadline is None or time.monotonic() < deadline:
+        while (deadline is None or time.monotonic() < deadline) and not (until and until()):
             try:
                 yield self._events.get(timeout=0.2)
             except queue.Empty:

@@ -3,7 +3,9 @@
 Peer mode with multicast scouting off by default: nothing to start besides the cell's own
 processes. The kernel listens on ``bus.listen`` (default ``DEFAULT_ENDPOINT``, loopback); every
 other process of the cell (driver, operator's client, recorder) connects to ``bus.connect`` if
-the config names endpoints (a router), else to the kernel's ``listen`` endpoints.
+the config names endpoints (a router), else to the kernel's ``listen`` endpoints, and listens
+where zenoh's peers do by default (an ephemeral port): the kernel tells each peer of the others
+(gossip scouting), and they connect directly, so a client's stop reaches the driver in one hop.
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ def zenoh_config(cell: Cell, role: str) -> zenoh.Config:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
         conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
     else:
-        conf.insert_json5("listen/endpoints", "[]")
         conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect) or listen))
     return conf
 
