@@ -22,6 +22,8 @@ from skillcell.config import Cell
 from skillcell.execution.driver import Driver
 
 ERROR_EVERY_S = 1.0   # s between two reports of malformed references
+CATCH_UP_S = 0.05     # s behind schedule the loop still catches up on (cycles back to back)
+ROUND_TRIPS = 4096    # states remembered for timing the references that answer them
 
 
 class DriverNode:
@@ -39,6 +41,11 @@ class DriverNode:
         self._closing = threading.Event()
         self.seq = 0
         self.overruns = 0                         # cycles that started later than one period late
+        self.published = np.full(ROUND_TRIPS, np.nan)   # perf_counter() of state seq, by seq % size
+        self.round_trips: list[float] = []        # s from a state to the first reference answering it
+        self.references = 0                       # references received
+        self.references_lost = 0                  # gaps in their numbers
+        self._last_reference = -1
         self._state_pub = session.declare_publisher(self.keys.state)
         self._event_pubs: dict[str, zenoh.Publisher] = {}
         self._refused_since = 0          # malformed references not yet reported
@@ -63,8 +70,17 @@ class DriverNode:
                             details={"refused": self._refused_since})
                 self._refused_since = 0
             return
+        now = time.perf_counter()
         with self._lock:
             self._reference = (np.asarray(m["joints"], float), float(m["gripper"]))
+            self.references += 1
+            if m["seq"] > self._last_reference + 1 and self._last_reference >= 0:
+                self.references_lost += m["seq"] - self._last_reference - 1
+            self._last_reference = max(self._last_reference, m["seq"])
+            k = m["state_seq"]
+            if 0 <= k and self.seq - k < ROUND_TRIPS and not np.isnan(self.published[k % ROUND_TRIPS]):
+                self.round_trips.append(now - self.published[k % ROUND_TRIPS])
+                self.published[k % ROUND_TRIPS] = np.nan   # the first answer counts
 
     def _request_stop(self, reason: str) -> None:
         with self._lock:
@@ -107,7 +123,9 @@ class DriverNode:
         elif reference is not None and not self._stopped:
             self.driver.command(*reference)
         self.driver.step(1)
-        self._state_pub.put(encode(state_message(self.driver.state(), self.seq, self._stopped)))
+        message = encode(state_message(self.driver.state(), self.seq, self._stopped))
+        self.published[self.seq % ROUND_TRIPS] = time.perf_counter()
+        self._state_pub.put(message)
         self.seq += 1
 
     def run(self, duration: float | None = None) -> None:
@@ -123,9 +141,10 @@ class DriverNode:
             delay = due - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            elif delay < -period:   # far behind (a slow cycle): start the schedule again from now
+            elif delay < -period:   # late: the next cycles run at once, until on time again
                 self.overruns += 1
-                due = time.perf_counter()
+                if delay < -CATCH_UP_S:   # too far behind to catch up: the schedule starts anew
+                    due = time.perf_counter()
 
     def close(self) -> None:
         self._closing.set()

@@ -39,6 +39,8 @@ class BusDriver:
         self._seq = -1
         self.commands = 0
         self.refused = 0        # state messages that did not validate
+        self.received = 0       # state messages taken
+        self.lost_states = 0    # gaps in their numbers
         self.lost: str | None = None   # set from outside (liveliness) to fail the next wait
         self.last_received: float | None = None   # time.monotonic() of the newest state
         self._pub = session.declare_publisher(self.keys.cmd("joints"))
@@ -52,6 +54,9 @@ class BusDriver:
             return
         state = state_from_message(m)
         with self._cond:
+            self.received += 1
+            if self._seq >= 0 and m["seq"] > self._seq + 1:
+                self.lost_states += m["seq"] - self._seq - 1
             self._state, self._seq, self.last_received = state, m["seq"], time.monotonic()
             self._cond.notify_all()
 
