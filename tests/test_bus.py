@@ -154,12 +154,16 @@ def test_malformed_and_unknown_messages_are_refused_with_an_answer(rig):
 
 def test_a_goal_from_the_client_is_executed_and_its_result_comes_back(rig):
     goal = problem_goal(rig.cell, SAME_STANCE)
+    plan = rig.client.plan(goal)                 # asked first: what the GTN would do, nothing moves
+    assert plan["node"] == "<start>" and plan["decision"]["chosen"]["from"] == "<start>"
+    assert rig.client.status()["kernel"] == "idle"
     mark = rig.mark()
     gid = rig.client.send_goal(goal)
     result = rig.wait_event("goal_finished", 180, since=mark, goal=gid)
     seen = rig.events_after(mark)
     assert result["reached"], result
     assert result["skills"][-1] == "Reset" and len(result["skills"]) >= 3
+    assert result["skills"][0] == plan["decision"]["chosen"]["skill"]
     kinds = [e["kind"] for e in seen if e.get("goal") == gid]
     assert kinds[:2] == ["goal_accepted", "goal_started"]
     assert kinds.count("skill_started") == len(result["skills"])

@@ -18,6 +18,7 @@ import zenoh
 
 from skillcell.bus.codec import BusMessageError, decode, encode, state_message
 from skillcell.bus.keys import Keys
+from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
 from skillcell.execution.driver import Driver
 
@@ -130,6 +131,7 @@ class DriverNode:
 
     def run(self, duration: float | None = None) -> None:
         """Cycle at the control rate until :meth:`close` (or ``duration`` s)."""
+        realtime_gil()
         period = self.driver.control_period
         start = time.perf_counter()
         due = start

@@ -14,6 +14,7 @@ import zenoh
 
 from skillcell.bus.codec import BusMessageError, decode, encode, state_from_message
 from skillcell.bus.keys import Keys
+from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.state import CellState
@@ -30,6 +31,7 @@ class BusDriver:
     """The driver of ``cell`` over ``session``."""
 
     def __init__(self, cell: Cell, session: zenoh.Session, timeout_cycles: int = TIMEOUT_CYCLES) -> None:
+        realtime_gil()   # the motion loop waits on states that zenoh's callbacks deliver
         self.cell = cell
         self.keys = Keys(cell.name)
         self.control_period = 1.0 / cell.driver.control_rate_hz

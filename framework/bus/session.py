@@ -11,6 +11,7 @@ where zenoh's peers do by default (an ephemeral port): the kernel tells each pee
 from __future__ import annotations
 
 import json
+import sys
 
 import zenoh
 
@@ -19,6 +20,7 @@ from skillcell.errors import SkillcellError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ROLES = ("kernel", "driver", "client")
+SWITCH_INTERVAL_S = 1e-4   # GIL hand-over in a process with a control loop (Python's default: 5 ms)
 
 zenoh.init_log_from_env_or("error")
 
@@ -48,3 +50,10 @@ def open_session(cell: Cell, role: str) -> zenoh.Session:
     except zenoh.ZError as e:
         raise SkillcellError(f"zenoh session ({role}) could not open: {e}", path=cell.path,
                              field="/bus") from None
+
+
+def realtime_gil() -> None:
+    """Let this process's threads take the GIL within ``SWITCH_INTERVAL_S``: with Python's 5 ms
+    default, a message arriving while the control loop runs waits for it (measured with
+    ``tools/bench_bus.py``: the round trip's p99 was several control periods)."""
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
