@@ -202,6 +202,7 @@ class BusConfig:
     multicast_scouting: bool
     connect: tuple[str, ...]
     listen: tuple[str, ...]
+    zenoh_config: Path | None = None   # a zenoh JSON5 file the sessions start from
 
 
 @dataclass(frozen=True)
@@ -381,10 +382,19 @@ class _Builder:
             name=raw["name"], path=self.path, description=raw.get("description", ""), robot=self.robot(),
             driver=DriverConfig(d["plugin"], bool(d.get("gui", False)), float(d.get("control_rate_hz", 1000)),
                                 int(d.get("solver_iterations", 50))),
-            bus=BusConfig(bus.get("mode", "peer"), bool(bus.get("multicast_scouting", False)),
-                          tuple(bus.get("connect", [])), tuple(bus.get("listen", []))),
+            bus=self.bus(bus),
             fixtures=fixtures, objects=objects, regions=regions, skills=skills,
             problems=self.problems(objects, regions), planner=PlannerConfig(**raw.get("planner", {})))
+
+    def bus(self, bus: dict[str, Any]) -> BusConfig:
+        extra = None
+        if "zenoh_config" in bus:
+            extra = (self.path.parent / bus["zenoh_config"]).resolve()
+            if not extra.is_file():
+                raise self.fail("expected an existing zenoh config file (relative to the cell config)",
+                                "/bus/zenoh_config", bus["zenoh_config"])
+        return BusConfig(bus.get("mode", "peer"), bool(bus.get("multicast_scouting", False)),
+                         tuple(bus.get("connect", [])), tuple(bus.get("listen", [])), extra)
 
     def problems(self, objects: dict[str, ObjectSpec], regions: dict[str, Region]) -> ProblemSpace | None:
         raw = self.raw.get("problems")

@@ -26,7 +26,7 @@ from test_plugins import install_example, with_path
 from skillcell.bus.codec import decode
 from skillcell.bus.keys import Keys
 from skillcell.bus.remote import Remote
-from skillcell.bus.session import open_session
+from skillcell.bus.session import open_session, zenoh_config
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
 from skillcell.operate import problem_goal
@@ -272,7 +272,6 @@ def test_the_bus_is_logged_to_mcap_and_replays(rig):
 
 
 def _client_config(cell):
-    from skillcell.bus.session import zenoh_config
     return zenoh_config(cell, "client")
 
 
@@ -291,3 +290,26 @@ def test_sessions_refuse_a_taken_endpoint(tmp_path):
     finally:
         first.close()
 
+
+
+def _with_bus(tmp_path: Path, bus: str) -> Path:
+    text = (ROOT / "cells" / "scrabble-task1.yaml").read_text().replace(
+        "bus: {mode: peer, multicast_scouting: false}", bus)
+    (tmp_path / "c.yaml").write_text(text)
+    return tmp_path / "c.yaml"
+
+
+def test_a_zenoh_config_file_is_the_sessions_base(tmp_path):
+    port = free_port()
+    (tmp_path / "zenoh.json5").write_text('{ metadata: { name: "cell-42" }, transport: { unicast: '
+                                          '{ max_links: 2 } } }')
+    cell = load_cell(_with_bus(tmp_path, f'bus: {{zenoh_config: zenoh.json5, '
+                                         f'listen: ["tcp/127.0.0.1:{port}"]}}'))
+    conf = zenoh_config(cell, "kernel")
+    assert json.loads(conf.get_json("metadata")) == {"name": "cell-42"}
+    assert json.loads(conf.get_json("transport/unicast/max_links")) == 2
+    assert json.loads(conf.get_json("listen/endpoints")) == [f"tcp/127.0.0.1:{port}"]   # the cell's, over it
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    open_session(cell, "kernel").close()
+    with pytest.raises(SkillcellError, match="/bus/zenoh_config"):
+        load_cell(_with_bus(tmp_path, "bus: {zenoh_config: missing.json5}"))

@@ -6,6 +6,7 @@ other process of the cell (driver, operator's client, recorder) connects to ``bu
 the config names endpoints (a router), else to the kernel's ``listen`` endpoints, and listens
 where zenoh's peers do by default (an ephemeral port): the kernel tells each peer of the others
 (gossip scouting), and they connect directly, so a client's stop reaches the driver in one hop.
+``bus.zenoh_config`` names a zenoh config file (TLS, access control) the sessions start from.
 """
 
 from __future__ import annotations
@@ -31,7 +32,11 @@ def zenoh_config(cell: Cell, role: str) -> zenoh.Config:
         raise ValueError(f"role must be one of {ROLES}, got {role!r}")
     bus = cell.bus
     listen = list(bus.listen) or [DEFAULT_ENDPOINT]
-    conf = zenoh.Config()
+    try:
+        conf = zenoh.Config.from_file(str(bus.zenoh_config)) if bus.zenoh_config else zenoh.Config()
+    except zenoh.ZError as e:
+        raise SkillcellError(f"zenoh config {bus.zenoh_config} is not valid: {e}", path=cell.path,
+                             field="/bus/zenoh_config") from None
     conf.insert_json5("mode", json.dumps(bus.mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
     if role == "kernel":
