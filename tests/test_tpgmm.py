@@ -597,3 +597,21 @@ def test_em_with_two_pose_blocks_is_monotone_and_sign_invariant():
     flipped[::3, :, 11:15] *= -1
     np.testing.assert_allclose(fit.model.log_likelihood(flipped), fit.model.log_likelihood(Z),
                                rtol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_components_product_is_the_mixtures_component(seed):
+    """component_product gives component k of in_frames (mean up to the quaternion's sign,
+    precision), for new pose frames."""
+    rng = np.random.default_rng(seed)
+    layout, xs, frame_poses = pose_demos(rng)
+    model = fit_tpgmm(local_data(xs, frame_poses, layout), 3, layout, seed=seed).model
+    frames = [Frame.from_pose(random_pose(rng), layout) for _ in range(2)]
+    gmm = model.in_frames(frames)
+    A, b = np.array([f.A for f in frames]), np.array([f.b for f in frames])
+    for k in range(model.n_components):
+        mean, prec = model.component_product(k, A, b)
+        sign = np.sign(mean[6]) if mean[6] != 0 else 1.0     # in_frames makes qw >= 0
+        flip = layout.quaternion_flip(0) if sign < 0 else np.ones(layout.dim)
+        np.testing.assert_allclose(mean * flip, gmm.means[k], atol=1e-10)
+        np.testing.assert_allclose(prec * np.outer(flip, flip), gmm.precisions[k], rtol=1e-9, atol=1e-8)

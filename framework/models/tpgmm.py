@@ -112,6 +112,21 @@ class TPGMM:
                 lam[flip] *= self.layout.quaternion_flip_outer(block)
         return mu, lam
 
+    def component_product(self, k: int, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Component ``k``'s product Gaussian in the world for orthogonal frames stacked as
+        ``A`` (P, D, D), ``b`` (P, D) (pose frames): mean (D,) and precision (D, D), as
+        :meth:`in_frames` gives for that component (before the canonical sign of its quaternion
+        blocks), without building the mixture; for the online queries that need one component."""
+        mu = np.einsum("pij,pj->pi", A, self.means[k]) + b                       # (P, D)
+        lam = A @ self._local_precisions[k] @ np.swapaxes(A, -1, -2)              # A^-T = A
+        for block, qs in enumerate(self.layout.quaternion_slices):
+            flip = mu[:, qs] @ mu[self._sign_references[block, k], qs] < 0
+            if flip.any():
+                mu[flip] *= self.layout.quaternion_flip(block)
+                lam[flip] *= self.layout.quaternion_flip_outer(block)
+        prec = lam.sum(axis=0)
+        return np.linalg.solve(prec, np.einsum("pij,pj->i", lam, mu)), prec
+
     def in_frames(self, frames: Sequence[Frame]) -> GMM:
         """The GMM in the world for new task parameters (one :class:`Frame` per model frame).
 

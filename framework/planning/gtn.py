@@ -45,6 +45,7 @@ from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
+from skillcell.models import gaussians as G
 from skillcell.models.frames import Frame, Layout
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
@@ -78,18 +79,9 @@ class EdgeTPGMM:
         """``(K, P, D, D)`` the inverse of every local covariance."""
         return np.linalg.inv(self.model.covariances)
 
-    def mode_model(self, mode: int) -> TPGMM:
-        """The TP-GMM of the components of ``mode`` alone (cached)."""
-        if mode not in self._by_mode:
-            c = [i for i, m in enumerate(self.modes) if m == mode]
-            w = self.model.weights[c]
-            self._by_mode[mode] = TPGMM(w / w.sum(), self.model.means[c], self.model.covariances[c],
-                                        self.model.layout)
-        return self._by_mode[mode]
-
-    @cached_property
-    def _by_mode(self) -> dict[int, TPGMM]:
-        return {}
+    def mode_components(self, mode: int) -> list[int]:
+        """The components of ``mode``."""
+        return [c for c, m in enumerate(self.modes) if m == mode]
 
 
 @dataclass(frozen=True)
@@ -118,15 +110,15 @@ class Option:
     free: dict[str, np.ndarray] = field(default_factory=dict)
     frames: dict[str, np.ndarray] = field(default_factory=dict)
     pulls: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
-    judged: list = field(default_factory=list, repr=False)   # (TP-GMM, mode, frames, states) per entity
+    judged: list = field(default_factory=list, repr=False)   # (TP-GMM, mode, A, b, states) per entity
 
     @cached_property
     def density(self) -> float:
         """Harmonic mean over the judged entities of the product Gaussian's density at each (eq.
         7's pdf), per dimension (the geometric mean over its dimensions)."""
         values = []
-        for t, m, frames, states in self.judged:
-            log_pdf = t.mode_model(m).in_frames(frames).component_log_pdf(states).max()
+        for t, m, A, b, states in self.judged:
+            log_pdf = max(_log_pdf(t.model, c, A, b, states) for c in t.mode_components(m))
             values.append(float(np.exp(log_pdf / t.model.dim)))
         return _harmonic_mean(values)
 
@@ -268,28 +260,39 @@ class GTN:
                 frames = [frame(r, model.layout) for r in spec]
             except KeyError:
                 return []
-            gmm = model.in_frames(frames)
+            A, b = np.array([f.A for f in frames]), np.array([f.b for f in frames])
+            for m in range(n_modes):   # one component per mode, in the modes' order
+                frames_of[m][name] = _canonical(model.component_product(m, A, b)[0])
+        free_frames: dict = {}
+
+        def free_frame(m: int, name: str, layout: Layout) -> Frame:
+            key = (m, name, layout.dim)
+            if key not in free_frames:
+                free_frames[key] = Frame.from_pose(frames_of[m][name], layout)
+            return free_frames[key]
+
+        scores = np.empty((n_modes, len(edge.entities)))
+        judged: list[list] = [[] for _ in range(n_modes)]
+        for i, (entity, t) in enumerate(edge.entities.items()):
+            layout = t.model.layout
+            try:
+                per_mode = [[free_frame(m, r[1], layout) if r[0] == "free" else frame(r, layout)
+                             for r in t.frames] for m in range(n_modes)]
+            except KeyError:
+                return []
+            if ("variants", entity) not in cache:
+                cache[("variants", entity)] = self._variants(entity, self._entity_state(entity, state))
+            v = cache[("variants", entity)]                                          # (V, D)
+            A = np.array([[f.A for f in frames] for frames in per_mode])              # (M, P, D, D)
+            b = np.array([[f.b for f in frames] for frames in per_mode])              # (M, P, D)
+            local = np.einsum("mpji,vmpj->mvpi", A, v[:, None, None, :] - b)          # A orthogonal
+            scores[:, i] = _confidences(t, local)
             for m in range(n_modes):
-                frames_of[m][name] = _canonical(gmm.means[m])
-        options = []
-        for m in range(n_modes):
-            scores, judged = {}, []
-            for entity, t in edge.entities.items():
-                spec, model = t.frames, t.model
-                x = self._entity_state(entity, state)
-                try:
-                    frames = [Frame.from_pose(frames_of[m][r[1]], model.layout) if r[0] == "free"
-                              else frame(r, model.layout) for r in spec]
-                except KeyError:
-                    return []
-                mine = [c for c, mode in enumerate(t.modes) if mode == m]
-                if ("variants", entity) not in cache:
-                    cache[("variants", entity)] = self._variants(entity, x)
-                local = [np.array([f.to_local(v) for f in frames]) for v in cache[("variants", entity)]]
-                scores[entity] = max(_confidence(t, c, z) for z in local for c in mine)
-                judged.append((t, m, frames, cache[("variants", entity)]))
-            options.append(Option(edge.source, edge.target, m, edge.modes[m], _harmonic_mean(scores.values()),
-                                  scores, {}, frames_of[m], {}, judged=judged))
+                judged[m].append((t, m, A[m], b[m], v))
+        names = list(edge.entities)
+        options = [Option(edge.source, edge.target, m, edge.modes[m], _harmonic_mean(scores[m]),
+                          dict(zip(names, scores[m].tolist(), strict=True)), {}, frames_of[m], {},
+                          judged=judged[m]) for m in range(n_modes)]
         return options
 
     def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:
@@ -335,18 +338,29 @@ def _harmonic_mean(values) -> float:
     return len(values) / sum(1 / v for v in values)
 
 
-def _confidence(t: EdgeTPGMM, m: int, local: np.ndarray) -> float:
-    """Chi-square confidence of an entity seen from each frame, ``local`` (P, D), under component
-    ``m`` in the frame that finds it least typical: the entity must keep every relation the mode
-    holds to (an irrelevant frame's broad Gaussian never objects, where a product of broad
-    Gaussians would be narrow)."""
+def _confidences(t: EdgeTPGMM, local: np.ndarray) -> np.ndarray:
+    """Chi-square confidence (M,) of an entity under each of the M modes, seen from each frame as
+    ``local`` (M, V, P, D) for each of its V symmetric variants: under the mode's best component
+    and variant, in the frame that finds it least typical (the entity must keep every relation
+    the mode holds to; an irrelevant frame's broad Gaussian never objects, where a product of
+    broad Gaussians would be narrow)."""
     q = t.model.layout.quaternion_slices[0]
-    means = t.model.means[m]
-    diff = local - means
-    flip = np.einsum("pd,pd->p", local[:, q], means[:, q]) < 0   # q and -q are one rotation
-    diff[flip, q] = -local[flip, q] - means[flip, q]
-    d2 = np.einsum("pd,pde,pe->p", diff, t.precisions[m], diff)
-    return float(chdtrc(t.model.dim, d2.max()))
+    means = t.model.means                                                    # (C, P, D)
+    diff = local[:, :, None] - means                                         # (M, V, C, P, D)
+    flip = np.einsum("mvpd,cpd->mvcp", local[..., q], means[..., q]) < 0     # q and -q: one rotation
+    diff[..., q] = np.where(flip[..., None], -local[:, :, None, :, q] - means[..., q], diff[..., q])
+    d2 = np.einsum("mvcpd,cpde,mvcpe->mvcp", diff, t.precisions, diff).max(axis=3)   # (M, V, C)
+    own = np.asarray(t.modes)[None, :] == np.arange(len(local))[:, None]     # (M, C)
+    return chdtrc(t.model.dim, np.where(own[:, None, :], d2, np.inf).min(axis=(1, 2)))
+
+
+def _log_pdf(model: TPGMM, c: int, A: np.ndarray, b: np.ndarray, states: np.ndarray) -> float:
+    """Log-density of the likeliest of ``states`` (V, D) under component ``c``'s product Gaussian
+    for the frames ``A`` (P, D, D), ``b`` (P, D); quaternions count with their better sign."""
+    mean, prec = model.component_product(c, A, b)
+    chol = np.linalg.cholesky(prec)
+    return float(G.log_pdf_precision(states, mean[None], chol[None], model.layout.quaternion_slices,
+                                     prec[None]).max())
 
 
 def _pulls(prec: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
