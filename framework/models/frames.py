@@ -132,10 +132,7 @@ class Frame:
         pose = np.asarray(frame_in_world, dtype=float)
         if pose.shape != (POSE_DIM,):
             raise ValueError(f"a pose is [x,y,z,qx,qy,qz,qw], got shape {pose.shape}")
-        norm = float(np.sqrt(pose[3:] @ pose[3:]))   # normalize_quaternion's, for one (a hot path)
-        if norm < 1e-12:
-            raise ValueError("a quaternion of zero norm is no rotation")
-        q = pose[3:] / norm
+        q = normalize_quaternion(pose[3:])
         R = pin.Quaternion(q).toRotationMatrix()      # Eigen's coefficient order is x, y, z, w
         Q = quaternion_left_matrix(q)
         A = np.eye(layout.dim)

@@ -46,7 +46,7 @@ from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
 from skillcell.models import gaussians as G
-from skillcell.models.frames import Frame, Layout
+from skillcell.models.frames import Frame, Layout, canonical_quaternion
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
 from skillcell.planning.problems import Problem
@@ -167,8 +167,9 @@ def _prior(layout: Layout) -> np.ndarray:
 
 
 def _canonical(pose: np.ndarray) -> np.ndarray:
+    """The pose (7,) with its quaternion unit and ``qw >= 0``, as :meth:`TPGMM.in_frames` gives means."""
     pose = np.array(pose, float)
-    pose[3:7] /= np.linalg.norm(pose[3:7])
+    pose[3:7] = canonical_quaternion(pose[3:7] / np.linalg.norm(pose[3:7]))
     return pose
 
 
