@@ -401,6 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
     rem.add_argument("--timeout", type=_positive_float, default=300.0, help="goal: s to wait (default 300)")
     rem.add_argument("--reason", help="stop, pause, resume: why (logged)")
     rem.add_argument("--for", dest="duration", type=_positive_float, help="watch: s (default: until Ctrl-C)")
+    rem.add_argument("--explain", action="store_true", help="watch: also every decision, explained")
     rem.add_argument("--json", action="store_true", help="print JSON")
     rem.set_defaults(run=_remote)
 
@@ -464,7 +465,7 @@ def _remote(args: argparse.Namespace) -> int:
     from skillcell import operate
     return operate.remote(_load(args.cell), args.action, poses=args.pose, problem=args.problem,
                           wait=not args.no_wait, timeout=args.timeout, reason=args.reason,
-                          duration=args.duration, as_json=args.json)
+                          duration=args.duration, as_json=args.json, explain=args.explain)
 
 
 def _replay(args: argparse.Namespace) -> int:

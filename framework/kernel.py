@@ -88,7 +88,8 @@ class Kernel:
         self.driver = BusDriver(cell, session)
         self.motion = MotionPath(cell.robot, self.driver)
         self.mode = "idle"              # idle, running, paused, stopped
-        self.goal: str | None = None
+        self.goal: str | None = None                               # the id of the goal pursued
+        self._current_goal: dict[str, np.ndarray] | None = None   # and its poses
         self.node: str | None = None
         self.skill: str | None = None
         self.driver_status = "unknown"
@@ -226,8 +227,6 @@ class Kernel:
             query.reply_err(encode({"error": f"{type(e).__name__}: {e}"}))
 
     # -- the goals ----------------------------------------------------------------------------
-    _current_goal: dict[str, np.ndarray] | None = None
-
     def _serve(self) -> None:
         while not self._closing.is_set():
             try:

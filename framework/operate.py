@@ -25,6 +25,7 @@ from skillcell.planning.problems import draw_problem
 from skillcell.plugins import load_driver, load_hooks, load_planner, load_skill
 
 PROBLEM_SEED = 0   # --problem K: validation problem K under this seed, as `skillcell bench` draws them
+_PRINT = threading.Lock()   # events and explanations come from two threads: whole lines each
 
 
 def default_gtn(cell: Cell) -> Path:
@@ -79,7 +80,8 @@ def _print_event(event: dict[str, Any]) -> None:
     if event["kind"] == "goal_finished":
         bits.append("reached" if event.get("reached") else "NOT reached")
         bits.append(" ".join(event.get("skills", [])))
-    print(time.strftime("%H:%M:%S", time.localtime(event["time"])), " ".join(bits), flush=True)
+    with _PRINT:
+        print(time.strftime("%H:%M:%S", time.localtime(event["time"])), " ".join(bits), flush=True)
 
 
 def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
@@ -172,7 +174,7 @@ def parse_poses(texts: list[str], cell: Cell) -> dict[str, np.ndarray]:
 
 def remote(cell: Cell, action: str, *, poses: list[str] | None = None, problem: int | None = None,
            wait: bool = True, timeout: float = 300.0, reason: str | None = None,
-           duration: float | None = None, as_json: bool = False) -> int:
+           duration: float | None = None, as_json: bool = False, explain: bool = False) -> int:
     """The operator's client: one action against the cell's kernel."""
     client = Remote(cell)
     try:
@@ -185,8 +187,18 @@ def remote(cell: Cell, action: str, *, poses: list[str] | None = None, problem: 
             print(json.dumps(answer, indent=None if as_json else 1))
             return 0
         if action == "watch":
-            for event in client.events(duration):
-                print(json.dumps(event)) if as_json else _print_event(event)
+            sub = client.session.declare_subscriber(client.keys.explain, _explanation_printer(as_json)) \
+                if explain else None
+            try:
+                for event in client.events(duration):
+                    if as_json:
+                        with _PRINT:
+                            print(json.dumps(event), flush=True)
+                    else:
+                        _print_event(event)
+            finally:
+                if sub is not None:
+                    sub.undeclare()
             return 0
         if action == "goal":
             if bool(poses) == (problem is not None):
@@ -206,6 +218,22 @@ def remote(cell: Cell, action: str, *, poses: list[str] | None = None, problem: 
         return 0
     finally:
         client.close()
+
+
+def _explanation_printer(as_json: bool):
+    """A callback printing each ``explain`` message: as JSON, or as ``skillcell explain`` does."""
+    from skillcell.bus.codec import BusMessageError, decode
+    from skillcell.planning.explain import explain_decision
+
+    def show(sample) -> None:
+        try:
+            d = decode(sample.payload.to_bytes(), "bus-explain", str(sample.key_expr))
+        except BusMessageError as e:
+            print(f"malformed explanation: {e}", file=sys.stderr, flush=True)
+            return
+        with _PRINT:
+            print(json.dumps(d) if as_json else "\n".join(explain_decision(d)), flush=True)
+    return show
 
 
 def replay_log(path: Path, cell: Cell | None, *, speed: float, keys: str | None, printing: bool,

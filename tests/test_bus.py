@@ -157,10 +157,20 @@ def test_a_goal_from_the_client_is_executed_and_its_result_comes_back(rig):
     plan = rig.client.plan(goal)                 # asked first: what the GTN would do, nothing moves
     assert plan["node"] == "<start>" and plan["decision"]["chosen"]["from"] == "<start>"
     assert rig.client.status()["kernel"] == "idle"
+    watch = subprocess.Popen([sys.executable, "-m", "skillcell", "remote", str(rig.path), "watch",
+                              "--explain", "--json", "--for", "300"], stdout=subprocess.PIPE,
+                             stderr=subprocess.DEVNULL, text=True, env=rig.env)
+    time.sleep(3.0)                              # the watcher finds the kernel
     mark = rig.mark()
     gid = rig.client.send_goal(goal)
     result = rig.wait_event("goal_finished", 180, since=mark, goal=gid)
     seen = rig.events_after(mark)
+    time.sleep(0.5)
+    watch.terminate()
+    watched = [json.loads(line) for line in watch.communicate(timeout=30)[0].splitlines()]
+    explained = [w["chosen"]["skill"] for w in watched if "chosen" in w and w.get("goal") == gid]
+    assert explained == [*result["skills"], "<end>"]   # every decision, explained, as it was made
+    assert any(w.get("kind") == "goal_finished" and w["goal"] == gid for w in watched)
     assert result["reached"], result
     assert result["skills"][-1] == "Reset" and len(result["skills"]) >= 3
     assert result["skills"][0] == plan["decision"]["chosen"]["skill"]
