@@ -273,6 +273,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _cpus(text: str) -> list[int]:
+    try:
+        return [int(c) for c in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected CPU numbers separated by commas, got {text!r}") from None
+
+
 def _positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:
@@ -375,6 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("cell", help=cell_help)
     _kernel_options(run)
     run.add_argument("--gui", action="store_true", help="show the emulated cell (PyBullet GUI)")
+    run.add_argument("--pin", action="store_true",
+                     help="the driver on the first CPU, the kernel on the others")
     run.set_defaults(run=_run)
 
     kern = sub.add_parser("kernel", help="the kernel alone: it finds the cell's driver over zenoh")
@@ -388,6 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="start the emulated cell in validation problem K's initial state")
     drv.add_argument("--gui", action="store_true", help="show the emulated cell (PyBullet GUI)")
     drv.add_argument("--name", default="driver", help="its name on the bus (default driver)")
+    drv.add_argument("--cpus", type=_cpus, metavar="LIST", help="run on these CPUs only, e.g. 0")
     drv.set_defaults(run=_driver)
 
     rem = sub.add_parser("remote", help="the operator's client: goal, stop, pause, resume, status, plan, "
@@ -429,6 +439,7 @@ def _kernel_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--problem", type=int, metavar="K",
                    help="start in validation problem K and pursue its goal")
     p.add_argument("--once", action="store_true", help="exit when the first goal ends (status 0 if reached)")
+    p.add_argument("--cpus", type=_cpus, metavar="LIST", help="run on these CPUs only, e.g. 1 or 2,3")
 
 
 def _load(text: str):
@@ -446,19 +457,23 @@ def _load(text: str):
 def _run(args: argparse.Namespace) -> int:
     from skillcell import operate
     cell = _load(args.cell)
+    split = operate.split_cpus() if args.pin else None
+    kernel_cpus, driver_cpus = split if split else (args.cpus, None)
     return operate.run_kernel(cell, gtn=args.gtn, log=args.log, goal_problem=args.problem, once=args.once,
-                              driver=operate.driver_command(cell, args.problem, args.gui))
+                              driver=operate.driver_command(cell, args.problem, args.gui, driver_cpus),
+                              cpus=kernel_cpus)
 
 
 def _kernel(args: argparse.Namespace) -> int:
     from skillcell import operate
     return operate.run_kernel(_load(args.cell), gtn=args.gtn, log=args.log, goal_problem=args.problem,
-                              once=args.once)
+                              once=args.once, cpus=args.cpus)
 
 
 def _driver(args: argparse.Namespace) -> int:
     from skillcell import operate
-    return operate.run_driver(_load(args.cell), problem=args.problem, gui=args.gui or None, name=args.name)
+    return operate.run_driver(_load(args.cell), problem=args.problem, gui=args.gui or None, name=args.name,
+                              cpus=args.cpus)
 
 
 def _remote(args: argparse.Namespace) -> int:

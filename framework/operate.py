@@ -18,7 +18,7 @@ import numpy as np
 from skillcell.bus.keys import Keys
 from skillcell.bus.log import BusRecorder, replay
 from skillcell.bus.remote import Remote
-from skillcell.bus.session import open_session
+from skillcell.bus.session import open_session, pin_to
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.planning.problems import draw_problem
@@ -48,10 +48,11 @@ def _until_signalled(stop: threading.Event) -> None:
 
 
 def run_driver(cell: Cell, *, problem: int | None = None, gui: bool | None = None,
-               name: str = "driver") -> int:
+               name: str = "driver", cpus: list[int] | None = None) -> int:
     """The cell's driver on the bus in real time until SIGINT/SIGTERM; with ``problem``, the
-    emulated cell starts in validation problem ``problem``'s initial state."""
+    emulated cell starts in validation problem ``problem``'s initial state; on ``cpus`` only."""
     from skillcell.bus.driver_node import DriverNode
+    pin_to(cpus)
     driver = load_driver(cell, gui=gui)
     if problem is not None:
         p = draw_problem(cell, "validation", problem, PROBLEM_SEED, driver)
@@ -85,12 +86,14 @@ def _print_event(event: dict[str, Any]) -> None:
 
 
 def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
-               driver: list[str] | None = None, goal_problem: int | None = None, once: bool = False) -> int:
+               driver: list[str] | None = None, goal_problem: int | None = None, once: bool = False,
+               cpus: list[int] | None = None) -> int:
     """The kernel on the bus until SIGINT/SIGTERM (or, with ``once``, until its first goal ends).
     ``driver``: a command line started as the cell's driver beside it (``skillcell run``) and
     stopped with it. ``goal_problem``: pursue validation problem K's goal as soon as the driver
-    is up. ``log``: record the bus to this MCAP file."""
+    is up. ``log``: record the bus to this MCAP file. ``cpus``: run on these CPUs only."""
     from skillcell.kernel import Kernel
+    pin_to(cpus)
     gtn_path = gtn or default_gtn(cell)
     if not gtn_path.is_file():
         raise SkillcellError(f"no GTN at {gtn_path}: learn one with `skillcell bench` (it writes "
@@ -142,7 +145,8 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
     return code
 
 
-def driver_command(cell: Cell, problem: int | None, gui: bool | None) -> list[str]:
+def driver_command(cell: Cell, problem: int | None, gui: bool | None, cpus: list[int] | None = None
+                   ) -> list[str]:
     """The command line of ``skillcell driver`` for ``cell`` (its own process: the driver's
     control loop then never waits on the kernel's interpreter)."""
     cmd = [sys.executable, "-m", "skillcell", "driver", str(cell.path)]
@@ -150,7 +154,16 @@ def driver_command(cell: Cell, problem: int | None, gui: bool | None) -> list[st
         cmd += ["--problem", str(problem)]
     if gui:
         cmd += ["--gui"]
+    if cpus:
+        cmd += ["--cpus", ",".join(map(str, cpus))]
     return cmd
+
+
+def split_cpus() -> tuple[list[int], list[int]] | None:
+    """CPUs for the kernel and for the driver, one apart from the other, or ``None`` with one CPU."""
+    import os
+    available = sorted(os.sched_getaffinity(0))
+    return None if len(available) < 2 else (available[1:], available[:1])
 
 
 def parse_poses(texts: list[str], cell: Cell) -> dict[str, np.ndarray]:

@@ -10,7 +10,7 @@ takes: jerk-limited moves through joint waypoints about the home posture). Print
 - Ruckig's cycle time p50 and p99;
 - messages lost: gaps in the numbers of states and of references.
 
-    python tools/bench_bus.py [cells/scrabble-task1.yaml] [--seconds 10] [--json FILE]
+    python tools/bench_bus.py [cells/scrabble-task1.yaml] [--seconds 10] [--no-pin] [--json FILE]
 """
 
 from __future__ import annotations
@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from skillcell.bus.remote_driver import BusDriver
-from skillcell.bus.session import open_session
+from skillcell.bus.session import open_session, pin_to
 from skillcell.config import load_cell
 from skillcell.execution.motion import JointReference, MotionPath
+from skillcell.operate import split_cpus
 
 ROOT = Path(__file__).resolve().parents[1]
 SWING = np.array([0.4, 0.3, -0.4, 0.3, 0.4, -0.3, 0.6])   # rad about home, per waypoint
@@ -62,9 +63,10 @@ def on_port(cell_path: Path, port: int):
                                                              connect=()))
 
 
-def driver_process(cell_path: Path, port: int, seconds: float, out: mp.Queue) -> None:
+def driver_process(cell_path: Path, port: int, seconds: float, out: mp.Queue, cpus: list[int] | None) -> None:
     from skillcell.bus.driver_node import DriverNode
     from skillcell.plugins import load_driver
+    pin_to(cpus)
     cell = on_port(cell_path, port)
     session = open_session(cell, "driver")
     node = DriverNode(cell, load_driver(cell, gui=False), session, "bench")
@@ -93,7 +95,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("cell", nargs="?", type=Path, default=ROOT / "cells" / "scrabble-task1.yaml")
     ap.add_argument("--seconds", type=float, default=10.0, help="s of motion (default 10)")
     ap.add_argument("--json", type=Path, help="also write the figures here")
+    ap.add_argument("--no-pin", action="store_true", help="leave both processes to the scheduler (default: "
+                    "the driver on the first CPU, the kernel side on the others, as skillcell run --pin)")
     args = ap.parse_args(argv)
+    split = None if args.no_pin else split_cpus()
+    kernel_cpus, driver_cpus = split or (None, None)
+    pin_to(kernel_cpus)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -105,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     lead = 2.0   # s of driver cycles before and after the motion
-    child = ctx.Process(target=driver_process, args=(args.cell, port, args.seconds + 3 * lead, out))
+    child = ctx.Process(target=driver_process,
+                        args=(args.cell, port, args.seconds + 3 * lead, out, driver_cpus))
     child.start()
     deadline = time.monotonic() + 60
     while bus.seq < 0 and time.monotonic() < deadline:   # the driver's process starts
@@ -127,6 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     handling = 1e3 * np.array(bus.handling)
     gaps = 1e3 * np.diff(received_at)
     figures = {
+        "pinned": {"kernel": kernel_cpus, "driver": driver_cpus},
         "control_rate_hz": cell.driver.control_rate_hz,
         "driver_rate_hz": d["cycles"] / d["wall_s"], "driver_overruns": d["overruns"],
         "driver_cycles": d["cycles"],
@@ -139,8 +148,9 @@ def main(argv: list[str] | None = None) -> int:
         "lost": {"states": bus.lost_states, "references": d["references_lost"],
                  "references_sent": bus.commands, "references_received": d["references"]},
     }
+    pinned = f"driver on CPU {driver_cpus}, kernel on {kernel_cpus}" if split else "not pinned"
     print(f"control loop over zenoh on loopback ({cell.name}, {args.seconds:g} s of motion, "
-          f"{run.cycles} control cycles):")
+          f"{run.cycles} control cycles; {pinned}):")
     print(f"  state publication: {figures['driver_rate_hz']:.1f} Hz held of {cell.driver.control_rate_hz:g} "
           f"({d['overruns']} overruns in {d['cycles']} cycles)")
     print(f"  states at the kernel: {figures['kernel_states_per_s']:.1f} per s, longest gap "

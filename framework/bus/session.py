@@ -62,3 +62,17 @@ def realtime_gil() -> None:
     default, a message arriving while the control loop runs waits for it (measured with
     ``tools/bench_bus.py``: the round trip's p99 was several control periods)."""
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+
+
+def pin_to(cpus: list[int] | None) -> None:
+    """Run this process on ``cpus`` only (Linux ``sched_setaffinity``), as real-time control
+    processes are: the driver's loop and the kernel's then stop competing for one core (with
+    ``tools/bench_bus.py`` on 2 cores, the round trip's p99 went from 2.3 to 1.8 ms). ``None``:
+    leave it to the scheduler."""
+    if cpus is None:
+        return
+    import os
+    try:
+        os.sched_setaffinity(0, set(cpus))
+    except (OSError, ValueError) as e:
+        raise SkillcellError(f"cannot run on CPUs {cpus} (this machine has {os.cpu_count()}): {e}") from None
