@@ -10,6 +10,7 @@ The tests share one kernel and run in file order: each leaves the cell usable fo
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -26,7 +27,7 @@ from test_plugins import install_example, with_path
 from skillcell.bus.codec import decode
 from skillcell.bus.keys import Keys
 from skillcell.bus.remote import Remote
-from skillcell.bus.session import open_session, zenoh_config
+from skillcell.bus.session import open_session, pin_to, zenoh_config
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
 from skillcell.operate import problem_goal
@@ -323,3 +324,14 @@ def test_a_zenoh_config_file_is_the_sessions_base(tmp_path):
     open_session(cell, "kernel").close()
     with pytest.raises(SkillcellError, match="/bus/zenoh_config"):
         load_cell(_with_bus(tmp_path, "bus: {zenoh_config: missing.json5}"))
+
+
+def test_pinning_to_cpus_and_a_refusal():
+    before = os.sched_getaffinity(0)
+    try:
+        pin_to([min(before)])
+        assert os.sched_getaffinity(0) == {min(before)}
+        with pytest.raises(SkillcellError, match="cannot run on CPUs"):
+            pin_to([os.cpu_count() + 7])
+    finally:
+        os.sched_setaffinity(0, before)
