@@ -134,7 +134,8 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
         kernel.close()
         if recorder is not None:
             recorder.close()
-            print(f"execution log: {log} ({recorder.written} messages)", flush=True)
+            print(f"execution log: {log} ({recorder.written} messages; {recorder.refused} malformed, "
+                  "not written)", flush=True)
         if child is not None:
             child.send_signal(signal.SIGTERM)
             try:

@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         "round_trip_ms": {"p50": pct(rtt, 50), "p99": pct(rtt, 99), "max": float(rtt.max()), "n": len(rtt)},
         "kernel_share_ms": {"p50": pct(handling, 50), "p99": pct(handling, 99)},
         "ruckig_us": {"p50": pct(ruckig, 50), "p99": pct(ruckig, 99), "n": len(ruckig)},
-        "lost": {"states": bus.lost_states, "references": d["references_lost"],
+        "lost": {"states": bus.lost_states, "states_refused": bus.refused, "references": d["references_lost"],
                  "references_sent": bus.commands, "references_received": d["references"]},
     }
     pinned = f"driver on CPU {driver_cpus}, kernel on {kernel_cpus}" if split else "not pinned"
@@ -164,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     ruck = figures["ruckig_us"]
     print(f"  Ruckig cycle: p50 {ruck['p50']:.1f} us, p99 {ruck['p99']:.1f} us")
     lost = figures["lost"]
-    print(f"  lost: {lost['states']} states, {lost['references']} references "
+    print(f"  lost: {lost['states']} states ({lost['states_refused']} refused as malformed), "
+          f"{lost['references']} references "
           f"({lost['references_received']} of {lost['references_sent']} references received)")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
