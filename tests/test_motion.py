@@ -14,7 +14,7 @@ from skillcell_plugins.pybullet_cell import PyBulletCell
 
 from skillcell.config import Cell, load_cell
 from skillcell.execution.kinematics import Unreachable
-from skillcell.execution.motion import CartesianReference, Execution, MotionPath
+from skillcell.execution.motion import JUMP_SHARE, CartesianReference, Execution, MotionPath
 from skillcell.placement import home_placements
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -164,3 +164,38 @@ def test_random_reachable_waypoints_near_home_keep_the_limits(rig, waypoints):
     assert_within_limits(run, cell)
     assert len(run.states) == len(w)
     assert np.linalg.norm(driver.state().ee[:3] - poses[-1, :3]) < 2e-3
+
+
+# Recorded from validation problem 3 of Task-1: the arm laying a side-grasped letter down at the
+# edge, its wrist at its lower limit; the next waypoint turns the hand 1.3 degrees further.
+AT_WRIST_LIMIT = np.array([-1.5253, 1.4495, 0.9058, -1.3929, 0.2762, 1.1911, -2.8973])
+PAST_WRIST_LIMIT = np.array([0.4319, -0.2635, 0.1137, 0.0234, -0.627, -0.7784, 0.02])
+
+
+def test_a_pose_past_a_joint_limit_is_reached_by_the_other_joints_when_clamped(rig):
+    """Clipping the wrist stalls 1.3 degrees short; holding it at its limit lets the shoulder and
+    elbow turn the hand: the pose is reached within the limits, with small joint changes."""
+    _, _, motion = rig
+    kinematics = motion.kinematics
+    with pytest.raises(Unreachable) as info:
+        kinematics.ik(PAST_WRIST_LIMIT, AT_WRIST_LIMIT)
+    assert np.degrees(info.value.rotation_error) > 1.0
+    result = kinematics.ik(PAST_WRIST_LIMIT, AT_WRIST_LIMIT, clamp=True)
+    assert kinematics.within_limits(result.joints)
+    assert result.joints[6] == pytest.approx(kinematics.lower[6])                # the wrist held there
+    assert result.position_error < 1e-3 and result.rotation_error < np.radians(0.1)
+    assert np.abs(result.joints - AT_WRIST_LIMIT).max() < 0.15                  # rad: no reconfiguration
+
+
+def test_a_clamped_solution_faster_than_the_joint_limits_is_a_jump_and_unreachable(rig):
+    """The same waypoint 0.1 s away is solved; 1 ms away it would need a joint at tens of rad/s."""
+    _, _, motion = rig
+    for dt, reachable in ((0.1, True), (0.001, False)):
+        reference = CartesianReference(np.array([dt]), PAST_WRIST_LIMIT[None], np.array([0.0]))
+        if reachable:
+            joints = motion.solve(reference, AT_WRIST_LIMIT, clamp=True).joints
+            assert motion.kinematics.within_limits(joints[0])
+            continue
+        with pytest.raises(Unreachable, match="only by a jump of") as info:
+            motion.solve(reference, AT_WRIST_LIMIT, clamp=True)
+        assert info.value.index == 0 and info.value.jump > JUMP_SHARE

@@ -27,12 +27,13 @@ class Unreachable(Exception):
     """A pose the arm cannot reach within its joint limits (not sent to the arm)."""
 
     def __init__(self, pose: np.ndarray, position_error: float, rotation_error: float,
-                 index: int | None = None) -> None:
-        self.pose, self.index = pose, index
+                 index: int | None = None, jump: float | None = None) -> None:
+        self.pose, self.index, self.jump = pose, index, jump
         self.position_error, self.rotation_error = position_error, rotation_error
         at = "" if index is None else f" (waypoint {index})"
-        super().__init__(f"pose {np.round(pose, 4).tolist()} is unreachable{at}: best solution is "
-                         f"{position_error * 1e3:.1f} mm and {np.degrees(rotation_error):.1f} deg off")
+        why = (f"best solution is {position_error * 1e3:.1f} mm and {np.degrees(rotation_error):.1f} deg off"
+               if jump is None else f"only by a jump of {jump:.1f} times a joint's velocity limit")
+        super().__init__(f"pose {np.round(pose, 4).tolist()} is unreachable{at}: {why}")
 
 
 @dataclass(frozen=True)
@@ -80,8 +81,33 @@ class ArmKinematics:
     def within_limits(self, joints: np.ndarray) -> bool:
         return bool(np.all(joints >= self.lower - 1e-9) and np.all(joints <= self.upper + 1e-9))
 
-    def ik(self, pose: np.ndarray, start: np.ndarray, max_iter: int = 200) -> IKResult:
-        """Joint angles reaching ``pose`` (world), started from ``start``; raises :class:`Unreachable`."""
+    def _step(self, q: np.ndarray, jac: np.ndarray, error: np.ndarray, eye: np.ndarray, clamp: bool
+              ) -> np.ndarray:
+        """One damped-least-squares step from ``q`` towards ``error`` (6,) with the task Jacobian
+        ``jac`` (6, 7), and the posture in its null space. A joint the step takes past its limit is
+        clipped there; with ``clamp`` it is held at the limit instead while the others solve what
+        is left, so the task is still met where the other joints can meet it (at a wrist limit
+        the shoulder and elbow turn the hand), where clipping stalls short of the pose."""
+        free = np.ones(7, dtype=bool)
+        step, posture = np.zeros(7), np.zeros(7)
+        while True:
+            J, left = (jac, error) if free.all() else (jac[:, free], error - jac[:, ~free] @ step[~free])
+            step[free] = J.T @ np.linalg.solve(J @ J.T + eye, left)
+            null = np.eye(int(free.sum())) - np.linalg.pinv(J) @ J   # exact: the posture never disturbs
+            posture[free] = null @ (POSTURE_GAIN * (self.posture - q)[free])
+            new = q + step + posture
+            past = free & ((new < self.lower) | (new > self.upper))
+            if not clamp or not past.any() or past.sum() == free.sum():
+                return np.clip(new, self.lower, self.upper)
+            step[past] = np.clip(new[past], self.lower[past], self.upper[past]) - q[past]
+            posture[past] = 0.0
+            free &= ~past
+
+    def ik(self, pose: np.ndarray, start: np.ndarray, max_iter: int = 200, *,
+           clamp: bool = False) -> IKResult:
+        """Joint angles reaching ``pose`` (world), started from ``start``; raises :class:`Unreachable`.
+        ``clamp``: joints at a limit are held there and the others solve the pose (see :meth:`_step`);
+        it may reach poses that clipping does not, by reconfiguring the arm."""
         goal = self.world_from_base.actInv(pose_to_se3(pose))   # target in the base frame
         q = np.clip(np.array(start, dtype=float), self.lower, self.upper)
         eye = np.eye(6) * DAMPING**2
@@ -93,10 +119,7 @@ class ArmKinematics:
             if dp < POSITION_TOL and dr < ROTATION_TOL:
                 return IKResult(q, dp, dr, it)
             jac = pin.computeFrameJacobian(self.model, self.data, q, self.ee, pin.LOCAL)
-            jac = pin.Jlog6(current.actInv(goal)) @ jac
-            step = jac.T @ np.linalg.solve(jac @ jac.T + eye, error)
-            null = np.eye(7) - np.linalg.pinv(jac) @ jac   # exact: the posture never disturbs the task
-            q = np.clip(q + step + null @ (POSTURE_GAIN * (self.posture - q)), self.lower, self.upper)
+            q = self._step(q, pin.Jlog6(current.actInv(goal)) @ jac, error, eye, clamp)
         pin.framesForwardKinematics(self.model, self.data, q)   # the error of the joints returned
         error = pin.log6(self.data.oMf[self.ee].actInv(goal)).vector
         dp, dr = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))

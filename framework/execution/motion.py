@@ -23,6 +23,7 @@ from skillcell.execution.kinematics import ArmKinematics, Unreachable
 from skillcell.state import CellState
 
 VELOCITY_SHARE = 0.9   # waypoint velocities are kept within this share of the velocity limit
+JUMP_SHARE = 2.0       # a clamped IK solution faster than this share of the velocity limit is a jump
 
 
 @dataclass(frozen=True)
@@ -72,16 +73,25 @@ class MotionPath:
         self.max_acceleration = np.r_[lim.acceleration, grip.acceleration]
         self.max_jerk = np.r_[lim.jerk, grip.jerk]
 
-    def solve(self, reference: CartesianReference, start: np.ndarray) -> JointReference:
-        """Joint waypoints for ``reference`` from joint angles ``start``; raises :class:`Unreachable`."""
+    def solve(self, reference: CartesianReference, start: np.ndarray, *,
+              clamp: bool = False) -> JointReference:
+        """Joint waypoints for ``reference`` from joint angles ``start``; raises :class:`Unreachable`.
+        With ``clamp`` (:meth:`ArmKinematics.ik`) a waypoint the arm reaches only by a jump, some
+        joint faster than ``JUMP_SHARE`` of its velocity limit since the waypoint before, is
+        unreachable too: the IK switched the arm's configuration instead of following the path."""
         t0 = time.perf_counter()
         joints = np.empty((len(reference.t), 7))
-        q = start
+        q, t = start, 0.0
         for i, pose in enumerate(reference.poses):
             try:
-                q = self.kinematics.ik(pose, q).joints
+                solution = self.kinematics.ik(pose, q, clamp=clamp)
             except Unreachable as e:
                 raise Unreachable(e.pose, e.position_error, e.rotation_error, index=i) from None
+            speed = np.abs(solution.joints - q) / (reference.t[i] - t)
+            if clamp and np.any(speed > JUMP_SHARE * self.max_velocity[:7]):
+                raise Unreachable(pose, solution.position_error, solution.rotation_error, index=i,
+                                  jump=float(np.max(speed / self.max_velocity[:7])))
+            q, t = solution.joints, reference.t[i]
             joints[i] = q
         return JointReference(reference.t, joints, reference.gripper, time.perf_counter() - t0)
 

@@ -5,7 +5,7 @@ driver observes afterwards."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 
 import numpy as np
 
@@ -26,17 +26,28 @@ def cartesian(x: np.ndarray, dt: float, gripper_max: float) -> CartesianReferenc
 def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray], *,
               on_cycle: Callable[[], None] | None = None) -> Execution:
     """Retrieve the skill's references from the arm's current state and execute the first (in the
-    order :meth:`TrajectoryModel.references` gives them) the arm can reach; raises the last
+    order :meth:`TrajectoryModel.references` gives them) the arm can reach; if none can, the first
+    it reaches with joints held at their limits (``clamp``: the arm reconfigures rather than
+    stops short, as for a wrist a degree past its limit); raises the first reference's
     :class:`~skillcell.execution.kinematics.Unreachable` (before moving) if none can be."""
     state = motion.driver.state()
     x_now = np.r_[state.ee, state.gripper_command]
-    last: Unreachable | None = None
-    for x in model.references(x_now, frame_poses, holding=state.grasped):
-        try:
-            joints = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), state.joints)
-        except Unreachable as e:
-            last = e
-            continue
-        return motion.execute(joints, on_cycle=on_cycle)
-    assert last is not None, "a trajectory model gives at least one reference"
-    raise last
+    made: list[np.ndarray] = []
+
+    def made_as_asked() -> Iterator[np.ndarray]:   # the references are made lazily, and kept
+        for x in model.references(x_now, frame_poses, holding=state.grasped):
+            made.append(x)
+            yield x
+
+    first: Unreachable | None = None
+    for clamp, references in ((False, made_as_asked()), (True, made)):
+        for x in references:
+            try:
+                joints = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), state.joints,
+                                      clamp=clamp)
+            except Unreachable as e:
+                first = first or e
+                continue
+            return motion.execute(joints, on_cycle=on_cycle)
+    assert first is not None, "a trajectory model gives at least one reference"
+    raise first
