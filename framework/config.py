@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 from xml.etree import ElementTree
@@ -37,7 +38,12 @@ class Part:
     rotation: np.ndarray    # (4,) quaternion, in the body frame
 
     def points(self) -> np.ndarray:
-        """(n, 3) points in the body frame whose convex hull is the part (cylinders: 2 x 32 rim)."""
+        """(n, 3) points in the body frame whose convex hull is the part (cylinders: 2 x 32 rim);
+        computed once, not to be modified."""
+        return self._points
+
+    @cached_property
+    def _points(self) -> np.ndarray:
         if self.kind == "box":
             half = np.array(self.size) / 2
             local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
@@ -59,7 +65,11 @@ class Body:
     color: tuple[float, ...] | None
 
     def points(self) -> np.ndarray:
-        """(n, 3) hull points of all parts in the body frame."""
+        """(n, 3) hull points of all parts in the body frame; computed once, not to be modified."""
+        return self._points
+
+    @cached_property
+    def _points(self) -> np.ndarray:
         return np.concatenate([p.points() for p in self.parts])
 
     def center_of_mass(self) -> np.ndarray:

@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from skillcell.config import Cell, ObjectSpec, Placement, Region
 from skillcell.errors import SkillcellError
+from skillcell.models.frames import normalize_quaternion, rotation_matrix
 
 STANCE_TOLERANCE = math.radians(10)   # an object is in a stance when its tilt from it is below this
 MAX_TRIES = 200                       # random placements drawn before giving up
@@ -113,7 +114,7 @@ def surface_below(cell: Cell, point: np.ndarray, poses: dict[str, np.ndarray], e
     bodies = [(f, f.pose) for f in cell.fixtures.values()]
     bodies += [(cell.objects[n], p) for n, p in poses.items() if n != exclude]
     for body, pose in bodies:
-        hull = Rotation.from_quat(pose[3:]).apply(body.points()) + pose[:3]
+        hull = body.points() @ rotation_matrix(normalize_quaternion(pose[3:])).T + pose[:3]
         lo, hi = hull.min(axis=0), hull.max(axis=0)
         if lo[0] <= point[0] <= hi[0] and lo[1] <= point[1] <= hi[1] and hi[2] <= point[2] + 1e-6:
             best = max(best, float(hi[2]))

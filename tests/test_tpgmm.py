@@ -600,18 +600,23 @@ def test_em_with_two_pose_blocks_is_monotone_and_sign_invariant():
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_one_components_product_is_the_mixtures_component(seed):
-    """component_product gives component k of in_frames (mean up to the quaternion's sign,
-    precision), for new pose frames."""
+def test_component_products_are_the_mixtures_components(seed):
+    """component_products gives every component of in_frames (means up to the quaternion's sign,
+    precisions) for new pose frames, shared or one set per component."""
     rng = np.random.default_rng(seed)
     layout, xs, frame_poses = pose_demos(rng)
     model = fit_tpgmm(local_data(xs, frame_poses, layout), 3, layout, seed=seed).model
-    frames = [Frame.from_pose(random_pose(rng), layout) for _ in range(2)]
-    gmm = model.in_frames(frames)
-    A, b = np.array([f.A for f in frames]), np.array([f.b for f in frames])
+    per_component = [[Frame.from_pose(random_pose(rng), layout) for _ in range(2)]
+                     for _ in range(model.n_components)]
+    A = np.array([[f.A for f in frames] for frames in per_component])
+    b = np.array([[f.b for f in frames] for frames in per_component])
+    shared = model.component_products(A[0], b[0])
+    own = model.component_products(A, b)
     for k in range(model.n_components):
-        mean, prec = model.component_product(k, A, b)
-        sign = np.sign(mean[6]) if mean[6] != 0 else 1.0     # in_frames makes qw >= 0
-        flip = layout.quaternion_flip(0) if sign < 0 else np.ones(layout.dim)
-        np.testing.assert_allclose(mean * flip, gmm.means[k], atol=1e-10)
-        np.testing.assert_allclose(prec * np.outer(flip, flip), gmm.precisions[k], rtol=1e-9, atol=1e-8)
+        for (means, precs), frames in ((shared, per_component[0]), (own, per_component[k])):
+            gmm = model.in_frames(frames)
+            mean, prec = means[k], precs[k]
+            sign = np.sign(mean[6]) if mean[6] != 0 else 1.0     # in_frames makes qw >= 0
+            flip = layout.quaternion_flip(0) if sign < 0 else np.ones(layout.dim)
+            np.testing.assert_allclose(mean * flip, gmm.means[k], atol=1e-10)
+            np.testing.assert_allclose(prec * np.outer(flip, flip), gmm.precisions[k], rtol=1e-9, atol=1e-8)

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
 POSE_DIM = 7
@@ -127,23 +126,13 @@ class Frame:
     @classmethod
     def from_pose(cls, frame_in_world: np.ndarray, layout: Layout) -> Frame:
         """The task parameter of a frame whose pose in the world is ``frame_in_world`` (7,)."""
-        if not layout.pose_starts:
-            raise ValueError("a layout without pose blocks takes no pose frames; give (A, b)")
         pose = np.asarray(frame_in_world, dtype=float)
         if pose.shape != (POSE_DIM,):
             raise ValueError(f"a pose is [x,y,z,qx,qy,qz,qw], got shape {pose.shape}")
-        q = normalize_quaternion(pose[3:])
-        R = pin.Quaternion(q).toRotationMatrix()      # Eigen's coefficient order is x, y, z, w
-        Q = quaternion_left_matrix(q)
-        A = np.eye(layout.dim)
-        b = np.zeros(layout.dim)
-        for pos, quat in zip(layout.position_slices, layout.quaternion_slices, strict=True):
-            A[pos, pos] = R
-            A[quat, quat] = Q
-            b[pos] = pose[:3]
-        frame = cls(A, b)
+        A, b = pose_frames(pose[None], layout)
+        frame = cls(A[0], b[0])
         # A pose frame is orthogonal: its inverse is its transpose, no factorisation needed.
-        frame.__dict__["A_inv"] = A.T.copy()
+        frame.__dict__["A_inv"] = A[0].T.copy()
         return frame
 
     def to_local(self, x_world: np.ndarray) -> np.ndarray:
@@ -161,6 +150,48 @@ def pose_from_frame(frame: Frame, layout: Layout, block: int = 0) -> np.ndarray:
     R = frame.A[pos, pos]
     q = Rotation.from_matrix(R).as_quat()
     return np.concatenate([frame.b[pos], canonical_quaternion(q)])
+
+
+def pose_frames(poses: np.ndarray, layout: Layout, rotations: tuple[np.ndarray, np.ndarray] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The task parameters ``A`` (N, D, D), ``b`` (N, D) of frames whose poses in the world are
+    ``poses`` (N, 7) (as :meth:`Frame.from_pose`, for many at once): each position block of the
+    layout turned by the frame's rotation and moved to its origin, each quaternion block
+    multiplied by its quaternion from the left. ``rotations``: :func:`pose_rotations` of
+    ``poses`` if already known (the same poses in several layouts)."""
+    if not layout.pose_starts:
+        raise ValueError("a layout without pose blocks takes no pose frames; give (A, b)")
+    poses = np.asarray(poses, dtype=float)
+    R, Q = pose_rotations(poses) if rotations is None else rotations
+    A = np.broadcast_to(np.eye(layout.dim), (len(poses), layout.dim, layout.dim)).copy()
+    b = np.zeros((len(poses), layout.dim))
+    for pos, quat in zip(layout.position_slices, layout.quaternion_slices, strict=True):
+        A[:, pos, pos] = R
+        A[:, quat, quat] = Q
+        b[:, pos] = poses[:, :3]
+    return A, b
+
+
+def pose_rotations(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation matrices (N, 3, 3) and left quaternion matrices (N, 4, 4) of poses (N, 7)."""
+    q = normalize_quaternion(np.asarray(poses, dtype=float)[:, 3:])
+    return rotation_matrix(q), quaternion_left_matrix(q)
+
+
+def rotation_matrix(q: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` rotation matrices of unit quaternions ``(..., 4)`` (x, y, z, w), computed
+    as Eigen's ``toRotationMatrix`` does, to the bit."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    tx, ty, tz = 2 * x, 2 * y, 2 * z
+    twx, twy, twz = tx * w, ty * w, tz * w
+    txx, txy, txz = tx * x, ty * x, tz * x
+    tyy, tyz, tzz = ty * y, tz * y, tz * z
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1 - (tyy + tzz), txy - twz, txz + twy
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = txy + twz, 1 - (txx + tzz), tyz - twx
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = txz - twy, tyz + twx, 1 - (txx + tyy)
+    return R
 
 
 def stack_frames(frames: Sequence[Frame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

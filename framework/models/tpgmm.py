@@ -80,14 +80,15 @@ class TPGMM:
         return safe_log(self.weights)
 
     @cached_property
-    def _local_precisions(self) -> np.ndarray:
+    def local_precisions(self) -> np.ndarray:
+        """``(K, P, D, D)`` the inverse of every local covariance, symmetric."""
         return G.symmetrize(np.linalg.inv(self.covariances))
 
     @cached_property
-    def _sign_references(self) -> np.ndarray:
+    def sign_references(self) -> np.ndarray:
         """``(B, K)`` for each quaternion block, the frame where component k's orientation is
         tightest (largest log-determinant of the block's precision)."""
-        refs = [np.linalg.slogdet(self._local_precisions[..., qs, qs])[1].argmax(axis=1)
+        refs = [np.linalg.slogdet(self.local_precisions[..., qs, qs])[1].argmax(axis=1)
                 for qs in self.layout.quaternion_slices]
         return np.array(refs, dtype=int).reshape(len(refs), self.n_components)
 
@@ -102,30 +103,23 @@ class TPGMM:
             raise ValueError(f"model has {self.n_frames} frames, got {len(frames)}")
         A, A_inv, b = stack_frames(frames)
         mu = (A @ self.means[..., None])[..., 0] + b
-        lam = np.swapaxes(A_inv, -1, -2) @ self._local_precisions @ A_inv
+        lam = np.swapaxes(A_inv, -1, -2) @ self.local_precisions @ A_inv
         ks = np.arange(self.n_components)
         for block, qs in enumerate(self.layout.quaternion_slices):
-            reference = mu[ks, self._sign_references[block], qs]              # (K, 4)
+            reference = mu[ks, self.sign_references[block], qs]              # (K, 4)
             flip = np.einsum("kpd,kd->kp", mu[..., qs], reference) < 0
             if flip.any():
                 mu[flip] *= self.layout.quaternion_flip(block)
                 lam[flip] *= self.layout.quaternion_flip_outer(block)
         return mu, lam
 
-    def component_product(self, k: int, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Component ``k``'s product Gaussian in the world for orthogonal frames stacked as
-        ``A`` (P, D, D), ``b`` (P, D) (pose frames): mean (D,) and precision (D, D), as
-        :meth:`in_frames` gives for that component (before the canonical sign of its quaternion
-        blocks), without building the mixture; for the online queries that need one component."""
-        mu = np.einsum("pij,pj->pi", A, self.means[k]) + b                       # (P, D)
-        lam = A @ self._local_precisions[k] @ np.swapaxes(A, -1, -2)              # A^-T = A
-        for block, qs in enumerate(self.layout.quaternion_slices):
-            flip = mu[:, qs] @ mu[self._sign_references[block, k], qs] < 0
-            if flip.any():
-                mu[flip] *= self.layout.quaternion_flip(block)
-                lam[flip] *= self.layout.quaternion_flip_outer(block)
-        prec = lam.sum(axis=0)
-        return np.linalg.solve(prec, np.einsum("pij,pj->i", lam, mu)), prec
+    def component_products(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every component's product Gaussian in the world for orthogonal (pose) frames: ``A``
+        (P, D, D), ``b`` (P, D) for all components, or (K, P, D, D), (K, P, D) one set of frames
+        per component (:func:`product_in_frames`); without building the mixture."""
+        k, p, d = self.means.shape
+        return product_in_frames(np.broadcast_to(A, (k, p, d, d)), np.broadcast_to(b, (k, p, d)), self.means,
+                                 self.local_precisions, self.sign_references, self.layout)
 
     def in_frames(self, frames: Sequence[Frame]) -> GMM:
         """The GMM in the world for new task parameters (one :class:`Frame` per model frame).
@@ -162,6 +156,27 @@ class TPGMM:
     def log_likelihood(self, Z: np.ndarray) -> np.ndarray:
         """``(N,)`` log-likelihood of local data ``Z`` (N, P, D) under the model."""
         return logsumexp(self.component_log_likelihood(Z) + self._log_weights, axis=1)
+
+
+
+def product_in_frames(A: np.ndarray, b: np.ndarray, means: np.ndarray, precisions: np.ndarray,
+                      sign_references: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """Product Gaussians in the world of R local Gaussians, each seen from P orthogonal (pose)
+    frames ``A`` (R, P, D, D), ``b`` (R, P, D): local means (R, P, D), precisions (R, P, D, D) and,
+    per quaternion block, the frame whose sign each keeps (B, R). Means (R, D) and precisions
+    (R, D, D), as :meth:`TPGMM.in_frames` gives a component (before the canonical sign of its
+    quaternion blocks)."""
+    mu = np.einsum("rpij,rpj->rpi", A, means) + b                             # (R, P, D)
+    lam = A @ precisions @ np.swapaxes(A, -1, -2)                             # A^-T = A
+    rows = np.arange(len(means))
+    for block, qs in enumerate(layout.quaternion_slices):
+        reference = mu[rows, sign_references[block]][:, qs]                   # (R, 4)
+        flip = np.einsum("rpd,rd->rp", mu[..., qs], reference) < 0
+        if flip.any():
+            mu = np.where(flip[..., None], mu * layout.quaternion_flip(block), mu)
+            lam = np.where(flip[..., None, None], lam * layout.quaternion_flip_outer(block), lam)
+    prec = lam.sum(axis=1)
+    return np.linalg.solve(prec, np.einsum("rpij,rpj->ri", lam, mu)[..., None])[..., 0], prec
 
 
 @dataclass(frozen=True)

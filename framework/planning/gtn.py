@@ -34,22 +34,20 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.special import chdtrc
 
 from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
-from skillcell.models import gaussians as G
-from skillcell.models.frames import Frame, Layout, canonical_quaternion
+from skillcell.models.frames import Frame, Layout, pose_frames
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
 from skillcell.planning.problems import Problem
+from skillcell.planning.scoring import CompiledEdges, FrameRef
 from skillcell.planning.search import Plan
 from skillcell.skills.parameters import carried_object
 from skillcell.skills.symmetry import variants
@@ -63,7 +61,6 @@ THRESHOLD = 1e-9              # eq. (9): a score below this means the state is n
 # covariance prior (squared units): 2 cm, about 10 degrees, 1 cm of gap
 PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
 
-FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
 
 
 @dataclass(frozen=True)
@@ -73,15 +70,6 @@ class EdgeTPGMM:
     frames: tuple[FrameRef, ...]
     model: TPGMM
     modes: tuple[int, ...]
-
-    @cached_property
-    def precisions(self) -> np.ndarray:
-        """``(K, P, D, D)`` the inverse of every local covariance."""
-        return np.linalg.inv(self.model.covariances)
-
-    def mode_components(self, mode: int) -> list[int]:
-        """The components of ``mode``."""
-        return [c for c, m in enumerate(self.modes) if m == mode]
 
 
 @dataclass(frozen=True)
@@ -99,7 +87,9 @@ class EdgeModel:
 
 @dataclass
 class Option:
-    """One scored edge and mode: free values (point (3,) m or yaw (1,) rad) and their frames."""
+    """One scored edge and mode: free values (point (3,) m or yaw (1,) rad) and their frames.
+    ``density`` is the harmonic mean over the judged entities of the product Gaussian's density
+    at each (eq. 7's pdf), per dimension (the geometric mean over its dimensions)."""
 
     source: str
     skill: str
@@ -107,25 +97,14 @@ class Option:
     plan: tuple[str, ...]
     score: float
     entities: dict[str, float]
+    density: float = 0.0
     free: dict[str, np.ndarray] = field(default_factory=dict)
     frames: dict[str, np.ndarray] = field(default_factory=dict)
     pulls: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
-    judged: list = field(default_factory=list, repr=False)   # (TP-GMM, mode, A, b, states) per entity
-
-    @cached_property
-    def density(self) -> float:
-        """Harmonic mean over the judged entities of the product Gaussian's density at each (eq.
-        7's pdf), per dimension (the geometric mean over its dimensions)."""
-        values = []
-        for t, m, A, b, states in self.judged:
-            log_pdf = max(_log_pdf(t.model, c, A, b, states) for c in t.mode_components(m))
-            values.append(float(np.exp(log_pdf / t.model.dim)))
-        return _harmonic_mean(values)
 
     def to_dict(self) -> dict[str, Any]:
         return {"from": self.source, "skill": self.skill, "mode": self.mode, "plan": list(self.plan),
-                "score": self.score, "density": self.__dict__.get("density"),   # only if it was ranked
-                "entities": self.entities,
+                "score": self.score, "density": self.density, "entities": self.entities,
                 "free": {k: v.tolist() for k, v in self.free.items()}, "pulls": self.pulls}
 
 
@@ -166,13 +145,6 @@ def _prior(layout: Layout) -> np.ndarray:
     return reg
 
 
-def _canonical(pose: np.ndarray) -> np.ndarray:
-    """The pose (7,) with its quaternion unit and ``qw >= 0``, as :meth:`TPGMM.in_frames` gives means."""
-    pose = np.array(pose, float)
-    pose[3:7] = canonical_quaternion(pose[3:7] / np.linalg.norm(pose[3:7]))
-    return pose
-
-
 class GTN:
     """``(V, E, f)``: nodes, edges and their models, for ``cell``."""
 
@@ -185,6 +157,7 @@ class GTN:
             self.out.setdefault(e.source, []).append(e)
         self._edge = {(e.source, e.target): e for e in self.edges}
         self.base = np.asarray(cell.robot.base, float)
+        self._compiled: dict[str | None, CompiledEdges] = {}   # out of a node; None: every edge
 
     @property
     def nodes(self) -> list[str]:
@@ -198,12 +171,13 @@ class GTN:
     def decide(self, node: str, state: CellState, goal: Mapping[str, np.ndarray]) -> Decision:
         """The next skill after ``node`` at ``state`` towards ``goal`` (object -> (7,) pose)."""
         t0 = time.perf_counter()
-        cache: dict = {}
-        options = [o for e in self.out.get(node, []) for o in self.score_edge(e, state, goal, cache)]
+        refs = self._frame_poses(state, goal)
+        variants: dict[str, np.ndarray] = {}
+        options = self._options(node, refs, state, variants)
         best = self._best(options)
         recovery = None
         if best is None:
-            everywhere = [o for e in self.edges for o in self.score_edge(e, state, goal, cache)]
+            everywhere = self._options(None, refs, state, variants)
             found = self._best(everywhere)
             highest = max(options, key=lambda o: o.score, default=None)
             recovery = {"reason": (f"no edge out of {node} scores {self.threshold:g} (best "
@@ -214,87 +188,55 @@ class GTN:
                         "recovered": found is not None}
             options, best = everywhere, found
         if best is not None:
-            self._complete(best, state, goal)
+            self._complete(best, state, refs)
         per_skill: dict[str, Option] = {}
         for o in sorted(options, key=lambda o: -o.score):
             per_skill.setdefault(f"{o.source}->{o.skill}", o)
         return Decision(node, best, list(per_skill.values()), self.threshold, recovery,
                         time.perf_counter() - t0)
 
-    def _complete(self, option: Option, state: CellState, goal: Mapping[str, np.ndarray]) -> None:
+    def _options(self, node: str | None, refs: Mapping[FrameRef, np.ndarray], state: CellState,
+                 variants: dict[str, np.ndarray]) -> list[Option]:
+        """Every mode of every edge out of ``node`` (``None``: of every edge) scored, with its
+        density and free parameters' frames (:class:`~skillcell.planning.scoring.CompiledEdges`)."""
+        if node not in self._compiled:
+            self._compiled[node] = CompiledEdges(self.edges if node is None else self.out.get(node, []))
+        compiled = self._compiled[node]
+
+        def entity_states(entity: str) -> np.ndarray:
+            if entity not in variants:
+                variants[entity] = self._variants(entity, self._entity_state(entity, state))
+            return variants[entity]
+
+        scored = compiled.score(refs, entity_states)
+        scores, densities = scored.scores.tolist(), scored.densities.tolist()
+        confidences = scored.confidences.tolist()
+        options = []
+        for o in scored.valid:
+            i, m = compiled.options[o]
+            e = compiled.edges[i]
+            slots = compiled.slots_of_option[o]
+            entities = {n: confidences[s] for n, s in zip(e.entities, slots, strict=True)}
+            frames = {n: scored.free[f] for n, f in compiled.free_of_option[o].items()}
+            options.append(Option(e.source, e.target, m, e.modes[m], scores[o], entities, densities[o],
+                                  frames=frames))
+        return options
+
+    def _complete(self, option: Option, state: CellState, refs: Mapping[FrameRef, np.ndarray]) -> None:
         """The chosen option's free values (for execution) and how each frame pulled them."""
         if option.skill == END:
             return
         edge = self._edge[(option.source, option.skill)]
-        refs = self._frame_poses(state, goal)
         for name, t in edge.params.items():
-            frames = [Frame.from_pose(refs[r], t.model.layout) for r in t.frames]
-            _, precisions = t.model.frame_gaussians(frames)
-            option.pulls[name] = _pulls(precisions[option.mode], t.frames, t.model.layout)
+            A, _ = pose_frames(np.array([refs[r] for r in t.frames]), t.model.layout)
+            precisions = A @ t.model.local_precisions[option.mode] @ np.swapaxes(A, -1, -2)   # in the world
+            option.pulls[name] = _pulls(precisions, t.frames, t.model.layout)
             option.free[name] = free_value(self.cell, option.skill, name, option.frames[name], state)
 
     def _best(self, options: Sequence[Option]) -> Option | None:
         """Eq. (8) among the options that pass eq. (9): the likeliest (density per dimension)."""
         passing = [o for o in options if o.score >= self.threshold]
-        if len(passing) == 1:
-            return passing[0]
         return max(passing, key=lambda o: o.density, default=None)
-
-    def score_edge(self, edge: EdgeModel, state: CellState, goal: Mapping[str, np.ndarray],
-                   cache: dict | None = None) -> list[Option]:
-        """Each mode of ``edge`` with its optimal free parameters (eq. 6) and score (eq. 7);
-        ``cache`` keeps the frames of the state and goal between the edges of one decision."""
-        refs = self._frame_poses(state, goal)
-        cache = {} if cache is None else cache
-
-        def frame(ref: FrameRef, layout: Layout) -> Frame:
-            key = (ref, layout.dim)
-            if key not in cache:
-                cache[key] = Frame.from_pose(refs[ref], layout)
-            return cache[key]
-
-        n_modes = len(edge.modes)
-        frames_of: list[dict[str, np.ndarray]] = [{} for _ in range(n_modes)]
-        for name, t in edge.params.items():
-            spec, model = t.frames, t.model
-            try:
-                frames = [frame(r, model.layout) for r in spec]
-            except KeyError:
-                return []
-            A, b = np.array([f.A for f in frames]), np.array([f.b for f in frames])
-            for m in range(n_modes):   # one component per mode, in the modes' order
-                frames_of[m][name] = _canonical(model.component_product(m, A, b)[0])
-        free_frames: dict = {}
-
-        def free_frame(m: int, name: str, layout: Layout) -> Frame:
-            key = (m, name, layout.dim)
-            if key not in free_frames:
-                free_frames[key] = Frame.from_pose(frames_of[m][name], layout)
-            return free_frames[key]
-
-        scores = np.empty((n_modes, len(edge.entities)))
-        judged: list[list] = [[] for _ in range(n_modes)]
-        for i, (entity, t) in enumerate(edge.entities.items()):
-            layout = t.model.layout
-            try:
-                per_mode = [[free_frame(m, r[1], layout) if r[0] == "free" else frame(r, layout)
-                             for r in t.frames] for m in range(n_modes)]
-            except KeyError:
-                return []
-            if ("variants", entity) not in cache:
-                cache[("variants", entity)] = self._variants(entity, self._entity_state(entity, state))
-            v = cache[("variants", entity)]                                          # (V, D)
-            A = np.array([[f.A for f in frames] for frames in per_mode])              # (M, P, D, D)
-            b = np.array([[f.b for f in frames] for frames in per_mode])              # (M, P, D)
-            local = np.einsum("mpji,vmpj->mvpi", A, v[:, None, None, :] - b)          # A orthogonal
-            scores[:, i] = _confidences(t, local)
-            for m in range(n_modes):
-                judged[m].append((t, m, A[m], b[m], v))
-        names = list(edge.entities)
-        options = [Option(edge.source, edge.target, m, edge.modes[m], _harmonic_mean(scores[m]),
-                          dict(zip(names, scores[m].tolist(), strict=True)), {}, frames_of[m], {},
-                          judged=judged[m]) for m in range(n_modes)]
-        return options
 
     def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:
         refs: dict[FrameRef, np.ndarray] = {("robot", ""): self.base}
@@ -330,38 +272,6 @@ class GTN:
     def save(self, path: str | Path) -> Path:
         """Write the GTN to ``path`` (JSON), atomically."""
         return write_checked(path, self.to_dict(), "gtn", "GTN file")
-
-
-def _harmonic_mean(values) -> float:
-    values = list(values)
-    if not values or min(values) <= 0.0:
-        return 0.0
-    return len(values) / sum(1 / v for v in values)
-
-
-def _confidences(t: EdgeTPGMM, local: np.ndarray) -> np.ndarray:
-    """Chi-square confidence (M,) of an entity under each of the M modes, seen from each frame as
-    ``local`` (M, V, P, D) for each of its V symmetric variants: under the mode's best component
-    and variant, in the frame that finds it least typical (the entity must keep every relation
-    the mode holds to; an irrelevant frame's broad Gaussian never objects, where a product of
-    broad Gaussians would be narrow)."""
-    q = t.model.layout.quaternion_slices[0]
-    means = t.model.means                                                    # (C, P, D)
-    diff = local[:, :, None] - means                                         # (M, V, C, P, D)
-    flip = np.einsum("mvpd,cpd->mvcp", local[..., q], means[..., q]) < 0     # q and -q: one rotation
-    diff[..., q] = np.where(flip[..., None], -local[:, :, None, :, q] - means[..., q], diff[..., q])
-    d2 = np.einsum("mvcpd,cpde,mvcpe->mvcp", diff, t.precisions, diff).max(axis=3)   # (M, V, C)
-    own = np.asarray(t.modes)[None, :] == np.arange(len(local))[:, None]     # (M, C)
-    return chdtrc(t.model.dim, np.where(own[:, None, :], d2, np.inf).min(axis=(1, 2)))
-
-
-def _log_pdf(model: TPGMM, c: int, A: np.ndarray, b: np.ndarray, states: np.ndarray) -> float:
-    """Log-density of the likeliest of ``states`` (V, D) under component ``c``'s product Gaussian
-    for the frames ``A`` (P, D, D), ``b`` (P, D); quaternions count with their better sign."""
-    mean, prec = model.component_product(c, A, b)
-    chol = np.linalg.cholesky(prec)
-    return float(G.log_pdf_precision(states, mean[None], chol[None], model.layout.quaternion_slices,
-                                     prec[None]).max())
 
 
 def _pulls(prec: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
