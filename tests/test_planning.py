@@ -9,16 +9,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.special import chdtrc
 
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
+from skillcell.models.frames import Frame
 from skillcell.planning.dataset import generate, load_dataset
 from skillcell.planning.explain import explain_episodes
-from skillcell.planning.gtn import END, START, distinct_plans, learn_gtn, load_gtn
+from skillcell.planning.gtn import EE, END, START, distinct_plans, learn_gtn, load_gtn
 from skillcell.planning.problems import generate_problems, goal_reached
 from skillcell.planning.search import HybridSearch, NoPlan, initial_state
 from skillcell.plugins import load_skill
 from skillcell.skills.bundle import SkillBundle
+from skillcell.skills.symmetry import variants
 
 ROOT = Path(__file__).resolve().parents[1]
 CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
@@ -99,6 +102,62 @@ def test_gtn_holds_the_distinct_plans_and_replays_them(dataset):
             assert decision.skill == want and decision.recovery is None, (problem.index, node,
                                                                           decision.to_dict())
             node = want
+
+
+def test_gtn_options_are_the_tpgmms_own_figures(dataset):
+    """The compiled query (planning/scoring.py) gives, for every edge and mode, what the edge's
+    TP-GMMs give one at a time: the free parameter's frame is its component's product mean in
+    the state's and goal's frames (eq. 6); an entity's confidence is the chi-square tail of its
+    worst frame's Mahalanobis distance (eq. 9); the density is the harmonic mean over entities of
+    the mode's weighted density per dimension (eq. 7)."""
+    gtn = learn_gtn(CELL, dataset.plans)
+    edge_of = {(e.source, e.target): e for e in gtn.edges}
+    checked = 0
+    for problem, plan in dataset.plans[:4]:
+        nodes = [START, *plan.skills]
+        states = [plan.initial] + [s.state for s in plan.steps]
+        for node, state in zip(nodes, states, strict=True):
+            refs = {("robot", ""): np.asarray(CELL.robot.base, float),
+                    **{("now", o): p for o, p in state.objects.items()},
+                    **{("goal", o): np.asarray(p, float) for o, p in problem.goal.items()}}
+            for option in gtn.options(node, state, problem.goal):
+                edge, m = edge_of[(option.source, option.skill)], option.mode
+                for name, t in edge.params.items():
+                    frames = [Frame.from_pose(refs[r], t.model.layout) for r in t.frames]
+                    mean = t.model.in_frames(frames).means[m]
+                    mean[3:7] /= np.linalg.norm(mean[3:7])                       # a frame: a unit quaternion
+                    np.testing.assert_allclose(option.frames[name], mean, atol=1e-9)
+                    refs[("free", name)] = option.frames[name]
+                densities = []
+                for entity, t in edge.entities.items():
+                    layout = t.model.layout
+                    x = np.r_[state.ee, state.gripper] if entity == EE else state.objects[entity]
+                    xs = variants(x, CELL.robot.ee_symmetry) if entity == EE else x[None]
+                    frames = [Frame.from_pose(refs[r], layout) for r in t.frames]
+                    mine = [c for c, mode in enumerate(t.modes) if mode == m]
+                    worst = min(max(_mahalanobis(f.to_local(v), t.model.means[c, p], t.model.covariances[c, p],
+                                                 layout)
+                                    for p, f in enumerate(frames))
+                                for c in mine for v in xs)
+                    confidence = chdtrc(layout.dim, worst)
+                    assert option.entities[entity] == pytest.approx(confidence, rel=1e-6, abs=1e-300)
+                    gmm = t.model.in_frames(frames)
+                    log_pdf = (gmm.component_log_pdf(xs).max(axis=0) + np.log(gmm.weights))[mine].max()
+                    densities.append(np.exp(log_pdf / layout.dim))
+                harmonic = len(densities) / sum(1 / d for d in densities)
+                assert option.density == pytest.approx(harmonic, rel=1e-6)
+                checked += 1
+    assert checked > 20
+
+
+def _mahalanobis(local: np.ndarray, mean: np.ndarray, cov: np.ndarray, layout) -> float:
+    """Squared distance with the local quaternion taken on the mean's side (q and -q: one rotation)."""
+    local = local.copy()
+    for qs in layout.quaternion_slices:
+        if local[qs] @ mean[qs] < 0:
+            local[qs] *= -1
+    d = local - mean
+    return float(d @ np.linalg.solve(cov, d))
 
 
 def test_gtn_detects_a_state_it_has_not_learned_and_reports_it_unrecoverable(dataset):

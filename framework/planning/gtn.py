@@ -21,8 +21,11 @@ each judged entity gets
 - a *confidence*: the chi-square tail of its squared Mahalanobis distance in the frame that finds
   it least typical, in [0, 1] whatever its dimension, so one ``threshold`` means the same for
   every edge (eq. 9); and
-- a *density*: the product Gaussian's density at it (eq. 7's pdf), per dimension (the geometric
-  mean over its dimensions), which prefers the edge whose constraint is specific.
+- a *density*: the mixture's density at it under the mode (the mode's weight, its share of the
+  edge's plans, times its product Gaussian's density: eq. 7's pdf), per dimension (the geometric
+  mean over its dimensions), which prefers the edge whose constraint is specific, and of an
+  edge's modes the one seen more often (a mode of one or two plans has a broad, prior-made
+  covariance, so its free parameters blend every frame).
 
 The mode's score and density are their harmonic means over the entities (eq. 7). Among the
 options whose score passes the threshold the densest is chosen (eq. 8); if none passes, every edge
@@ -194,6 +197,12 @@ class GTN:
             per_skill.setdefault(f"{o.source}->{o.skill}", o)
         return Decision(node, best, list(per_skill.values()), self.threshold, recovery,
                         time.perf_counter() - t0)
+
+    def options(self, node: str | None, state: CellState, goal: Mapping[str, np.ndarray]) -> list[Option]:
+        """Every mode of every edge out of ``node`` (``None``: of every edge) scored at ``state``
+        towards ``goal``, as :meth:`decide` weighs them (the chosen one's free values are made by
+        :meth:`decide` only)."""
+        return self._options(node, self._frame_poses(state, goal), state, {})
 
     def _options(self, node: str | None, refs: Mapping[FrameRef, np.ndarray], state: CellState,
                  variants: dict[str, np.ndarray]) -> list[Option]:

@@ -8,8 +8,8 @@ decision is then a handful of vectorised passes, whatever the number of edges an
    Gaussian in the current and goal frames, its mean the parameter's frame;
 2. every judged entity under every mode, in the frames of the state, the goal and the mode's free
    parameters: its *confidence*, the chi-square tail of its squared Mahalanobis distance in the
-   frame that finds it least typical (eq. 9), and its *density* per dimension under the product
-   Gaussian (eq. 7's pdf).
+   frame that finds it least typical (eq. 9), and its *density* per dimension under the mode's
+   weighted product Gaussian (eq. 7's pdf).
 
 A mode's score and density are their harmonic means over the entities the edge judges (eq. 7).
 See :mod:`skillcell.planning.gtn` for what the TP-GMMs hold.
@@ -49,6 +49,7 @@ class _Rows:
     means: np.ndarray            # (R, P, D)
     precisions: np.ndarray       # (R, P, D, D)
     sign_references: np.ndarray  # (B, R)
+    log_weights: np.ndarray      # (R,) each component's mixture weight
     frames: np.ndarray           # (R, P) rows of the frame table
     slots: np.ndarray            # (R,), in order
     fed: np.ndarray              # the distinct slots, in order
@@ -139,7 +140,8 @@ class CompiledEdges:
             v = entity_states(g.entity)                                              # (V, D)
             d2[g.fed] = np.minimum.reduceat(_worst_frame_distance(g, A, b, v).min(axis=1), g.starts)
             mean, prec = product_in_frames(A, b, g.means, g.precisions, g.sign_references, g.layout)
-            log_density[g.fed] = np.maximum.reduceat(_log_pdf(v, mean, prec, g.layout).max(axis=0), g.starts)
+            log_pdf = _log_pdf(v, mean, prec, g.layout).max(axis=0) + g.log_weights
+            log_density[g.fed] = np.maximum.reduceat(log_pdf, g.starts)
         confidence = chdtrc(self.slot_dims, d2)
         density = np.exp(log_density / self.slot_dims)
         valid = [o for o, (i, _) in enumerate(self.options) if self.needs[i] <= refs.keys()]
@@ -162,6 +164,7 @@ def _stack(rows: list, entity: str | None) -> _Rows:
                  np.array([t.model.means[c] for t, c, _, _ in rows]),
                  np.array([t.model.local_precisions[c] for t, c, _, _ in rows]),
                  np.array([t.model.sign_references[:, c] for t, c, _, _ in rows]).T,
+                 np.log([t.model.weights[c] for t, c, _, _ in rows]),
                  np.array([f for _, _, f, _ in rows], dtype=int), slots, fed, starts)
 
 
