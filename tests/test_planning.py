@@ -135,8 +135,8 @@ def test_gtn_options_are_the_tpgmms_own_figures(dataset):
                     xs = variants(x, CELL.robot.ee_symmetry) if entity == EE else x[None]
                     frames = [Frame.from_pose(refs[r], layout) for r in t.frames]
                     mine = [c for c, mode in enumerate(t.modes) if mode == m]
-                    worst = min(max(_mahalanobis(f.to_local(v), t.model.means[c, p], t.model.covariances[c, p],
-                                                 layout)
+                    model = t.model
+                    worst = min(max(_mahalanobis(f.to_local(v), model.means[c, p], model.covariances[c, p], layout)
                                     for p, f in enumerate(frames))
                                 for c in mine for v in xs)
                     confidence = chdtrc(layout.dim, worst)
