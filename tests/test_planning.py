@@ -135,9 +135,7 @@ def test_gtn_options_are_the_tpgmms_own_figures(dataset):
                     xs = variants(x, CELL.robot.ee_symmetry) if entity == EE else x[None]
                     frames = [Frame.from_pose(refs[r], layout) for r in t.frames]
                     mine = [c for c, mode in enumerate(t.modes) if mode == m]
-                    model = t.model
-                    worst = min(max(_mahalanobis(f.to_local(v), model.means[c, p], model.covariances[c, p], layout)
-                                    for p, f in enumerate(frames))
+                    worst = min(max(_mahalanobis(f.to_local(v), t.model, c, p) for p, f in enumerate(frames))
                                 for c in mine for v in xs)
                     confidence = chdtrc(layout.dim, worst)
                     assert option.entities[entity] == pytest.approx(confidence, rel=1e-6, abs=1e-300)
@@ -150,10 +148,11 @@ def test_gtn_options_are_the_tpgmms_own_figures(dataset):
     assert checked > 20
 
 
-def _mahalanobis(local: np.ndarray, mean: np.ndarray, cov: np.ndarray, layout) -> float:
-    """Squared distance with the local quaternion taken on the mean's side (q and -q: one rotation)."""
-    local = local.copy()
-    for qs in layout.quaternion_slices:
+def _mahalanobis(local: np.ndarray, model, c: int, p: int) -> float:
+    """Squared distance to component ``c`` in frame ``p``, the local quaternion taken on the mean's
+    side (q and -q: one rotation)."""
+    local, mean, cov = local.copy(), model.means[c, p], model.covariances[c, p]
+    for qs in model.layout.quaternion_slices:
         if local[qs] @ mean[qs] < 0:
             local[qs] *= -1
     d = local - mean
