@@ -213,8 +213,9 @@ def canonical_quaternion(q: np.ndarray) -> np.ndarray:
     """``(..., 4)`` quaternions with the sign that makes ``qw >= 0`` (ties: first nonzero > 0)."""
     q = np.array(q, dtype=float)
     key = q[..., 3].copy()
-    for i in range(3):  # tie-break on the vector part when qw == 0
-        key = np.where(key == 0.0, q[..., i], key)
+    if (key == 0.0).any():
+        for i in range(3):  # tie-break on the vector part when qw == 0
+            key = np.where(key == 0.0, q[..., i], key)
     return np.where((key < 0)[..., None], -q, q)
 
 

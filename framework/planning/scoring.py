@@ -178,7 +178,7 @@ def _worst_frame_distance(g: _Rows, A: np.ndarray, b: np.ndarray, v: np.ndarray)
     for qs in g.layout.quaternion_slices:
         flip = np.einsum("rvpd,rpd->rvp", local[..., qs], g.means[..., qs]) < 0
         diff[..., qs] = np.where(flip[..., None], -local[..., qs] - g.means[:, None, :, qs], diff[..., qs])
-    return np.einsum("rvpd,rpde,rvpe->rvp", diff, g.precisions, diff).max(axis=2)
+    return (np.einsum("rvpd,rpde->rvpe", diff, g.precisions) * diff).sum(axis=3).max(axis=2)
 
 
 def _log_pdf(v: np.ndarray, mean: np.ndarray, prec: np.ndarray, layout: Layout) -> np.ndarray:
@@ -192,7 +192,7 @@ def _log_pdf(v: np.ndarray, mean: np.ndarray, prec: np.ndarray, layout: Layout) 
         for qs, sign in zip(blocks, signs, strict=True):
             x[:, qs] *= sign
         diff = x[:, None] - mean                                                 # (V, R, D)
-        best = np.minimum(best, np.einsum("vrd,rde,vre->vr", diff, prec, diff))
+        best = np.minimum(best, (np.einsum("vrd,rde->vre", diff, prec) * diff).sum(axis=2))
     return 0.5 * np.linalg.slogdet(prec)[1] - 0.5 * (mean.shape[-1] * LOG_2PI + best)
 
 
