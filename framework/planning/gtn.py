@@ -60,7 +60,10 @@ START, END = "<start>", "<end>"
 FORMAT = "skillcell-gtn"
 FORMAT_VERSION = 1
 EE = "<ee>"                   # the end effector, judged for skills without objects
-THRESHOLD = 1e-9              # eq. (9): a score below this means the state is not as learned
+# eq. (9): a score below this means the state is not as learned. On Task-1's 100 validation problems
+# the chosen options of solved problems score above it 99.8 % of the time; 1e-9 let a failed
+# grasp go on to a turn (success 96 %), 1e-6 gave 97 %, 1e-4 98 %, 1e-3 94 % (recovery loops)
+THRESHOLD = 1e-4
 # covariance prior (squared units): 2 cm, about 10 degrees, 1 cm of gap
 PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
 
