@@ -94,8 +94,8 @@ class EdgeModel:
 @dataclass
 class Option:
     """One scored edge and mode: free values (point (3,) m or yaw (1,) rad) and their frames.
-    ``density`` is the harmonic mean over the judged entities of the product Gaussian's density
-    at each (eq. 7's pdf), per dimension (the geometric mean over its dimensions)."""
+    ``density`` is the harmonic mean over the judged entities of the mode's weighted density at
+    each (eq. 7's pdf), per dimension (the geometric mean over its dimensions)."""
 
     source: str
     skill: str

@@ -72,10 +72,10 @@ class Scored:
 class CompiledEdges:
     """The edges ``edges`` (:class:`~skillcell.planning.gtn.EdgeModel`) as stacked rows.
 
-    ``options`` are their (edge, mode) pairs in order; each judges entities (``entity_slots``
-    of its own, in the edge's order) and has free parameters (``free_slots``). The frame table of
-    a decision holds the frames of ``refs`` (the robot base, objects now and in the goal) and
-    then one per free slot."""
+    ``options`` are their (edge, mode) pairs in order; each judges the edge's entities, one
+    entity slot each (``slots_of_option``, numbered in turn), and has a free slot per free
+    parameter (``free_of_option``). The frame table of a decision holds the frames of ``refs``
+    (the robot base, objects now and in the goal) and then one per free slot."""
 
     def __init__(self, edges: Sequence) -> None:
         self.edges = list(edges)
