@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import multivariate_normal
 
 from skillcell.models.frames import Frame, Layout, align_hemisphere, project
-from skillcell.models.tpgmm import TPGMM, fit_tpgmm
+from skillcell.models.tpgmm import TPGMM, fit_tpgmm, product_in_frames
 
 seeds = st.integers(min_value=0, max_value=2**32 - 1)
 
@@ -601,7 +601,7 @@ def test_em_with_two_pose_blocks_is_monotone_and_sign_invariant():
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_component_products_are_the_mixtures_components(seed):
-    """component_products gives every component of in_frames (means up to the quaternion's sign,
+    """product_in_frames gives every component of in_frames (means up to the quaternion's sign,
     precisions) for new pose frames, shared or one set per component."""
     rng = np.random.default_rng(seed)
     layout, xs, frame_poses = pose_demos(rng)
@@ -610,8 +610,13 @@ def test_component_products_are_the_mixtures_components(seed):
                      for _ in range(model.n_components)]
     A = np.array([[f.A for f in frames] for frames in per_component])
     b = np.array([[f.b for f in frames] for frames in per_component])
-    shared = model.component_products(A[0], b[0])
-    own = model.component_products(A, b)
+    def products(A, b):
+        k = model.n_components
+        A, b = np.broadcast_to(A, (k, *A.shape[-3:])), np.broadcast_to(b, (k, *b.shape[-2:]))
+        return product_in_frames(A, b, model.means, model.local_precisions, model.sign_references, layout)
+
+    shared = products(A[0], b[0])
+    own = products(A, b)
     for k in range(model.n_components):
         for (means, precs), frames in ((shared, per_component[0]), (own, per_component[k])):
             gmm = model.in_frames(frames)

@@ -113,14 +113,6 @@ class TPGMM:
                 lam[flip] *= self.layout.quaternion_flip_outer(block)
         return mu, lam
 
-    def component_products(self, A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Every component's product Gaussian in the world for orthogonal (pose) frames: ``A``
-        (P, D, D), ``b`` (P, D) for all components, or (K, P, D, D), (K, P, D) one set of frames
-        per component (:func:`product_in_frames`); without building the mixture."""
-        k, p, d = self.means.shape
-        return product_in_frames(np.broadcast_to(A, (k, p, d, d)), np.broadcast_to(b, (k, p, d)), self.means,
-                                 self.local_precisions, self.sign_references, self.layout)
-
     def in_frames(self, frames: Sequence[Frame]) -> GMM:
         """The GMM in the world for new task parameters (one :class:`Frame` per model frame).
 
