@@ -87,10 +87,11 @@ class MotionPath:
                 solution = self.kinematics.ik(pose, q, clamp=clamp)
             except Unreachable as e:
                 raise Unreachable(e.pose, e.position_error, e.rotation_error, index=i) from None
-            speed = np.abs(solution.joints - q) / (reference.t[i] - t)
-            if clamp and np.any(speed > JUMP_SHARE * self.max_velocity[:7]):
-                raise Unreachable(pose, solution.position_error, solution.rotation_error, index=i,
-                                  jump=float(np.max(speed / self.max_velocity[:7])))
+            if clamp:
+                speed = np.abs(solution.joints - q) / (reference.t[i] - t) / self.max_velocity[:7]
+                if np.any(speed > JUMP_SHARE):
+                    raise Unreachable(pose, solution.position_error, solution.rotation_error, index=i,
+                                      jump=float(speed.max()))
             q, t = solution.joints, reference.t[i]
             joints[i] = q
         return JointReference(reference.t, joints, reference.gripper, time.perf_counter() - t0)

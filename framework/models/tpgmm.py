@@ -150,7 +150,6 @@ class TPGMM:
         return logsumexp(self.component_log_likelihood(Z) + self._log_weights, axis=1)
 
 
-
 def product_in_frames(A: np.ndarray, b: np.ndarray, means: np.ndarray, precisions: np.ndarray,
                       sign_references: np.ndarray, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
     """Product Gaussians in the world of R local Gaussians, each seen from P orthogonal (pose)
