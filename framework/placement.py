@@ -38,7 +38,7 @@ def wrap(angle: float) -> float:
 def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
     """The stance ``obj`` is in at ``pose`` and its yaw, or ``name=None`` if it is tilted."""
     names, turns = _stance_turns(obj.symmetry, tuple((n, tuple(q)) for n, q in obj.stances.items()))
-    m = Rotation.from_quat(pose[3:]).as_matrix() @ turns   # Rz(yaw) where the object is in that stance
+    m = rotation_matrix(normalize_quaternion(pose[3:])) @ turns   # Rz(yaw) where the object is in that stance
     tilts = np.arccos(np.clip(m[:, 2, 2], -1.0, 1.0))
     i = int(np.argmax(tilts <= tilts.min() + TIE))   # a symmetric object's turns tie: keep the first
     best = Stance(names[i], wrap(math.atan2(m[i, 1, 0], m[i, 0, 0])), float(tilts[i]))

@@ -18,6 +18,7 @@ from skillcell.models.frames import (
     pose_from_frame,
     project,
     quaternion_left_matrix,
+    rotation_matrix,
     stack_frames,
 )
 
@@ -86,6 +87,17 @@ def test_quaternion_left_matrix_is_hamilton_product(q, p):
     assert same_rotation(ours, ref, atol=1e-9)
     # Compare as rotations too.
     assert Rotation.from_quat(ours).approx_equal(Rotation.from_quat(ref), atol=1e-9)
+
+
+def test_rotation_matrix_has_eigens_bits():
+    """Frames must match what Pinocchio (Eigen) computes from the same quaternion, to the bit."""
+    pin = pytest.importorskip("pinocchio")
+    q = normalize_quaternion(np.random.default_rng(4).normal(size=(500, 4)))
+    q[:3] = [[0.0, 0, 0, 1], [1.0, 0, 0, 0], [0.0, -0.7071067811865476, 0, 0.7071067811865476]]
+    eigen = np.array([pin.Quaternion(w, x, y, z).toRotationMatrix() for x, y, z, w in q])
+    assert np.array_equal(rotation_matrix(q), eigen)
+    assert np.array_equal(rotation_matrix(q[7]), eigen[7])
+    assert rotation_matrix(q.reshape(5, 100, 4)).shape == (5, 100, 3, 3)
 
 
 def test_quaternion_left_matrix_order_and_batch():

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from skillcell.demonstrations import read_demonstrations
 from skillcell.errors import SkillcellError
-from skillcell.skills.symmetry import canonical_turns, turn
+from skillcell.skills.symmetry import canonical_turns, turn, turn_state, variants
 from skillcell.skills.trajectory import learn_trajectory, observed
 
 RECORDING = Path(__file__).resolve().parents[1] / "cells" / "demos" / "scrabble-task1.mcap"
@@ -95,6 +95,21 @@ def test_without_symmetry_a_half_turned_grasp_is_not_the_same():
     assert angle_deg(turn(x, 1, 2)[3:], x[3:]) == pytest.approx(180, abs=1e-6)
     assert angle_deg(turn(turn(x, 1, 2), 1, 2)[3:], x[3:]) < 1e-6   # two half-turns: the same
     assert np.array_equal(turn(x, 1, 2)[:3], x[:3])
+
+
+def test_a_turn_is_about_the_end_effectors_own_z_and_variants_are_the_turns():
+    rng = np.random.default_rng(2)
+    poses = np.c_[rng.normal(size=(6, 3)), Rotation.random(6, random_state=3).as_quat()]
+    for k, n in ((1, 2), (1, 3), (2, 3), (-1, 4)):
+        want = Rotation.from_quat(poses[:, 3:]) * Rotation.from_euler("z", 2 * np.pi * k / n)
+        got = turn(poses, k, n)
+        assert all(angle_deg(g, w) < 1e-9 for g, w in zip(got[:, 3:], want.as_quat(), strict=True))
+        assert np.array_equal(got[:, :3], poses[:, :3])
+    x = np.r_[poses[0], 0.04]
+    for n in (1, 2, 3):
+        v = variants(x, n)
+        assert v.shape == (n, 8) and np.array_equal(v[0], x)
+        assert all(np.allclose(v[k], turn_state(x, k, n), atol=1e-15) for k in range(n))
 
 
 def test_a_held_letter_is_not_turned_the_long_way_against_the_surface():

@@ -163,7 +163,7 @@ def pose_frames(poses: np.ndarray, layout: Layout, rotations: tuple[np.ndarray, 
         raise ValueError("a layout without pose blocks takes no pose frames; give (A, b)")
     poses = np.asarray(poses, dtype=float)
     R, Q = pose_rotations(poses) if rotations is None else rotations
-    A = np.broadcast_to(np.eye(layout.dim), (len(poses), layout.dim, layout.dim)).copy()
+    A = np.eye(layout.dim) * np.ones((len(poses), 1, 1))
     b = np.zeros((len(poses), layout.dim))
     for pos, quat in zip(layout.position_slices, layout.quaternion_slices, strict=True):
         A[:, pos, pos] = R
@@ -178,20 +178,32 @@ def pose_rotations(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rotation_matrix(q), quaternion_left_matrix(q)
 
 
+def _rotation_mixing() -> tuple[np.ndarray, np.ndarray]:
+    """Eigen's ``toRotationMatrix`` as ``R = one + t @ mix`` (row-major (9,)) for ``t = 2 q q^T``
+    flattened (16,) (x, y, z, w): each entry is ``t[a] + t[b]`` or ``t[a] - t[b]``, a diagonal
+    one ``1 - (t[a] + t[b])``; the other products enter with weight 0, which leaves every
+    sum exact, so the bits are Eigen's."""
+    a = [5, 1, 2, 1, 0, 6, 2, 6, 0]        # yy xy xz xy xx yz xz yz xx
+    b = [10, 11, 7, 11, 10, 3, 7, 3, 5]    # zz wz wy wz zz wx wy wx yy
+    sign = [1, -1, 1, 1, 1, -1, -1, 1, 1]
+    mix = np.zeros((16, 9))
+    for j in range(9):
+        outside = -1.0 if j in (0, 4, 8) else 1.0
+        mix[a[j], j] += outside
+        mix[b[j], j] += outside * sign[j]
+    return np.eye(3).ravel(), mix
+
+
+_R_ONE, _R_MIX = _rotation_mixing()
+
+
 def rotation_matrix(q: np.ndarray) -> np.ndarray:
     """``(..., 3, 3)`` rotation matrices of unit quaternions ``(..., 4)`` (x, y, z, w), computed
-    as Eigen's ``toRotationMatrix`` does, to the bit."""
+    as Eigen's ``toRotationMatrix`` does, to the bit (``2 a b`` is exact whichever factor is
+    doubled)."""
     q = np.asarray(q, dtype=float)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    tx, ty, tz = 2 * x, 2 * y, 2 * z
-    twx, twy, twz = tx * w, ty * w, tz * w
-    txx, txy, txz = tx * x, ty * x, tz * x
-    tyy, tyz, tzz = ty * y, tz * y, tz * z
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1 - (tyy + tzz), txy - twz, txz + twy
-    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = txy + twz, 1 - (txx + tzz), tyz - twx
-    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = txz - twy, tyz + twx, 1 - (txx + tyy)
-    return R
+    t = ((2 * q)[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
+    return (_R_ONE + t @ _R_MIX).reshape(q.shape[:-1] + (3, 3))
 
 
 def stack_frames(frames: Sequence[Frame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -36,6 +36,7 @@ from skillcell.models.tpgmm import product_in_frames
 
 FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
 IDENTITY = np.array([0.0, 0, 0, 0, 0, 0, 1])   # stands in for a frame the state lacks
+TINY = 1e-300   # a score or density below this is 0 (its reciprocal stays finite)
 
 
 @dataclass(frozen=True)
@@ -121,7 +122,7 @@ class CompiledEdges:
         state in each of its symmetric variants (V, D)."""
         poses = np.array([refs.get(r, IDENTITY) for r in self.refs], float).reshape(-1, 7)
         rotations = pose_rotations(poses)
-        free = np.tile(IDENTITY, (self.n_free, 1))
+        free = IDENTITY * np.ones((self.n_free, 1))
         for g in self.param_rows:   # eq. (6): the frames of the free parameters
             A, b = pose_frames(poses, g.layout, rotations)
             mean, _ = product_in_frames(A[g.frames], b[g.frames], g.means, g.precisions, g.sign_references,
@@ -130,8 +131,8 @@ class CompiledEdges:
         everything = np.concatenate([poses, free])
         rotations = tuple(np.concatenate(pair) for pair in zip(rotations, pose_rotations(free), strict=True))
         tables: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        d2 = np.full(len(self.slot_dims), np.inf)
-        log_density = np.full(len(self.slot_dims), -np.inf)
+        d2 = np.inf * np.ones(len(self.slot_dims))
+        log_density = -d2
         for g in self.entity_rows:
             if g.layout.dim not in tables:
                 tables[g.layout.dim] = pose_frames(everything, g.layout, rotations)
@@ -149,10 +150,10 @@ class CompiledEdges:
                       free)
 
     def _harmonic_means(self, values: np.ndarray) -> np.ndarray:
-        """Per option (O,), the harmonic mean of ``values`` (S,) over its entity slots; 0 where one is 0."""
-        with np.errstate(over="ignore", divide="ignore"):   # a value under 1e-308 or 0: the mean is 0
-            means = self.entities_of_option / np.add.reduceat(1.0 / values, self.first_slot)
-        return np.where(np.minimum.reduceat(values, self.first_slot) > 0.0, means, 0.0)
+        """Per option (O,), the harmonic mean of ``values`` (S,) over its entity slots; 0 where one
+        is under ``TINY`` (the mean is then at most ``TINY`` times the number of slots)."""
+        means = self.entities_of_option / np.add.reduceat(1.0 / np.maximum(values, TINY), self.first_slot)
+        return means * (np.minimum.reduceat(values, self.first_slot) >= TINY)
 
 
 def _stack(rows: list, entity: str | None) -> _Rows:

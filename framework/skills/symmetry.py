@@ -18,6 +18,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from skillcell.demonstrations import Demonstration
+from skillcell.models.frames import quaternion_left_matrix
+
+
+def _turns(k: np.ndarray, n: int) -> np.ndarray:
+    """Quaternions (..., 4) of turns by ``2 pi k / n`` about z."""
+    half = np.pi * np.asarray(k, dtype=float) / n
+    return np.stack([np.zeros_like(half), np.zeros_like(half), np.sin(half), np.cos(half)], axis=-1)
 
 
 def turn(poses: np.ndarray, k: int, n: int) -> np.ndarray:
@@ -25,8 +32,7 @@ def turn(poses: np.ndarray, k: int, n: int) -> np.ndarray:
     poses = np.array(poses, dtype=float)
     if k % n == 0:
         return poses
-    r = Rotation.from_quat(poses[..., 3:].reshape(-1, 4)) * Rotation.from_euler("z", 2 * np.pi * k / n)
-    poses[..., 3:] = r.as_quat().reshape(poses[..., 3:].shape)
+    poses[..., 3:] = quaternion_left_matrix(poses[..., 3:]) @ _turns(k, n)
     return poses
 
 
@@ -37,8 +43,12 @@ def turn_state(x: np.ndarray, k: int, n: int) -> np.ndarray:
 
 
 def variants(x: np.ndarray, n: int) -> np.ndarray:
-    """``(n, D)`` the state ``x`` (D,) with its end effector in each of the ``n`` variants."""
-    return np.array([turn_state(x, k, n) for k in range(n)])
+    """``(n, D)`` the state ``x`` (D,) with its end effector in each of the ``n`` variants (the
+    first ``x`` itself)."""
+    out = np.repeat(np.asarray(x, dtype=float)[None], n, axis=0)
+    if n > 1:
+        out[1:, 3:7] = _turns(np.arange(1, n), n) @ quaternion_left_matrix(out[0, 3:7]).T
+    return out
 
 
 def _grasp(demo: Demonstration) -> Rotation | None:
