@@ -171,6 +171,27 @@ def test_gtn_detects_a_state_it_has_not_learned_and_reports_it_unrecoverable(dat
     assert decision.recovery["edges_scored"] == len(gtn.edges)
 
 
+def test_gtn_passes_over_options_found_unreachable(dataset):
+    """An option the arm could not reach at this state (nothing moved) is not chosen again: the
+    next passing one is, and with none left the record says every passing one was unreachable."""
+    gtn = learn_gtn(CELL, dataset.plans)
+    problem, plan = dataset.plans[0]
+    first = gtn.decide(START, plan.initial, problem.goal)
+    excluded = [(first.chosen.source, first.chosen.skill, first.chosen.mode)]
+    while True:
+        decision = gtn.decide(START, plan.initial, problem.goal, exclude=excluded)
+        source, skill, mode = excluded[-1]
+        assert decision.to_dict()["excluded"][-1] == {"from": source, "skill": skill, "mode": mode}
+        if decision.chosen is None:
+            break
+        assert (decision.chosen.source, decision.chosen.skill, decision.chosen.mode) not in excluded
+        assert decision.chosen.score >= gtn.threshold
+        excluded.append((decision.chosen.source, decision.chosen.skill, decision.chosen.mode))
+    passing = [o for o in gtn.options(START, plan.initial, problem.goal) if o.score >= gtn.threshold]
+    assert len(passing) >= 1 and all((o.source, o.skill, o.mode) in excluded for o in passing)
+    assert "is unreachable here" in decision.recovery["reason"]
+
+
 def test_gtn_file_round_trip_and_refusals(dataset, tmp_path):
     gtn = learn_gtn(CELL, dataset.plans)
     path = gtn.save(tmp_path / "gtn.json")

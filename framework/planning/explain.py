@@ -16,6 +16,9 @@ def explain_decision(d: dict[str, Any]) -> list[str]:
     """Lines explaining one decision record (:meth:`skillcell.planning.gtn.Decision.to_dict`)."""
     lines = []
     c = d["chosen"]
+    if d.get("excluded"):
+        passed = ", ".join(f"{x['from']} -> {x['skill']} (mode {x['mode']})" for x in d["excluded"])
+        lines.append(f"  passed over, the arm could not reach them here: {passed}")
     if d["recovery"]:
         r = d["recovery"]
         lines.append(f"  failure detected after {d['node']}: {r['reason']}; scored all {r['edges_scored']} "
@@ -64,5 +67,5 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
         for d in e["decisions"]:
             out += explain_decision(d)
             if "unreachable" in d:
-                out.append(f"    execution: {d['unreachable']}")
+                out.append(f"    execution: {d['unreachable']}; nothing moved, deciding again without it")
     return "\n".join(out)

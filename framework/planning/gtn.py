@@ -35,7 +35,7 @@ is scored (eq. 10); if none passes then either, the state is reported unrecovera
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -125,6 +125,7 @@ class Decision:
     threshold: float
     recovery: dict[str, Any] | None
     seconds: float
+    excluded: tuple[tuple[str, str, int], ...] = ()   # options found unreachable at this state
 
     @property
     def skill(self) -> str | None:
@@ -135,6 +136,7 @@ class Decision:
         decided_by = min(self.chosen.entities, key=self.chosen.entities.get) if self.chosen else None
         return {"node": self.node, "chosen": chosen, "decided_by": decided_by, "threshold": self.threshold,
                 "alternatives": [o.to_dict() for o in self.alternatives], "recovery": self.recovery,
+                "excluded": [{"from": f, "skill": k, "mode": m} for f, k, m in self.excluded],
                 "t_ms": 1e3 * self.seconds}
 
 
@@ -174,20 +176,28 @@ class GTN:
         return sum(len(e.params) + len(e.entities) for e in self.edges)
 
     # -- Alg. 2 ---------------------------------------------------------------------------------
-    def decide(self, node: str, state: CellState, goal: Mapping[str, np.ndarray]) -> Decision:
-        """The next skill after ``node`` at ``state`` towards ``goal`` (object -> (7,) pose)."""
+    def decide(self, node: str, state: CellState, goal: Mapping[str, np.ndarray],
+               exclude: Collection[tuple[str, str, int]] = ()) -> Decision:
+        """The next skill after ``node`` at ``state`` towards ``goal`` (object -> (7,) pose);
+        options ``(source, skill, mode)`` in ``exclude`` (found unreachable at this state) are
+        not chosen, so the next best is, or recovery finds one elsewhere."""
         t0 = time.perf_counter()
         refs = self._frame_poses(state, goal)
         variants: dict[str, np.ndarray] = {}
         options = self._options(node, refs, state, variants)
-        best = self._best(options)
+        best = self._best(options, exclude)
         recovery = None
         if best is None:
             everywhere = self._options(None, refs, state, variants)
-            found = self._best(everywhere)
+            found = self._best(everywhere, exclude)
             highest = max(options, key=lambda o: o.score, default=None)
-            recovery = {"reason": (f"no edge out of {node} scores {self.threshold:g} (best "
-                                   f"{highest.score:.3g})" if highest else f"{node} has no outgoing edge"),
+            if highest is None:
+                reason = f"{node} has no outgoing edge"
+            elif highest.score >= self.threshold:
+                reason = f"every option out of {node} that scores {self.threshold:g} is unreachable here"
+            else:
+                reason = f"no edge out of {node} scores {self.threshold:g} (best {highest.score:.3g})"
+            recovery = {"reason": reason,
                         "edges_scored": len(self.edges),
                         "best": (found or max(everywhere, key=lambda o: o.score, default=None) or Option(
                             node, "", 0, (), 0.0, {})).to_dict(),
@@ -199,7 +209,7 @@ class GTN:
         for o in sorted(options, key=lambda o: -o.score):
             per_skill.setdefault(f"{o.source}->{o.skill}", o)
         return Decision(node, best, list(per_skill.values()), self.threshold, recovery,
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, tuple(exclude))
 
     def options(self, node: str | None, state: CellState, goal: Mapping[str, np.ndarray]) -> list[Option]:
         """Every mode of every edge out of ``node`` (``None``: of every edge) scored at ``state``
@@ -245,9 +255,12 @@ class GTN:
             option.pulls[name] = _pulls(precisions, t.frames, t.model.layout)
             option.free[name] = free_value(self.cell, option.skill, name, option.frames[name], state)
 
-    def _best(self, options: Sequence[Option]) -> Option | None:
-        """Eq. (8) among the options that pass eq. (9): the likeliest (density per dimension)."""
-        passing = [o for o in options if o.score >= self.threshold]
+    def _best(self, options: Sequence[Option], exclude: Collection[tuple[str, str, int]] = ()
+              ) -> Option | None:
+        """Eq. (8) among the options that pass eq. (9) and are not excluded: the likeliest
+        (density per dimension)."""
+        passing = [o for o in options
+                   if o.score >= self.threshold and (o.source, o.skill, o.mode) not in exclude]
         return max(passing, key=lambda o: o.density, default=None)
 
     def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:

@@ -74,11 +74,12 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
     episode = Episode(problem, False, None)
     node = START
+    unreachable: list[tuple[str, str, int]] = []   # options that found the arm unable, at this state
     for _ in range(max_steps):
         if before_decision is not None:
             before_decision()
         hooks.call("state_received", cell=name, state=state_message(state, -1, False))
-        decision = gtn.decide(node, state, problem.goal)
+        decision = gtn.decide(node, state, problem.goal, exclude=unreachable)
         episode.planning_s += decision.seconds
         record = decision.to_dict()
         episode.decisions.append(record)
@@ -86,7 +87,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         if decision.recovery is not None:
             hooks.call("recovery", cell=name, recovery=decision.recovery)
         if decision.chosen is None:
-            episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}"
+            episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}" + (
+                f" (last: {episode.reason})" if unreachable else "")
             break
         if decision.skill == END:
             missing = goal_reached(cell, state, problem.goal, home)
@@ -109,12 +111,14 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         except BaseException as e:    # stopped, or the driver lost: said, then passed on
             hooks.call("skill_failed", cell=name, skill=skill, reason=f"{type(e).__name__}: {e}")
             raise
-        if outcome.unreachable:   # nothing moved: the same decision would come again
+        if outcome.unreachable:   # nothing moved: decide again without this option
             episode.decisions[-1]["unreachable"] = outcome.unreachable
             episode.reason = f"{skill} unreachable: {outcome.unreachable}"
             hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
-            break
-        node, state = skill, outcome.observed
+            unreachable.append((decision.chosen.source, skill, decision.chosen.mode))
+            episode.skills.pop()
+            continue
+        node, state, unreachable = skill, outcome.observed, []
         hooks.call("skill_finished", cell=name, skill=skill, state=state_message(state, -1, False))
     else:
         episode.reason = f"no end after {max_steps} skills"
