@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterator, Mapping
 import numpy as np
 
 from skillcell.execution.kinematics import Unreachable
-from skillcell.execution.motion import CartesianReference, Execution, MotionPath
+from skillcell.execution.motion import CartesianReference, Execution, JointReference, MotionPath
 from skillcell.skills.trajectory import TrajectoryModel
 
 
@@ -23,31 +23,64 @@ def cartesian(x: np.ndarray, dt: float, gripper_max: float) -> CartesianReferenc
     return CartesianReference(t, np.c_[x[:, :3], q], np.clip(x[:, 7], 0.0, gripper_max))
 
 
-def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray], *,
-              on_cycle: Callable[[], None] | None = None) -> Execution:
-    """Retrieve the skill's references from the arm's current state and execute the first (in the
-    order :meth:`TrajectoryModel.references` gives them) the arm can reach; if none can, the first
-    it reaches with joints held at their limits (``clamp``: the arm reconfigures rather than
-    stops short, as for a wrist a degree past its limit); raises the first reference's
-    :class:`~skillcell.execution.kinematics.Unreachable` (before moving) if none can be."""
-    state = motion.driver.state()
-    x_now = np.r_[state.ee, state.gripper_command]
+Valid = Callable[[np.ndarray], bool]                    # Cartesian reference (T, 8) -> does the skill's work?
+Accept = Callable[[JointReference, np.ndarray], bool]   # (joint reference, its Cartesian (T, 8)) -> take it?
+
+
+class NoReference(Exception):
+    """None of a skill's references does the skill's work (nothing was sent to the arm)."""
+
+
+def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarray, joints: np.ndarray,
+                     frame_poses: Mapping[str, np.ndarray], *, holding: bool, valid: Valid | None = None,
+                     accept: Accept | None = None) -> tuple[JointReference, bool]:
+    """The joint reference to execute from end-effector state ``x_now`` (8,) and joint angles
+    ``joints`` (7,), among the skill's references that are ``valid`` (in the order
+    :meth:`TrajectoryModel.references` gives them): the first the arm reaches that ``accept``
+    takes, and ``True``; if ``accept`` takes none, the first the arm reaches, and ``False``.
+    The arm reaches a reference with joints clipped at their limits, or else (a second pass over
+    those it did not reach) with joints held at their limits (``clamp``: the arm reconfigures
+    rather than stops short, as for a wrist a degree past its limit). Raises the first
+    reference's :class:`~skillcell.execution.kinematics.Unreachable` if it reaches none, and
+    :class:`NoReference` if none is valid."""
     made: list[np.ndarray] = []
 
-    def made_as_asked() -> Iterator[np.ndarray]:   # the references are made lazily, and kept
-        for x in model.references(x_now, frame_poses, holding=state.grasped):
-            made.append(x)
-            yield x
+    def made_as_asked() -> Iterator[np.ndarray]:   # the valid references, made lazily, and kept
+        for x in model.references(x_now, frame_poses, holding=holding):
+            if valid is None or valid(x):
+                made.append(x)
+                yield x
 
     first: Unreachable | None = None
+    fallback: JointReference | None = None
+    reached: set[int] = set()
     for clamp, references in ((False, made_as_asked()), (True, made)):
-        for x in references:
+        for i, x in enumerate(references):
+            if i in reached:
+                continue
             try:
-                joints = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), state.joints,
-                                      clamp=clamp)
+                solved = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), joints, clamp=clamp)
             except Unreachable as e:
                 first = first or e
                 continue
-            return motion.execute(joints, on_cycle=on_cycle)
-    assert first is not None, "a trajectory model gives at least one reference"
+            reached.add(i)
+            if accept is None or accept(solved, x):
+                return solved, True
+            fallback = fallback or solved
+    if fallback is not None:
+        return fallback, False
+    if first is None:
+        raise NoReference(f"no reference of {model.skill} does what the skill is for from here")
     raise first
+
+
+def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray], *,
+              on_cycle: Callable[[], None] | None = None, valid: Valid | None = None,
+              accept: Accept | None = None) -> Execution:
+    """Retrieve the skill's references from the arm's current state and execute the one
+    :func:`choose_reference` chooses; raises
+    :class:`~skillcell.execution.kinematics.Unreachable` or :class:`NoReference` (before moving)."""
+    state = motion.driver.state()
+    joints, _ = choose_reference(model, motion, np.r_[state.ee, state.gripper_command], state.joints,
+                                 frame_poses, holding=state.grasped, valid=valid, accept=accept)
+    return motion.execute(joints, on_cycle=on_cycle)

@@ -9,23 +9,31 @@ over the bus (the kernel): only the driver behind the motion path differs.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from skillcell.bus.codec import state_message
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
-from skillcell.execution.motion import MotionPath
-from skillcell.execution.trial import run_learned, settle
+from skillcell.execution.kinematics import Unreachable
+from skillcell.execution.motion import JointReference, MotionPath
+from skillcell.execution.runner import Accept, NoReference, Valid, choose_reference
+from skillcell.execution.trial import pose_error, run_learned, settle
+from skillcell.models.frames import normalize_quaternion
 from skillcell.planning.gtn import END, GTN, START
 from skillcell.planning.problems import Problem, goal_reached
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
+from skillcell.skills.parameters import task_frames
+from skillcell.state import CellState
 
 MAX_STEPS = 30   # skills per problem before the loop is called stuck
+LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
+HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
 
 
 @dataclass
@@ -102,7 +110,10 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         hooks.call("skill_started", cell=name, skill=skill,
                    free={k: v.tolist() for k, v in decision.chosen.free.items()})
         try:
-            outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook)
+            valid, accept = reference_checks(cell, gtn, bundles, motion, problem.goal, skill, state,
+                                             decision.chosen.free, LOOKAHEAD)
+            outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook,
+                                  valid=valid, accept=accept)
         except SkillcellError as e:   # its task parameters cannot be set in this state
             episode.decisions[-1]["not_started"] = e.message
             episode.reason = f"{skill} could not start: {e.message}"
@@ -124,3 +135,76 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         episode.reason = f"no end after {max_steps} skills"
     episode.total_s = time.perf_counter() - t0
     return episode
+
+
+def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
+                     goal: Mapping[str, np.ndarray], skill: str, state: CellState,
+                     free: Mapping[str, np.ndarray], depth: int) -> tuple[Valid, Accept | None]:
+    """For the references of ``skill`` from ``state`` with ``free``: whether one does what the
+    skill is for (``valid``), and whether it leaves the arm where the next ``depth`` skills stay
+    reachable (``accept``; ``None`` for ``depth`` 0).
+
+    What it is for: an object held from the start moves with the hand until the fingers open,
+    and so must end within ``HELD_ERROR`` of where the skill's effect model puts it (a reference
+    from the gripper's other variant turns it a half-turn off). What follows: the state after the skill as its
+    effect model predicts it, the arm where the reference ends (its joints, pose and gap; holding
+    if the fingers are closed past half-way), the skill the GTN then chooses, and its references
+    solved from there (:func:`~skillcell.execution.runner.choose_reference`), and so on. Among
+    references the arm reaches alike, a pick so keeps the wrist's room for the turn and the
+    put-down that follow."""
+    spec = cell.skill(skill)
+    frames = task_frames(cell, spec, state, free)
+    predicted = bundles[skill].predict_effect(state, cell.robot.base,
+                                              {p.name: frames[p.name] for p in spec.free})
+    held = _held(state, spec.objects)
+
+    def valid(x: np.ndarray) -> bool:
+        if held is None:
+            return True
+        opened = np.flatnonzero(x[:, 7] > cell.robot.gripper_max / 2)   # the fingers let go there
+        last = max(opened[0] - 1, 0) if opened.size else -1
+        end = carried(_pose(x[0]), _pose(x[last]), state.objects[held])
+        cm, deg = pose_error(end, predicted.objects[held])
+        return cm <= HELD_ERROR[0] and deg <= HELD_ERROR[1]
+
+    def accept(joints: JointReference, x: np.ndarray) -> bool:
+        gap = float(x[-1, 7])
+        end = replace(predicted, joints=joints.joints[-1], ee=_pose(x[-1]), gripper=gap, gripper_command=gap,
+                      grasped=gap < cell.robot.gripper_max / 2)
+        decision = gtn.decide(skill, end, goal)
+        if decision.chosen is None or decision.skill == END:
+            return True
+        after = decision.chosen.free
+        try:
+            frames_next = task_frames(cell, cell.skill(decision.skill), end, after)
+        except SkillcellError:   # the next skill's parameters cannot be set there: not the arm's matter
+            return True
+        checks = reference_checks(cell, gtn, bundles, motion, goal, decision.skill, end, after, depth - 1)
+        try:
+            _, ok = choose_reference(bundles[decision.skill].trajectory, motion, np.r_[end.ee, gap],
+                                     end.joints, frames_next, holding=end.grasped, valid=checks[0],
+                                     accept=checks[1])
+        except (Unreachable, NoReference):
+            return False
+        return ok
+
+    return valid, (accept if depth > 0 else None)
+
+
+def _pose(x: np.ndarray) -> np.ndarray:
+    """The end-effector pose (7,) of a reference's row (8,), its quaternion made unit."""
+    return np.r_[x[:3], normalize_quaternion(x[3:7])]
+
+
+def _held(state: CellState, objects: Sequence[str]) -> str | None:
+    """The object among ``objects`` the gripper holds at ``state`` (the nearest to the hand)."""
+    if not state.grasped or not objects:
+        return None
+    return min(objects, key=lambda o: float(np.linalg.norm(state.objects[o][:3] - state.ee[:3])))
+
+
+def carried(ee_start: np.ndarray, ee_end: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """Pose (7,) of an object at ``obj`` (7,) held rigidly by a hand moving from ``ee_start`` to
+    ``ee_end`` (7,), all in the world."""
+    hand_to_obj = pin.XYZQUATToSE3(ee_start).actInv(pin.XYZQUATToSE3(obj))
+    return pin.SE3ToXYZQUAT(pin.XYZQUATToSE3(ee_end) * hand_to_obj)
