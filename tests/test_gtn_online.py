@@ -13,13 +13,16 @@ import pytest
 
 from skillcell.config import load_cell
 from skillcell.execution.motion import MotionPath
+from skillcell.execution.trial import pose_error, run_learned
 from skillcell.placement import rest_pose, stance_of
 from skillcell.planning.dataset import generate
 from skillcell.planning.explain import explain_decision
 from skillcell.planning.gtn import learn_gtn
-from skillcell.planning.online import solve_online
+from skillcell.planning.online import carried, reference_checks, solve_online
 from skillcell.planning.problems import Problem, draw_problem, generate_problems
 from skillcell.plugins import load_driver, load_skill
+from skillcell.skills.parameters import task_frames
+from skillcell.skills.symmetry import turn_state
 
 ROOT = Path(__file__).resolve().parents[1]
 CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
@@ -108,3 +111,38 @@ def test_reorientation_that_drops_the_letter_is_detected_and_recovered(rig):
     assert first["recovery"]["recovered"]
     assert episode.skills.count("Re_Fl2St") == 2   # stood up again after picking it again
     assert "failure detected after Re_Fl2St" in "\n".join(explain_decision(first))
+
+
+def test_a_held_object_is_carried_rigidly_with_the_hand():
+    hand = np.r_[0.4, 0.1, 0.3, 0.0, 0.0, 0.0, 1.0]
+    turned = np.r_[0.5, 0.1, 0.3, 0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)]   # 10 cm on, 90 deg about z
+    obj = np.r_[0.42, 0.1, 0.3, 0.0, 0.0, 0.0, 1.0]                                 # 2 cm along the hand's x
+    end = carried(hand, turned, obj)
+    np.testing.assert_allclose(end[:3], [0.5, 0.12, 0.3], atol=1e-12)
+    assert pose_error(end, turned)[1] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_reference_that_turns_the_held_letter_off_its_effect_is_not_valid(rig):
+    """After a pick, Ro_St's reference is valid; the same ending with the hand a half-turn about
+    its own axis (as from the gripper's other variant) carries the letter a half-turn off what
+    the skill's effect model predicts, and is not."""
+    gtn, bundles, motion = rig
+    problem = draw_problem(CELL, "validation", 0, 7, motion.driver)
+    motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
+    state = motion.driver.state()
+    start = stance_of(LETTER, state.objects["letter"]).name
+    pick = "Pi_St" if start == "standing" else "Pi_Fl"
+    run_learned(CELL, bundles[pick], motion, {})
+    held = motion.driver.state()
+    assert held.grasped
+    turn_skill = "Ro_St" if start == "standing" else "Ro_Fl"
+    free = {"yaw": np.array([stance_of(LETTER, held.objects["letter"]).yaw + 1.0])}
+    valid, accept = reference_checks(CELL, gtn, bundles, motion, problem.goal, turn_skill, held, free, 0)
+    assert accept is None   # nothing ahead to check at depth 0
+    frames = task_frames(CELL, CELL.skill(turn_skill), held, free)
+    x = next(bundles[turn_skill].trajectory.references(np.r_[held.ee, held.gripper_command], frames,
+                                                       holding=True))
+    assert valid(x)
+    half_turned = x.copy()
+    half_turned[1:] = turn_state(x[1:], 1, 2)
+    assert not valid(half_turned)

@@ -189,7 +189,7 @@ def test_gtn_passes_over_options_found_unreachable(dataset):
         excluded.append((decision.chosen.source, decision.chosen.skill, decision.chosen.mode))
     passing = [o for o in gtn.options(START, plan.initial, problem.goal) if o.score >= gtn.threshold]
     assert len(passing) >= 1 and all((o.source, o.skill, o.mode) in excluded for o in passing)
-    assert "is unreachable here" in decision.recovery["reason"]
+    assert "was tried here" in decision.recovery["reason"]
 
 
 def test_gtn_file_round_trip_and_refusals(dataset, tmp_path):

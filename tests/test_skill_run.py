@@ -11,7 +11,7 @@ import pytest
 from skillcell.config import load_cell
 from skillcell.demonstrations import read_demonstrations
 from skillcell.execution.motion import MotionPath
-from skillcell.execution.runner import run_skill
+from skillcell.execution.runner import NoReference, cartesian, choose_reference, run_skill
 from skillcell.placement import region_to_world, rest_pose, sample_placements, stance_of
 from skillcell.plugins import load_driver
 from skillcell.skills.trajectory import learn_trajectory
@@ -86,3 +86,34 @@ def test_shipped_bundles_run_with_their_learned_prerequisites(skill, free, seed)
         assert not end.grasped and stance.name == "lying"
     for cm, deg in outcomes[-1].effect_errors(("letter",)).values():
         assert cm < 2 and deg < 10
+
+
+def test_a_skill_takes_the_first_valid_reference_the_arm_reaches_and_accepts(rig):
+    """choose_reference: references ``valid`` rejects are never taken (none left: NoReference);
+    among those the arm reaches, the first ``accept`` takes, else the first reached."""
+    driver, motion, _ = rig
+    model = learn_trajectory(read_demonstrations(RECORDING, skill="Pi_St"), ee_symmetry=2, seed=0)
+    rng = np.random.default_rng(1004)
+    driver.reset(CELL.robot.home, CELL.robot.gripper_max,
+                 sample_placements(rng, CELL, CELL.skill("Pi_St").setup(0).start))
+    state = driver.state()
+    x_now, frames = np.r_[state.ee, state.gripper_command], {"robot": CELL.robot.base,
+                                                             "letter": state.objects["letter"]}
+    refs = list(model.references(x_now, frames, holding=False))
+    assert len(refs) >= 2                                     # the gripper's two variants at least
+    solved = [motion.solve(cartesian(x, model.dt, CELL.robot.gripper_max), state.joints) for x in refs[:2]]
+
+    def choose(**kw):
+        return choose_reference(model, motion, x_now, state.joints, frames, holding=False, **kw)
+
+    first, ok = choose()
+    assert ok and np.array_equal(first.joints, solved[0].joints)
+    seen = []
+    second, ok = choose(accept=lambda joints, x: seen.append(x) or len(seen) == 2)
+    assert ok and np.array_equal(second.joints, solved[1].joints) and np.array_equal(seen[1], refs[1])
+    fallback, ok = choose(accept=lambda joints, x: False)
+    assert not ok and np.array_equal(fallback.joints, solved[0].joints)
+    other, ok = choose(valid=lambda x: not np.array_equal(x, refs[0]))
+    assert ok and np.array_equal(other.joints, solved[1].joints)
+    with pytest.raises(NoReference, match="no reference of Pi_St"):
+        choose(valid=lambda x: False)

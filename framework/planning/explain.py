@@ -18,7 +18,7 @@ def explain_decision(d: dict[str, Any]) -> list[str]:
     c = d["chosen"]
     if d.get("excluded"):
         passed = ", ".join(f"{x['from']} -> {x['skill']} (mode {x['mode']})" for x in d["excluded"])
-        lines.append(f"  passed over, the arm could not reach them here: {passed}")
+        lines.append(f"  passed over, tried at this state already: {passed}")
     if d["recovery"]:
         r = d["recovery"]
         lines.append(f"  failure detected after {d['node']}: {r['reason']}; scored all {r['edges_scored']} "
@@ -68,4 +68,6 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
             out += explain_decision(d)
             if "unreachable" in d:
                 out.append(f"    execution: {d['unreachable']}; nothing moved, deciding again without it")
+            if "goal_not_met" in d:
+                out.append(f"    the goal is not met ({d['goal_not_met']}): deciding again without this end")
     return "\n".join(out)

@@ -125,7 +125,7 @@ class Decision:
     threshold: float
     recovery: dict[str, Any] | None
     seconds: float
-    excluded: tuple[tuple[str, str, int], ...] = ()   # options found unreachable at this state
+    excluded: tuple[tuple[str, str, int], ...] = ()   # options tried at this state, not chosen again
 
     @property
     def skill(self) -> str | None:
@@ -179,8 +179,9 @@ class GTN:
     def decide(self, node: str, state: CellState, goal: Mapping[str, np.ndarray],
                exclude: Collection[tuple[str, str, int]] = ()) -> Decision:
         """The next skill after ``node`` at ``state`` towards ``goal`` (object -> (7,) pose);
-        options ``(source, skill, mode)`` in ``exclude`` (found unreachable at this state) are
-        not chosen, so the next best is, or recovery finds one elsewhere."""
+        options ``(source, skill, mode)`` in ``exclude`` (tried at this state: the arm could not
+        reach the skill, or the end came with the goal not met) are not chosen, so the next best
+        is, or recovery finds one elsewhere."""
         t0 = time.perf_counter()
         refs = self._frame_poses(state, goal)
         variants: dict[str, np.ndarray] = {}
@@ -194,7 +195,7 @@ class GTN:
             if highest is None:
                 reason = f"{node} has no outgoing edge"
             elif highest.score >= self.threshold:
-                reason = f"every option out of {node} that scores {self.threshold:g} is unreachable here"
+                reason = f"every option out of {node} that scores {self.threshold:g} was tried here"
             else:
                 reason = f"no edge out of {node} scores {self.threshold:g} (best {highest.score:.3g})"
             recovery = {"reason": reason,

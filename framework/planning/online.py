@@ -82,12 +82,12 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
     episode = Episode(problem, False, None)
     node = START
-    unreachable: list[tuple[str, str, int]] = []   # options that found the arm unable, at this state
+    passed_over: list[tuple[str, str, int]] = []   # options tried at this state: unreachable, or a false end
     for _ in range(max_steps):
         if before_decision is not None:
             before_decision()
         hooks.call("state_received", cell=name, state=state_message(state, -1, False))
-        decision = gtn.decide(node, state, problem.goal, exclude=unreachable)
+        decision = gtn.decide(node, state, problem.goal, exclude=passed_over)
         episode.planning_s += decision.seconds
         record = decision.to_dict()
         episode.decisions.append(record)
@@ -96,13 +96,17 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             hooks.call("recovery", cell=name, recovery=decision.recovery)
         if decision.chosen is None:
             episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}" + (
-                f" (last: {episode.reason})" if unreachable else "")
+                f" (last: {episode.reason})" if passed_over else "")
             break
         if decision.skill == END:
             missing = goal_reached(cell, state, problem.goal, home)
             episode.success = not missing
             episode.reason = "; ".join(missing) or None
-            break
+            if episode.success:
+                break
+            episode.decisions[-1]["goal_not_met"] = episode.reason   # decide again without this end
+            passed_over.append((decision.chosen.source, END, decision.chosen.mode))
+            continue
         skill = decision.skill
         episode.skills.append(skill)
         cycles = iter(range(10**9))
@@ -126,10 +130,10 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.decisions[-1]["unreachable"] = outcome.unreachable
             episode.reason = f"{skill} unreachable: {outcome.unreachable}"
             hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
-            unreachable.append((decision.chosen.source, skill, decision.chosen.mode))
+            passed_over.append((decision.chosen.source, skill, decision.chosen.mode))
             episode.skills.pop()
             continue
-        node, state, unreachable = skill, outcome.observed, []
+        node, state, passed_over = skill, outcome.observed, []
         hooks.call("skill_finished", cell=name, skill=skill, state=state_message(state, -1, False))
     else:
         episode.reason = f"no end after {max_steps} skills"
