@@ -179,5 +179,6 @@ skills:
         - {start: {letter: {region: platform, stance: lying}}, after: [Pi_Fl, Tr_Fl]}
         - {start: {letter: {region: edge, stance: standing, yaw: [-1.65, -1.49]}}, after: [Pi_Si, Re_St2Fl]}
         - {start: {letter: {region: edge_lying, stance: lying, yaw: [3.06, 3.22]}}, after: [Pi_Fl, Re_Fl2St]}
-      steps:
+      steps:   # up first: beside a letter just laid down at the edge, going home straight would sweep it off
+        - {move: {lift: 0.06}, gripper: open, duration: 0.6}
         - {move: {home: true}, gripper: open, duration: 2.5}

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from skillcell.config import load_cell
 from skillcell.execution.motion import MotionPath
@@ -146,3 +147,26 @@ def test_a_reference_that_turns_the_held_letter_off_its_effect_is_not_valid(rig)
     half_turned = x.copy()
     half_turned[1:] = turn_state(x[1:], 1, 2)
     assert not valid(half_turned)
+
+
+def test_a_grasp_closing_on_a_turning_hand_is_not_valid(rig):
+    """A pick's reference is valid; the same with the hand turning 60 degrees about its axis while
+    the fingers close (as a reference turned the long way round into its grasp does) is not."""
+    gtn, bundles, motion = rig
+    problem = draw_problem(CELL, "validation", 0, 7, motion.driver)
+    motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
+    state = motion.driver.state()
+    pick = "Pi_St" if stance_of(LETTER, state.objects["letter"]).name == "standing" else "Pi_Fl"
+    valid, _ = reference_checks(CELL, gtn, bundles, motion, problem.goal, pick, state, {}, 0)
+    frames = task_frames(CELL, CELL.skill(pick), state, {})
+    x = next(bundles[pick].trajectory.references(np.r_[state.ee, state.gripper_command], frames))
+    assert valid(x)
+    closing = np.flatnonzero(np.abs(np.diff(x[:, 7])) > 0.01 * bundles[pick].trajectory.dt)
+    assert closing.size >= 3
+    spun = x.copy()
+    for i, row in enumerate(closing):
+        turn = Rotation.from_quat(x[row + 1, 3:7]) * Rotation.from_euler("z", 60.0 * (i + 1) / closing.size,
+                                                                         degrees=True)
+        spun[row + 1, 3:7] = turn.as_quat()
+    spun[closing[-1] + 2:, 3:7] = spun[closing[-1] + 1, 3:7]
+    assert not valid(spun)

@@ -116,10 +116,10 @@ def save_model(path: str | Path, model: Model, *, meta: dict[str, Any] | None = 
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as f:
-            with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:
-                z.writestr(MANIFEST, text)
+            with zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as z:   # members dated 1980: the same
+                z.writestr(_member_info(MANIFEST), text)                 # model, the same bytes
                 for name, blob in blobs.items():
-                    z.writestr(f"arrays/{name}.npy", blob)
+                    z.writestr(_member_info(f"arrays/{name}.npy"), blob)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -167,6 +167,12 @@ def load_model(path: str | Path, *, kind: str | None = None) -> Model:
         return _decode(k, layout, arrays, manifest["scalars"])
     except ValueError as e:
         raise SkillcellError(f"the arrays describe no valid {k} model: {e}", path=path) from None
+
+
+def _member_info(name: str) -> zipfile.ZipInfo:
+    info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+    info.compress_type = zipfile.ZIP_DEFLATED
+    return info
 
 
 def _open(path: Path) -> zipfile.ZipFile:

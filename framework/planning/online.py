@@ -33,6 +33,8 @@ from skillcell.state import CellState
 
 MAX_STEPS = 30   # skills per problem before the loop is called stuck
 LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
+FINGER_TURN = 20.0     # degrees the hand may turn while its fingers move
+FINGER_SPEED = 0.01    # m/s of commanded gap: the fingers move
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
 
 
@@ -148,14 +150,16 @@ def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], m
     skill is for (``valid``), and whether it leaves the arm where the next ``depth`` skills stay
     reachable (``accept``; ``None`` for ``depth`` 0).
 
-    What it is for: an object held from the start moves with the hand until the fingers open,
-    and so must end within ``HELD_ERROR`` of where the skill's effect model puts it (a reference
-    from the gripper's other variant turns it a half-turn off). What follows: the state after the skill as its
-    effect model predicts it, the arm where the reference ends (its joints, pose and gap; holding
-    if the fingers are closed past half-way), the skill the GTN then chooses, and its references
-    solved from there (:func:`~skillcell.execution.runner.choose_reference`), and so on. Among
-    references the arm reaches alike, a pick so keeps the wrist's room for the turn and the
-    put-down that follow."""
+    What it is for: the hand turns no more than ``FINGER_TURN`` while the fingers move (a grasp
+    closing on a spinning hand knocks the object away, as a reference turned the long way round
+    into its grasp does); an object held from the start moves with the hand until the fingers
+    open, and so must end within ``HELD_ERROR`` of where the skill's effect model puts it (a
+    reference from the gripper's other variant turns it a half-turn off). What follows: the
+    state after the skill as its effect model predicts it, the arm where the reference ends (its
+    joints, pose and gap; holding if the fingers are closed past half-way), the skill the GTN
+    then chooses, and its references solved from there
+    (:func:`~skillcell.execution.runner.choose_reference`), and so on. Among references the arm
+    reaches alike, a pick so keeps the wrist's room for the turn and the put-down that follow."""
     spec = cell.skill(skill)
     frames = task_frames(cell, spec, state, free)
     predicted = bundles[skill].predict_effect(state, cell.robot.base,
@@ -163,6 +167,8 @@ def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], m
     held = _held(state, spec.objects)
 
     def valid(x: np.ndarray) -> bool:
+        if _turn_while_fingers_move(x, bundles[skill].trajectory.dt) > FINGER_TURN:
+            return False
         if held is None:
             return True
         opened = np.flatnonzero(x[:, 7] > cell.robot.gripper_max / 2)   # the fingers let go there
@@ -193,6 +199,17 @@ def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], m
         return ok
 
     return valid, (accept if depth > 0 else None)
+
+
+def _turn_while_fingers_move(x: np.ndarray, dt: float) -> float:
+    """Degrees the hand turns in a reference ``x`` (T, 8) between rows where the commanded gap
+    moves faster than ``FINGER_SPEED``."""
+    moving = np.abs(np.diff(x[:, 7])) > FINGER_SPEED * dt
+    if not moving.any():
+        return 0.0
+    q = x[:, 3:7] / np.linalg.norm(x[:, 3:7], axis=1, keepdims=True)
+    dots = np.abs(np.sum(q[1:][moving] * q[:-1][moving], axis=1))
+    return float(np.degrees(2 * np.arccos(np.minimum(dots, 1.0))).sum())
 
 
 def _pose(x: np.ndarray) -> np.ndarray:
