@@ -35,6 +35,7 @@ MAX_STEPS = 30   # skills per problem before the loop is called stuck
 LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
 FINGER_TURN = 20.0     # degrees the hand may turn while its fingers move
 FINGER_SPEED = 0.01    # m/s of commanded gap: the fingers move
+UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
 
 
@@ -135,8 +136,13 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             passed_over.append((decision.chosen.source, skill, decision.chosen.mode))
             episode.skills.pop()
             continue
-        node, state, passed_over = skill, outcome.observed, []
-        hooks.call("skill_finished", cell=name, skill=skill, state=state_message(state, -1, False))
+        hooks.call("skill_finished", cell=name, skill=skill, state=state_message(outcome.observed, -1, False))
+        if _unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
+            episode.decisions[-1]["no_change"] = True
+            passed_over.append((decision.chosen.source, skill, decision.chosen.mode))
+        else:
+            passed_over = []
+        node, state = skill, outcome.observed
     else:
         episode.reason = f"no end after {max_steps} skills"
     episode.total_s = time.perf_counter() - t0
@@ -215,6 +221,15 @@ def _turn_while_fingers_move(x: np.ndarray, dt: float) -> float:
 def _pose(x: np.ndarray) -> np.ndarray:
     """The end-effector pose (7,) of a reference's row (8,), its quaternion made unit."""
     return np.r_[x[:3], normalize_quaternion(x[3:7])]
+
+
+def _unchanged(before: CellState, after: CellState) -> bool:
+    """Whether a skill left the cell as it found it: the hand and every object within
+    ``UNCHANGED``, holding what it held."""
+    if before.grasped != after.grasped:
+        return False
+    pairs = [(before.ee, after.ee), *((p, after.objects[o]) for o, p in before.objects.items())]
+    return all(cm <= UNCHANGED[0] and deg <= UNCHANGED[1] for cm, deg in (pose_error(a, b) for a, b in pairs))
 
 
 def _held(state: CellState, objects: Sequence[str]) -> str | None:
