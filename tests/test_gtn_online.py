@@ -170,3 +170,22 @@ def test_a_grasp_closing_on_a_turning_hand_is_not_valid(rig):
         spun[row + 1, 3:7] = turn.as_quat()
     spun[closing[-1] + 2:, 3:7] = spun[closing[-1] + 1, 3:7]
     assert not valid(spun)
+
+
+def test_a_skill_that_moved_nothing_left_the_cell_as_it_was(rig):
+    """What the loop passes over at a state (deciding it again would loop): the hand and every
+    object within 1 cm and 5 degrees, holding what it held."""
+    from dataclasses import replace
+
+    from skillcell.planning.online import _unchanged
+    gtn, bundles, motion = rig
+    motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max,
+                        draw_problem(CELL, "validation", 0, 7, motion.driver).initial)
+    state = motion.driver.state()
+    assert _unchanged(state, state)
+    nudged = dict(state.objects, letter=state.objects["letter"] + np.r_[0.005, 0, 0, 0, 0, 0, 0])
+    assert _unchanged(state, replace(state, objects=nudged))
+    moved = dict(state.objects, letter=state.objects["letter"] + np.r_[0.02, 0, 0, 0, 0, 0, 0])
+    assert not _unchanged(state, replace(state, objects=moved))
+    assert not _unchanged(state, replace(state, ee=state.ee + np.r_[0, 0, 0.05, 0, 0, 0, 0]))
+    assert not _unchanged(state, replace(state, grasped=not state.grasped))
