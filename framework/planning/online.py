@@ -2,8 +2,11 @@
 parameters from the observed state, the skill's reference is retrieved from its bundle and
 executed on the arm, the new observed state comes back, until the GTN reaches its end node or
 finds the state unrecoverable. Success is judged physically, by the benchmark's goal test.
-The same :func:`pursue` runs a simulator in lock-step (the benchmark) and a cell in real time
-over the bus (the kernel): only the driver behind the motion path differs.
+Before a skill moves, its references are checked against what the skill is for and what the GTN
+would do next (:func:`reference_checks`); what cannot be done at a state, or did nothing, is
+passed over there and the GTN decides again. The same :func:`pursue` runs a simulator in
+lock-step (the benchmark) and a cell in real time over the bus (the kernel): only the driver
+behind the motion path differs.
 """
 
 from __future__ import annotations
