@@ -123,3 +123,20 @@ def test_a_held_letter_is_not_turned_the_long_way_against_the_surface():
 
     assert count("Re_St2Fl", holding=True) < count("Re_St2Fl", holding=False)
     assert count("Ro_St", holding=True) == count("Ro_St", holding=False)
+
+
+@pytest.mark.parametrize("skill", ["Pi_St", "Pi_Fl"])
+def test_references_turned_the_long_way_do_not_turn_while_the_fingers_close(skill):
+    """From a hand turned far from the grasp (as a Reset in the gripper's other variant leaves
+    it), the references with the orientation let free, and those the long way round, finish the
+    turn before the fingers close: the hand turns less than 20 degrees while they move."""
+    demos = read_demonstrations(RECORDING, skill=skill)
+    model = learn_trajectory(demos, ee_symmetry=2, seed=0)
+    start = observed(demos[0])[0].copy()
+    start[3:7] = (Rotation.from_quat(start[3:7]) * Rotation.from_euler("z", 100, degrees=True)).as_quat()
+    references = list(model.references(start, demos[0].frames))
+    assert len(references) > 2    # the loosened and the long-way ones are among them
+    for x in references:
+        moving = np.flatnonzero(np.abs(np.diff(x[:, 7])) > 0.01 * model.dt)
+        assert moving.size
+        assert sum(angle_deg(x[i, 3:7], x[i + 1, 3:7]) for i in moving) < 20.0

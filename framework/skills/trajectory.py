@@ -30,6 +30,7 @@ VARIANT_NATS = 10.0   # a variant of the end effector this much less likely a st
 LONG_WAY_FROM = np.radians(30)   # a turn this large is also tried the long way round
 TILT_KEPT = np.radians(20)   # a turn that tilts the vertical less than this is a turn about it
 FREE_ORIENTATION = 1e2   # variance added to an orientation target let free
+GAP_MOVED = 0.01   # m: a stay whose finger gap differs this much from the start's grasps or lets go
 
 
 @dataclass(frozen=True)
@@ -62,8 +63,10 @@ class TrajectoryModel:
         ``dt``, starting at ``x_now``. One per variant of the end effector's symmetry as likely a
         start as the likeliest (within ``VARIANT_NATS``; a held object's grasp leaves one),
         likeliest first. Then, for a turn of more than ``LONG_WAY_FROM``, the same with the
-        orientation of the stays between the first and the last let free (demonstrations that
-        turned different ways blur them), and the same the long way round (the wrist may reach
+        orientation of the approach let free (the stays after the first, up to the one before
+        the fingers move, or else the last; demonstrations that turned different ways blur them,
+        and the hand does not turn on its way down to a grasp or a release), and the same the
+        long way round (the wrist may reach
         only that way, as a person then turns). Then all of that again from the end effector's
         unlikely variants, whose motion the symmetric gripper makes the same way (from a wrist
         at its limit only the turned motion may be reachable). While ``holding`` an object,
@@ -92,7 +95,7 @@ class TrajectoryModel:
                     if way and holding and not _about_vertical(starts[k][3:7], means[-1, 3:7]):
                         continue
                     if _angle(starts[k][3:7], means[-1, 3:7]) > LONG_WAY_FROM and len(stays) > 1:
-                        loose, extra = _loosened(covariances, stays, way)
+                        loose, extra = _loosened(means, covariances, stays, way)
                         x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
                         yield turn_state(x, -k, n)
 
@@ -110,15 +113,22 @@ def _about_vertical(q0: np.ndarray, q1: np.ndarray) -> bool:
     return float(up[2]) >= np.cos(TILT_KEPT)
 
 
-def _loosened(covariances: np.ndarray, stays: list, way: int) -> tuple[np.ndarray, np.ndarray]:
-    """LQT targets with the orientation of the stays between the first and the last let free,
-    and the last stay ``way`` full turns further (``extra_turns``: -1 for the long way round)."""
+def _loosened(means: np.ndarray, covariances: np.ndarray, stays: list, way: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """LQT targets with the orientation of the stays after the first let free up to the stay
+    before the fingers move (the approach; up to the last stay if they never move), and the stays
+    from there on ``way`` full turns further (``extra_turns``: -1 for the long way round): the
+    hand turns on its way, and holds its orientation down to the grasp or the release (letting
+    the turn run into the closing, LQT's lag spun a grasp by up to 125 degrees)."""
     bounds = np.cumsum([0, *(s.duration for s in stays)])
+    gaps = means[bounds[:-1], 7]                                 # each stay's finger gap
+    acting = [k for k in range(1, len(stays)) if abs(gaps[k] - gaps[0]) > GAP_MOVED]
+    held = max(acting[0] - 1, 1) if acting else len(stays) - 1     # the first stay that keeps its orientation
     extra = np.zeros(bounds[-1], dtype=int)
-    extra[bounds[-2]:] = way
+    extra[bounds[held]:] = way
     covariances = np.array(covariances)
     q = LAYOUT.quaternion_slices[0]
-    covariances[bounds[1]:bounds[-2], q, q] += FREE_ORIENTATION * np.eye(4)
+    covariances[bounds[1]:bounds[held], q, q] += FREE_ORIENTATION * np.eye(4)
     return covariances, extra
 
 
