@@ -88,7 +88,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
     episode = Episode(problem, False, None)
     node = START
-    passed_over: list[tuple[str, str, int]] = []   # options tried at this state: unreachable, or a false end
+    passed_over: list[tuple[str, str, int]] = []   # tried at this state: unreachable, a false end, no change
     for _ in range(max_steps):
         if before_decision is not None:
             before_decision()
@@ -104,6 +104,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}" + (
                 f" (last: {episode.reason})" if passed_over else "")
             break
+        tried = (decision.chosen.source, decision.chosen.skill, decision.chosen.mode)
         if decision.skill == END:
             missing = goal_reached(cell, state, problem.goal, home)
             episode.success = not missing
@@ -111,7 +112,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             if episode.success:
                 break
             episode.decisions[-1]["goal_not_met"] = episode.reason   # decide again without this end
-            passed_over.append((decision.chosen.source, END, decision.chosen.mode))
+            passed_over.append(tried)
             continue
         skill = decision.skill
         episode.skills.append(skill)
@@ -136,13 +137,13 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.decisions[-1]["unreachable"] = outcome.unreachable
             episode.reason = f"{skill} unreachable: {outcome.unreachable}"
             hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
-            passed_over.append((decision.chosen.source, skill, decision.chosen.mode))
+            passed_over.append(tried)
             episode.skills.pop()
             continue
         hooks.call("skill_finished", cell=name, skill=skill, state=state_message(outcome.observed, -1, False))
         if _unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
             episode.decisions[-1]["no_change"] = True
-            passed_over.append((decision.chosen.source, skill, decision.chosen.mode))
+            passed_over.append(tried)
         else:
             passed_over = []
         node, state = skill, outcome.observed
