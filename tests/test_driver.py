@@ -7,11 +7,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pybullet
 import pytest
+from skillcell_plugins.pybullet_cell.driver import CONTACT_CHECK_CYCLES, RELEASE_OPENING
 
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver, FaultInjection
+from skillcell.execution.kinematics import pose_to_se3, se3_to_pose
 from skillcell.execution.motion import CartesianReference, MotionPath
 from skillcell.placement import home_placements, rest_pose, stance_of
 from skillcell.plugins import load_driver
@@ -85,8 +88,6 @@ def test_time_advances_by_control_cycles(rig):
 def _grasp(cell, driver, motion):
     """Top-grasp the letter at home and lift it by 10 cm; return the state."""
     poses = at_home(cell, driver)
-    from skillcell.execution.kinematics import pose_to_se3, se3_to_pose
-
     grasp = se3_to_pose(pose_to_se3(poses["letter"]) * pose_to_se3(cell.objects["letter"].grasps["top"]))
     above = grasp + np.r_[0, 0, 0.10, 0, 0, 0, 0]
     gap = cell.robot.gripper_max
@@ -109,6 +110,32 @@ def test_closing_on_an_object_grasps_it_and_opening_lets_go(rig):
     after = driver.state()
     assert not after.grasped
     assert after.objects["letter"][2] < letter[2] - 0.05             # it fell out of the open hand
+
+
+def test_a_grasp_told_to_open_lets_go_though_the_fingers_are_held_back(rig):
+    """The grasp goes when the fingers are told to open, not when they have opened, and the
+    fingers pass through the object until they are clear of it. PyBullet can keep a pad's contact
+    with its normal turned inwards after a fast turn, which holds back a finger told to open
+    (seed 1, problem 74 of ``bench task1``); here the test's own motors hold them back."""
+    cell, driver, motion = rig
+    held = _grasp(cell, driver, motion)
+    hand_to_letter = pose_to_se3(held.ee).actInv(pose_to_se3(held.objects["letter"]))
+    driver.command(held.joints, cell.robot.gripper_max)
+    fingers = [s[0] for s in driver.sim.getJointStates(driver.robot, driver.fingers)]
+    driver.sim.setJointMotorControlArray(driver.robot, driver.fingers, pybullet.POSITION_CONTROL,
+                                         targetPositions=fingers, forces=[1000.0] * 2)
+    driver.step(CONTACT_CHECK_CYCLES)
+    assert not driver.state().grasped
+    driver.step(500)
+    fallen = driver.state()
+    assert fallen.gripper < held.gripper + RELEASE_OPENING                # still held back
+    assert fallen.objects["letter"][2] < held.objects["letter"][2] - 0.05  # it fell through them
+    driver.command(fallen.joints, cell.robot.gripper_max)   # the fingers open, clear of it
+    driver.step(100)
+    driver.move_object("letter", se3_to_pose(pose_to_se3(fallen.ee) * hand_to_letter))   # back in the hand
+    driver.command(fallen.joints, 0.0)
+    driver.step(100)
+    assert driver.state().grasped                                          # they touch it again
 
 
 def test_closing_on_nothing_grasps_nothing(rig):

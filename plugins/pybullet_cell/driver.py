@@ -19,8 +19,7 @@ GRAVITY = -9.81            # m/s^2
 CONTACT_CHECK_CYCLES = 5   # the grasp sensor is read every this many cycles
 GRASP_MAX_FORCE = 300.0    # N, the fixed constraint that holds a closed, contacting grasp
 FINGER_FORCE = 40.0        # N per finger while closing
-RELEASE_OPENING = 0.004    # m the fingers open beyond the grasped width before the grasp lets go
-SLIP_S = 0.5               # s a slipped object passes through the fingers
+RELEASE_OPENING = 0.004    # m commanded beyond the grasped width: the grasp lets go
 
 _libc = ctypes.CDLL(None)
 
@@ -44,7 +43,10 @@ class PyBulletCell:
     """The emulated cell of ``cell``; see :class:`skillcell.execution.driver.Driver`.
 
     A grasp is made when the fingers are closing and both touch the same object: a fixed
-    constraint then holds the object in the hand (common PyBullet practice) until the fingers open.
+    constraint then holds the object in the hand (common PyBullet practice) until the fingers are
+    told to open. Then, and when a grasp slips, the fingers pass through the object until they
+    are clear of it: PyBullet's contact between a finger and the object it held can turn inwards
+    after a fast turn and hold a finger that opens, which a real finger moving away never is.
     """
 
     def __init__(self, cell: Cell, *, gui: bool | None = None) -> None:
@@ -57,7 +59,7 @@ class PyBulletCell:
         self.held: str | None = None
         self._constraint: int | None = None
         self._grasp_gap = 0.0
-        self._slipping: tuple[int, int] | None = None   # (body, cycle its fingers touch it again)
+        self._passing: int | None = None   # the body the fingers pass through until clear of it
         self._gripper_ref = cell.robot.gripper_max
         self._cycles = 0        # since the driver started: its clock
         self._build()
@@ -86,7 +88,7 @@ class PyBulletCell:
         self.objects = {name: self._body(o, o.mass, parked) for name, o in cell.objects.items()}
         for name, o in cell.objects.items():
             self.sim.changeDynamics(self.objects[name], -1, lateralFriction=o.friction)
-        self._constraint, self.held, self._slipping = None, None, None
+        self._constraint, self.held, self._passing = None, None, None
         self._since_reset = 0   # the grasp sensor's phase
 
     def _body(self, body: Body, mass: float, pose: np.ndarray) -> int:
@@ -155,8 +157,6 @@ class PyBulletCell:
             self.sim.stepSimulation()
             self._cycles += 1
             self._since_reset += 1
-            if self._slipping is not None and self._cycles >= self._slipping[1]:
-                self._end_slip()
             if self._since_reset % CONTACT_CHECK_CYCLES == 0:
                 self._grasp_sensor()
 
@@ -187,12 +187,13 @@ class PyBulletCell:
 
     def drop_grasp(self) -> None:
         """The object slips out: the grasp goes and the fingers pass through it until it has fallen
-        clear (``SLIP_S``), or they open."""
+        clear of them."""
+        self._let_go()
+
+    def _let_go(self) -> None:
+        """The grasp goes; the fingers pass through what they held until they are clear of it."""
         if self.held is not None:
-            body = self.objects[self.held]
-            for f in self.fingers:
-                self.sim.setCollisionFilterPair(self.robot, body, f, -1, 0)
-            self._slipping = (body, self._cycles + round(SLIP_S / self.control_period))
+            self._pass_through(self.objects[self.held])
         self._release()
 
     def _release(self) -> None:
@@ -200,19 +201,26 @@ class PyBulletCell:
             self.sim.removeConstraint(self._constraint)
         self._constraint, self.held = None, None
 
-    def _end_slip(self) -> None:
-        body, _ = self._slipping
-        for f in self.fingers:
-            self.sim.setCollisionFilterPair(self.robot, body, f, -1, 1)
-        self._slipping = None
+    def _pass_through(self, body: int | None) -> None:
+        """The fingers stop touching ``body`` (``None``: they touch the one they passed through again)."""
+        was, self._passing = self._passing, body
+        for b, on in ((was, 1), (body, 0)):
+            if b is not None:
+                for f in self.fingers:
+                    self.sim.setCollisionFilterPair(self.robot, b, f, -1, on)
+
+    def _clear_of(self, body: int) -> bool:
+        return not any(self.sim.getClosestPoints(self.robot, body, 0.0, linkIndexA=f) for f in self.fingers)
 
     # -- the grasp sensor ---------------------------------------------------------------------
     def _grasp_sensor(self) -> None:
-        gap = sum(s[0] for s in self.sim.getJointStates(self.robot, self.fingers))
+        if self._passing is not None and self._clear_of(self._passing):
+            self._pass_through(None)
         if self.held is not None:
-            if gap > self._grasp_gap + RELEASE_OPENING:   # the fingers opened: let go
-                self._release()
+            if self._gripper_ref > self._grasp_gap + RELEASE_OPENING:   # told to open: let go
+                self._let_go()
             return
+        gap = sum(s[0] for s in self.sim.getJointStates(self.robot, self.fingers))
         if self._gripper_ref > gap - 0.002:       # not closing
             return
         for name, body in self.objects.items():
