@@ -138,8 +138,8 @@ def test_a_reference_that_turns_the_held_letter_off_its_effect_is_not_valid(rig)
     assert held.grasped
     turn_skill = "Ro_St" if start == "standing" else "Ro_Fl"
     free = {"yaw": np.array([stance_of(LETTER, held.objects["letter"]).yaw + 1.0])}
-    valid, accept = reference_checks(CELL, gtn, bundles, motion, problem.goal, turn_skill, held, free, 0)
-    assert accept is None   # nothing ahead to check at depth 0
+    valid, room = reference_checks(CELL, gtn, bundles, motion, problem.goal, turn_skill, held, free, 0)
+    assert room is None   # nothing ahead to check at depth 0
     frames = task_frames(CELL, CELL.skill(turn_skill), held, free)
     x = next(bundles[turn_skill].trajectory.references(np.r_[held.ee, held.gripper_command], frames,
                                                        holding=True))

@@ -88,9 +88,9 @@ def test_shipped_bundles_run_with_their_learned_prerequisites(skill, free, seed)
         assert cm < 2 and deg < 10
 
 
-def test_a_skill_takes_the_first_valid_reference_the_arm_reaches_and_accepts(rig):
+def test_a_skill_takes_the_first_valid_reference_the_arm_reaches_with_room_enough(rig):
     """choose_reference: references ``valid`` rejects are never taken (none left: NoReference);
-    among those the arm reaches, the first ``accept`` takes, else the first reached."""
+    among those the arm reaches, the first whose ``room`` is ``enough``, else the roomiest."""
     driver, motion, _ = rig
     model = learn_trajectory(read_demonstrations(RECORDING, skill="Pi_St"), ee_symmetry=2, seed=0)
     rng = np.random.default_rng(1004)
@@ -106,14 +106,18 @@ def test_a_skill_takes_the_first_valid_reference_the_arm_reaches_and_accepts(rig
     def choose(**kw):
         return choose_reference(model, motion, x_now, state.joints, frames, holding=False, **kw)
 
-    first, ok = choose()
-    assert ok and np.array_equal(first.joints, solved[0].joints)
+    first, room = choose()
+    assert room == np.inf and np.array_equal(first.joints, solved[0].joints)
     seen = []
-    second, ok = choose(accept=lambda joints, x: seen.append(x) or len(seen) == 2)
-    assert ok and np.array_equal(second.joints, solved[1].joints) and np.array_equal(seen[1], refs[1])
-    fallback, ok = choose(accept=lambda joints, x: False)
-    assert not ok and np.array_equal(fallback.joints, solved[0].joints)
-    other, ok = choose(valid=lambda x: not np.array_equal(x, refs[0]))
-    assert ok and np.array_equal(other.joints, solved[1].joints)
+    second, room = choose(room=lambda joints, x: seen.append(x) or float(len(seen)), enough=2.0)
+    assert room == 2.0 and np.array_equal(second.joints, solved[1].joints)
+    assert np.array_equal(seen[1], refs[1])
+    assert len(seen) == 2                                     # none solved after one with room enough
+    seen.clear()
+    roomiest, room = choose(room=lambda joints, x: seen.append(x) or [0.1, 0.3, 0.2][min(len(seen), 3) - 1],
+                            enough=1.0)
+    assert room == 0.3 and np.array_equal(roomiest.joints, solved[1].joints)
+    other, room = choose(valid=lambda x: not np.array_equal(x, refs[0]))
+    assert room == np.inf and np.array_equal(other.joints, solved[1].joints)
     with pytest.raises(NoReference, match="no reference of Pi_St"):
         choose(valid=lambda x: False)

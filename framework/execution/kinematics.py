@@ -81,6 +81,10 @@ class ArmKinematics:
     def within_limits(self, joints: np.ndarray) -> bool:
         return bool(np.all(joints >= self.lower - 1e-9) and np.all(joints <= self.upper + 1e-9))
 
+    def room(self, joints: np.ndarray) -> float:
+        """Least distance (rad) of joint angles (..., 7) from a limit; negative past one."""
+        return float(min(np.min(joints - self.lower), np.min(self.upper - joints)))
+
     def _step(self, q: np.ndarray, jac: np.ndarray, error: np.ndarray, eye: np.ndarray, clamp: bool
               ) -> np.ndarray:
         """One damped-least-squares step from ``q`` towards ``error`` (6,) with the task Jacobian

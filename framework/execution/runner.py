@@ -23,8 +23,8 @@ def cartesian(x: np.ndarray, dt: float, gripper_max: float) -> CartesianReferenc
     return CartesianReference(t, np.c_[x[:, :3], q], np.clip(x[:, 7], 0.0, gripper_max))
 
 
-Valid = Callable[[np.ndarray], bool]                    # Cartesian reference (T, 8) -> does the skill's work?
-Accept = Callable[[JointReference, np.ndarray], bool]   # (joint reference, its Cartesian (T, 8)) -> take it?
+Valid = Callable[[np.ndarray], bool]                   # Cartesian reference (T, 8) -> does the skill's work?
+Room = Callable[[JointReference, np.ndarray], float]   # (joint reference, its Cartesian (T, 8)) -> rad left
 
 
 class NoReference(Exception):
@@ -33,16 +33,16 @@ class NoReference(Exception):
 
 def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarray, joints: np.ndarray,
                      frame_poses: Mapping[str, np.ndarray], *, holding: bool, valid: Valid | None = None,
-                     accept: Accept | None = None) -> tuple[JointReference, bool]:
+                     room: Room | None = None, enough: float = 0.0) -> tuple[JointReference, float]:
     """The joint reference to execute from end-effector state ``x_now`` (8,) and joint angles
-    ``joints`` (7,), among the skill's references that are ``valid`` (in the order
-    :meth:`TrajectoryModel.references` gives them): the first the arm reaches that ``accept``
-    takes, and ``True``; if ``accept`` takes none, the first the arm reaches, and ``False``.
-    The arm reaches a reference with joints clipped at their limits, or else (a second pass over
-    those it did not reach) with joints held at their limits (``clamp``: the arm reconfigures
-    rather than stops short, as for a wrist a degree past its limit). Raises the first
-    reference's :class:`~skillcell.execution.kinematics.Unreachable` if it reaches none, and
-    :class:`NoReference` if none is valid."""
+    ``joints`` (7,), and the ``room`` it leaves (``inf`` without ``room``), among the skill's
+    references that are ``valid`` (in the order :meth:`TrajectoryModel.references` gives them):
+    the first the arm reaches whose room is at least ``enough``, or else the one reached with the
+    most room (the first of equals). The arm reaches a reference with joints clipped at their
+    limits, or else (a second pass over those it did not reach) with joints held at their limits
+    (``clamp``: the arm reconfigures rather than stops short, as for a wrist a degree past its
+    limit). Raises the first reference's :class:`~skillcell.execution.kinematics.Unreachable` if
+    it reaches none, and :class:`NoReference` if none is valid."""
     made: list[np.ndarray] = []
 
     def made_as_asked() -> Iterator[np.ndarray]:   # the valid references, made lazily, and kept
@@ -52,7 +52,7 @@ def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarr
                 yield x
 
     first: Unreachable | None = None
-    fallback: JointReference | None = None
+    best: tuple[JointReference, float] | None = None
     reached: set[int] = set()
     for clamp, references in ((False, made_as_asked()), (True, made)):
         for i, x in enumerate(references):
@@ -64,11 +64,13 @@ def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarr
                 first = first or e
                 continue
             reached.add(i)
-            if accept is None or accept(solved, x):
-                return solved, True
-            fallback = fallback or solved
-    if fallback is not None:
-        return fallback, False
+            left = np.inf if room is None else room(solved, x)
+            if left >= enough:
+                return solved, left
+            if best is None or left > best[1]:
+                best = (solved, left)
+    if best is not None:
+        return best
     if first is None:
         raise NoReference(f"no reference of {model.skill} does what the skill is for from here")
     raise first
@@ -76,11 +78,11 @@ def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarr
 
 def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray], *,
               on_cycle: Callable[[], None] | None = None, valid: Valid | None = None,
-              accept: Accept | None = None) -> Execution:
+              room: Room | None = None, enough: float = 0.0) -> Execution:
     """Retrieve the skill's references from the arm's current state and execute the one
     :func:`choose_reference` chooses; raises
     :class:`~skillcell.execution.kinematics.Unreachable` or :class:`NoReference` (before moving)."""
     state = motion.driver.state()
     joints, _ = choose_reference(model, motion, np.r_[state.ee, state.gripper_command], state.joints,
-                                 frame_poses, holding=state.grasped, valid=valid, accept=accept)
+                                 frame_poses, holding=state.grasped, valid=valid, room=room, enough=enough)
     return motion.execute(joints, on_cycle=on_cycle)

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from skillcell.config import Cell
 from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.motion import MotionPath
-from skillcell.execution.runner import Accept, NoReference, Valid, run_skill
+from skillcell.execution.runner import NoReference, Room, Valid, run_skill
 from skillcell.placement import sample_placements, stance_of
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import draw_free, free_value, task_frames
@@ -53,9 +53,9 @@ def settle(motion: MotionPath) -> CellState:
 
 def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mapping[str, np.ndarray], *,
                 on_cycle: Callable[[], None] | None = None, valid: Valid | None = None,
-                accept: Accept | None = None) -> SkillOutcome:
+                room: Room | None = None, enough: float = 0.0) -> SkillOutcome:
     """Run ``bundle`` from the arm's current state with these free parameter values;
-    ``on_cycle()`` after every control cycle of its motion; ``valid`` and ``accept`` as for
+    ``on_cycle()`` after every control cycle of its motion; ``valid``, ``room`` and ``enough`` as for
     :func:`~skillcell.execution.runner.choose_reference`."""
     skill = cell.skill(bundle.name)
     state = motion.driver.state()
@@ -65,7 +65,8 @@ def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mappi
     predicted = bundle.predict_effect(state, cell.robot.base, free_frames)
     unreachable = None
     try:
-        run_skill(bundle.trajectory, motion, frames, on_cycle=on_cycle, valid=valid, accept=accept)
+        run_skill(bundle.trajectory, motion, frames, on_cycle=on_cycle, valid=valid, room=room,
+                  enough=enough)
     except (Unreachable, NoReference) as e:
         unreachable = str(e)
     return SkillOutcome(bundle.name, dict(free), confidence, predicted, settle(motion), unreachable)

@@ -24,7 +24,7 @@ from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.motion import JointReference, MotionPath
-from skillcell.execution.runner import Accept, NoReference, Valid, choose_reference
+from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
 from skillcell.execution.trial import pose_error, run_learned, settle
 from skillcell.models.frames import normalize_quaternion
 from skillcell.planning.gtn import END, GTN, START
@@ -36,6 +36,8 @@ from skillcell.state import CellState
 
 MAX_STEPS = 30   # skills per problem before the loop is called stuck
 LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
+LOOKAHEAD_ROOM = 0.15   # rad from every joint limit that is enough for a skill looked ahead (it starts
+                        # from a prediction)
 FINGER_TURN = 20.0     # degrees the hand may turn while its fingers move
 FINGER_SPEED = 0.01    # m/s of commanded gap: the fingers move
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
@@ -121,10 +123,10 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         hooks.call("skill_started", cell=name, skill=skill,
                    free={k: v.tolist() for k, v in decision.chosen.free.items()})
         try:
-            valid, accept = reference_checks(cell, gtn, bundles, motion, problem.goal, skill, state,
-                                             decision.chosen.free, LOOKAHEAD)
+            valid, room = reference_checks(cell, gtn, bundles, motion, problem.goal, skill, state,
+                                           decision.chosen.free, LOOKAHEAD)
             outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook,
-                                  valid=valid, accept=accept)
+                                  valid=valid, room=room, enough=LOOKAHEAD_ROOM)
         except SkillcellError as e:   # its task parameters cannot be set in this state
             episode.decisions[-1]["not_started"] = e.message
             episode.reason = f"{skill} could not start: {e.message}"
@@ -155,10 +157,11 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
 
 def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
                      goal: Mapping[str, np.ndarray], skill: str, state: CellState,
-                     free: Mapping[str, np.ndarray], depth: int) -> tuple[Valid, Accept | None]:
+                     free: Mapping[str, np.ndarray], depth: int) -> tuple[Valid, Room | None]:
     """For the references of ``skill`` from ``state`` with ``free``: whether one does what the
-    skill is for (``valid``), and whether it leaves the arm where the next ``depth`` skills stay
-    reachable (``accept``; ``None`` for ``depth`` 0).
+    skill is for (``valid``), and the room it leaves the next ``depth`` skills (``room``; ``None``
+    for ``depth`` 0): the least distance (rad) of a joint from its limit along their references,
+    ``-inf`` if one is unreachable, ``inf`` if none follows.
 
     What it is for: the hand turns no more than ``FINGER_TURN`` while the fingers move (a grasp
     closing on a spinning hand knocks the object away, as a reference turned the long way round
@@ -168,8 +171,9 @@ def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], m
     state after the skill as its effect model predicts it, the arm where the reference ends (its
     joints, pose and gap; holding if the fingers are closed past half-way), the skill the GTN
     then chooses, and its references solved from there
-    (:func:`~skillcell.execution.runner.choose_reference`), and so on. Among references the arm
-    reaches alike, a pick so keeps the wrist's room for the turn and the put-down that follow."""
+    (:func:`~skillcell.execution.runner.choose_reference`, taking one with ``LOOKAHEAD_ROOM``, or
+    else the roomiest), and so on. Among references the arm reaches alike, a pick so keeps the
+    wrist's room for the turn and the put-down that follow."""
     spec = cell.skill(skill)
     frames = task_frames(cell, spec, state, free)
     predicted = bundles[skill].predict_effect(state, cell.robot.base,
@@ -187,28 +191,33 @@ def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], m
         cm, deg = pose_error(end, predicted.objects[held])
         return cm <= HELD_ERROR[0] and deg <= HELD_ERROR[1]
 
-    def accept(joints: JointReference, x: np.ndarray) -> bool:
+    def room(joints: JointReference, x: np.ndarray) -> float:
         gap = float(x[-1, 7])
         end = replace(predicted, joints=joints.joints[-1], ee=_pose(x[-1]), gripper=gap, gripper_command=gap,
                       grasped=gap < cell.robot.gripper_max / 2)
         decision = gtn.decide(skill, end, goal)
         if decision.chosen is None or decision.skill == END:
-            return True
+            return np.inf
         after = decision.chosen.free
         try:
             frames_next = task_frames(cell, cell.skill(decision.skill), end, after)
         except SkillcellError:   # the next skill's parameters cannot be set there: not the arm's matter
-            return True
-        checks = reference_checks(cell, gtn, bundles, motion, goal, decision.skill, end, after, depth - 1)
-        try:
-            _, ok = choose_reference(bundles[decision.skill].trajectory, motion, np.r_[end.ee, gap],
-                                     end.joints, frames_next, holding=end.grasped, valid=checks[0],
-                                     accept=checks[1])
-        except (Unreachable, NoReference):
-            return False
-        return ok
+            return np.inf
+        valid_next, room_next = reference_checks(cell, gtn, bundles, motion, goal, decision.skill, end,
+                                                 after, depth - 1)
 
-    return valid, (accept if depth > 0 else None)
+        def room_along(joints_next: JointReference, x_next: np.ndarray) -> float:
+            own = motion.kinematics.room(joints_next.joints)
+            return own if room_next is None else min(own, room_next(joints_next, x_next))
+        try:
+            _, left = choose_reference(bundles[decision.skill].trajectory, motion, np.r_[end.ee, gap],
+                                       end.joints, frames_next, holding=end.grasped, valid=valid_next,
+                                       room=room_along, enough=LOOKAHEAD_ROOM)
+        except (Unreachable, NoReference):
+            return -np.inf
+        return left
+
+    return valid, (room if depth > 0 else None)
 
 
 def _turn_while_fingers_move(x: np.ndarray, dt: float) -> float:
