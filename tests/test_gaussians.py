@@ -278,3 +278,26 @@ def test_folded_deviations_take_the_best_sign_pattern(n_blocks):
     np.testing.assert_allclose(y, diff @ f, rtol=1e-12)
     signed = diff + means[:, None]
     assert np.all(np.isclose(np.abs(signed), np.abs(x[None])))
+
+
+def test_oas_shrinks_few_samples_towards_their_mean_spread_and_many_hardly():
+    """Two samples in 3-D span a line: their scatter is rank one, and OAS (Chen et al. 2010,
+    eq. 23) gives the shrinkage ((1 - 2/d) + 1) / ((n + 1 - 2/d)(1 - 1/d)) = 6/7 for any such
+    line. The trace is kept; the result is positive definite. Ten thousand samples of an elongated
+    Gaussian are hardly shrunk."""
+    rng = np.random.default_rng(8)
+    line = rng.normal(size=3)
+    two = np.stack([line, -line]) / 2
+    scatter = two.T @ two / 2
+    shrunk, rho = G.oas_shrunk(scatter, 2)
+    assert rho == pytest.approx(6 / 7, rel=1e-12)
+    assert np.trace(shrunk) == pytest.approx(np.trace(scatter), rel=1e-12)
+    np.linalg.cholesky(shrunk)
+    across = np.cross(line, rng.normal(size=3))
+    across /= np.linalg.norm(across)
+    assert across @ shrunk @ across == pytest.approx(6 / 7 * np.trace(scatter) / 3, rel=1e-9)
+    many = rng.normal(size=(10_000, 3)) * [0.1, 1.0, 3.0]
+    sample = np.cov(many.T, bias=True)
+    kept, rho = G.oas_shrunk(sample, len(many))
+    assert rho < 1e-3 and np.allclose(kept, sample, rtol=0.01, atol=1e-3)
+    assert not G.oas_shrunk(np.zeros((3, 3)), 1)[0].any()   # nothing spread: nothing to spread

@@ -244,3 +244,35 @@ def _set(raw, keys, value):
         node = node[k]
     node[keys[-1]] = value
     return out
+
+
+def test_a_free_parameter_of_few_plans_is_decided_by_the_frame_that_holds_it():
+    """Two plans put a parameter 10 cm apart along x in one frame (the robot's, say) and at one
+    place, 3 cm along y, in another (the goal's). Their scatter says nothing of the first frame
+    across x, so with the prior alone both frames had 2 cm there and the product took the middle
+    (1.5 cm). Shrunk, the first frame's variance across is 6/7 of its mean spread (OAS for two
+    samples), as a third sample might have had, and the product lies 82 % of the way to the
+    second frame's place."""
+    from skillcell.models.gaussians import product
+    from skillcell.models.tpgmm import fit_tpgmm
+    from skillcell.planning.gtn import _layout, _prior, _shrunk
+
+    layout = _layout(7)
+    at = np.array([[0.00, 0.0, 0.0], [0.10, 0.0, 0.0]]), np.array([[0.0, 0.03, 0.0], [0.0, 0.03, 0.0]])
+    Z = np.stack([np.c_[p, np.tile([0, 0, 0, 1.0], (2, 1))] for p in at], axis=1)   # (2 plans, 2 frames, 7)
+    reg = _prior(layout)
+    fit = fit_tpgmm(Z, 1, layout, init="kmeans", reg_covar=reg).model
+
+    def across(covariances):   # the product's y, and each frame's variance along y
+        mean, _ = product(fit.means[0][:, :3], np.linalg.inv(covariances[:, :3, :3]))
+        return mean[1], covariances[:, 1, 1]
+
+    y, var = across(fit.covariances[0])
+    assert y == pytest.approx(0.015, abs=1e-3) and var[0] == pytest.approx(var[1])
+    shrunk = _shrunk(fit.covariances[0], 2, reg, layout)
+    y, var = across(shrunk)
+    prior = reg[1]
+    assert var[0] == pytest.approx((2 * 6 / 7 * 0.05**2 / 3 + prior) / 3, rel=1e-9)   # (n S + reg) / (n + 1)
+    assert var[1] == pytest.approx(prior / 3, rel=1e-9)
+    assert y == pytest.approx(0.03 * var[0] / (var[0] + var[1]), rel=1e-6) and y > 0.024
+    np.testing.assert_allclose(shrunk[1], fit.covariances[0][1])   # nothing spread in the second

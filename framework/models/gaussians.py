@@ -54,6 +54,18 @@ def symmetrize(m: np.ndarray) -> np.ndarray:
     return 0.5 * (m + np.swapaxes(m, -1, -2))
 
 
+def oas_shrunk(cov: np.ndarray, n: int) -> tuple[np.ndarray, float]:
+    """The sample covariance ``cov`` (D, D) of ``n`` samples shrunk towards ``mu I`` (``mu`` its
+    mean variance) by the oracle approximating shrinkage of Chen, Wiesel, Eldar and Hero (IEEE
+    TSP 2010, eq. 23); and the shrinkage in [0, 1]. Few samples spread along a line say little
+    about the other directions: their covariance is drawn towards the line's own spread there."""
+    d = cov.shape[0]
+    tr, tr2 = float(np.trace(cov)), float(np.sum(cov * cov))
+    den = (n + 1 - 2 / d) * (tr2 - tr**2 / d)
+    rho = 1.0 if den <= 0 else min(1.0, ((1 - 2 / d) * tr2 + tr**2) / den)
+    return (1 - rho) * cov + rho * (tr / d) * np.eye(d), rho
+
+
 def check_covariances(cov: np.ndarray, name: str = "covariances") -> None:
     """Raise ``ValueError`` unless ``cov`` (..., D, D) are finite, symmetric, positive definite."""
     cov = np.asarray(cov)

@@ -24,8 +24,9 @@ each judged entity gets
 - a *density*: the mixture's density at it under the mode (the mode's weight, its share of the
   edge's plans, times its product Gaussian's density: eq. 7's pdf), per dimension (the geometric
   mean over its dimensions), which prefers the edge whose constraint is specific, and of an
-  edge's modes the one seen more often (a mode of one or two plans has a broad, prior-made
-  covariance, so its free parameters blend every frame).
+  edge's modes the one seen more often (a mode of one or two plans has a broad covariance). A
+  free parameter's scatter over a mode's few plans is shrunk towards its mean spread in each
+  frame, so that a frame seen to vary one way is not taken to hold the parameter the others.
 
 The mode's score and density are their harmonic means over the entities (eq. 7). Among the
 options whose score passes the threshold the densest is chosen (eq. 8); if none passes, every edge
@@ -46,7 +47,8 @@ from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
-from skillcell.models.frames import Frame, Layout, pose_frames
+from skillcell.models.frames import POSE_DIM, Frame, Layout, pose_frames
+from skillcell.models.gaussians import oas_shrunk
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
 from skillcell.planning.problems import Problem
@@ -378,7 +380,8 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
 def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeTPGMM:
     """One component per mode, fitted to that mode's rows only: ``value(row)`` seen from the
     frames ``spec``. With ``floor`` the prior is a floor under the covariances (for judging
-    physical states), else one pseudo-sample (for choosing parameters as sharply as the plans do).
+    physical states), else one pseudo-sample (for choosing parameters as sharply as the plans do)
+    over a scatter shrunk for its few samples (:func:`_shrunk`).
     (More components per mode, tried to follow relations that curve, over-fit the few samples a
     mode has: 17 of 40 validation problems solved against 24.)"""
     layout = _layout(len(value(rows[0])))
@@ -392,10 +395,33 @@ def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeT
         fit = fit_tpgmm(Z, 1, layout, init="kmeans", reg_covar=reg).model
         weights.append(len(mine))
         means.append(fit.means[0])
-        covs.append(fit.covariances[0])
+        covs.append(fit.covariances[0] if floor else _shrunk(fit.covariances[0], len(mine), reg, layout))
         of_mode.append(i)
     w = np.array(weights, float)
     return EdgeTPGMM(tuple(spec), TPGMM(w / w.sum(), np.array(means), np.array(covs), layout), tuple(of_mode))
+
+
+def _shrunk(covariances: np.ndarray, n: int, reg: np.ndarray, layout: Layout) -> np.ndarray:
+    """A mode's covariances (P, D, D), one per frame, fitted to ``n`` samples with the prior
+    ``reg`` (D,) as one pseudo-sample, with each frame's sample scatter shrunk: each pose's
+    position and orientation block towards its own mean spread
+    (:func:`~skillcell.models.gaussians.oas_shrunk`), the covariances between blocks scaled by
+    ``sqrt((1 - rho_a)(1 - rho_b))`` so that the whole stays positive definite. Two plans whose
+    parameter lay 10 cm apart in the robot's frame and at one place in the goal's left both frames
+    the prior's 2 cm across that line, so the target was the frames' average there (3.9 cm off
+    the goal, seed 2 problem 75); shrunk, the robot's frame is broad every way and the goal's
+    decides."""
+    blocks = [b for s in layout.pose_starts for b in (slice(s, s + 3), slice(s + 3, s + POSE_DIM))]
+    sample = ((n + 1) * covariances - np.diag(reg)) / n    # undoes the M-step's (S + reg) / (n + 1)
+    out = []
+    for S in sample:
+        keep, spread = np.ones(len(reg)), np.zeros((len(reg), len(reg)))
+        for b in blocks:
+            shrunk, rho = oas_shrunk(S[b, b], n)
+            keep[b] = np.sqrt(1 - rho)
+            spread[b, b] = shrunk - (1 - rho) * S[b, b]      # rho times the block's mean spread
+        out.append(keep[:, None] * S * keep[None, :] + spread)
+    return (n * np.array(out) + np.diag(reg)) / (n + 1)
 
 
 def _frame(ref: FrameRef, row, layout: Layout, base: np.ndarray) -> Frame:
