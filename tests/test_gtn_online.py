@@ -189,3 +189,40 @@ def test_a_skill_that_moved_nothing_left_the_cell_as_it_was(rig):
     assert not _unchanged(state, replace(state, objects=moved))
     assert not _unchanged(state, replace(state, ee=state.ee + np.r_[0, 0, 0.05, 0, 0, 0, 0]))
     assert not _unchanged(state, replace(state, grasped=not state.grasped))
+
+
+def test_a_pick_takes_the_gripper_variant_that_leaves_the_turn_after_it_room_at_the_joints(rig):
+    """The lookahead's room: among a pick's references, the room each leaves (the least distance
+    of a joint from its limit along the next skill the GTN chooses, solved from where the pick
+    ends; ``-inf`` where that skill is out of reach) tells the gripper's variants apart where
+    the turn that follows is beyond the wrist for one (validation problem 44 of seed 7); the
+    pick then run ends where the roomiest ends."""
+    from skillcell.execution.kinematics import Unreachable
+    from skillcell.execution.runner import cartesian
+    from skillcell.planning.online import LOOKAHEAD_ROOM
+
+    gtn, bundles, motion = rig
+    model = bundles["Pi_St"].trajectory
+    for k in range(60):
+        problem = draw_problem(CELL, "validation", k, 7, motion.driver)
+        if {stance_of(LETTER, p["letter"]).name for p in (problem.initial, problem.goal)} != {"standing"}:
+            continue
+        motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
+        state = motion.driver.state()
+        valid, room = reference_checks(CELL, gtn, bundles, motion, problem.goal, "Pi_St", state, {}, 1)
+        frames = task_frames(CELL, CELL.skill("Pi_St"), state, {})
+        rooms = []
+        for x in model.references(np.r_[state.ee, state.gripper_command], frames):
+            try:
+                solved = motion.solve(cartesian(x, model.dt, CELL.robot.gripper_max), state.joints)
+            except Unreachable:
+                continue
+            if valid(x):
+                rooms.append((room(solved, x), solved.joints[-1]))
+        if len(rooms) >= 2 and min(r for r, _ in rooms) < LOOKAHEAD_ROOM <= max(r for r, _ in rooms):
+            break
+    else:
+        raise AssertionError("no standing-to-standing problem where one pick variant leaves no room")
+    roomiest = max(rooms, key=lambda r: r[0])[1]
+    run_learned(CELL, bundles["Pi_St"], motion, {}, valid=valid, room=room, enough=LOOKAHEAD_ROOM)
+    assert np.abs(motion.driver.state().joints - roomiest).max() < 0.1
