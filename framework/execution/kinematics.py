@@ -79,7 +79,7 @@ class ArmKinematics:
         return self.world_from_base * self.data.oMf[self.ee]
 
     def within_limits(self, joints: np.ndarray) -> bool:
-        return bool(np.all(joints >= self.lower - 1e-9) and np.all(joints <= self.upper + 1e-9))
+        return self.room(joints) >= -1e-9
 
     def room(self, joints: np.ndarray) -> float:
         """Least distance (rad) of joint angles (..., 7) from a limit; negative past one."""
