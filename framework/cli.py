@@ -398,6 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
     drv.add_argument("--gui", action="store_true", help="show the emulated cell (PyBullet GUI)")
     drv.add_argument("--name", default="driver", help="its name on the bus (default driver)")
     drv.add_argument("--cpus", type=_cpus, metavar="LIST", help="run on these CPUs only, e.g. 0")
+    drv.add_argument("--parent", type=int, metavar="PID",
+                     help="end when process PID (the kernel that started it) is gone")
     drv.set_defaults(run=_driver)
 
     rem = sub.add_parser("remote", help="the operator's client: goal, stop, pause, resume, status, plan, "
@@ -473,7 +475,7 @@ def _kernel(args: argparse.Namespace) -> int:
 def _driver(args: argparse.Namespace) -> int:
     from skillcell import operate
     return operate.run_driver(_load(args.cell), problem=args.problem, gui=args.gui or None, name=args.name,
-                              cpus=args.cpus)
+                              cpus=args.cpus, parent=args.parent)
 
 
 def _remote(args: argparse.Namespace) -> int:

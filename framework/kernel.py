@@ -28,6 +28,7 @@ import zenoh
 from skillcell.bus.codec import BusMessageError, decode, encode
 from skillcell.bus.keys import Keys
 from skillcell.bus.remote_driver import BusDriver, DriverLost
+from skillcell.bus.reports import Throttled
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
@@ -39,6 +40,7 @@ from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 
 log = logging.getLogger(__name__)
+LOG_EVERY_S = 1.0   # s between two log lines of one kind of refusal on one key
 
 
 class Stopped(Exception):
@@ -85,8 +87,6 @@ class Kernel:
         self.keys = Keys(cell.name)
         self.hooks = hooks or Hooks()
         self.hooks.register(BusEvents(self), "skillcell-bus")
-        self.driver = BusDriver(cell, session)
-        self.motion = MotionPath(cell.robot, self.driver)
         self.mode = "idle"              # idle, running, paused, stopped
         self.goal: str | None = None                               # the id of the goal pursued
         self._current_goal: dict[str, np.ndarray] | None = None   # and its poses
@@ -102,12 +102,14 @@ class Kernel:
         self._closing = threading.Event()
         self._pub_lock = threading.Lock()
         self._event_pubs: dict[str, zenoh.Publisher] = {}
+        self._logged = Throttled(_log_refusal, LOG_EVERY_S)
         self._explain = session.declare_publisher(self.keys.explain)
+        self.driver = BusDriver(cell, session, report=self._bus_trouble, on_change=self._on_driver)
+        self.motion = MotionPath(cell.robot, self.driver)
         self._decls = [
             session.declare_subscriber(self.keys.commands, self._on_command),
             session.declare_queryable(self.keys.status, self._on_status),
             session.declare_queryable(self.keys.plan, self._on_plan),
-            session.liveliness().declare_subscriber(self.keys.alive_drivers, self._on_driver, history=True),
         ]
         self._token = session.liveliness().declare_token(self.keys.alive_kernel)
         self._worker = threading.Thread(target=self._serve, name="skillcell-kernel", daemon=True)
@@ -127,9 +129,16 @@ class Kernel:
             "node", "chosen", "decided_by", "threshold", "alternatives", "recovery", "t_ms")}}
         self._explain.put(encode(_plain(message), "bus-explain"))
 
-    def refuse(self, key: str, reason: str) -> None:
-        log.warning("refused a message on %s: %s", key, reason)
+    def refuse(self, key: str, reason: str, kind: str = "refused") -> None:
+        """Answer a refused message with an ``events/error``; logged once a second per key and
+        kind."""
+        self._logged(key, kind, reason)
         self.event("error", key=key, reason=reason)
+
+    def _bus_trouble(self, key: str, kind: str, reason: str, count: int) -> None:
+        """States the driver view refused, reported at most once a second per key and kind."""
+        _log_refusal(key, kind, reason, count)
+        self.event("error", key=key, reason=reason, details={"kind": kind, "count": count})
 
     # -- in -----------------------------------------------------------------------------------
     def _on_command(self, sample: zenoh.Sample) -> None:
@@ -144,10 +153,9 @@ class Kernel:
             message = decode(sample.payload.to_bytes() if sample.payload is not None else b"", schema, key)
             getattr(self, f"_cmd_{name}")(message)
         except SkillcellError as e:
-            self.refuse(key, str(e))
+            self.refuse(key, str(e), e.field or "malformed")
         except Exception as e:   # whatever a message does, the kernel goes on
-            log.exception("command on %s", key)
-            self.refuse(key, f"{type(e).__name__}: {e}")
+            self.refuse(key, f"{type(e).__name__}: {e}", type(e).__name__)
 
     def _cmd_goal(self, m: dict[str, Any]) -> None:
         unknown = sorted(set(m["objects"]) - set(self.cell.objects))
@@ -186,22 +194,24 @@ class Kernel:
         self.mode = "running" if self.goal else "idle"
         self.event("resumed", reason=m.get("reason", "operator resume"))
 
-    def _on_driver(self, sample: zenoh.Sample) -> None:
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.driver_status = "lost"
-            self.driver.lost = f"driver {name} of {self.cell.name} disappeared"
-            self.event("driver_lost", reason=self.driver.lost)
-        else:
+    def _on_driver(self, change: str, name: str, session: str, reason: str) -> None:
+        details = {"driver": name, "session": session}
+        if change == "found":
             self.driver_status = "alive"
-            self.driver.lost = None
-            self.event("driver_found", details={"driver": name})
+            self.event("driver_found", details=details)
+        elif change == "lost":
+            self.driver_status = "lost"
+            self.event("driver_lost", reason=reason, details=details)
+        else:
+            log.warning("%s", reason)
+            self.event("driver_refused", reason=reason, details=details)
 
     def status(self) -> dict[str, Any]:
         last = self.driver.last_received
         age = None if last is None else round(time.monotonic() - last, 4)
         return {"cell": self.cell.name, "kernel": self.mode, "goal": self.goal, "node": self.node,
-                "skill": self.skill, "driver": self.driver_status, "state_age_s": age,
+                "skill": self.skill, "driver": self.driver_status, "driver_session": self.driver.source,
+                "state_age_s": age, "states_refused": self.driver.refused,
                 "goals": dict(self.results), "last_result": self.last_result}
 
     def _on_status(self, query: zenoh.Query) -> None:
@@ -220,10 +230,10 @@ class Kernel:
             decision = self.gtn.decide(node, self.driver.state(), goal)
             query.reply(key, encode(_plain({"node": node, "decision": decision.to_dict()}), "bus-plan"))
         except SkillcellError as e:
-            self.refuse(key, str(e))
+            self.refuse(key, str(e), e.field or "malformed")
             query.reply_err(encode({"error": str(e)}))
         except Exception as e:
-            log.exception("plan query")
+            self._logged(key, type(e).__name__, f"plan query failed: {type(e).__name__}: {e}")
             query.reply_err(encode({"error": f"{type(e).__name__}: {e}"}))
 
     # -- the goals ----------------------------------------------------------------------------
@@ -282,6 +292,10 @@ class Kernel:
             d.undeclare()
         self._token.undeclare()
         self.driver.close()
+
+
+def _log_refusal(key: str, kind: str, reason: str, count: int) -> None:
+    log.warning("refused %d message(s) on %s (%s): %s", count, key, kind, reason)
 
 
 def _plain(x: Any) -> Any:

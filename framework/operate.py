@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -21,10 +22,12 @@ from skillcell.bus.remote import Remote
 from skillcell.bus.session import open_session, pin_to
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
+from skillcell.placement import home_placements
 from skillcell.planning.problems import draw_problem
 from skillcell.plugins import load_driver, load_hooks, load_planner, load_skill
 
 PROBLEM_SEED = 0   # --problem K: validation problem K under this seed, as `skillcell bench` draws them
+PARENT_WATCH_S = 0.2   # s between two checks that a driver's parent kernel is still there
 _PRINT = threading.Lock()   # events and explanations come from two threads: whole lines each
 
 
@@ -47,20 +50,36 @@ def _until_signalled(stop: threading.Event) -> None:
         signal.signal(sig, lambda *_: stop.set())
 
 
+def _watch_parent(parent: int, stop: threading.Event) -> None:
+    """Set ``stop`` once process ``parent`` is no longer this process's parent (it died: the
+    child was handed to another), checked every ``PARENT_WATCH_S``."""
+    def watch() -> None:
+        while not stop.wait(PARENT_WATCH_S):
+            if os.getppid() != parent:
+                print(f"parent {parent} is gone: stopping", flush=True)
+                stop.set()
+    threading.Thread(target=watch, name="skillcell-parent-watch", daemon=True).start()
+
+
 def run_driver(cell: Cell, *, problem: int | None = None, gui: bool | None = None,
-               name: str = "driver", cpus: list[int] | None = None) -> int:
-    """The cell's driver on the bus in real time until SIGINT/SIGTERM; with ``problem``, the
-    emulated cell starts in validation problem ``problem``'s initial state; on ``cpus`` only."""
+               name: str = "driver", cpus: list[int] | None = None, parent: int | None = None) -> int:
+    """The cell's driver on the bus in real time until SIGINT/SIGTERM (or, with ``parent``, until
+    that process is gone); the emulated cell starts with the arm home and every object at its
+    home, or with ``problem`` in validation problem ``problem``'s initial state; on ``cpus`` only."""
     from skillcell.bus.driver_node import DriverNode
     pin_to(cpus)
     driver = load_driver(cell, gui=gui)
     if problem is not None:
-        p = draw_problem(cell, "validation", problem, PROBLEM_SEED, driver)
-        driver.reset(cell.robot.home, cell.robot.gripper_max, p.initial)
+        objects = draw_problem(cell, "validation", problem, PROBLEM_SEED, driver).initial
+    else:
+        objects = home_placements(cell)
+    driver.reset(cell.robot.home, cell.robot.gripper_max, objects)
     session = open_session(cell, "driver")
     node = DriverNode(cell, driver, session, name)
     stop = threading.Event()
     _until_signalled(stop)
+    if parent is not None:
+        _watch_parent(parent, stop)
     loop = threading.Thread(target=node.run, daemon=True)
     loop.start()
     print(f"driver {name} of {cell.name}: {cell.driver.plugin} at {cell.driver.control_rate_hz:g} Hz "
@@ -148,9 +167,10 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
 
 def driver_command(cell: Cell, problem: int | None, gui: bool | None, cpus: list[int] | None = None
                    ) -> list[str]:
-    """The command line of ``skillcell driver`` for ``cell`` (its own process: the driver's
-    control loop then never waits on the kernel's interpreter)."""
-    cmd = [sys.executable, "-m", "skillcell", "driver", str(cell.path)]
+    """The command line of ``skillcell driver`` for ``cell``, a child of this process that ends
+    when this one does (its own process: the driver's control loop then never waits on the
+    kernel's interpreter)."""
+    cmd = [sys.executable, "-m", "skillcell", "driver", str(cell.path), "--parent", str(os.getpid())]
     if problem is not None:
         cmd += ["--problem", str(problem)]
     if gui:
@@ -162,7 +182,6 @@ def driver_command(cell: Cell, problem: int | None, gui: bool | None, cpus: list
 
 def split_cpus() -> tuple[list[int], list[int]] | None:
     """CPUs for the kernel and for the driver, one apart from the other, or ``None`` with one CPU."""
-    import os
     available = sorted(os.sched_getaffinity(0))
     return None if len(available) < 2 else (available[1:], available[:1])
 

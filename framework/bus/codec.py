@@ -1,9 +1,13 @@
 """Bus payloads: JSON (UTF-8) objects validated against their schema at both ends. A payload that
-does not parse or validate raises :class:`BusMessageError`, which says what and where."""
+does not parse or validate raises :class:`BusMessageError`, which says what and where: besides
+the schema, a payload is refused when it is larger than ``MAX_PAYLOAD`` bytes, nested deeper than
+the interpreter parses, repeats a key, or holds a non-finite number (``NaN``, ``Infinity``,
+``1e999``) or an integer of more than ``MAX_DIGITS`` digits."""
 
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -12,9 +16,42 @@ from skillcell.errors import SkillcellError
 from skillcell.schema import validate
 from skillcell.state import CellState
 
+MAX_PAYLOAD = 1 << 22   # bytes of one message
+MAX_DIGITS = 20         # of an integer (a 64-bit one has at most 20)
+
 
 class BusMessageError(SkillcellError):
     """A malformed or unknown message on the bus."""
+
+
+def _finite(text: str) -> float:
+    x = float(text)
+    if not math.isfinite(x):
+        raise ValueError(f"non-finite number {text[:20]}")
+    return x
+
+
+def _bounded_int(text: str) -> int:
+    if len(text.lstrip("-")) > MAX_DIGITS:
+        raise ValueError(f"integer of {len(text)} digits")
+    return int(text)
+
+
+def _no_constant(text: str) -> float:
+    raise ValueError(f"non-finite number {text}")
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        twice = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise ValueError(f"key {twice[:40]!r} given twice")
+    return d
+
+
+_STRICT = json.JSONDecoder(parse_float=_finite, parse_int=_bounded_int, parse_constant=_no_constant,
+                           object_pairs_hook=_unique_keys)
 
 
 def encode(message: dict[str, Any], schema: str | None = None) -> bytes:
@@ -26,9 +63,13 @@ def encode(message: dict[str, Any], schema: str | None = None) -> bytes:
 
 def decode(payload: bytes, schema: str, key: str) -> dict[str, Any]:
     """The message in ``payload`` received on ``key``; raises :class:`BusMessageError`."""
+    if len(payload) > MAX_PAYLOAD:
+        raise BusMessageError(f"message on {key} is {len(payload)} bytes, more than {MAX_PAYLOAD}")
     try:
-        message = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        message = _STRICT.decode(payload.decode())
+    except RecursionError:
+        raise BusMessageError(f"message on {key} is nested too deeply") from None
+    except ValueError as e:   # UnicodeDecodeError and JSONDecodeError are ValueErrors
         raise BusMessageError(f"message on {key} is not JSON: {e}") from None
     try:
         validate(message, schema, what=f"message on {key} ({schema})")

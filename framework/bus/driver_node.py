@@ -1,10 +1,15 @@
 """A device driver on the bus, in real time: every control period it applies the newest joint
-reference (``cmd/joints``), steps the device one cycle and publishes what it observes
-(``state/observed``, numbered by cycle). It declares its liveliness token, and it holds the arm
-where it is, ignoring references until ``cmd/resume``, on ``cmd/stop`` (from the cycle after the
-stop arrives) and when the kernel's token disappears; each hold and release is an event
-(``events/driver_held``, ``events/driver_released``), as are malformed references
-(``events/driver_error``, at most one a second).
+reference (``cmd/joints``) through its safety layer (:mod:`skillcell.execution.safety`: within
+the arm's position, velocity, acceleration and jerk limits whoever sent it), steps the device one
+cycle and publishes what it observes (``state/observed``, numbered by cycle).
+
+It declares its liveliness token, and it brakes the arm to a stop and holds it, ignoring
+references until a valid ``cmd/resume``, on ``cmd/stop`` (from the cycle after the stop
+arrives; any message there stops) and when the kernel's token disappears (then a resume is
+refused until a kernel is back). Each hold and release is an event (``events/driver_held``,
+``events/driver_released``); malformed or refused messages and limited references are
+``events/driver_error`` and ``events/driver_limited``, at most one a second per key and kind,
+with the count.
 """
 
 from __future__ import annotations
@@ -18,11 +23,13 @@ import zenoh
 
 from skillcell.bus.codec import BusMessageError, decode, encode, state_message
 from skillcell.bus.keys import Keys
+from skillcell.bus.reports import Throttled
 from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
 from skillcell.execution.driver import Driver
+from skillcell.execution.safety import SafetyLayer, robot_limits
 
-ERROR_EVERY_S = 1.0   # s between two reports of malformed references
+ERROR_EVERY_S = 1.0   # s between two reports of one kind of trouble on one key
 CATCH_UP_S = 0.05     # s behind schedule the loop still catches up on (cycles back to back)
 ROUND_TRIPS = 4096    # states remembered for timing the references that answer them
 
@@ -34,11 +41,13 @@ class DriverNode:
         self.cell, self.driver, self.session = cell, driver, session
         self.keys = Keys(cell.name)
         self._lock = threading.Lock()
-        self._reference: tuple[np.ndarray, float] | None = None
+        self._reference: np.ndarray | None = None   # (8,) joints and finger gap
+        self._fresh = False                         # it arrived since the last cycle
         self._stop_reason: str | None = None      # a stop waiting for the next cycle
         self._stop_seq = -1                       # the cycle it arrived in
         self._stopped = False
         self._resume = False
+        self._kernel_alive = False
         self._closing = threading.Event()
         self.seq = 0
         self.overruns = 0                         # cycles that started later than one period late
@@ -46,34 +55,41 @@ class DriverNode:
         self.round_trips: list[float] = []        # s from a state to the first reference answering it
         self.references = 0                       # references received
         self.references_lost = 0                  # gaps in their numbers
+        self.limited = 0                          # cycles whose reference the safety layer changed
         self._last_reference = -1
+        state = driver.state()
+        self.safety = SafetyLayer(robot_limits(cell.robot), driver.control_period,
+                                  np.r_[state.joints, state.gripper_command])
         self._state_pub = session.declare_publisher(self.keys.state)
         self._event_pubs: dict[str, zenoh.Publisher] = {}
-        self._refused_since = 0          # malformed references not yet reported
-        self._reported = -np.inf         # time.monotonic() of the last error event
+        self.errors = Throttled(self._report("driver_error"), ERROR_EVERY_S)
+        self._limits = Throttled(self._report("driver_limited"), ERROR_EVERY_S)
         self._subs = [
             session.declare_subscriber(self.keys.cmd("joints"), self._on_joints),
-            session.declare_subscriber(self.keys.cmd("stop"), lambda s: self._request_stop("operator stop")),
+            session.declare_subscriber(self.keys.cmd("stop"), self._on_stop),
             session.declare_subscriber(self.keys.cmd("resume"), self._on_resume),
-            session.liveliness().declare_subscriber(self.keys.alive_kernel, self._on_kernel),
+            session.liveliness().declare_subscriber(self.keys.alive_kernel, self._on_kernel,
+                                                    history=True),
         ]
-        self._token = session.liveliness().declare_token(self.keys.alive_driver(name))
+        self._token = session.liveliness().declare_token(
+            self.keys.alive_driver(name, str(session.info.zid())))
 
     # -- callbacks (zenoh's threads: they only record; the device is touched in run()) ----------
-    def _on_joints(self, sample: zenoh.Sample) -> None:
+    def _decoded(self, sample: zenoh.Sample, schema: str) -> dict[str, Any] | None:
+        key = str(sample.key_expr)
         try:
-            m = decode(sample.payload.to_bytes(), "bus-joints", str(sample.key_expr))
-        except BusMessageError as e:   # reported at most once a second, with the count
-            self._refused_since += 1
-            if time.monotonic() - self._reported >= ERROR_EVERY_S:
-                self._reported = time.monotonic()
-                self._event("driver_error", reason=str(e), key=str(sample.key_expr),
-                            details={"refused": self._refused_since})
-                self._refused_since = 0
+            return decode(sample.payload.to_bytes(), schema, key)
+        except BusMessageError as e:
+            self.errors(key, e.field or "message", str(e))
+            return None
+
+    def _on_joints(self, sample: zenoh.Sample) -> None:
+        m = self._decoded(sample, "bus-joints")
+        if m is None:
             return
         now = time.perf_counter()
         with self._lock:
-            self._reference = (np.asarray(m["joints"], float), float(m["gripper"]))
+            self._reference, self._fresh = np.r_[m["joints"], m["gripper"]], True
             self.references += 1
             if m["seq"] > self._last_reference + 1 and self._last_reference >= 0:
                 self.references_lost += m["seq"] - self._last_reference - 1
@@ -83,18 +99,37 @@ class DriverNode:
                 self.round_trips.append(now - self.published[k % ROUND_TRIPS])
                 self.published[k % ROUND_TRIPS] = np.nan   # the first answer counts
 
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        m = self._decoded(sample, "bus-command")   # a malformed stop still stops
+        self._request_stop("operator stop" if m is None else m.get("reason", "operator stop"))
+
     def _request_stop(self, reason: str) -> None:
         with self._lock:
             self._stop_reason, self._stop_seq = reason, self.seq
             self._reference = None
 
     def _on_resume(self, sample: zenoh.Sample) -> None:
+        if self._decoded(sample, "bus-command") is None:
+            return
         with self._lock:
-            self._resume = True
+            if not self._kernel_alive:
+                refused = True
+            else:
+                refused, self._resume = False, True
+        if refused:
+            self.errors(str(sample.key_expr), "no kernel", "resume refused: no kernel is alive")
 
     def _on_kernel(self, sample: zenoh.Sample) -> None:
-        if sample.kind == zenoh.SampleKind.DELETE:
+        alive = sample.kind != zenoh.SampleKind.DELETE
+        with self._lock:
+            self._kernel_alive = alive
+        if not alive:
             self._request_stop("kernel lost")
+
+    def _report(self, kind: str):
+        def report(key: str, trouble: str, reason: str, count: int) -> None:
+            self._event(kind, reason=reason, key=key, details={"kind": trouble, "count": count})
+        return report
 
     def _event(self, kind: str, **fields: Any) -> None:
         with self._lock:
@@ -105,15 +140,13 @@ class DriverNode:
 
     # -- the control loop ------------------------------------------------------------------------
     def cycle(self) -> None:
-        """One control cycle: apply the reference (or hold), step, publish the state."""
+        """One control cycle: the reference through the safety layer (or a hold), a step, the state
+        published."""
         with self._lock:
-            reference, stop, resume = self._reference, self._stop_reason, self._resume
-            self._stop_reason, self._resume = None, False
-            if stop:
-                self._reference = None
+            reference, fresh, stop, resume = self._reference, self._fresh, self._stop_reason, \
+                self._resume
+            self._stop_reason, self._resume, self._fresh = None, False, False
         if stop is not None:
-            held = self.driver.state()
-            self.driver.command(held.joints, held.gripper_command)   # hold where it is now
             if not self._stopped:
                 self._event("driver_held", reason=stop,
                             details={"arrived_at_seq": self._stop_seq, "at_seq": self.seq})
@@ -121,13 +154,22 @@ class DriverNode:
         elif resume and self._stopped:
             self._stopped = False
             self._event("driver_released", details={"at_seq": self.seq})
-        elif reference is not None and not self._stopped:
-            self.driver.command(*reference)
+        if self._stopped:
+            self._command(self.safety.hold())
+        elif reference is not None:
+            limited = self.safety.apply(reference, fresh)
+            if limited.reason is not None:
+                self.limited += 1
+                self._limits(self.keys.cmd("joints"), limited.reason, f"reference {limited.reason}")
+            self._command(limited.command)
         self.driver.step(1)
         message = encode(state_message(self.driver.state(), self.seq, self._stopped))
         self.published[self.seq % ROUND_TRIPS] = time.perf_counter()
         self._state_pub.put(message)
         self.seq += 1
+
+    def _command(self, command: np.ndarray) -> None:
+        self.driver.command(command[:7], float(command[7]))
 
     def run(self, duration: float | None = None) -> None:
         """Cycle at the control rate until :meth:`close` (or ``duration`` s)."""
@@ -138,7 +180,11 @@ class DriverNode:
         while not self._closing.is_set():
             if duration is not None and time.perf_counter() - start >= duration:
                 break
-            self.cycle()
+            try:
+                self.cycle()
+            except Exception as e:   # nothing stops the loop: the next cycles hold, reported
+                self._request_stop(f"driver fault: {type(e).__name__}: {e}")
+                self.errors(self.keys.state, type(e).__name__, f"control cycle failed: {e}")
             due += period
             delay = due - time.perf_counter()
             if delay > 0:

@@ -14,7 +14,7 @@ explain            each decision with alternatives, scores    kernel            
 plan (query)       what the GTN would do next from now        kernel                 bus-plan
 status (query)     the kernel's state, goal, driver           kernel                 bus-status
 alive/kernel       liveliness token                           kernel
-alive/driver/<n>   liveliness token                           driver
+alive/driver/*/*   liveliness token: <name>/<zenoh session>   driver
 =================  =========================================  =====================  ===========
 """
 
@@ -74,12 +74,18 @@ class Keys:
     def alive_kernel(self) -> str:
         return f"{self.prefix}/alive/kernel"
 
-    def alive_driver(self, name: str) -> str:
-        return f"{self.prefix}/alive/driver/{name}"
+    def alive_driver(self, name: str, session: str) -> str:
+        """The token of driver ``name`` whose zenoh session id is ``session``."""
+        return f"{self.prefix}/alive/driver/{name}/{session}"
 
     @property
     def alive_drivers(self) -> str:
-        return f"{self.prefix}/alive/driver/*"
+        return f"{self.prefix}/alive/driver/*/*"
+
+    def driver_of(self, token: str) -> tuple[str, str]:
+        """``(name, session id)`` of a driver's token key."""
+        name, session = self.relative(token).split("/")[2:4]
+        return name, session
 
     def relative(self, key: str) -> str:
         """``key`` without the cell's prefix (``cmd/goal``), or ``key`` itself if not under it."""

@@ -2,24 +2,39 @@
 whose state is the newest ``state/observed`` message and whose commands go out on
 ``cmd/joints``. :meth:`BusDriver.step` waits for the driver's next cycles, so the same motion
 code that runs a simulator in lock-step runs a cell in real time at the driver's rate.
+
+A state is taken only from the zenoh session of the driver found by liveliness (``source``: the
+first driver token seen; a second driver while it lives is refused and reported; the session id
+is in each sample's timestamp), numbered after the state before
+and not further ahead than the time since allows, and plausible: no joint moved faster than
+``JUMP_SHARE`` times its velocity limit since the state before, unit quaternions. Anything
+else is refused and reported, never planned on.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import zenoh
 
 from skillcell.bus.codec import BusMessageError, decode, encode, state_from_message
 from skillcell.bus.keys import Keys
+from skillcell.bus.reports import ReportFn, Throttled
 from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.state import CellState
 
+DriverChange = Callable[[str, str, str, str], None]   # (found|lost|refused, name, session, why)
+
 TIMEOUT_CYCLES = 1000   # control periods without a new state before the driver is called lost
+JUMP_SHARE = 2.0        # a joint faster than this share of its velocity limit is implausible
+JUMP_SLACK = 0.02       # rad a joint may move beyond that (the simulator's contact pushes)
+AHEAD_SLACK = 1000      # cycles a state's number may run ahead of the time since the one before
+UNIT = 1e-3             # tolerance on a quaternion's norm
 
 
 class DriverLost(RuntimeError):
@@ -30,7 +45,8 @@ class DriverLost(RuntimeError):
 class BusDriver:
     """The driver of ``cell`` over ``session``."""
 
-    def __init__(self, cell: Cell, session: zenoh.Session, timeout_cycles: int = TIMEOUT_CYCLES) -> None:
+    def __init__(self, cell: Cell, session: zenoh.Session, timeout_cycles: int = TIMEOUT_CYCLES,
+                 report: ReportFn | None = None, on_change: DriverChange | None = None) -> None:
         realtime_gil()   # the motion loop waits on states that zenoh's callbacks deliver
         self.cell = cell
         self.keys = Keys(cell.name)
@@ -40,27 +56,93 @@ class BusDriver:
         self._state: CellState | None = None
         self._seq = -1
         self.commands = 0
-        self.refused = 0        # state messages that did not validate
+        self.refused = 0        # state messages refused (malformed, foreign, implausible)
         self.received = 0       # state messages taken
+        self.source: str | None = None   # zenoh session id of the driver states are taken from
+        self._max_speed = JUMP_SHARE * np.asarray(cell.robot.limits.velocity, float)
+        self._report = Throttled(report or (lambda *a: None))
+        self._on_change = on_change or (lambda *a: None)
         self.lost_states = 0    # gaps in their numbers
         self.lost: str | None = None   # set from outside (liveliness) to fail the next wait
         self.last_received: float | None = None   # time.monotonic() of the newest state
         self._pub = session.declare_publisher(self.keys.cmd("joints"))
         self._sub = session.declare_subscriber(self.keys.state, self._on_state)
+        self._tokens = session.liveliness().declare_subscriber(self.keys.alive_drivers,
+                                                               self._on_token, history=True)
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        name, session = self.keys.driver_of(str(sample.key_expr))
+        if sample.kind == zenoh.SampleKind.DELETE:
+            if session != self.source:
+                return
+            self.lost = f"driver {name} of {self.cell.name} disappeared"
+            self.take_from(None)
+            self._on_change("lost", name, session, self.lost)
+        elif self.source is None:
+            self.lost = None
+            self.take_from(session)
+            self._on_change("found", name, session, "")
+        elif session != self.source:
+            self._on_change("refused", name, session,
+                            f"a second driver ({name}, session {session}) refused: states are "
+                            f"taken from session {self.source} only")
 
     def _on_state(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        stamp = sample.timestamp
+        sender = None if stamp is None else str(stamp.get_id())
+        if sender is None or sender != self.source:
+            self._refuse(key, "foreign", f"state from session {sender}, not the driver's "
+                         f"({self.source})")
+            return
         try:
-            m = decode(sample.payload.to_bytes(), "bus-state", str(sample.key_expr))
-        except BusMessageError:
-            self.refused += 1
+            m = decode(sample.payload.to_bytes(), "bus-state", key)
+        except BusMessageError as e:
+            self._refuse(key, "malformed", str(e))
             return
         state = state_from_message(m)
+        with self._cond:
+            why = self._implausible(m["seq"], state)
+            if why is not None:
+                self.refused += 1
+        if why is not None:
+            self._report(key, "implausible", f"state {m['seq']} refused: {why}")
+            return
         with self._cond:
             self.received += 1
             if self._seq >= 0 and m["seq"] > self._seq + 1:
                 self.lost_states += m["seq"] - self._seq - 1
             self._state, self._seq, self.last_received = state, m["seq"], time.monotonic()
             self._cond.notify_all()
+
+    def _refuse(self, key: str, kind: str, reason: str) -> None:
+        with self._cond:
+            self.refused += 1
+        self._report(key, kind, reason)
+
+    def _implausible(self, seq: int, state: CellState) -> str | None:
+        """Why the state numbered ``seq`` cannot follow the one before, or ``None``."""
+        norms = [np.linalg.norm(state.ee[3:])] + [np.linalg.norm(p[3:]) for p in state.objects.values()]
+        if np.any(np.abs(np.asarray(norms) - 1) > UNIT):
+            return "a quaternion is not of unit norm"
+        if set(state.objects) != set(self.cell.objects):
+            return "its objects are not the cell's"
+        if self._state is None:
+            return None
+        if seq <= self._seq:
+            return f"numbered {seq}, not after {self._seq}"
+        elapsed = time.monotonic() - self.last_received
+        if seq - self._seq > elapsed / self.control_period * 2 + AHEAD_SLACK:
+            return f"numbered {seq}, too far ahead of {self._seq} after {elapsed:.3f} s"
+        dt = (seq - self._seq) * self.control_period
+        if np.any(np.abs(state.joints - self._state.joints) > self._max_speed * dt + JUMP_SLACK):
+            return "a joint moved faster than the arm can"
+        return None
+
+    def take_from(self, source: str | None) -> None:
+        """Take states from the zenoh session ``source`` only (``None``: from none), anew."""
+        with self._cond:
+            self.source, self._state, self._seq = source, None, -1
 
     @property
     def seq(self) -> int:
@@ -95,5 +177,6 @@ class BusDriver:
                              "state wanted (skillcell driver CELL --problem K)")
 
     def close(self) -> None:
+        self._tokens.undeclare()
         self._sub.undeclare()
         self._pub.undeclare()

@@ -39,6 +39,7 @@ def zenoh_config(cell: Cell, role: str) -> zenoh.Config:
                              field="/bus/zenoh_config") from None
     conf.insert_json5("mode", json.dumps(bus.mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    conf.insert_json5("timestamping/enabled", "true")   # a sample's timestamp names its session
     if role == "kernel":
         conf.insert_json5("listen/endpoints", json.dumps(listen))
         conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
