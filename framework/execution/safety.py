@@ -80,6 +80,9 @@ class SafetyLayer:
         self._inp.max_acceleration = limits.acceleration.tolist()
         self._inp.max_jerk = limits.jerk.tolist()
         self._inp.synchronization = Synchronization.No   # every axis brakes as fast as it can
+        slack = 1 + TOLERANCE
+        self._bounds = (limits.velocity * slack, limits.acceleration * slack, limits.jerk * slack)
+        self._stopping = limits.braking_distance(self._bounds[0], self._bounds[1])   # the longest
         self.reset(position)
 
     def reset(self, position: np.ndarray) -> None:
@@ -104,7 +107,10 @@ class SafetyLayer:
             return Limited(self.hold(), f"not {self.n} finite numbers")
         breach, reason = self._breach(r)
         if reason is None:
-            self._commanded(r, np.ones(self.n, bool))
+            v = (r - self.position) / self.dt
+            a = (v - self.velocity) / self.dt
+            self.position, self.velocity, self.acceleration = r, v, a
+            self._motion = (v + a * self.dt / 2, a)   # at the sample, as _commanded has it
             self._previous = r
             return Limited(r, None)
         lim = self.limits
@@ -121,22 +127,22 @@ class SafetyLayer:
     def _breach(self, r: np.ndarray) -> tuple[np.ndarray, str | None]:
         """(n,) the axes whose reference ``r`` breaks a limit from the last command, and the
         first limit broken (``None``: none)."""
-        lim, dt, slack = self.limits, self.dt, 1 + TOLERANCE
-        v = (r - self.position) / dt
-        a = (v - self.velocity) / dt
+        lim, rate = self.limits, 1 / self.dt
+        v = (r - self.position) * rate
+        a = (v - self.velocity) * rate
+        checks = [("past a position limit", (r < lim.lower) | (r > lim.upper)),
+                  ("faster than the velocity limit", np.abs(v) > self._bounds[0]),
+                  ("beyond the acceleration limit", np.abs(a) > self._bounds[1]),
+                  ("beyond the jerk limit", np.abs(a - self.acceleration) * rate > self._bounds[2])]
         reach = np.where(v > 0, lim.upper - r, r - lim.lower)
-        checks = (("past a position limit", (r < lim.lower) | (r > lim.upper)),
-                  ("faster than the velocity limit", np.abs(v) > lim.velocity * slack),
-                  ("beyond the acceleration limit", np.abs(a) > lim.acceleration * slack),
-                  ("beyond the jerk limit", np.abs(a - self.acceleration) / dt > lim.jerk * slack),
-                  ("too fast to stop before a position limit", lim.braking_distance(v, a) > reach))
-        breach = np.zeros(self.n, bool)
-        reason = None
-        for text, axes in checks:
-            if reason is None and axes.any():
-                reason = text
-            breach |= axes
-        return breach, reason
+        near = reach < self._stopping   # only there can an axis be too fast to stop in time
+        if near.any():
+            checks.append(("too fast to stop before a position limit",
+                           near & (lim.braking_distance(v, a) > reach)))
+        breach = np.logical_or.reduce([axes for _, axes in checks])
+        if not breach.any():
+            return breach, None
+        return breach, next(text for text, axes in checks if axes.any())
 
     def _commanded(self, q: np.ndarray, axes: np.ndarray,
                    motion: tuple[np.ndarray, np.ndarray] | None = None) -> None:
