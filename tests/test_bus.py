@@ -33,6 +33,7 @@ from skillcell.errors import SkillcellError
 from skillcell.operate import problem_goal
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
 SAME_STANCE = 0      # validation problem 0 (seed 0): the letter stays flat, Pi_Fl Ro_Fl Tr_Fl Reset
 SECOND = 4           # another goal, pursued from wherever the first left the letter
 START_S = 60.0       # s for a process to come up

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from skillcell.bus.codec import decode
 from skillcell.bus.keys import Keys
@@ -20,6 +21,7 @@ from skillcell.config import load_cell
 from skillcell.placement import home_placements
 
 ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
 START_S = 60.0
 
 

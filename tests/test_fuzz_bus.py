@@ -10,11 +10,13 @@ import json
 import math
 from typing import Any
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from skillcell.bus.codec import BusMessageError, decode, state_from_message
 
+pytestmark = pytest.mark.slow
 SCHEMAS = ("bus-joints", "bus-state", "bus-goal", "bus-command", "bus-event", "bus-explain",
            "bus-plan", "bus-status")
 VALID = {
