@@ -209,6 +209,9 @@ def main(argv: list[str] | None = None) -> int:
     period = 1.0 / cell.driver.control_rate_hz
     speed = np.abs(np.diff(q, axis=0)) / (np.diff(seq)[:, None] * period) / lim.velocity[:7]
     room = float(min((q - lim.lower[:7]).min(), (lim.upper[:7] - q).min()))
+    if len(speed):
+        at, joint = np.unravel_index(np.argmax(speed), speed.shape)
+        print(f"  peak speed: joint {joint + 1} at state {seq[at + 1]}, gap {seq[at + 1] - seq[at]}")
     figures = {"seconds": args.seconds, "seed": args.seed, "sent": dict(sent),
                "messages_sent": sum(v for k, v in sent.items() if k != "queries"),
                "answered": {"events": dict(kinds), **answered},

@@ -5,8 +5,10 @@ cycle and publishes what it observes (``state/observed``, numbered by cycle).
 
 It declares its liveliness token, and it brakes the arm to a stop and holds it, ignoring
 references until a valid ``cmd/resume``, on ``cmd/stop`` (from the cycle after the stop
-arrives; any message there stops) and when the kernel's token disappears (then a resume is
-refused until a kernel is back). Each hold and release is an event (``events/driver_held``,
+arrives; any message there stops), when the kernel's token disappears (then a resume is
+refused until a kernel is back), and where the arm is when a joint lags its command by more
+than ``TRACKING_LIMIT`` or moves faster than ``OVERSPEED`` times its limit (a protective stop:
+the arm is blocked, or pushed in a collision). Each hold and release is an event (``events/driver_held``,
 ``events/driver_released``); malformed or refused messages and limited references are
 ``events/driver_error`` and ``events/driver_limited``, at most one a second per key and kind,
 with the count.
@@ -28,8 +30,11 @@ from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
 from skillcell.execution.driver import Driver
 from skillcell.execution.safety import SafetyLayer, robot_limits
+from skillcell.state import CellState
 
 ERROR_EVERY_S = 1.0   # s between two reports of one kind of trouble on one key
+TRACKING_LIMIT = 0.2  # rad a joint may lag its command before the driver stops the arm
+OVERSPEED = 1.2       # times its velocity limit a joint may move before the driver stops the arm
 CATCH_UP_S = 0.05     # s behind schedule the loop still catches up on (cycles back to back)
 ROUND_TRIPS = 4096    # states remembered for timing the references that answer them
 
@@ -56,6 +61,9 @@ class DriverNode:
         self.references = 0                       # references received
         self.references_lost = 0                  # gaps in their numbers
         self.limited = 0                          # cycles whose reference the safety layer changed
+        self.protective_stops = 0                 # stops for a lagging or pushed arm
+        self._measured: np.ndarray | None = None  # the joints measured in the cycle before
+        self._max_speed = np.asarray(cell.robot.limits.velocity, float)
         self._last_reference = -1
         state = driver.state()
         self.safety = SafetyLayer(robot_limits(cell.robot), driver.control_period,
@@ -163,10 +171,35 @@ class DriverNode:
                 self._limits(self.keys.cmd("joints"), limited.reason, f"reference {limited.reason}")
             self._command(limited.command)
         self.driver.step(1)
-        message = encode(state_message(self.driver.state(), self.seq, self._stopped))
+        state = self.driver.state()
+        self._watch_tracking(state)
+        message = encode(state_message(state, self.seq, self._stopped))
         self.published[self.seq % ROUND_TRIPS] = time.perf_counter()
         self._state_pub.put(message)
         self.seq += 1
+
+    def _watch_tracking(self, state: CellState) -> None:
+        """A protective stop where the arm is, held until a resume, when a joint lags its command
+        by more than ``TRACKING_LIMIT`` rad (blocked, or in a collision) or moves faster than
+        ``OVERSPEED`` times its velocity limit (pushed)."""
+        previous, self._measured = self._measured, state.joints
+        if self._stopped or previous is None:
+            return
+        lag = np.abs(state.joints - self.safety.position[:7])
+        speed = np.abs(state.joints - previous) / self.driver.control_period / self._max_speed
+        if lag.max() > TRACKING_LIMIT:
+            joint = int(np.argmax(lag))
+            why = f"joint {joint + 1} lags its command by {lag[joint]:.3f} rad"
+        elif speed.max() > OVERSPEED:
+            joint = int(np.argmax(speed))
+            why = f"joint {joint + 1} moves at {speed[joint]:.2f} times its velocity limit"
+        else:
+            return
+        self.safety.reset(np.r_[state.joints, state.gripper_command])
+        self._stopped = True
+        self.protective_stops += 1
+        self._event("driver_held", reason=f"protective stop: {why} (blocked, or in a collision)",
+                    details={"arrived_at_seq": self.seq, "at_seq": self.seq})
 
     def _command(self, command: np.ndarray) -> None:
         self.driver.command(command[:7], float(command[7]))
