@@ -273,22 +273,26 @@ def replay_log(path: Path, cell: Cell | None, *, speed: float, keys: str | None,
                wait: float = 1.0) -> int:
     """Print an execution log, or publish it again on ``cell``'s bus (standing in for the
     kernel's endpoint, so run it while the cell's kernel is down), ``wait`` s after opening the
-    session so that subscribers can connect."""
+    session so that subscribers can connect. A cut log is replayed up to the cut, and stderr
+    says how much that was."""
     if printing:
         def emit(key: str, data: bytes) -> None:
             print(key, data.decode())
-        n = replay(path, emit, speed=speed, keys=keys)
+        n, recovery = replay(path, emit, speed=speed, keys=keys)
         print(f"{n} messages", file=sys.stderr)
-        return 0
-    if cell is None:
-        raise SkillcellError("replay onto a bus needs --cell CELL (its bus settings); or --print")
-    session = open_session(cell, "kernel")
-    time.sleep(wait)
-    try:
-        n = replay(path, lambda key, data: session.put(key, data), speed=speed, keys=keys)
-    finally:
-        session.close()
-    print(f"{n} messages replayed from {path}", file=sys.stderr)
+    else:
+        if cell is None:
+            raise SkillcellError("replay onto a bus needs --cell CELL (its bus settings); or "
+                                 "--print")
+        session = open_session(cell, "kernel")
+        time.sleep(wait)
+        try:
+            n, recovery = replay(path, lambda key, data: session.put(key, data), speed=speed,
+                                 keys=keys)
+        finally:
+            session.close()
+        print(f"{n} messages replayed from {path}", file=sys.stderr)
+    if recovery.damage is not None:
+        print(f"{path}: {recovery.describe()} (`skillcell log repair {path}` rewrites it whole)",
+              file=sys.stderr)
     return 0
-
-

@@ -3,8 +3,9 @@ with its payload's JSON Schema (encoding ``jsonschema``, message encoding ``json
 opens it; and replayed onto a bus with the recorded timing.
 
 A message that does not validate is not written to its key's channel (its refusal, an
-``events/error``, is). The file is written in chunks as it goes and finished on close, so a
-recorder killed halfway leaves the chunks before.
+``events/error``, is). The file is written in chunks as it goes, one at least every
+:data:`FLUSH_S`, and finished on close; a log read back is streamed, footer or not, so a
+recorder killed halfway leaves a log that replays up to its last whole chunk.
 """
 
 from __future__ import annotations
@@ -16,18 +17,19 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import zenoh
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.records import Message
 from mcap.writer import CompressionType, Writer
 
 from skillcell import __version__
 from skillcell.bus.codec import BusMessageError, decode
 from skillcell.bus.keys import Keys
 from skillcell.errors import SkillcellError
+from skillcell.mcapfiles import McapStream, Recovery
 from skillcell.schema import schema
 
 PROFILE = "skillcell-bus"
-CHUNK = 1 << 20   # bytes per MCAP chunk
+CHUNK = 1 << 20   # bytes per MCAP chunk at most
+FLUSH_S = 0.25    # s between chunks at most: what a killed recorder loses
 
 
 class BusRecorder:
@@ -45,8 +47,16 @@ class BusRecorder:
         self._channels: dict[str, int] = {}
         self.written = 0
         self.refused = 0
-        self._closed = False
+        self._closed = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_every, daemon=True)
+        self._flusher.start()
         self._sub = session.declare_subscriber(self.keys.all, self._on_sample)
+
+    def _flush_every(self) -> None:
+        while not self._closed.wait(FLUSH_S):
+            with self._lock:
+                if not self._closed.is_set():
+                    self._mcap.flush()   # the chunk so far, on disk
 
     def _channel(self, key: str, name: str) -> int:
         if name not in self._schemas:
@@ -67,56 +77,64 @@ class BusRecorder:
         except BusMessageError:
             self.refused += 1
             return
-        now = time.time_ns()
         with self._lock:
-            if self._closed:
+            if self._closed.is_set():
                 return
+            now = time.time_ns()   # under the lock: file order is log-time order
             self._mcap.add_message(self._channel(key, name), log_time=now, data=data, publish_time=now)
             self.written += 1
 
     def close(self) -> None:
         self._sub.undeclare()
         with self._lock:
-            if self._closed:
+            if self._closed.is_set():
                 return
-            self._closed = True
+            self._closed.set()
             self._mcap.finish()
             self._file.close()
+        self._flusher.join()
 
 
-def read_log(path: str | Path) -> Iterator[tuple[str, int, bytes]]:
-    """``(key, log time ns, payload)`` of every message of a bus log, in log-time order."""
-    path = Path(path)
-    if not path.is_file():
-        raise SkillcellError("no such execution log", path=path)
-    try:
-        with open(path, "rb") as f:
-            reader = make_reader(f)
-            header = reader.get_header()
-            if header.profile != PROFILE:
-                raise SkillcellError(f"not a skillcell bus log (MCAP profile {header.profile!r}, "
-                                     f"expected {PROFILE!r})", path=path)
-            for _, channel, message in reader.iter_messages(log_time_order=True):
-                yield channel.topic, message.log_time, message.data
-    except (McapError, ValueError, EOFError) as e:
-        raise SkillcellError(f"execution log is damaged or cut: {type(e).__name__}: {e}", path=path) from None
+def open_log(path: str | Path) -> McapStream:
+    """An execution log opened for a stream read (:class:`~skillcell.mcapfiles.McapStream`);
+    refused if it is not MCAP, is cut inside its header, or is of another profile."""
+    log = McapStream(path, "execution log")
+    if log.header is None:
+        log.close()
+        raise SkillcellError(f"execution log is cut or damaged inside its MCAP header, nothing to "
+                             f"replay ({log.recovery.damage})", path=log.path)
+    if log.header.profile != PROFILE:
+        log.close()
+        raise SkillcellError(f"not a skillcell bus log (MCAP profile {log.header.profile!r}, "
+                             f"expected {PROFILE!r})", path=log.path)
+    return log
+
+
+def log_messages(log: McapStream) -> Iterator[tuple[str, int, bytes]]:
+    """``(key, log time ns, payload)`` of every message of ``log`` up to any damage, in file
+    order (log-time order, as :class:`BusRecorder` writes)."""
+    for r in log.records():
+        if isinstance(r, Message):
+            yield log.channels[r.channel_id].topic, r.log_time, r.data
 
 
 def replay(path: str | Path, emit: Callable[[str, bytes], None], speed: float = 1.0,
-           keys: str | None = None) -> int:
+           keys: str | None = None) -> tuple[int, Recovery]:
     """Send each message of the log at ``path`` to ``emit(key, payload)`` with its recorded
     spacing divided by ``speed`` (0: as fast as possible); only keys containing ``keys`` if
-    given. Returns how many were sent."""
+    given. Returns how many were sent and how much of the log was read (all of it unless
+    the log is cut or damaged)."""
     start_wall, start_log, sent = time.perf_counter(), None, 0
-    for key, t, data in read_log(path):
-        if keys is not None and keys not in key:
-            continue
-        if start_log is None:
-            start_log = t
-        if speed > 0:
-            delay = (t - start_log) / 1e9 / speed - (time.perf_counter() - start_wall)
-            if delay > 0:
-                time.sleep(delay)
-        emit(key, data)
-        sent += 1
-    return sent
+    with open_log(path) as log:
+        for key, t, data in log_messages(log):
+            if keys is not None and keys not in key:
+                continue
+            if start_log is None:
+                start_log = t
+            if speed > 0:
+                delay = (t - start_log) / 1e9 / speed - (time.perf_counter() - start_wall)
+                if delay > 0:
+                    time.sleep(delay)
+            emit(key, data)
+            sent += 1
+    return sent, log.recovery
