@@ -103,17 +103,26 @@ def _demos_show(args: argparse.Namespace) -> int:
         print(json.dumps(s, indent=1))
         return 0
     seed = "seed not recorded" if s["seed"] is None else f"seed {s['seed']}"
-    print(f"{s['file']}: cell {s['cell']}, {seed}, {s['demonstrations']} demonstrations "
-          f"(format version {s['format_version']}, written by skillcell {s['skillcell_version']})")
+    if s["cell"] is None:   # a cut file: the metadata record, written last, is lost
+        print(f"{s['file']}: cell, seed, format version unknown (the metadata is cut off), "
+              f"{s['demonstrations']} complete demonstrations")
+    else:
+        print(f"{s['file']}: cell {s['cell']}, {seed}, {s['demonstrations']} demonstrations "
+              f"(format version {s['format_version']}, written by skillcell "
+              f"{s['skillcell_version']})")
+    if s["recovered"] is not None:
+        print(f"  {s['recovered']['line']}; `skillcell log repair {s['file']}` rewrites it whole")
+    if s["repaired"] is not None:
+        print(f"  repaired from {s['repaired']}")
     for skill, k in s["skills"].items():
         d = k["duration_s"]
         print(f"  {skill}: {k['demonstrations']} demonstrations, duration {d['min']:.2f}/"
               f"{d['median']:.2f}/{d['max']:.2f} s (min/median/max), {k['samples']} samples")
         print(f"    objects: {', '.join(k['objects']) or 'none'}; free: {', '.join(k['free']) or 'none'}")
-    discarded = "; ".join(
+    discarded = "unknown" if s["discarded"] is None else "; ".join(
         f"{skill} {sum(counts.values())} (" + ", ".join(f"{r} {n}" for r, n in counts.items()) + ")"
-        for skill, counts in s["discarded"].items())
-    print(f"  discarded: {discarded or 'none'}")
+        for skill, counts in s["discarded"].items()) or "none"
+    print(f"  discarded: {discarded}")
     return 0
 
 

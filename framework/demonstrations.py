@@ -19,7 +19,8 @@ text) and ``discarded`` (JSON text: skill -> reason -> number of discarded demon
 :func:`read_demonstrations` validates every message against its schema and refuses, with a
 :class:`~skillcell.errors.SkillcellError` naming the file and field, a file that is not MCAP,
 of another format or version, truncated or corrupt (saying how many complete demonstrations
-were readable), or whose messages are inconsistent. :class:`DemonstrationWriter` writes to a
+were readable), or whose messages are inconsistent; :func:`summarize` summarises what a cut
+file holds (read as a stream, up to the cut). :class:`DemonstrationWriter` writes to a
 temporary file and renames it when done, so no partial recording is ever left behind.
 """
 
@@ -32,18 +33,18 @@ import secrets
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
+from mcap.records import Message, Metadata
 from mcap.writer import CompressionType, Writer
 
 from skillcell import __version__
 from skillcell.errors import SkillcellError
+from skillcell.mcapfiles import REPAIRED, McapStream, Recovery
 from skillcell.schema import schema, validate
 
 FORMAT = "skillcell-demonstrations"
@@ -51,8 +52,8 @@ FORMAT_VERSION = 2   # 2: the commanded finger gap of every sample
 METADATA = "skillcell"
 CHANNELS = {"/demo": "demo-info", "/state": "demo-state"}   # topic -> schema
 GAP_NS = 1_000_000_000      # ns between the last sample of a demonstration and the next one
-MAGIC = b"\x89MCAP0\r\n"
-# what the mcap library raises on a cut or damaged file (CRC and UTF-8 errors are ValueErrors)
+WHAT = "demonstration recording"
+# what the mcap library's seeking reader raises on a damaged file (CRC, UTF-8: ValueErrors)
 _CORRUPT = (McapError, struct.error, zstandard.ZstdError, ValueError)
 
 
@@ -208,7 +209,7 @@ class DemonstrationWriter:
 def read_demonstrations(path: str | Path, *, skill: str | None = None) -> list[Demonstration]:
     """The demonstrations in the recording ``path`` in file order, only those of ``skill`` if
     given (an empty list if there are none). Every message is checked, whatever ``skill``."""
-    return _read(Path(path), skill)[1]
+    return _read(Path(path), skill).demos
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
@@ -218,7 +219,7 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     Reads only the metadata record when the file has a summary; else (a cut file, for one) the
     whole stream, which says what is wrong."""
     path = Path(path)
-    _check_mcap(path)
+    McapStream(path, WHAT).close()   # refuses what is no MCAP file at all
     try:
         with open(path, "rb") as f:
             reader = SeekingReader(f, validate_crcs=True)
@@ -226,15 +227,18 @@ def read_meta(path: str | Path) -> dict[str, Any]:
                 [m.metadata for m in reader.iter_metadata() if m.name == METADATA]
     except (*_CORRUPT, OSError):   # OSError: a file shorter than a footer cannot seek to it
         records = []                # the full read below says what is wrong
-    return _meta(path, records[0]) if records else _read(path, None)[0]
+    return _meta(path, records[0]) if records else _read(path, None).meta
 
 
 def summarize(path: str | Path) -> dict[str, Any]:
     """What ``skillcell demos show`` prints, as JSON-ready data: cell, seed (the writer's
     ``meta["seed"]``, None if absent), and per skill the number of demonstrations, their
     duration min/median/max in s, samples, objects and free parameters; plus the discarded
-    demonstrations (skill -> reason -> count)."""
-    meta, demos = _read(Path(path), None)
+    demonstrations (skill -> reason -> count). Of a cut or damaged file, the complete
+    demonstrations before the damage, ``recovered`` saying how much that was (``None`` for a
+    whole file), and the metadata ``None`` if it is cut off (it is written last); of a file
+    repaired from a cut one, ``repaired`` says what was recovered then (else ``None``)."""
+    meta, demos, recovery, repaired = _read(Path(path), None, recover=True)
     skills: dict[str, dict[str, Any]] = {}
     for skill in dict.fromkeys(d.skill for d in demos):
         of = [d for d in demos if d.skill == skill]
@@ -246,9 +250,16 @@ def summarize(path: str | Path) -> dict[str, Any]:
             "samples": sum(len(d.t) for d in of),
             "objects": list(dict.fromkeys(o for d in of for o in d.objects)),
             "free": list(dict.fromkeys(f for d in of for f in d.free))}
-    return {"file": str(path), "cell": meta["cell"], "seed": meta["meta"].get("seed"),
-            "format_version": meta["format_version"], "skillcell_version": meta["skillcell_version"],
-            "demonstrations": len(demos), "skills": skills, "discarded": meta["discarded"]}
+    known = meta or dict.fromkeys(("cell", "format_version", "skillcell_version", "discarded"),
+                                  None) | {"meta": {}}
+    recovered = None if recovery.damage is None else {
+        "damage": recovery.damage, "bytes": recovery.end, "of_bytes": recovery.size,
+        "messages": recovery.messages, "span_s": recovery.span_s, "line": recovery.describe()}
+    return {"file": str(path), "cell": known["cell"], "seed": known["meta"].get("seed"),
+            "format_version": known["format_version"],
+            "skillcell_version": known["skillcell_version"], "demonstrations": len(demos),
+            "skills": skills, "discarded": known["discarded"], "recovered": recovered,
+            "repaired": repaired}
 
 
 def _check(demo: Demonstration, path: Path, field: str) -> None:
@@ -311,49 +322,44 @@ def _validate(message: Any, name: str, path: Path, field: str) -> None:
         raise SkillcellError(e.message, path=path, field=f"{field}{inside}", value=e.value) from None
 
 
-def _check_mcap(path: Path) -> None:
-    try:
-        with open(path, "rb") as f:
-            magic = f.read(len(MAGIC))
-    except FileNotFoundError:
-        raise SkillcellError("no such demonstration recording", path=path) from None
-    except OSError as e:
-        raise SkillcellError(f"cannot read the recording ({e.strerror})", path=path) from None
-    if len(magic) < len(MAGIC) and MAGIC.startswith(magic):
-        raise SkillcellError("recording is truncated or corrupt after 0 complete demonstrations "
-                             "(it ends within the MCAP magic)", path=path)
-    if magic != MAGIC:
-        raise SkillcellError("not a demonstration recording: not an MCAP file", path=path)
+class _Read(NamedTuple):
+    meta: dict[str, Any] | None   # None: cut off (only when recovering)
+    demos: list[Demonstration]
+    recovery: Recovery            # how much of the file was read
+    repaired: str | None          # a repaired file: what was recovered of the one it came from
 
 
-def _read(path: Path, skill: str | None) -> tuple[dict[str, Any], list[Demonstration]]:
-    """The metadata and the demonstrations (of ``skill``, if given), every message checked."""
-    _check_mcap(path)
+def _read(path: Path, skill: str | None, *, recover: bool = False) -> _Read:
+    """The metadata and the demonstrations (of ``skill``, if given), every message checked. A
+    cut or damaged file is refused; with ``recover``, only if not one demonstration before the
+    damage is complete, else those are returned, and the metadata if it was read; the same
+    for a file repaired from a cut one."""
     raw: list[tuple[str, bytes]] = []   # (topic, data) of our messages, in file order
-    record = None
-    broken = None
-    topics: dict[int, str] = {}
-    try:
-        with open(path, "rb") as f:
-            for r in StreamReader(f, validate_crcs=True).records:
-                if isinstance(r, Channel):
-                    topics[r.id] = r.topic
-                elif isinstance(r, Message) and topics.get(r.channel_id) in CHANNELS:
-                    raw.append((topics[r.channel_id], r.data))
-                elif isinstance(r, Metadata) and r.name == METADATA:
-                    record = r.metadata
-    except _CORRUPT as e:
-        broken = " ".join(str(e).split()) or type(e).__name__
-    if broken is None:
+    record = repaired = None
+    with McapStream(path, WHAT) as stream:
+        for r in stream.records():
+            topic = stream.channels[r.channel_id].topic if isinstance(r, Message) else None
+            if topic in CHANNELS:
+                raw.append((topic, r.data))
+            elif isinstance(r, Metadata) and r.name == METADATA:
+                record = r.metadata
+            elif isinstance(r, Metadata) and r.name == REPAIRED:
+                repaired = f"{r.metadata.get('source')}: {r.metadata.get('recovered')}"
+    broken = stream.recovery.damage
+    lost = recover and (broken is not None or repaired is not None)   # metadata may be cut off
+    meta = None
+    if (broken is None or recover) and (record is not None or not lost):
         meta = _meta(path, record)   # a version mismatch says more than any message could
     infos, samples = _messages(path, raw)
-    if broken is not None:
-        complete = sum(len(s) == info["samples"] for info, s in zip(infos, samples, strict=True))
-        raise SkillcellError(f"recording is truncated or corrupt after {complete} complete "
-                             f"demonstration{'' if complete == 1 else 's'} ({broken})", path=path)
-    return meta, [_demonstration(path, k, info, rows)
-                  for k, (info, rows) in enumerate(zip(infos, samples, strict=True))
-                  if skill is None or info["skill"] == skill]
+    whole = [k for k, (info, s) in enumerate(zip(infos, samples, strict=True))
+             if len(s) == info["samples"]]
+    if broken is not None and not (recover and whole):
+        n = len(whole)
+        raise SkillcellError(f"recording is truncated or corrupt after {n} complete "
+                             f"demonstration{'' if n == 1 else 's'} ({broken})", path=path)
+    kept = whole if broken is not None else range(len(infos))   # a whole file: all, checked
+    return _Read(meta, [_demonstration(path, k, infos[k], samples[k]) for k in kept
+                        if skill is None or infos[k]["skill"] == skill], stream.recovery, repaired)
 
 
 def _messages(path: Path, raw: list[tuple[str, bytes]]

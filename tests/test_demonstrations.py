@@ -282,10 +282,10 @@ def test_demos_show(recording, capsys):
     assert json.loads(capsys.readouterr().out) == json.loads(json.dumps(summarize(recording)))
 
 
-def test_demos_show_of_a_cut_file_is_one_clear_line(tmp_path, recording, capsys):
+def test_demos_show_of_a_cut_file_says_what_it_recovered(tmp_path, recording, capsys):
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(recording.read_bytes()[:-100])
-    assert main(["demos", "show", str(cut)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith(f"skillcell: error: {cut}: recording is truncated or corrupt after 5 ")
-    assert "\n" not in err
+    cut.write_bytes(recording.read_bytes()[:-100])   # in the summary: every demonstration is there
+    assert main(["demos", "show", str(cut)]) == 0
+    out = capsys.readouterr().out
+    assert "cell table, seed 7, 5 demonstrations" in out
+    assert "cut or damaged at byte" in out and "only the summary is cut" in out
