@@ -5,7 +5,7 @@ loads it back and reproduces the skill in unseen situations; ``skillcell inspect
 model archive and summarises it; ``skillcell demos show`` checks a demonstration recording and
 summarises it per skill; ``skillcell cell check`` validates a cell config and summarises it;
 ``skillcell skill learn|show|run`` learns skill bundles from recordings, summarises one, and runs
-a learned skill on the emulated arm.
+a learned skill on the emulated arm; ``skillcell log repair`` rewrites a cut MCAP file whole.
 Errors a user can cause are printed as one line naming the
 file and field, with exit status 2.
 """
@@ -435,6 +435,16 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--wait", type=float, default=1.0, help="s for subscribers to connect first (default 1)")
     rep.set_defaults(run=_replay)
 
+    log = sub.add_parser("log", help="MCAP files: execution logs and demonstration recordings")
+    log_sub = log.add_subparsers(dest="action", required=True)
+    fix = log_sub.add_parser("repair", help="rewrite a cut or damaged MCAP file whole: every "
+                             "message recovered, with a summary and footer")
+    fix.add_argument("path", type=Path, metavar="FILE", help="the MCAP file")
+    fix.add_argument("--out", type=Path,
+                     help="where to write (default: beside FILE, as <stem>.repaired.mcap)")
+    fix.add_argument("--in-place", action="store_true", help="replace FILE itself")
+    fix.set_defaults(run=_log_repair)
+
     expl = sub.add_parser("explain", help="why the GTN chose what it did: the decisions of solved problems")
     expl.add_argument("episodes", type=Path, help="episodes.json written by skillcell bench")
     expl.add_argument("--problem", type=int, help="only this validation problem")
@@ -499,6 +509,15 @@ def _replay(args: argparse.Namespace) -> int:
     cell = _load(args.cell) if args.cell else None
     return operate.replay_log(args.log, cell, speed=args.speed, keys=args.keys, printing=args.printing,
                               wait=args.wait)
+
+
+def _log_repair(args: argparse.Namespace) -> int:
+    from skillcell.mcapfiles import repair
+    if args.in_place and args.out is not None:
+        raise SkillcellError("--in-place and --out exclude each other")
+    out, recovery = repair(args.path, args.out, in_place=args.in_place)
+    print(f"{args.path}: {recovery.describe()}; written whole to {out}")
+    return 0
 
 
 def _bench(args: argparse.Namespace) -> int:
