@@ -19,16 +19,19 @@ from pathlib import Path
 
 import pytest
 import zenoh
+import zstandard
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
+from mcap.records import Chunk, Header
 
 from skillcell.bus.keys import Keys
 from skillcell.bus.log import PROFILE, BusRecorder, replay
 from skillcell.cli import main
-from skillcell.demonstrations import read_demonstrations, summarize
+from skillcell.demonstrations import read_demonstrations, read_meta, summarize
 from skillcell.errors import SkillcellError
-from skillcell.mcapfiles import MAX_CHUNK, REPAIRED, repair
+from skillcell.mcapfiles import MAGIC, MAX_CHUNK, REPAIRED, repair
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "cells" / "demos" / "scrabble-task1.mcap"
@@ -224,6 +227,21 @@ def test_damaged_chunks_and_lying_lengths_give_the_messages_before(tmp_path, bus
         assert len(_messages(out)) == expected, name
 
 
+def test_a_chunk_whose_zstd_frame_claims_a_huge_size_is_not_decompressed(tmp_path):
+    """zstandard allocates what a frame header claims: 512 GiB here, a MemoryError unchecked."""
+    frame = zstandard.compress(b"x" * 1000)
+    assert frame[4] == 0x60   # frame header: single segment, a 2-byte content size
+    forged = frame[:4] + b"\xe0" + (1 << 39).to_bytes(8, "little") + frame[7:]   # an 8-byte one
+    records = RecordBuilder()
+    Header(PROFILE, "forged").write(records)
+    Chunk(message_start_time=0, message_end_time=0, uncompressed_size=1000, uncompressed_crc=0,
+          compression="zstd", data=forged).write(records)
+    path = tmp_path / "forged.mcap"
+    path.write_bytes(MAGIC + records.end())
+    sent, recovery = replay(path, lambda *_: None, speed=0)
+    assert sent == 0 and f"claims {1 << 39} bytes uncompressed" in recovery.damage
+
+
 def test_a_cut_demonstration_recording_is_summarised_and_repaired(tmp_path, capsys):
     with open(SHIPPED, "rb") as f:
         summary = make_reader(f).get_summary()
@@ -241,7 +259,7 @@ def test_a_cut_demonstration_recording_is_summarised_and_repaired(tmp_path, caps
         assert main(["demos", "show", str(cut)]) == 0
         assert f"{complete} " in capsys.readouterr().out
         out, recovery = repair(cut)
-        assert _messages(out) == _messages(SHIPPED)[:recovery.messages]   # every message before the cut, read whole
+        assert _messages(out) == _messages(SHIPPED)[:recovery.messages]   # read whole
         assert summarize(out)["demonstrations"] == complete
     # before the footer the metadata record survives: the repaired file is learnable again
     repaired = read_demonstrations(out)
@@ -268,9 +286,10 @@ def small_recording(tmp_path_factory) -> Path:
 
 
 def _read_all_ways(path: Path, tmp: Path) -> None:
-    """Every reader of a file: replay, demos show, learning's reader, repair."""
+    """Every reader of a file: replay, demos show, learning's readers, repair."""
     for read in (lambda: replay(path, lambda *_: None, speed=0), lambda: summarize(path),
-                 lambda: read_demonstrations(path), lambda: repair(path, tmp / "out.mcap")):
+                 lambda: read_demonstrations(path), lambda: read_meta(path),
+                 lambda: repair(path, tmp / "out.mcap")):
         try:
             read()
         except SkillcellError as e:
