@@ -56,13 +56,26 @@ def _session(listen: str | None = None, connect: str | None = None) -> zenoh.Ses
 
 
 def _publish(session: zenoh.Session, n: int) -> None:
-    """``n`` events, numbered, alternating between two keys (two channels, one schema)."""
+    """``n`` events, numbered, alternating between two keys (two channels, one schema), once a
+    subscriber (the recorder) is there."""
     pubs = [session.declare_publisher(KEYS.event(k)) for k in ("tick", "tock")]
+    _until(lambda: all(p.matching_status.matching for p in pubs))
     for i in range(n):
         pubs[i % 2].put(json.dumps({"kind": "tick", "time": time.time(), "reason": f"{i:06d}"}))
         time.sleep(0.001)
     for p in pubs:
         p.undeclare()
+
+
+def _until(ok, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not ok():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def _recovered(path: Path) -> int:
+    return replay(path, lambda *_: None, speed=0)[0] if path.stat().st_size > 100 else 0
 
 
 @pytest.fixture(scope="module")
@@ -164,8 +177,8 @@ def test_log_repair_in_place_and_its_refusals(tmp_path, bus_log):
     assert _messages(cut) == expected and [p.name for p in tmp_path.iterdir()] == ["cut.mcap"]
 
 
-def test_a_log_killed_mid_recording_replays_all_but_its_last_moments(tmp_path):
-    """A recorder process killed with SIGKILL: every message published up to a flush before."""
+def test_a_recorder_killed_with_sigkill_leaves_a_log_that_replays_whole_chunks(tmp_path):
+    """A recorder process killed with SIGKILL, its last chunk on disk: every message."""
     endpoint, path = f"tcp/127.0.0.1:{_port()}", tmp_path / "killed.mcap"
     child = ("import sys, time, test_log_recovery as t\n"
              "from skillcell.bus.log import BusRecorder\n"
@@ -176,9 +189,8 @@ def test_a_log_killed_mid_recording_replays_all_but_its_last_moments(tmp_path):
                               cwd=Path(__file__).parent, stdout=subprocess.PIPE) as proc:
             try:
                 assert proc.stdout.readline().strip() == "ready"
-                time.sleep(1.0)   # the recorder's subscription reaches this session
                 _publish(session, 400)
-                time.sleep(1.0)   # a few flushes (FLUSH_S) later
+                _until(lambda: _recovered(path) == 400)   # on disk within a flush (FLUSH_S)
             finally:
                 proc.send_signal(signal.SIGKILL)
     assert _footer_reader_refuses(path)
