@@ -207,12 +207,25 @@ class PlannerConfig:
 
 
 @dataclass(frozen=True)
+class TlsConfig:
+    """A secured cell's certificates: ``certs`` holds ``ca.pem`` and ``<common name>.pem``,
+    ``.key`` per identity; ``identities``: kernel, driver, recorder -> their common names."""
+
+    certs: Path
+    verify_name: bool
+    identities: dict[str, str]
+
+
+@dataclass(frozen=True)
 class BusConfig:
     mode: str
     multicast_scouting: bool
     connect: tuple[str, ...]
     listen: tuple[str, ...]
     zenoh_config: Path | None = None   # a zenoh JSON5 file the sessions start from
+    peer_listen: tuple[str, ...] = ()  # the endpoints of the peers other than the kernel
+    operators: tuple[str, ...] = ()    # who may command; empty: anyone
+    tls: TlsConfig | None = None       # a secured cell (mutual TLS, access control)
 
 
 @dataclass(frozen=True)
@@ -404,7 +417,33 @@ class _Builder:
                 raise self.fail("expected an existing zenoh config file (relative to the cell config)",
                                 "/bus/zenoh_config", bus["zenoh_config"])
         return BusConfig(bus.get("mode", "peer"), bool(bus.get("multicast_scouting", False)),
-                         tuple(bus.get("connect", [])), tuple(bus.get("listen", [])), extra)
+                         tuple(bus.get("connect", [])), tuple(bus.get("listen", [])), extra,
+                         tuple(bus.get("peer_listen", [])), tuple(bus.get("operators", [])),
+                         self.tls(bus))
+
+    def tls(self, bus: dict[str, Any]) -> TlsConfig | None:
+        """A secured cell: tls/ endpoints only, operators named, one role per identity."""
+        if "tls" not in bus:
+            return None
+        for key in ("listen", "peer_listen", "connect"):
+            for i, endpoint in enumerate(bus.get(key, [])):
+                if not endpoint.startswith("tls/"):
+                    raise self.fail("expected a tls/ endpoint in a secured cell (bus.tls is set)",
+                                    f"/bus/{key}/{i}", endpoint)
+        if not bus.get("operators"):
+            raise self.fail("expected the operators who may command a secured cell",
+                            "/bus/operators", bus.get("operators"))
+        given = bus["tls"].get("identities", {})
+        identities = {r: given.get(r, f"{r}.{self.raw['name']}")
+                      for r in ("kernel", "driver", "recorder")}
+        seen = dict.fromkeys(bus["operators"], "/bus/operators")
+        for role, name in identities.items():
+            if name in seen:
+                raise self.fail(f"expected an identity of its own (it is also in {seen[name]})",
+                                f"/bus/tls/identities/{role}", name)
+            seen[name] = f"/bus/tls/identities/{role}"
+        return TlsConfig((self.path.parent / bus["tls"]["certs"]).resolve(),
+                         bool(bus["tls"].get("verify_name", True)), identities)
 
     def problems(self, objects: dict[str, ObjectSpec], regions: dict[str, Region]) -> ProblemSpace | None:
         raw = self.raw.get("problems")
