@@ -3,10 +3,12 @@
 Peer mode with multicast scouting off by default: nothing to start besides the cell's own
 processes. The kernel listens on ``bus.listen`` (default ``DEFAULT_ENDPOINT``, loopback); every
 other process of the cell (driver, operator's client, recorder) connects to ``bus.connect`` if
-the config names endpoints (a router), else to the kernel's ``listen`` endpoints, and listens
-where zenoh's peers do by default (an ephemeral port): the kernel tells each peer of the others
-(gossip scouting), and they connect directly, so a client's stop reaches the driver in one hop.
-``bus.zenoh_config`` names a zenoh config file (TLS, access control) the sessions start from.
+the config names endpoints (a router), else to the kernel's ``listen`` endpoints, and listens on
+``bus.peer_listen`` (default loopback, a port the system picks): the kernel tells each peer of
+the others (gossip scouting), and they connect directly, so a client's stop reaches the driver
+in one hop. ``bus.zenoh_config`` names a zenoh config file the sessions start from. In a secured
+cell (``bus.tls``) every session holds its role's certificate, mutual TLS is required on every
+link and zenoh's access control (:mod:`skillcell.bus.security`) is applied over that file.
 """
 
 from __future__ import annotations
@@ -16,22 +18,38 @@ import sys
 
 import zenoh
 
+from skillcell.bus import security
+from skillcell.bus.security import ROLES
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-ROLES = ("kernel", "driver", "client")
+DEFAULT_PEER_ENDPOINT = "tcp/127.0.0.1:0"   # loopback, a port the system picks
 SWITCH_INTERVAL_S = 1e-4   # GIL hand-over in a process with a control loop (Python's default: 5 ms)
 
 zenoh.init_log_from_env_or("error")
 
 
-def zenoh_config(cell: Cell, role: str) -> zenoh.Config:
-    """The zenoh configuration of ``role`` (``kernel`` listens; ``driver`` and ``client`` connect)."""
+def kernel_listen(cell: Cell) -> list[str]:
+    """The endpoints the kernel listens on."""
+    return list(cell.bus.listen) or [_secured(cell, DEFAULT_ENDPOINT)]
+
+
+def peer_listen(cell: Cell) -> list[str]:
+    """The endpoints every other peer listens on."""
+    return list(cell.bus.peer_listen) or [_secured(cell, DEFAULT_PEER_ENDPOINT)]
+
+
+def _secured(cell: Cell, endpoint: str) -> str:
+    return endpoint.replace("tcp/", "tls/", 1) if cell.bus.tls else endpoint
+
+
+def zenoh_config(cell: Cell, role: str, operator: str | None = None) -> zenoh.Config:
+    """The zenoh configuration of ``role`` (one of ``ROLES``; ``kernel`` is the one the others
+    connect to); ``operator``: a client's identity in a secured cell (default: the first one)."""
     if role not in ROLES:
         raise ValueError(f"role must be one of {ROLES}, got {role!r}")
     bus = cell.bus
-    listen = list(bus.listen) or [DEFAULT_ENDPOINT]
     try:
         conf = zenoh.Config.from_file(str(bus.zenoh_config)) if bus.zenoh_config else zenoh.Config()
     except zenoh.ZError as e:
@@ -41,18 +59,24 @@ def zenoh_config(cell: Cell, role: str) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
     conf.insert_json5("timestamping/enabled", "true")   # a sample's timestamp names its session
     if role == "kernel":
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
+        conf.insert_json5("listen/endpoints", json.dumps(kernel_listen(cell)))
         conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
     else:
-        conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect) or listen))
+        conf.insert_json5("listen/endpoints", json.dumps(peer_listen(cell)))
+        connect = list(bus.connect) or kernel_listen(cell)
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if bus.tls is not None:
+        name = security.identity(cell, role, operator)
+        conf.insert_json5("transport/link/tls", json.dumps(security.tls_settings(cell, name)))
+        conf.insert_json5("access_control", json.dumps(security.access_control(cell)))
     return conf
 
 
-def open_session(cell: Cell, role: str) -> zenoh.Session:
+def open_session(cell: Cell, role: str, operator: str | None = None) -> zenoh.Session:
     """A zenoh session of ``role`` for ``cell``; a clear error if it cannot open (for example a
     kernel's endpoint already taken by another kernel)."""
     try:
-        return zenoh.open(zenoh_config(cell, role))
+        return zenoh.open(zenoh_config(cell, role, operator))
     except zenoh.ZError as e:
         raise SkillcellError(f"zenoh session ({role}) could not open: {e}", path=cell.path,
                              field="/bus") from None
