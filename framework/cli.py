@@ -5,7 +5,8 @@ loads it back and reproduces the skill in unseen situations; ``skillcell inspect
 model archive and summarises it; ``skillcell demos show`` checks a demonstration recording and
 summarises it per skill; ``skillcell cell check`` validates a cell config and summarises it;
 ``skillcell skill learn|show|run`` learns skill bundles from recordings, summarises one, and runs
-a learned skill on the emulated arm; ``skillcell log repair`` rewrites a cut MCAP file whole.
+a learned skill on the emulated arm; ``skillcell log repair`` rewrites a cut MCAP file whole;
+``skillcell certs`` makes a secured cell's certificates.
 Errors a user can cause are printed as one line naming the
 file and field, with exit status 2.
 """
@@ -134,6 +135,10 @@ def _cell_check(args: argparse.Namespace) -> int:
     homes = home_placements(cell)
     print(f"{cell.path}: cell {cell.name} is valid. {cell.description}")
     bus = f"bus {cell.bus.mode}" + (f" via {', '.join(cell.bus.connect)}" if cell.bus.connect else "")
+    if cell.bus.tls:
+        bus += f", secured (mutual TLS, access control; certificates in {cell.bus.tls.certs})"
+    if cell.bus.operators:
+        bus += f", operators {', '.join(cell.bus.operators)}"
     print(f"  robot {cell.robot.model.name}, driver {cell.driver.plugin} at "
           f"{cell.driver.control_rate_hz:g} Hz, {bus}")
     for f in cell.fixtures.values():
@@ -424,7 +429,19 @@ def build_parser() -> argparse.ArgumentParser:
     rem.add_argument("--for", dest="duration", type=_positive_float, help="watch: s (default: until Ctrl-C)")
     rem.add_argument("--explain", action="store_true", help="watch: also every decision, explained")
     rem.add_argument("--json", action="store_true", help="print JSON")
+    rem.add_argument("--operator", help="command as this operator (default: the cell's first; "
+                     "in a secured cell, the certificate used)")
     rem.set_defaults(run=_remote)
+
+    certs = sub.add_parser("certs", help="a secured cell's certificates: a CA, and a certificate "
+                           "and key per identity (kernel, driver, recorder, each operator)")
+    certs.add_argument("cell", help=cell_help)
+    certs.add_argument("--out", type=Path, help="where (default: the config's bus.tls.certs)")
+    certs.add_argument("--host", action="append", metavar="HOST",
+                       help="a name or address the peers are reached at (repeatable; default "
+                       "localhost and 127.0.0.1)")
+    certs.add_argument("--days", type=_positive_int, default=365, help="validity (default 365)")
+    certs.set_defaults(run=_certs)
 
     rep = sub.add_parser("replay", help="an execution log (MCAP) printed, or published again on a cell's bus")
     rep.add_argument("log", type=Path, help="a log written by run/kernel --log")
@@ -501,7 +518,26 @@ def _remote(args: argparse.Namespace) -> int:
     from skillcell import operate
     return operate.remote(_load(args.cell), args.action, poses=args.pose, problem=args.problem,
                           wait=not args.no_wait, timeout=args.timeout, reason=args.reason,
-                          duration=args.duration, as_json=args.json, explain=args.explain)
+                          duration=args.duration, as_json=args.json, explain=args.explain,
+                          operator=args.operator)
+
+
+def _certs(args: argparse.Namespace) -> int:
+    from skillcell.bus.certs import write_certs
+    cell = _load(args.cell)
+    tls = cell.bus.tls
+    if tls is None:
+        raise SkillcellError("the cell is not secured: give it a bus.tls section (README, "
+                             "'A secured cell')", path=cell.path, field="/bus/tls")
+    out = args.out or tls.certs
+    names = [*tls.identities.values(), *cell.bus.operators]
+    done = write_certs(out, cell.name, names, args.host, args.days)
+    for what, paths in done.items():
+        for path in paths:
+            print(f"{what:<7} {path} and {path.with_suffix('.key').name} (CN {path.stem})")
+    print(f"CA {out / 'ca.pem'}; its key {out / 'ca.key'} signs new certificates: "
+          "keep it off the cell")
+    return 0
 
 
 def _replay(args: argparse.Namespace) -> int:
