@@ -11,6 +11,10 @@ A malformed or unknown message is answered with an ``events/error`` (a query wit
 reply) and logged; nothing a message holds can stop the kernel. When the driver's liveliness
 token disappears, the skill under way is aborted and the goal fails; the driver holds the arm
 when the kernel disappears.
+
+A command names its operator, who must be one of the cell's operators when it names any, and in
+a secured cell the common name of the certificate of the session it came from; the events that
+answer it name the operator.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from skillcell.bus.codec import BusMessageError, decode, encode
 from skillcell.bus.keys import Keys
 from skillcell.bus.remote_driver import BusDriver, DriverLost
 from skillcell.bus.reports import Throttled
+from skillcell.bus.security import certified_identity
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
@@ -129,11 +134,11 @@ class Kernel:
             "node", "chosen", "decided_by", "threshold", "alternatives", "recovery", "t_ms")}}
         self._explain.put(encode(_plain(message), "bus-explain"))
 
-    def refuse(self, key: str, reason: str, kind: str = "refused") -> None:
-        """Answer a refused message with an ``events/error``; logged once a second per key and
-        kind."""
+    def refuse(self, key: str, reason: str, kind: str = "refused", **fields: Any) -> None:
+        """Answer a refused message with an ``events/error`` (with ``fields``); logged once a
+        second per key and kind."""
         self._logged(key, kind, reason)
-        self.event("error", key=key, reason=reason)
+        self.event("error", key=key, reason=reason, **fields)
 
     def _bus_trouble(self, key: str, kind: str, reason: str, count: int) -> None:
         """States the driver view refused, reported at most once a second per key and kind."""
@@ -146,18 +151,37 @@ class Kernel:
         name = self.keys.relative(key).removeprefix("cmd/")
         if name == "joints":
             return   # the driver's
+        who: dict[str, str] = {}
         try:
             schema = self.keys.schema_of(key)
             if schema is None:
                 raise BusMessageError(f"unknown command {name!r} (known: goal, stop, pause, resume)")
             message = decode(sample.payload.to_bytes() if sample.payload is not None else b"", schema, key)
-            getattr(self, f"_cmd_{name}")(message)
+            who = {"operator": message["operator"]} if "operator" in message else {}
+            getattr(self, f"_cmd_{name}")(message, self._operator(message.get("operator"), sample))
         except SkillcellError as e:
-            self.refuse(key, str(e), e.field or "malformed")
+            self.refuse(key, str(e), e.field or "malformed", **who)
         except Exception as e:   # whatever a message does, the kernel goes on
-            self.refuse(key, f"{type(e).__name__}: {e}", type(e).__name__)
+            self.refuse(key, f"{type(e).__name__}: {e}", type(e).__name__, **who)
 
-    def _cmd_goal(self, m: dict[str, Any]) -> None:
+    def _operator(self, operator: str | None, sample: zenoh.Sample) -> str:
+        """``operator``, refused if it is missing, not one the cell allows, or (in a secured
+        cell) not the certificate of the session the command came from."""
+        if operator is None:
+            raise BusMessageError("a command must name its operator", field="/operator")
+        allowed = self.cell.bus.operators
+        if allowed and operator not in allowed:
+            raise BusMessageError(f"operator {operator!r} may not command this cell (allowed: "
+                                  f"{', '.join(allowed)})", field="/operator", value=operator)
+        if self.cell.bus.tls is not None:
+            certified = certified_identity(self.session, sample)
+            if certified != operator:
+                raise BusMessageError(f"operator {operator!r} is not the certificate of the "
+                                      f"session it came from ({certified or 'none known'})",
+                                      field="/operator", value=operator)
+        return operator
+
+    def _cmd_goal(self, m: dict[str, Any], operator: str) -> None:
         unknown = sorted(set(m["objects"]) - set(self.cell.objects))
         if unknown:
             raise BusMessageError(f"goal {m['id']!r} names objects the cell has not: {', '.join(unknown)}",
@@ -169,30 +193,37 @@ class Kernel:
             if np.linalg.norm(v[3:]) < 1e-9:
                 raise BusMessageError(f"goal {m['id']!r}: the quaternion of {k} is zero",
                                       field=f"/objects/{k}")
-        self._goals.put((m["id"], goal))
-        self.event("goal_accepted", goal=m["id"], details={"queued": self._goals.qsize()})
+        self.submit(m["id"], goal, operator)
 
-    def _cmd_stop(self, m: dict[str, Any]) -> None:
+    def submit(self, gid: str, goal: dict[str, np.ndarray], operator: str) -> None:
+        """Queue goal ``gid`` (object -> pose) from ``operator``: the bus's goals, and the one
+        the kernel's own command line names (``skillcell run --problem``, operator ``kernel``)."""
+        self._goals.put((gid, goal, operator))
+        self.event("goal_accepted", goal=gid, operator=operator,
+                   details={"queued": self._goals.qsize()})
+
+    def _cmd_stop(self, m: dict[str, Any], operator: str) -> None:
         self._stop.set()
         while not self._goals.empty():   # queued goals go too
-            gid, _ = self._goals.get_nowait()
-            self.event("goal_finished", goal=gid, reached=False, reason="stopped before it started")
+            gid, _, by = self._goals.get_nowait()
+            self.event("goal_finished", goal=gid, operator=by, reached=False,
+                       reason="stopped before it started")
         self.mode = "stopped"
-        self.event("stopped", reason=m.get("reason", "operator stop"))
+        self.event("stopped", reason=m.get("reason", "operator stop"), operator=operator)
 
-    def _cmd_pause(self, m: dict[str, Any]) -> None:
+    def _cmd_pause(self, m: dict[str, Any], operator: str) -> None:
         self._paused = True
         self._resume.clear()
         if self.mode == "running":
             self.mode = "paused"
-        self.event("paused", reason=m.get("reason", "operator pause"))
+        self.event("paused", reason=m.get("reason", "operator pause"), operator=operator)
 
-    def _cmd_resume(self, m: dict[str, Any]) -> None:
+    def _cmd_resume(self, m: dict[str, Any], operator: str) -> None:
         self._paused = False
         self._stop.clear()
         self._resume.set()
         self.mode = "running" if self.goal else "idle"
-        self.event("resumed", reason=m.get("reason", "operator resume"))
+        self.event("resumed", reason=m.get("reason", "operator resume"), operator=operator)
 
     def _on_driver(self, change: str, name: str, session: str, reason: str) -> None:
         details = {"driver": name, "session": session}
@@ -240,10 +271,10 @@ class Kernel:
     def _serve(self) -> None:
         while not self._closing.is_set():
             try:
-                gid, goal = self._goals.get(timeout=0.1)
+                gid, goal, operator = self._goals.get(timeout=0.1)
             except queue.Empty:
                 continue
-            self._pursue(gid, goal)
+            self._pursue(gid, goal, operator)
 
     def _between(self) -> None:
         """Before each decision: wait out a pause, end on a stop."""
@@ -258,10 +289,10 @@ class Kernel:
         if self._closing.is_set():
             raise Stopped("the kernel is shutting down")
 
-    def _pursue(self, gid: str, goal: dict[str, np.ndarray]) -> None:
+    def _pursue(self, gid: str, goal: dict[str, np.ndarray], operator: str) -> None:
         self.goal, self.node, self.skill, self._current_goal = gid, START, None, goal
         self.mode = "paused" if self._paused else "running"
-        self.event("goal_started", goal=gid)
+        self.event("goal_started", goal=gid, operator=operator)
         result: dict[str, Any]
         try:
             state = self.driver.state()
@@ -277,8 +308,8 @@ class Kernel:
             result = {"reached": False, "reason": f"{type(e).__name__}: {e}", "skills": []}
         self.results["reached" if result["reached"] else "failed"] += 1
         self.last_result = {"goal": gid, **result}
-        self.event("goal_finished", goal=gid, reached=result["reached"], reason=result["reason"] or "",
-                   skills=result["skills"],
+        self.event("goal_finished", goal=gid, operator=operator, reached=result["reached"],
+                   reason=result["reason"] or "", skills=result["skills"],
                    details={k: result[k] for k in ("planning_s", "total_s") if k in result})
         self.hooks.call("goal_finished", cell=self.cell.name, goal=gid, result=_plain(result))
         self.goal, self.skill, self._current_goal = None, None, None

@@ -19,7 +19,7 @@ import numpy as np
 from skillcell.bus.keys import Keys
 from skillcell.bus.log import BusRecorder, replay
 from skillcell.bus.remote import Remote
-from skillcell.bus.session import open_session, pin_to
+from skillcell.bus.session import kernel_listen, open_session, pin_to
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.placement import home_placements
@@ -130,7 +130,7 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
     _until_signalled(stop)
     remote = Remote(cell, session)
     print(f"kernel of {cell.name}: GTN {gtn_path}, {len(bundles)} skills; bus {cell.bus.mode} mode, "
-          f"listening on {list(cell.bus.listen) or 'tcp/127.0.0.1:7447'}", flush=True)
+          f"listening on {kernel_listen(cell)}{' (secured)' if cell.bus.tls else ''}", flush=True)
     code = 0
     try:
         goal_id = None
@@ -139,7 +139,8 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
             deadline = time.monotonic() + 60
             while kernel.driver_status != "alive" and time.monotonic() < deadline and not stop.is_set():
                 time.sleep(0.1)
-            goal_id = remote.send_goal(goal, f"problem-{goal_problem}")
+            goal_id = f"problem-{goal_problem}"
+            kernel.submit(goal_id, goal, "kernel")
         def ended() -> bool:
             return stop.is_set() or (child is not None and child.poll() is not None)
 
@@ -207,9 +208,10 @@ def parse_poses(texts: list[str], cell: Cell) -> dict[str, np.ndarray]:
 
 def remote(cell: Cell, action: str, *, poses: list[str] | None = None, problem: int | None = None,
            wait: bool = True, timeout: float = 300.0, reason: str | None = None,
-           duration: float | None = None, as_json: bool = False, explain: bool = False) -> int:
-    """The operator's client: one action against the cell's kernel."""
-    client = Remote(cell)
+           duration: float | None = None, as_json: bool = False, explain: bool = False,
+           operator: str | None = None) -> int:
+    """The operator's client: one action against the cell's kernel, as ``operator``."""
+    client = Remote(cell, operator=operator)
     try:
         client.wait_for_kernel()
         if action == "status" or action == "plan":

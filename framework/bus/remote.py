@@ -22,13 +22,25 @@ from skillcell.errors import SkillcellError
 FIND_KERNEL_S = 5.0    # s to wait for the kernel's liveliness token
 
 
-class Remote:
-    """A client of ``cell``'s kernel, on ``session`` (opened from the cell config if not given)."""
+def default_operator(cell: Cell) -> str:
+    """Who a client commands as unless told: the cell's first operator, or ``operator``."""
+    return cell.bus.operators[0] if cell.bus.operators else "operator"
 
-    def __init__(self, cell: Cell, session: zenoh.Session | None = None) -> None:
+
+class Remote:
+    """A client of ``cell``'s kernel, on ``session`` (opened from the cell config if not given),
+    commanding as ``operator`` (default :func:`default_operator`; in a secured cell, the common
+    name of the certificate its session holds). Each command names its publisher as its source,
+    so that the kernel can bind the identity to the certificate."""
+
+    def __init__(self, cell: Cell, session: zenoh.Session | None = None,
+                 operator: str | None = None) -> None:
         self.cell, self.keys = cell, Keys(cell.name)
+        self.operator = operator or default_operator(cell)
         self._own = session is None
-        self.session = session or open_session(cell, "client")
+        self.session = session or open_session(cell, "client", self.operator)
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._sent = 0
         self._events: queue.Queue = queue.Queue()
         self._sub = self.session.declare_subscriber(self.keys.events, self._on_event)
 
@@ -51,15 +63,25 @@ class Remote:
                              path=self.cell.path, field="/bus")
 
     # -- commands -------------------------------------------------------------------------------
+    def _put(self, name: str, payload: bytes) -> None:
+        """Put ``payload`` on ``cmd/<name>``, naming its publisher as the source."""
+        if name not in self._pubs:
+            self._pubs[name] = self.session.declare_publisher(self.keys.cmd(name))
+        pub = self._pubs[name]
+        self._sent += 1
+        pub.put(payload, source_info=zenoh.SourceInfo(pub.id, self._sent))
+
     def send_goal(self, objects: Mapping[str, np.ndarray], goal_id: str | None = None) -> str:
         gid = goal_id or uuid.uuid4().hex[:12]
-        message = {"id": gid, "objects": {k: np.asarray(v, float).tolist() for k, v in objects.items()}}
-        self.session.put(self.keys.cmd("goal"), encode(message, "bus-goal"))
+        message = {"id": gid, "operator": self.operator,
+                   "objects": {k: np.asarray(v, float).tolist() for k, v in objects.items()}}
+        self._put("goal", encode(message, "bus-goal"))
         return gid
 
     def command(self, name: str, reason: str | None = None) -> None:
         """``stop``, ``pause`` or ``resume``."""
-        self.session.put(self.keys.cmd(name), encode({"reason": reason} if reason else {}, "bus-command"))
+        message = {"operator": self.operator, **({"reason": reason} if reason else {})}
+        self._put(name, encode(message, "bus-command"))
 
     def wait_goal(self, gid: str, timeout: float, on_event: Callable[[dict], None] | None = None
                   ) -> dict[str, Any]:
@@ -123,5 +145,7 @@ class Remote:
 
     def close(self) -> None:
         self._sub.undeclare()
+        for pub in self._pubs.values():
+            pub.undeclare()
         if self._own:
             self.session.close()
