@@ -19,7 +19,6 @@ import sys
 import zenoh
 
 from skillcell.bus import security
-from skillcell.bus.security import ROLES
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 
@@ -45,10 +44,10 @@ def _secured(cell: Cell, endpoint: str) -> str:
 
 
 def zenoh_config(cell: Cell, role: str, operator: str | None = None) -> zenoh.Config:
-    """The zenoh configuration of ``role`` (one of ``ROLES``; ``kernel`` is the one the others
+    """The zenoh configuration of ``role`` (``security.ROLES``; ``kernel`` is the one the others
     connect to); ``operator``: a client's identity in a secured cell (default: the first one)."""
-    if role not in ROLES:
-        raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+    if role not in security.ROLES:
+        raise ValueError(f"role must be one of {security.ROLES}, got {role!r}")
     bus = cell.bus
     try:
         conf = zenoh.Config.from_file(str(bus.zenoh_config)) if bus.zenoh_config else zenoh.Config()
@@ -62,7 +61,8 @@ def zenoh_config(cell: Cell, role: str, operator: str | None = None) -> zenoh.Co
         conf.insert_json5("listen/endpoints", json.dumps(kernel_listen(cell)))
         conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
     else:
-        conf.insert_json5("listen/endpoints", json.dumps(peer_listen(cell)))
+        if bus.mode == "peer":   # a zenoh client reaches the others through its router
+            conf.insert_json5("listen/endpoints", json.dumps(peer_listen(cell)))
         connect = list(bus.connect) or kernel_listen(cell)
         conf.insert_json5("connect/endpoints", json.dumps(connect))
     if bus.tls is not None:
