@@ -135,7 +135,9 @@ def test_malformed_and_unknown_messages_are_refused_with_an_answer(rig):
            (rig.keys.cmd("goal"), json.dumps({"id": "g", "objects": {"letter": [0, 0, 0]}}).encode(),
             "/objects/letter"),
            (rig.keys.cmd("goal"),
-            json.dumps({"id": "g", "objects": {"crate": [0, 0, 0, 0, 0, 0, 1]}}).encode(), "crate"),
+            json.dumps({"id": "g", "operator": "operator",
+                        "objects": {"crate": [0, 0, 0, 0, 0, 0, 1]}}).encode(), "crate"),
+           (rig.keys.cmd("pause"), b"{}", "must name its operator"),
            (rig.keys.cmd("dance"), b"{}", "unknown command 'dance'"),
            (rig.keys.cmd("pause"), b"[1, 2]", "cmd/pause")]
     for key, payload, words in bad:
