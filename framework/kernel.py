@@ -33,7 +33,7 @@ from skillcell.bus.codec import BusMessageError, decode, encode
 from skillcell.bus.keys import Keys
 from skillcell.bus.remote_driver import BusDriver, DriverLost
 from skillcell.bus.reports import Throttled
-from skillcell.bus.security import certified_identity
+from skillcell.bus.security import CertifiedSources
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
@@ -108,6 +108,7 @@ class Kernel:
         self._pub_lock = threading.Lock()
         self._event_pubs: dict[str, zenoh.Publisher] = {}
         self._logged = Throttled(_log_refusal, LOG_EVERY_S)
+        self._sources = CertifiedSources(session) if cell.bus.tls else None   # before commands
         self._explain = session.declare_publisher(self.keys.explain)
         self.driver = BusDriver(cell, session, report=self._bus_trouble, on_change=self._on_driver)
         self.motion = MotionPath(cell.robot, self.driver)
@@ -173,8 +174,8 @@ class Kernel:
         if allowed and operator not in allowed:
             raise BusMessageError(f"operator {operator!r} may not command this cell (allowed: "
                                   f"{', '.join(allowed)})", field="/operator", value=operator)
-        if self.cell.bus.tls is not None:
-            certified = certified_identity(self.session, sample)
+        if self._sources is not None:
+            certified = self._sources.of(sample)
             if certified != operator:
                 raise BusMessageError(f"operator {operator!r} is not the certificate of the "
                                       f"session it came from ({certified or 'none known'})",
@@ -322,6 +323,8 @@ class Kernel:
         for d in self._decls:
             d.undeclare()
         self._token.undeclare()
+        if self._sources is not None:
+            self._sources.close()
         self.driver.close()
 
 

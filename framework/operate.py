@@ -97,6 +97,8 @@ def run_driver(cell: Cell, *, problem: int | None = None, gui: bool | None = Non
 
 def _print_event(event: dict[str, Any]) -> None:
     bits = [event["kind"]] + [str(event[k]) for k in ("goal", "skill", "reason") if event.get(k)]
+    if event.get("operator"):
+        bits.append(f"(by {event['operator']})")
     if event["kind"] == "goal_finished":
         bits.append("reached" if event.get("reached") else "NOT reached")
         bits.append(" ".join(event.get("skills", [])))

@@ -281,6 +281,9 @@ def test_a_command_is_bound_to_the_certificate_it_came_from(rig):
         assert "none known" in wait_event(rig.alice, "error", key=rig.keys.cmd("pause"))["reason"]
     finally:
         pub.undeclare()
+    for action in ("pause", "resume"):   # a one-shot client's, taken after its link has closed
+        assert main(["remote", str(rig.cell.path), action, "--operator", "bob"]) == 0
+        assert wait_event(rig.alice, f"{action}d")["operator"] == "bob"
 
 
 def test_secured_config_errors_name_file_field_and_value(tmp_path, certs):

@@ -5,7 +5,7 @@ A role's rights are what it may send (what the other peers take in from it); wha
 is allowed to any identity of the cell, so a peer outside the cell (a certificate of the cell's
 CA under another name) is sent nothing and nothing it sends is taken. Zenoh checks every message
 at every peer it reaches; the kernel then binds an operator's command to the certificate of the
-session it names as its source (:func:`certified_identity`).
+session it names as its source (:class:`CertifiedSources`).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from skillcell.errors import SkillcellError
 ROLES = ("kernel", "driver", "client", "recorder")
 MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
             "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+MAX_SOURCES = 4096   # sessions whose certificate is remembered
 LIVELINESS = {"declare_liveliness_subscriber": ["alive/**"], "liveliness_query": ["alive/**"]}
 RIGHTS: dict[str, dict[str, list[str]]] = {   # role -> message -> keys under the cell's prefix
     "kernel": {"put": ["cmd/joints", "events/**", "explain"], "declare_subscriber": ["**"],
@@ -100,14 +101,33 @@ def access_control(cell: Cell) -> dict[str, Any]:
             "policies": policies}
 
 
-def certified_identity(session: zenoh.Session, sample: zenoh.Sample) -> str | None:
-    """The common name of the certificate of the session ``sample`` names as its source, if this
-    session has a TLS link to it; ``None`` if it names none or there is no such link."""
-    source = sample.source_info
-    if source is None:
-        return None
-    zid = str(source.source_id.zid)
-    for link in session.info.links():
-        if str(link.zid) == zid and link.auth_identifier:
-            return link.auth_identifier
-    return None
+class CertifiedSources:
+    """The common names of the certificates of the sessions ``session`` has had TLS links to,
+    by session id, recorded as each link opens: a one-shot client's command can be taken after
+    its link has closed. The newest ``MAX_SOURCES`` are kept."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self._names: dict[str, str] = {}
+        self._listener = session.info.declare_link_events_listener(self._on_link, history=True)
+
+    def _on_link(self, event: zenoh.LinkEvent) -> None:
+        if event.kind == zenoh.SampleKind.PUT and event.link.auth_identifier:
+            self._names[str(event.link.zid)] = event.link.auth_identifier
+            while len(self._names) > MAX_SOURCES:
+                del self._names[next(iter(self._names))]
+
+    def of(self, sample: zenoh.Sample) -> str | None:
+        """The common name of the session ``sample`` names as its source; ``None`` if it names
+        none or this session has had no TLS link to it."""
+        if sample.source_info is None:
+            return None
+        zid = str(sample.source_info.source_id.zid)
+        if zid not in self._names:   # a link whose event is still on its way
+            for link in self.session.info.links():
+                if str(link.zid) == zid and link.auth_identifier:
+                    return link.auth_identifier
+        return self._names.get(zid)
+
+    def close(self) -> None:
+        self._listener.undeclare()
