@@ -205,10 +205,14 @@ def test_every_peer_listens_on_loopback_tls_only(rig):
 
 
 def test_authorised_peers_work(rig):
-    got_states, refs = rig.kernel.driver.received, rig.node.references
-    time.sleep(0.3)
-    assert rig.kernel.driver.received - got_states > 100   # the driver's state reaches the kernel
-    assert rig.recorder.written > 100                           # and the recorder
+    refs = rig.node.references
+    got, written = rig.kernel.driver.received, rig.recorder.written
+    deadline = time.monotonic() + 5   # 100 cycles: 0.1 s at 1 kHz, more on a busy machine
+    while time.monotonic() < deadline and min(rig.kernel.driver.received - got,
+                                              rig.recorder.written - written) < 100:
+        time.sleep(0.05)
+    assert rig.kernel.driver.received - got >= 100          # the driver's state reaches the kernel
+    assert rig.recorder.written - written >= 100            # and the recorder
     target = rig.cell.robot.home + np.array([0.1, 0, 0, 0, 0, 0, 0])
     for _ in range(300):                                    # the kernel's references reach the arm
         rig.kernel.driver.command(target, rig.cell.robot.gripper_max)
@@ -223,7 +227,7 @@ def test_authorised_peers_work(rig):
     rig.bob.command("resume")
     assert wait_event(rig.alice, "resumed")["operator"] == "bob"
     rig.alice.command("stop", "test")                       # reaches the driver directly
-    assert wait_event(rig.alice, "driver_held")["reason"] == "operator stop"
+    assert wait_event(rig.alice, "driver_held")["reason"] == "test"
     rig.bob.command("resume")
     wait_event(rig.alice, "driver_released")
     holders = {link.auth_identifier for link in rig.driver_session.info.links()}

@@ -142,9 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     fuzz = Fuzzer(np.random.default_rng(args.seed), cell)
     sent, answered = Counter(), Counter()
     valid = {
-        "cmd/joints": None, "cmd/goal": encode({"id": "fuzz", "objects": {
+        "cmd/joints": None, "cmd/goal": encode({"id": "fuzz", "operator": "fuzz", "objects": {
             name: [0.5, 0.1, 0.1, 0, 0, 0, 1] for name in cell.objects}}),
-        "cmd/pause": b"{}", "cmd/resume": b"{}", "cmd/stop": b'{"reason": "fuzz"}',
+        "cmd/pause": b'{"operator": "fuzz"}', "cmd/resume": b'{"operator": "fuzz"}',
+        "cmd/stop": b'{"reason": "fuzz", "operator": "fuzz"}',
         "cmd/unknown": b"{}", "state/observed": states[-1] if states else b"{}",   # forged
     }
     # without a kernel the fuzzer stands in for one (as any peer of an unsecured cell can), so
@@ -165,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
                 answered["query " + ("ok" if reply.ok is not None else "error")] += 1
             sent["queries"] += 1
         time.sleep(1 / args.rate)
-    session.put(keys.cmd("resume"), b"{}")
+    session.put(keys.cmd("resume"), b'{"operator": "fuzz"}')
     time.sleep(1.0)
     if token is not None:
         token.undeclare()

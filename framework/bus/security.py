@@ -29,7 +29,7 @@ RIGHTS: dict[str, dict[str, list[str]]] = {   # role -> message -> keys under th
                "declare_queryable": ["status", "plan"], "reply": ["status", "plan", "alive/**"],
                "liveliness_token": ["alive/kernel"], **LIVELINESS},
     "driver": {"put": ["state/observed", "events/**"], "declare_subscriber": ["cmd/**"],
-               "reply": ["alive/**"], "liveliness_token": ["alive/driver/*"], **LIVELINESS},
+               "reply": ["alive/**"], "liveliness_token": ["alive/driver/*/*"], **LIVELINESS},
     "client": {"put": ["cmd/goal", "cmd/stop", "cmd/pause", "cmd/resume"],
                "query": ["status", "plan"],
                "declare_subscriber": ["events/**", "explain", "state/observed"], **LIVELINESS},
