@@ -38,11 +38,11 @@ class Bus:
     """A Task-1 cell on its own port: the kernel's session (listening), a driver node running in
     real time in a thread, and a peer that connects like any client."""
 
-    def __init__(self, tmp: Path, name: str = "driver") -> None:
+    def __init__(self, tmp: Path, name: str = "driver", bus: str = "") -> None:
         text = (ROOT / "cells" / "scrabble-task1.yaml").read_text()
         text = text.replace("bus: {mode: peer, multicast_scouting: false}",
                             f'bus: {{mode: peer, multicast_scouting: false, '
-                            f'listen: ["tcp/127.0.0.1:{free_port()}"]}}')
+                            f'listen: ["tcp/127.0.0.1:{free_port()}"]{bus}}}')
         (tmp / "cell.yaml").write_text(text)
         self.cell = load_cell(tmp / "cell.yaml")
         self.keys = Keys(self.cell.name)
@@ -104,8 +104,8 @@ class Bus:
 
 
 @pytest.fixture
-def bus(tmp_path):
-    b = Bus(tmp_path)
+def bus(tmp_path, request):
+    b = Bus(tmp_path, bus=getattr(request, "param", ""))
     try:
         b.wait(lambda: len(b.states) > 50)
         yield b
@@ -240,3 +240,22 @@ def test_a_second_driver_of_the_same_name_is_refused_and_reported(bus):
         assert view.source == first and view.received > received   # the first one's states go on
     finally:
         view.close()
+
+
+@pytest.mark.parametrize("bus", [", operators: [alice]"], indirect=True)
+def test_a_resume_from_an_operator_the_cell_does_not_name_is_refused(bus):
+    token = bus.kernel.liveliness().declare_token(bus.keys.alive_kernel)
+    try:
+        time.sleep(0.2)
+        bus.peer.put(bus.keys.cmd("stop"), b'{"operator": "mallory"}')   # any stop stops
+        bus.wait(lambda: bus.event("driver_held"))
+        for who in (b'{"operator": "mallory"}', b"{}"):
+            bus.peer.put(bus.keys.cmd("resume"), who)
+        bus.wait(lambda: len(bus.event("driver_error")) >= 1)
+        time.sleep(0.2)
+        assert not bus.event("driver_released")
+        assert "operator 'mallory' may not command" in bus.event("driver_error")[0]["reason"]
+        bus.peer.put(bus.keys.cmd("resume"), b'{"operator": "alice"}')
+        bus.wait(lambda: bus.event("driver_released"))
+    finally:
+        token.undeclare()

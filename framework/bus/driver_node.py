@@ -4,14 +4,14 @@ the arm's position, velocity, acceleration and jerk limits whoever sent it), ste
 cycle and publishes what it observes (``state/observed``, numbered by cycle).
 
 It declares its liveliness token, and it brakes the arm to a stop and holds it, ignoring
-references until a valid ``cmd/resume``, on ``cmd/stop`` (from the cycle after the stop
-arrives; any message there stops), when the kernel's token disappears (then a resume is
-refused until a kernel is back), and where the arm is when a joint lags its command by more
-than ``TRACKING_LIMIT`` or moves faster than ``OVERSPEED`` times its limit (a protective stop:
-the arm is blocked, or pushed in a collision). Each hold and release is an event (``events/driver_held``,
-``events/driver_released``); malformed or refused messages and limited references are
-``events/driver_error`` and ``events/driver_limited``, at most one a second per key and kind,
-with the count.
+references until a valid ``cmd/resume`` (from one of the cell's operators when it names any):
+on ``cmd/stop`` (from the cycle after the stop arrives; any message there stops), when the
+kernel's token disappears (then a resume is refused until a kernel is back), and where the arm
+is when a joint lags its command by more than ``TRACKING_LIMIT`` or moves faster than
+``OVERSPEED`` times its limit (a protective stop: the arm is blocked, or pushed in a collision).
+Each hold and release is an event (``events/driver_held``, ``events/driver_released``);
+malformed or refused messages and limited references are ``events/driver_error`` and
+``events/driver_limited``, at most one a second per key and kind, with the count.
 """
 
 from __future__ import annotations
@@ -117,7 +117,13 @@ class DriverNode:
             self._reference = None
 
     def _on_resume(self, sample: zenoh.Sample) -> None:
-        if self._decoded(sample, "bus-command") is None:
+        m = self._decoded(sample, "bus-command")
+        if m is None:
+            return
+        key, allowed, operator = str(sample.key_expr), self.cell.bus.operators, m.get("operator")
+        if allowed and operator not in allowed:
+            self.errors(key, "operator", f"resume refused: operator {operator!r} may not command "
+                        f"this cell (allowed: {', '.join(allowed)})")
             return
         with self._lock:
             if not self._kernel_alive:
@@ -125,7 +131,7 @@ class DriverNode:
             else:
                 refused, self._resume = False, True
         if refused:
-            self.errors(str(sample.key_expr), "no kernel", "resume refused: no kernel is alive")
+            self.errors(key, "no kernel", "resume refused: no kernel is alive")
 
     def _on_kernel(self, sample: zenoh.Sample) -> None:
         alive = sample.kind != zenoh.SampleKind.DELETE
