@@ -127,11 +127,21 @@ def _demos_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cell_check(args: argparse.Namespace) -> int:
+def _cell_list(args: argparse.Namespace) -> int:
     from skillcell.config import load_cell
+    from skillcell.shipped import SHORT_NAMES, shipped_cells
+    short = {v: k for k, v in SHORT_NAMES.items()}
+    for path in shipped_cells():
+        cell = load_cell(path)
+        name = f"{cell.name} ({short[cell.name]})" if cell.name in short else cell.name
+        print(f"{name:26} {len(cell.skills):2} skills  {cell.description}")
+    return 0
+
+
+def _cell_check(args: argparse.Namespace) -> int:
     from skillcell.placement import home_placements
 
-    cell = load_cell(args.path)
+    cell = _load(args.path)
     homes = home_placements(cell)
     print(f"{cell.path}: cell {cell.name} is valid. {cell.description}")
     bus = f"bus {cell.bus.mode}" + (f" via {', '.join(cell.bus.connect)}" if cell.bus.connect else "")
@@ -324,8 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
     cell = sub.add_parser("cell", help="cell configs")
     cell_sub = cell.add_subparsers(dest="action", required=True)
     check = cell_sub.add_parser("check", help="validate a cell config and summarise it")
-    check.add_argument("path", type=Path, metavar="CELL", help="the cell config (YAML)")
+    check.add_argument("path", metavar="CELL", help="the cell config (YAML), or a shipped cell's name")
     check.set_defaults(run=_cell_check)
+    listing = cell_sub.add_parser("list", help="the shipped cells, by name")
+    listing.set_defaults(run=_cell_list)
 
     demos = sub.add_parser("demos", help="demonstration recordings")
     demos_sub = demos.add_subparsers(dest="action", required=True)
@@ -483,13 +495,8 @@ def _kernel_options(p: argparse.ArgumentParser) -> None:
 def _load(text: str):
     """A cell config from a path or a shipped cell's name."""
     from skillcell.config import load_cell
-    from skillcell.planning.benchmark import TASKS
-    if Path(text).is_file():
-        return load_cell(text)
-    shipped = Path(__file__).resolve().parents[1] / "cells" / f"{TASKS.get(text, text)}.yaml"
-    if not shipped.is_file():
-        raise SkillcellError(f"no cell config {text!r}: neither a file nor a shipped cell")
-    return load_cell(shipped)
+    from skillcell.shipped import cell_path
+    return load_cell(cell_path(text))
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -560,16 +567,15 @@ def _bench(args: argparse.Namespace) -> int:
     from skillcell.config import load_cell
     from skillcell.planning import benchmark
     from skillcell.plugins import load_skill
-    name = benchmark.TASKS.get(args.task, args.task)
-    shipped = Path(__file__).resolve().parents[1] / "cells" / f"{name}.yaml"
-    path = Path(args.task) if Path(args.task).is_file() else shipped
+    from skillcell.shipped import cell_path, recording_of
+    path = cell_path(args.task)
     cell = load_cell(path)
     out = args.out or Path("runs") / cell.name
     t0 = time.perf_counter()
     if args.skills == "recording":   # demonstrations to bundles, as the paper's Alg. 1 starts
         from skillcell.skills.bundle import load_bundle
         from skillcell.skills.library import learn_recordings
-        recording = args.recording or path.parent / "demos" / f"{cell.name}.mcap"
+        recording = args.recording or recording_of(path, cell.name)
         learned = learn_recordings([recording], out / "skills", ee_symmetry=cell.robot.ee_symmetry)
         bundles = {b.name: load_bundle(b) for b in learned}
         missing = [s for s in cell.skills if s not in bundles]

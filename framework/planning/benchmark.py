@@ -29,8 +29,6 @@ from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.plugins import load_planner
 from skillcell.skills.bundle import SkillBundle
 
-TASKS = {"task1": "scrabble-task1", "task2": "scrabble-task2", "task3": "scrabble-task3",
-         "assembly": "assembly"}
 PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
     "scrabble-task1": (100, 7.3, (12, 20, 28), 2.8, 5.8, 0.7, 1.00),
     "scrabble-task2": (150, 18.1, (15, 27, 32), 7.8, 8.9, 0.8, 0.96),

@@ -1,0 +1,1 @@
+"""The shipped cell configs and their demonstrations, as package data (see skillcell.shipped)."""
