@@ -35,4 +35,12 @@ class SkillcellError(Exception):
         if self.value is not None:
             shown = repr(self.value)
             text += f" (got {shown[:80] + '...' if len(shown) > 80 else shown})"
+        return _one_line(text)
+
+
+def _one_line(text: str) -> str:
+    """``text`` with its control characters escaped (a key or a path from hostile input can hold
+    a newline, which would forge a line of the log)."""
+    if text.isprintable():
         return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)

@@ -226,6 +226,8 @@ def remote(cell: Cell, action: str, *, poses: list[str] | None = None, problem: 
         if action == "watch":
             sub = client.session.declare_subscriber(client.keys.explain, _explanation_printer(as_json)) \
                 if explain else None
+            print(f"watching {cell.name}: events{', explanations' if explain else ''}",
+                  file=sys.stderr, flush=True)
             try:
                 for event in client.events(duration):
                     if as_json:

@@ -163,8 +163,11 @@ def test_a_goal_from_the_client_is_executed_and_its_result_comes_back(rig):
     assert rig.client.status()["kernel"] == "idle"
     watch = subprocess.Popen([sys.executable, "-m", "skillcell", "remote", str(rig.path), "watch",
                               "--explain", "--json", "--for", "300"], stdout=subprocess.PIPE,
-                             stderr=subprocess.DEVNULL, text=True, env=rig.env)
-    time.sleep(3.0)                              # the watcher finds the kernel
+                             stderr=subprocess.PIPE, text=True, env=rig.env)
+    for line in watch.stderr:                     # until it has found the kernel and subscribed
+        if line.startswith("watching"):
+            break
+    time.sleep(1.0)                              # its subscriptions reach the kernel
     mark = rig.mark()
     gid = rig.client.send_goal(goal)
     result = rig.wait_event("goal_finished", 180, since=mark, goal=gid)

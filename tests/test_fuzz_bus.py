@@ -107,7 +107,8 @@ def test_hostile_shapes_are_refused_in_one_line():
              b'{"reason": "a", "reason": "b"}',                    # taken last-wins
              b'{"seq":1,"state_seq":-1,"joints":[NaN,0,0,0,0,0,0],"gripper":0.04}',
              b'{"seq":1,"state_seq":-1,"joints":[1e999,0,0,0,0,0,0],"gripper":0.04}',
-             b" " * (5 << 20)]                                      # 5 MiB
+             b" " * (5 << 20),                                      # 5 MiB
+             b'{"reason": "a", "\\nforged log line": 1}']                # a newline in a field
     for raw in cases:
         for schema in ("bus-joints", "bus-command"):
             try:
