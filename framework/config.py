@@ -19,10 +19,10 @@ from typing import Any
 from xml.etree import ElementTree
 
 import numpy as np
-import yaml
 from scipy.spatial.transform import Rotation
 
 from skillcell.errors import SkillcellError
+from skillcell.parsing import MAX_NODES, SMALL_BYTES, check_tree, parse_yaml, read_bytes
 from skillcell.schema import validate
 
 UNIT_TOLERANCE = 1e-3  # |q| may differ from 1 by this much; the quaternion is then normalised
@@ -267,39 +267,17 @@ def load_cell(path: str | Path) -> Cell:
     """Read, validate and build the cell config at ``path`` (YAML or JSON)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
+        text = read_bytes(path, "cell config", SMALL_BYTES).decode("utf-8")
+    except UnicodeDecodeError as e:
         raise SkillcellError(f"cannot read cell config ({e})", path=path) from None
-    try:
-        raw = yaml.load(text, Loader=_UniqueKeyLoader)   # noqa: S506 (a SafeLoader)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise SkillcellError(f"not valid YAML{where}: {getattr(e, 'problem', e)}", path=path) from None
-    return build_cell(raw, path)
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """YAML's safe loader, refusing a mapping that names a key twice (PyYAML keeps the last)."""
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"key {key!r} appears twice in the same mapping", key_node.start_mark)
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
+    return build_cell(parse_yaml(text, path), path)
 
 
 def build_cell(raw: Any, path: str | Path) -> Cell:
     """Validate a parsed config (``path`` names it in errors) and build the :class:`Cell`."""
     path = Path(path)
+    check_tree(raw, path, max_nodes=MAX_NODES)   # finite numbers, bounded depth and size
     validate(raw, "cell", path=path)
-    for pointer, value in _numbers(raw, ""):
-        if not math.isfinite(value):
-            raise SkillcellError("expected a finite number", path=path, field=pointer, value=value)
     return _Builder(raw, path).cell()
 
 
@@ -593,18 +571,6 @@ class _Builder:
 
         for name in skills:
             visit(name, (name,))
-
-
-def _numbers(node: Any, field: str):
-    """(JSON pointer, value) of every float in a parsed config."""
-    if isinstance(node, float):
-        yield field, node
-    elif isinstance(node, dict):
-        for k, v in node.items():
-            yield from _numbers(v, f"{field}/{k}")
-    elif isinstance(node, list):
-        for i, v in enumerate(node):
-            yield from _numbers(v, f"{field}/{i}")
 
 
 def _urdf_links_and_limits(model: Path, given: str,
