@@ -12,6 +12,7 @@ end-effector link (z = approach, y = finger axis) in the object frame.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
@@ -456,7 +457,7 @@ class _Builder:
     def skills(self, objects: dict[str, ObjectSpec], regions: dict[str, Region]) -> dict[str, Skill]:
         skills: dict[str, Skill] = {}
         raw_skills = self.raw["skills"]
-        names = [s["name"] for s in raw_skills]
+        names = {s["name"]: s for s in raw_skills}   # the raw skill of each name
         for i, s in enumerate(raw_skills):
             f = f"/skills/{i}"
             if s["name"] in skills:
@@ -493,18 +494,21 @@ class _Builder:
             return [(raw, f"{f}/setups/{i}") for i, raw in enumerate(demo["setups"])]
         return [(demo, f)]
 
-    def setup(self, raw: dict, objects: dict, regions: dict, skill_names: list[str], skill: str,
-              f: str) -> DemoSetup:
+    def setup(self, raw: dict, objects: dict, regions: dict, skill_names: dict[str, dict],
+              skill: str, f: str) -> DemoSetup:
         start = {name: self.placement(p, objects[self.name_in(name, objects, "object", f"{f}/start/{name}")],
                                       regions, f"{f}/start/{name}")
                  for name, p in raw.get("start", {}).items()}
         for j, a in enumerate(raw.get("after", [])):
-            self.name_in(a, set(skill_names) - {skill}, "skill other than this one", f"{f}/after/{j}")
-            if "demo" not in self.raw["skills"][skill_names.index(a)]:
+            # the others, worked out only for a refusal
+            others = skill_names.keys() - {skill} if a == skill else skill_names
+            self.name_in(a, others, "skill other than this one", f"{f}/after/{j}")
+            if "demo" not in skill_names[a]:
                 raise self.fail("expected a skill with a demo script to perform first", f"{f}/after/{j}", a)
         return DemoSetup(start, tuple(raw.get("after", [])))
 
-    def demo(self, skill: Skill, objects: dict, regions: dict, skill_names: list[str], f: str) -> None:
+    def demo(self, skill: Skill, objects: dict, regions: dict, skill_names: dict[str, dict],
+             f: str) -> None:
         demo = skill.demo
         free = {p.name: p for p in skill.free}
         used = set()
@@ -557,20 +561,34 @@ class _Builder:
                     raise self.fail(f"expected a free {key} parameter of {skill.name}", f"{g}/{key}", e[key])
 
     def no_cycles(self, skills: dict[str, Skill]) -> None:
+        """Refuse a cycle in the skills' demonstration prerequisites (``after``), naming the entry
+        that closes it: a depth-first search that visits each skill and entry once, iteratively
+        (a chain of prerequisites may be longer than Python's recursion limit)."""
         index = {s["name"]: i for i, s in enumerate(self.raw["skills"])}
 
-        def visit(name: str, trail: tuple[str, ...]) -> None:
+        def entries(name: str) -> Iterator[tuple[str, str]]:
             demo = skills[name].demo or {}
             for raw, g in self.setup_fields(demo, f"/skills/{index[name]}/demo"):
                 for j, a in enumerate(raw.get("after", [])):
-                    if a in trail:   # the field is the `after` entry that closes the cycle
-                        cycle = " -> ".join(trail + (a,))
-                        raise self.fail(f"demonstration prerequisites form a cycle: {cycle}",
-                                        f"{g}/after/{j}", a)
-                    visit(a, trail + (a,))
+                    yield f"{g}/after/{j}", a
 
-        for name in skills:
-            visit(name, (name,))
+        done: set[str] = set()
+        for root in (name for name in skills if name not in done):
+            trail, pending = [root], [entries(root)]   # the path searched, and what is left of it
+            on_trail = {root}
+            while pending:
+                field, a = next(pending[-1], (None, None))
+                if field is None:
+                    on_trail.discard(trail[-1])
+                    done.add(trail.pop())
+                    pending.pop()
+                elif a in on_trail:
+                    cycle = " -> ".join(trail[trail.index(a):] + [a])
+                    raise self.fail(f"demonstration prerequisites form a cycle: {cycle}", field, a)
+                elif a not in done:
+                    trail.append(a)
+                    on_trail.add(a)
+                    pending.append(entries(a))
 
 
 def _urdf_links_and_limits(model: Path, given: str,

@@ -293,6 +293,59 @@ def test_cycle_error_points_at_the_after_entry_that_holds_the_value(tmp_path):
     assert error.value == at or (isinstance(at, list) and error.value in at), (error.field, at, error.value)
 
 
+def ladder(raw: dict, n: int) -> list[dict]:
+    """``n`` skills appended to ``raw``, each demonstrated after the two before it: a cycle
+    check without a memo walks every path of the ladder (exponentially many)."""
+    steps = [{"name": f"Step{k}", "objects": ["letter"],
+              "demo": {"steps": [{"gripper": "open", "duration": 0.5}],
+                       "after": [f"Step{j}" for j in (k - 1, k - 2) if j >= 0]}}
+             for k in range(n)]
+    raw["skills"] += steps
+    return steps
+
+
+def test_a_ladder_of_2000_prerequisites_is_accepted(tmp_path):
+    raw = task1()
+    ladder(raw, 2000)
+    cell = load_cell(write(tmp_path, raw))
+    assert cell.skill("Step1999").setups[0].after == ("Step1998", "Step1997")
+
+
+def test_a_cycle_through_a_long_ladder_names_the_entry_that_closes_it(tmp_path):
+    raw = task1()
+    steps = ladder(raw, 2000)
+    steps[0]["demo"]["after"] = ["Step1999"]
+    error = refusal(write(tmp_path, raw))
+    assert error.field == f"/skills/{skill_index(raw, 'Step1')}/demo/after/0", error.field
+    assert error.value == "Step0"
+    assert "form a cycle: Step0 -> Step1999 -> Step1998 -> " in str(error)
+    assert str(error).endswith("-> Step1 -> Step0 (got 'Step0')"), str(error)[-80:]
+
+
+@pytest.mark.parametrize("text, expected", [
+    ("xx: " + "9" * 5000, "line 186, column 5: expected an integer of at most 32 digits"),
+    ("xx: " + "[" * 5000 + "]" * 5000, "nested more than 64 deep"),
+    ("a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n" + "".join(   # a billion laughs
+        f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n"
+        for p, c in zip("abcdefgh", "bcdefghi", strict=True)), "more than 1000000 values"),
+    ("xx: {1: 2}", "field /xx: expected a string key (got 1)"),
+    ("xx: 2024-02-30", "line 186, column 5: day is out of range for month"),
+    ("xx: [0.5, -.inf]", "field /xx/1: expected a finite number (got -inf)"),
+])
+def test_hostile_yaml_is_refused_in_one_line_naming_where(tmp_path, text, expected):
+    path = tmp_path / "cell.yaml"
+    path.write_text(TASK1.read_text(encoding="utf-8") + "\n" + text + "\n", encoding="utf-8")
+    message = str(refusal(path))
+    assert message.startswith(f"{path}: ") and expected in message and "\n" not in message, message
+
+
+def test_a_cell_config_larger_than_16_mib_is_refused_unread(tmp_path):
+    path = tmp_path / "cell.yaml"
+    text = TASK1.read_text(encoding="utf-8") + "#" * 17 * 2 ** 20 + "\n"
+    path.write_text(text, encoding="utf-8")
+    assert "cell config is larger than 16777216 bytes" in str(refusal(path))
+
+
 def test_duplicate_yaml_key_is_refused(tmp_path):
     lines = TASK1.read_text(encoding="utf-8").splitlines()
     at = lines.index("regions:") + 1
