@@ -241,6 +241,67 @@ def test_numbers_beyond_a_double_are_refused(tmp_path, archive):
     _refused(bad, "not valid JSON", "1e999")
 
 
+def _with_array(src, dst, name, blob):
+    """A copy of an archive whose array ``name`` is the .npy bytes ``blob``, its checksum fixed."""
+    digest = hashlib.sha256(blob).hexdigest()
+
+    def fix_sha(m):
+        m["arrays"][name]["sha256"] = digest
+        return m
+    return _rewrite(src, dst, manifest=fix_sha, members={f"arrays/{name}.npy": blob})
+
+
+def test_an_array_header_claiming_1e11_elements_is_refused_unallocated(tmp_path, archive):
+    buf = io.BytesIO()   # a header alone: it used to be a MemoryError (745 GiB asked for)
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": "<f8", "fortran_order": False, "shape": (100000, 1000000)})
+    bad = _with_array(archive, tmp_path / "big.zip", "weights", buf.getvalue() + bytes(64))
+    err = _refused(bad, "header claims shape (100000, 1000000)", "the data are 64 bytes")
+    assert err.field == "/arrays/weights"
+
+
+@pytest.mark.parametrize("name, value", [("means", np.nan), ("covariances", np.inf),
+                                         ("duration_mean", -np.inf), ("log_transition", np.inf),
+                                         ("log_exit", np.nan)])
+def test_non_finite_array_values_are_refused_by_index(tmp_path, archive, name, value):
+    with zipfile.ZipFile(archive) as z:
+        array = np.load(io.BytesIO(z.read(f"arrays/{name}.npy")))
+    array.flat[1] = value
+    buf = io.BytesIO()
+    np.save(buf, array)
+    err = _refused(_with_array(archive, tmp_path / "bad.zip", name, buf.getvalue()),
+                   "expected finite numbers, found one at index")
+    assert err.field == f"/arrays/{name}" and str(err.value) == str(value)
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda t: t.replace('"kind": ', '"kind": "gmm", "kind": ', 1), ["key 'kind' appears twice"]),
+    (lambda t: t.replace('"meta": {', '"meta": {"x": ' + "[" * 5000 + "]" * 5000 + ", ", 1),
+     ["nested more than 64 deep"]),
+    (lambda t: t.replace('"kind": ', '"x": ' + "9" * 5000 + ', "kind": ', 1),
+     ["/x", "at most 32 digits"]),
+])
+def test_hostile_manifest_json_is_refused_in_one_line(tmp_path, archive, edit, words):
+    with zipfile.ZipFile(archive) as z:
+        text = edit(z.read("manifest.json").decode())
+    err = _refused(_rewrite(archive, tmp_path / "m.zip", members={"manifest.json": text.encode()}),
+                   "manifest.json", *words)
+    assert "\n" not in str(err)
+
+
+def test_archives_and_members_past_the_size_limit_are_refused_unread(tmp_path, archive,
+                                                                    monkeypatch):
+    from skillcell.models import storage
+    bomb = tmp_path / "bomb.zip"   # a member that inflates to a thousand times its size
+    with zipfile.ZipFile(archive) as z, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as out:
+        for name in z.namelist():
+            out.writestr(name, bytes(2 ** 22) if name == "arrays/means.npy" else z.read(name))
+    monkeypatch.setattr(storage, "MAX_BYTES", bomb.stat().st_size - 1)
+    _refused(bomb, f"model archive is larger than {bomb.stat().st_size - 1} bytes")
+    monkeypatch.setattr(storage, "MAX_BYTES", 2 ** 20)
+    _refused(bomb, f"member arrays/means.npy claims {2 ** 22} bytes, more than {2 ** 20}")
+
+
 @pytest.mark.parametrize("meta", [{"x": float("nan")}, {"seed": np.int64(3)}])
 def test_meta_that_would_not_load_is_not_written(archive, tphsmm, meta):
     before = archive.read_bytes()

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import secrets
 import zipfile
@@ -34,6 +35,7 @@ from skillcell.models.frames import Layout
 from skillcell.models.gmm import GMM
 from skillcell.models.hsmm import TPHSMM, SemiMarkovChain
 from skillcell.models.tpgmm import TPGMM
+from skillcell.parsing import MAX_BYTES, parse_json
 from skillcell.schema import validate
 
 FORMAT = "skillcell-model-archive"
@@ -178,6 +180,8 @@ def _member_info(name: str) -> zipfile.ZipInfo:
 def _open(path: Path) -> zipfile.ZipFile:
     if not path.is_file():
         raise SkillcellError("no such model archive", path=path)
+    if path.stat().st_size > MAX_BYTES:
+        raise SkillcellError(f"model archive is larger than {MAX_BYTES} bytes", path=path)
     try:
         return zipfile.ZipFile(path)
     except (zipfile.BadZipFile, NotImplementedError, OSError, ValueError, EOFError):
@@ -187,31 +191,21 @@ def _open(path: Path) -> zipfile.ZipFile:
 
 def _member(path: Path, z: zipfile.ZipFile, name: str) -> bytes:
     try:
-        return z.read(name)
+        size = z.getinfo(name).file_size   # read stops there (a CRC error if the data go on)
     except KeyError:
         raise SkillcellError(f"archive has no {name}", path=path) from None
+    if size > MAX_BYTES:
+        raise SkillcellError(f"archive member {name} claims {size} bytes, more than {MAX_BYTES}",
+                             path=path)
+    try:
+        return z.read(name)
     except (zipfile.BadZipFile, zlib.error, NotImplementedError, EOFError, OSError,
             ValueError) as e:  # CRC, inflate, unsupported compression
         raise SkillcellError(f"archive member {name} is corrupt ({e})", path=path) from None
 
 
-def _reject_constant(name: str) -> None:
-    raise ValueError(f"{name} is not a number JSON allows")
-
-
-def _finite_float(text: str) -> float:
-    value = float(text)
-    if not np.isfinite(value):
-        raise ValueError(f"{text} is out of the range of a double")
-    return value
-
-
 def _manifest(path: Path, z: zipfile.ZipFile) -> dict[str, Any]:
-    try:
-        manifest = json.loads(_member(path, z, MANIFEST), parse_constant=_reject_constant,
-                              parse_float=_finite_float)
-    except (ValueError, UnicodeDecodeError) as e:  # JSONDecodeError is a ValueError
-        raise SkillcellError(f"{MANIFEST} is not valid JSON ({e})", path=path) from None
+    manifest = parse_json(_member(path, z, MANIFEST), path, MANIFEST)
     if isinstance(manifest, dict):
         if manifest.get("format") not in (None, FORMAT):
             raise SkillcellError(f"not a skillcell model archive (format should be {FORMAT!r})",
@@ -233,16 +227,38 @@ def _array(path: Path, z: zipfile.ZipFile, name: str, spec: dict[str, Any]) -> n
     if hashlib.sha256(blob).hexdigest() != spec["sha256"]:
         raise SkillcellError("array data do not match their checksum (file altered or corrupt)",
                              path=path, field=f"{field}/sha256")
-    try:
-        array = np.lib.format.read_array(io.BytesIO(blob), allow_pickle=False)
-    except (ValueError, EOFError) as e:
-        raise SkillcellError(f"array is unreadable ({e})", path=path, field=field) from None
+    array = _npy(path, blob, field)
     if list(array.shape) != spec["shape"]:
         raise SkillcellError(f"array shape differs from the manifest {spec['shape']}",
                              path=path, field=f"{field}/shape", value=list(array.shape))
     if str(array.dtype) != spec["dtype"]:
         raise SkillcellError(f"array dtype differs from the manifest {spec['dtype']!r}",
                              path=path, field=f"{field}/dtype", value=str(array.dtype))
-    if array.dtype.kind == "f" and np.isnan(array).any():
-        raise SkillcellError("array contains NaN", path=path, field=field)
+    if array.dtype.kind == "f":
+        # log-probabilities may be -inf (a start, transition or exit that cannot happen)
+        bad = np.isnan(array) | (array == np.inf if name.startswith("log_") else np.isinf(array))
+        if bad.any():
+            at = [int(i) for i in np.unravel_index(np.argmax(bad), array.shape)]
+            raise SkillcellError(f"expected finite numbers, found one at index {at}",
+                                 path=path, field=field, value=float(array[tuple(at)]))
     return array
+
+
+def _npy(path: Path, blob: bytes, field: str) -> np.ndarray:
+    """The array in the .npy bytes ``blob``, refused unless its header describes exactly the data
+    that follow (NumPy allocates what a header claims, 1e11 elements too, before reading)."""
+    stream = io.BytesIO(blob)
+    try:
+        version = np.lib.format.read_magic(stream)
+        if version not in ((1, 0), (2, 0)):
+            raise ValueError(f"unsupported .npy format version {version}")
+        header = {(1, 0): np.lib.format.read_array_header_1_0,
+                  (2, 0): np.lib.format.read_array_header_2_0}[version]
+        shape, _, dtype = header(stream)
+        size = math.prod(shape) * dtype.itemsize
+        if size != len(blob) - stream.tell():
+            raise ValueError(f"its header claims shape {shape} of {dtype} ({size} bytes), "
+                             f"the data are {len(blob) - stream.tell()} bytes")
+        return np.lib.format.read_array(io.BytesIO(blob), allow_pickle=False)
+    except (ValueError, EOFError) as e:
+        raise SkillcellError(f"array is unreadable ({e})", path=path, field=field) from None
