@@ -121,6 +121,20 @@ def test_a_manifest_that_disagrees_is_refused_naming_the_field(tr_st, tmp_path, 
     assert str(path / MANIFEST) in str(e.value)
 
 
+@pytest.mark.parametrize("edit, message", [
+    (lambda t: t.replace('"skill": ', '"skill": "Ro_St", "skill": ', 1), "key 'skill' appears twice"),
+    (lambda t: t.replace('"dt": ', '"dt": NaN, "x": ', 1), "/dt: not valid JSON: NaN"),
+    (lambda t: t.replace('"free": [', '"free": [' + "[" * 3000 + "]" * 3000 + ", ", 1),
+     "nested more than 64 deep"),
+])
+def test_hostile_manifest_json_is_refused_in_one_line(tr_st, tmp_path, edit, message):
+    path = copy(tr_st[1], tmp_path)
+    (path / MANIFEST).write_text(edit((path / MANIFEST).read_text()))
+    with pytest.raises(SkillcellError, match=message) as e:
+        load_bundle(path)
+    assert str(path / MANIFEST) in str(e.value) and "\n" not in str(e.value)
+
+
 def test_a_missing_bundle_and_too_few_demonstrations_are_refused(tmp_path):
     with pytest.raises(SkillcellError, match="no such skill bundle"):
         load_bundle(tmp_path / "nothing")

@@ -38,6 +38,7 @@ from skillcell.errors import SkillcellError
 from skillcell.models.hsmm import TPHSMM
 from skillcell.models.storage import load_model, save_model
 from skillcell.models.tpgmm import TPGMM
+from skillcell.parsing import SMALL_BYTES, parse_json, read_bytes
 from skillcell.schema import validate
 from skillcell.skills.conditions import ROBOT, ConditionModel, learn_effect, learn_precondition, state_vector
 from skillcell.skills.trajectory import DEFAULT_COMPONENTS, TrajectoryModel, learn_trajectory
@@ -180,7 +181,7 @@ def _components(m: TrajectoryModel | ConditionModel) -> int:
 
 
 def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return hashlib.sha256(read_bytes(path, "model archive")).hexdigest()
 
 
 def _free_ranges(demos: Sequence[Demonstration]) -> tuple[FreeRange, ...]:
@@ -225,10 +226,7 @@ def load_bundle(directory: str | Path) -> SkillBundle:
         raise SkillcellError("no such skill bundle (a directory with skill.json)", path=directory)
     if not path.is_file():
         raise SkillcellError(f"not a skill bundle: it has no {MANIFEST}", path=directory)
-    try:
-        manifest = json.loads(path.read_text(), parse_constant=_no_constant)
-    except (ValueError, UnicodeDecodeError) as e:
-        raise SkillcellError(f"not valid JSON ({e})", path=path) from None
+    manifest = parse_json(read_bytes(path, "skill bundle manifest", SMALL_BYTES), path)
     if isinstance(manifest, dict):
         if manifest.get("format") not in (None, FORMAT):
             raise SkillcellError(f"not a skill bundle (format should be {FORMAT!r})", path=path,
@@ -268,7 +266,3 @@ def load_bundle(directory: str | Path) -> SkillBundle:
                  for f in manifest["free"])
     return SkillBundle(name, objects, tuple(manifest["frames"]), free, sym, trajectory,
                        conditions["precondition"], conditions["effect"], manifest["provenance"])
-
-
-def _no_constant(name: str) -> None:
-    raise ValueError(f"{name} is not a number JSON allows")
