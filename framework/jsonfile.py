@@ -1,17 +1,20 @@
 """Versioned JSON files checked against their schema (plan datasets, GTN files): written
 atomically (a temporary file renamed into place, so a file is never half-written), read back
-refusing a missing, unparsable, other-format, other-version or schema-breaking file with a
+(:mod:`skillcell.parsing`: no duplicate keys, NaN, excessive nesting or size) refusing a
+missing, unparsable, other-format, other-version or schema-breaking file with a
 :class:`~skillcell.errors.SkillcellError` naming the file, the field and the value."""
 
 from __future__ import annotations
 
 import json
 import os
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
 from skillcell import __version__
 from skillcell.errors import SkillcellError
+from skillcell.parsing import parse_json, read_bytes
 from skillcell.schema import validate
 
 
@@ -29,12 +32,7 @@ def write_checked(path: str | Path, data: dict[str, Any], schema: str, what: str
 def read_checked(path: str | Path, schema: str, fmt: str, version: int, what: str) -> dict[str, Any]:
     """The contents of ``path``, a ``what`` of format ``fmt`` version ``version`` matching ``schema``."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise SkillcellError(f"no such {what}", path=path) from None
-    except (ValueError, UnicodeDecodeError) as e:
-        raise SkillcellError(f"not a {what}: not valid JSON ({e})", path=path) from None
+    data = parse_json(read_bytes(path, what), path)
     if not isinstance(data, dict) or data.get("format") != fmt:
         raise SkillcellError(f"not a {what} (format should be {fmt!r})", path=path, field="/format",
                              value=data.get("format") if isinstance(data, dict) else None)
@@ -44,3 +42,11 @@ def read_checked(path: str | Path, schema: str, fmt: str, version: int, what: st
                              f"version {version}", path=path, field="/format_version", value=v)
     validate(data, schema, path=path, what="does not match its schema:")
     return data
+
+
+def expect_name(name: str, known: Collection[str], what: str, path: Path, field: str) -> None:
+    """Refuse ``name``, at ``field`` of ``path``, unless one of ``known`` (``what`` they are)."""
+    if name not in known:
+        listed = ", ".join(repr(k) for k in sorted(known)) or "none"
+        raise SkillcellError(f"expected {what} (one of {listed})", path=path, field=field,
+                             value=name)

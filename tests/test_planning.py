@@ -219,6 +219,69 @@ def test_gtn_file_round_trip_and_refusals(dataset, tmp_path):
         assert expected in str(e.value) and str(bad) in str(e.value), (case, str(e.value))
 
 
+def _refused(load, path: Path, text: str) -> SkillcellError:
+    path.write_text(text)
+    with pytest.raises(SkillcellError) as e:
+        load(path, CELL)
+    assert str(path) in str(e.value) and "\n" not in str(e.value), str(e.value)
+    return e.value
+
+
+def test_gtn_files_naming_what_the_cell_lacks_or_holding_nan_are_refused(dataset, tmp_path):
+    """Each used to load: a NaN threshold, and names the cell does not have (an entity named an
+    unknown object was a KeyError at the first decision)."""
+    raw = learn_gtn(CELL, dataset.plans).to_dict()
+    i = next(i for i, e in enumerate(raw["edges"]) if e["params"] and "letter" in e["entities"])
+    edge = raw["edges"][i]
+    param = next(iter(edge["params"]))
+    ghost = {**edge["entities"], "ghost": edge["entities"]["letter"]}
+    ghost_frame = json.loads(json.dumps(edge["params"]))
+    ghost_frame[param]["frames"][1] = ["now", "ghost"]
+    cases = [
+        (json.dumps(raw).replace('"threshold": 0.0001', '"threshold": NaN'), "/threshold", "NaN"),
+        (json.dumps(_set(raw, ["edges", i, "entities"], ghost)), f"/edges/{i}/entities/ghost",
+         "ghost"),
+        (json.dumps(_set(raw, ["edges", i, "params"], ghost_frame)),
+         f"/edges/{i}/params/{param}/frames/1/1", "ghost"),
+        (json.dumps(_set(raw, ["edges", i, "params"], {})), f"/edges/{i}/params", [param]),
+        (json.dumps(_set(raw, ["plans", 0, 0], "Fly")), "/plans/0/0", "Fly"),
+        (json.dumps(_set(raw, ["edges", i, "modes", 0, 0], "Fly")), f"/edges/{i}/modes/0/0", "Fly"),
+        (json.dumps(_set(raw, ["edges", i, "counts"], [1] * 9)), f"/edges/{i}/counts", [1] * 9),
+        (json.dumps(raw).replace('"cell": ', '"cell": "x", "cell": ', 1), "/", "cell"),
+        (json.dumps(raw).replace('"provenance": {', '"provenance": {"x": ' + "[" * 3000
+                                 + "]" * 3000 + ", ", 1), None, None),   # a RecursionError
+    ]
+    for k, (text, field, value) in enumerate(cases):
+        error = _refused(load_gtn, tmp_path / f"gtn{k}.json", text)
+        assert (error.field, error.value) == (field, value), (k, str(error))
+
+
+def test_plan_datasets_naming_what_the_cell_lacks_or_holding_nan_are_refused(dataset, tmp_path):
+    raw = dataset.to_dict()
+    j = next(j for j, a in enumerate(raw["problems"][0]["plan"]["actions"]) if a["free"])
+    name = next(iter(raw["problems"][0]["plan"]["actions"][j]["free"]))
+    action = ["problems", 0, "plan", "actions", j]
+    cases = [
+        (_set(raw, ["problems", 0, "plan", "actions", 0, "skill"], "Fly"),
+         "/problems/0/plan/actions/0/skill", "Fly"),
+        (_set(raw, [*action, "free"], {}), f"/problems/0/plan/actions/{j}/free", []),
+        (_set(raw, [*action, "free", name], [0.0, 0.0]), f"/problems/0/plan/actions/{j}/free/{name}",
+         [0.0, 0.0]),
+        (_set(raw, ["problems", 0, "problem", "goal", "ghost"], [0, 0, 0, 0, 0, 0, 1]),
+         "/problems/0/problem/goal/ghost", "ghost"),
+        (_set(raw, ["problems", 0, "plan", "states", 1, "objects", "ghost"], [0, 0, 0, 0, 0, 0, 1]),
+         "/problems/0/plan/states/1/objects/ghost", "ghost"),
+    ]
+    texts = [(json.dumps(r), f, v) for r, f, v in cases] + [
+        (json.dumps(_set(raw, ["problems", 0, "plan", "cost"], float("nan"))),
+         "/problems/0/plan/cost", "NaN"),
+        (json.dumps(raw).replace('"seed": ', '"seed": 1, "seed": ', 1), "/", "seed"),
+    ]
+    for k, (text, field, value) in enumerate(texts):
+        error = _refused(load_dataset, tmp_path / f"plans{k}.json", text)
+        assert (error.field, error.value) == (field, value), (k, str(error))
+
+
 def test_explain_prints_choices_alternatives_and_frame_pulls(dataset, tmp_path):
     gtn = learn_gtn(CELL, dataset.plans)
     problem, plan = max(dataset.plans, key=lambda pp: len(pp[1].steps))

@@ -26,7 +26,7 @@ from skillcell import __version__
 from skillcell.config import Cell, load_cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
-from skillcell.jsonfile import read_checked, write_checked
+from skillcell.jsonfile import expect_name, read_checked, write_checked
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import NoPlan, Plan, Step, initial_state
 from skillcell.skills.bundle import SkillBundle
@@ -100,8 +100,9 @@ def _plan_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> Plan:
 
 
 def load_dataset(path: str | Path, cell: Cell) -> Dataset:
-    """Read a dataset written for ``cell``; refuses another format, version or cell, or a file
-    that breaks the schema, naming the field."""
+    """Read a dataset written for ``cell``; refuses another format, version or cell, a file
+    that breaks the schema or names skills, objects or free parameters the cell does not have,
+    naming the field."""
     path = Path(path)
     data = read_checked(path, "plan-dataset", FORMAT, FORMAT_VERSION, "plan dataset")
     if data["cell"] != cell.name:
@@ -110,12 +111,40 @@ def load_dataset(path: str | Path, cell: Cell) -> Dataset:
     joints = np.asarray(cell.robot.home, float)
     solved = []
     for i, s in enumerate(data["problems"]):
-        if len(s.get("plan", {}).get("states", [None])) != len(s.get("plan", {}).get("actions", [])) + 1:
-            raise SkillcellError("a plan must have one state more than it has actions", path=path,
-                                 field=f"/problems/{i}/plan/states")
+        _check_names(s, cell, path, f"/problems/{i}")
         plan = _plan_from_dict(s["plan"], joints) if "plan" in s else None
         solved.append(Solved(Problem.from_dict(s["problem"]), plan, s.get("reason")))
     return Dataset(data["cell"], data["seed"], solved, data["provenance"])
+
+
+def _check_names(solved: Mapping[str, Any], cell: Cell, path: Path, field: str) -> None:
+    """Refuse a problem (at ``field``) naming objects, skills or free parameters ``cell`` does
+    not have, or a plan without one state more than it has actions."""
+    objects = f"an object of cell {cell.name}"
+    poses = [(f"{field}/problem/{part}", solved["problem"][part]) for part in ("initial", "goal")]
+    plan = solved.get("plan")
+    if plan is not None:
+        if len(plan["states"]) != len(plan["actions"]) + 1:
+            raise SkillcellError("a plan must have one state more than it has actions", path=path,
+                                 field=f"{field}/plan/states")
+        poses += [(f"{field}/plan/states/{j}/objects", s["objects"])
+                  for j, s in enumerate(plan["states"])]
+        for j, a in enumerate(plan["actions"]):
+            g = f"{field}/plan/actions/{j}"
+            expect_name(a["skill"], cell.skills, f"a skill of cell {cell.name}", path,
+                        f"{g}/skill")
+            free = {p.name: 3 if p.kind == "position" else 1 for p in cell.skill(a["skill"]).free}
+            for part in ("free", "frames"):
+                if set(a[part]) != set(free):
+                    raise SkillcellError(f"expected the free parameters of {a['skill']}",
+                                         path=path, field=f"{g}/{part}", value=sorted(a[part]))
+            for name, value in a["free"].items():
+                if len(value) != free[name]:
+                    raise SkillcellError(f"expected {free[name]} numbers", path=path,
+                                         field=f"{g}/free/{name}", value=value)
+    for g, named in poses:
+        for name in named:
+            expect_name(name, cell.objects, objects, path, f"{g}/{name}")
 
 
 # -- generating ---------------------------------------------------------------------------------

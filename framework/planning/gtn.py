@@ -46,7 +46,7 @@ import numpy as np
 from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
-from skillcell.jsonfile import read_checked, write_checked
+from skillcell.jsonfile import expect_name, read_checked, write_checked
 from skillcell.models.frames import POSE_DIM, Frame, Layout, pose_frames
 from skillcell.models.gaussians import oas_shrunk
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
@@ -434,38 +434,80 @@ def _frame(ref: FrameRef, row, layout: Layout, base: np.ndarray) -> Frame:
 
 def load_gtn(path: str | Path, cell: Cell) -> GTN:
     """Read a GTN file written for ``cell``; refuses another format, version or cell, a file
-    that breaks the schema, or arrays that disagree with their frames, naming the field."""
+    that breaks the schema, names the cell does not have (skills, objects, free parameters),
+    or arrays that disagree with their frames, naming the field."""
     path = Path(path)
     data = read_checked(path, "gtn", FORMAT, FORMAT_VERSION, "GTN file")
     if data["cell"] != cell.name:
         raise SkillcellError(f"the GTN is for cell {data['cell']}, not {cell.name}", path=path,
                              field="/cell", value=data["cell"])
-    edges = []
+    for i, plan in enumerate(data["plans"]):
+        for j, skill in enumerate(plan):
+            expect_name(skill, cell.skills, f"a skill of cell {cell.name}", path,
+                        f"/plans/{i}/{j}")
+    edges: dict[tuple[str, str], EdgeModel] = {}
     for i, e in enumerate(data["edges"]):
-        models = {}
-        for part in ("params", "entities"):
-            models[part] = {}
-            for name, t in e[part].items():
-                field_ = f"/edges/{i}/{part}/{name}"
-                try:
-                    w, mu, cov = (np.array(t[k], float) for k in ("weights", "means", "covariances"))
-                    model = TPGMM(w, mu, cov, _layout(t["dim"]))
-                except ValueError as err:
-                    raise SkillcellError(f"inconsistent arrays: {err}", path=path, field=field_) from None
-                modes = t["modes"]
-                if (model.n_frames != len(t["frames"]) or model.n_components != len(modes)
-                        or set(modes) != set(range(len(e["modes"])))):
-                    raise SkillcellError(f"{model.n_frames} frames and {model.n_components} components for "
-                                         f"{len(t['frames'])} frames, {len(modes)} component modes and "
-                                         f"{len(e['modes'])} modes", path=path, field=field_)
-                models[part][name] = EdgeTPGMM(tuple(tuple(r) for r in t["frames"]), model, tuple(modes))
-        for skill in (e["from"], e["to"]):
-            if skill not in (START, END) and skill not in cell.skills:
-                raise SkillcellError(f"the GTN names skill {skill}, which cell {cell.name} does not have",
-                                     path=path, field=f"/edges/{i}", value=skill)
-        edges.append(EdgeModel(e["from"], e["to"], tuple(tuple(m) for m in e["modes"]), tuple(e["counts"]),
-                               models["params"], models["entities"]))
-    return GTN(cell, edges, [tuple(p) for p in data["plans"]], data["provenance"], data["threshold"])
+        edge = _edge_from_dict(e, cell, path, f"/edges/{i}")
+        if (edge.source, edge.target) in edges:
+            raise SkillcellError(f"expected one edge from {edge.source} to {edge.target}",
+                                 path=path, field=f"/edges/{i}/to", value=edge.target)
+        edges[edge.source, edge.target] = edge
+    return GTN(cell, list(edges.values()), [tuple(p) for p in data["plans"]], data["provenance"],
+               data["threshold"])
+
+
+def _edge_from_dict(e: Mapping[str, Any], cell: Cell, path: Path, field_: str) -> EdgeModel:
+    """One edge of a GTN file (at ``field_``), its names checked against ``cell``."""
+    expect_name(e["from"], {START, *cell.skills}, f"{START} or a skill of cell {cell.name}", path,
+                f"{field_}/from")
+    expect_name(e["to"], {END, *cell.skills}, f"{END} or a skill of cell {cell.name}", path,
+                f"{field_}/to")
+    for j, mode in enumerate(e["modes"]):
+        for k, skill in enumerate(mode):
+            expect_name(skill, cell.skills, f"a skill of cell {cell.name}", path,
+                        f"{field_}/modes/{j}/{k}")
+    if len(e["counts"]) != len(e["modes"]):
+        raise SkillcellError(f"expected a count for each of the {len(e['modes'])} modes",
+                             path=path, field=f"{field_}/counts", value=e["counts"])
+    free = [] if e["to"] == END else [p.name for p in cell.skill(e["to"]).free]
+    missing = sorted(set(free) - set(e["params"]))
+    if missing:
+        raise SkillcellError(f"expected a model of every free parameter of {e['to']}", path=path,
+                             field=f"{field_}/params", value=missing)
+    frames = {"robot": {""}, "now": cell.objects, "goal": cell.objects, "free": free}
+    dims = {"params": dict.fromkeys(free, POSE_DIM),
+            "entities": {EE: POSE_DIM + 1, **dict.fromkeys(cell.objects, POSE_DIM)}}
+    models: dict[str, dict[str, EdgeTPGMM]] = {}
+    for part, wanted in (("params", "a free parameter of " + e["to"]),
+                         ("entities", f"{EE} or an object of cell {cell.name}")):
+        models[part] = {}
+        for name, t in e[part].items():
+            g = f"{field_}/{part}/{name}"
+            expect_name(name, dims[part], wanted, path, g)
+            if t["dim"] != dims[part][name]:
+                raise SkillcellError(f"expected dimension {dims[part][name]} for {name}",
+                                     path=path, field=f"{g}/dim", value=t["dim"])
+            for j, (kind, frame) in enumerate(t["frames"]):
+                expect_name(frame, frames[kind], f"a {kind} frame", path, f"{g}/frames/{j}/1")
+            models[part][name] = _tpgmm_from_dict(t, len(e["modes"]), path, g)
+    return EdgeModel(e["from"], e["to"], tuple(tuple(m) for m in e["modes"]), tuple(e["counts"]),
+                     models["params"], models["entities"])
+
+
+def _tpgmm_from_dict(t: Mapping[str, Any], n_modes: int, path: Path, field_: str) -> EdgeTPGMM:
+    """One TP-GMM of an edge of ``n_modes`` modes, refused if its arrays disagree."""
+    try:
+        w, mu, cov = (np.array(t[k], float) for k in ("weights", "means", "covariances"))
+        model = TPGMM(w, mu, cov, _layout(t["dim"]))
+    except ValueError as err:
+        raise SkillcellError(f"inconsistent arrays: {err}", path=path, field=field_) from None
+    modes = t["modes"]
+    if (model.n_frames != len(t["frames"]) or model.n_components != len(modes)
+            or set(modes) != set(range(n_modes))):
+        raise SkillcellError(f"{model.n_frames} frames and {model.n_components} components for "
+                             f"{len(t['frames'])} frames, {len(modes)} component modes and "
+                             f"{n_modes} modes", path=path, field=field_)
+    return EdgeTPGMM(tuple(tuple(r) for r in t["frames"]), model, tuple(modes))
 
 
 def distinct_plans(plans: Sequence[tuple[Problem, Plan]]) -> list[tuple[str, ...]]:
