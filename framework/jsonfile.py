@@ -46,7 +46,7 @@ def read_checked(path: str | Path, schema: str, fmt: str, version: int, what: st
 
 def expect_name(name: str, known: Collection[str], what: str, path: Path, field: str) -> None:
     """Refuse ``name``, at ``field`` of ``path``, unless one of ``known`` (``what`` they are)."""
-    if name not in known:
+    if not isinstance(name, str) or name not in known:
         listed = ", ".join(repr(k) for k in sorted(known)) or "none"
         raise SkillcellError(f"expected {what} (one of {listed})", path=path, field=field,
                              value=name)

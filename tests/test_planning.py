@@ -250,6 +250,14 @@ def test_gtn_files_naming_what_the_cell_lacks_or_holding_nan_are_refused(dataset
         (json.dumps(raw).replace('"cell": ', '"cell": "x", "cell": ', 1), "/", "cell"),
         (json.dumps(raw).replace('"provenance": {', '"provenance": {"x": ' + "[" * 3000
                                  + "]" * 3000 + ", ", 1), None, None),   # a RecursionError
+
+        # found by tests/test_fuzz_files.py: a TypeError, a KeyError and a TypeError
+        (json.dumps(_set(raw, ["edges", i, "params", param, "means"], [{}])),
+         f"/edges/{i}/params/{param}", None),
+        (json.dumps(_set(raw, ["edges", i, "params", param, "frames", 0], ["Ghost", ""])),
+         f"/edges/{i}/params/{param}/frames/0/0", "Ghost"),
+        (json.dumps(_set(raw, ["edges", i, "params", param, "frames", 0], ["now", []])),
+         f"/edges/{i}/params/{param}/frames/0/1", []),
     ]
     for k, (text, field, value) in enumerate(cases):
         error = _refused(load_gtn, tmp_path / f"gtn{k}.json", text)

@@ -260,6 +260,15 @@ def test_an_array_header_claiming_1e11_elements_is_refused_unallocated(tmp_path,
     assert err.field == "/arrays/weights"
 
 
+def test_an_array_header_numpy_cannot_tokenise_is_refused(tmp_path, archive):
+    with zipfile.ZipFile(archive) as z:   # found by tests/test_fuzz_files.py: a TokenError
+        blob = bytearray(z.read("arrays/weights.npy"))
+    blob[10:12] = b"{("
+    err = _refused(_with_array(archive, tmp_path / "tok.zip", "weights", bytes(blob)),
+                   "array is unreadable")
+    assert err.field == "/arrays/weights"
+
+
 @pytest.mark.parametrize("name, value", [("means", np.nan), ("covariances", np.inf),
                                          ("duration_mean", -np.inf), ("log_transition", np.inf),
                                          ("log_exit", np.nan)])

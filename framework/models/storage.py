@@ -22,6 +22,7 @@ import json
 import math
 import os
 import secrets
+import tokenize
 import zipfile
 import zlib
 from pathlib import Path
@@ -260,5 +261,6 @@ def _npy(path: Path, blob: bytes, field: str) -> np.ndarray:
             raise ValueError(f"its header claims shape {shape} of {dtype} ({size} bytes), "
                              f"the data are {len(blob) - stream.tell()} bytes")
         return np.lib.format.read_array(io.BytesIO(blob), allow_pickle=False)
-    except (ValueError, EOFError) as e:
+    # NumPy tokenises the header (a dict literal) itself before evaluating it
+    except (ValueError, EOFError, SyntaxError, tokenize.TokenError) as e:
         raise SkillcellError(f"array is unreadable ({e})", path=path, field=field) from None

@@ -488,6 +488,8 @@ def _edge_from_dict(e: Mapping[str, Any], cell: Cell, path: Path, field_: str) -
                 raise SkillcellError(f"expected dimension {dims[part][name]} for {name}",
                                      path=path, field=f"{g}/dim", value=t["dim"])
             for j, (kind, frame) in enumerate(t["frames"]):
+                # the schema's prefixItems, a draft 2020-12 keyword, is not seen by fastjsonschema
+                expect_name(kind, frames, "a kind of frame", path, f"{g}/frames/{j}/0")
                 expect_name(frame, frames[kind], f"a {kind} frame", path, f"{g}/frames/{j}/1")
             models[part][name] = _tpgmm_from_dict(t, len(e["modes"]), path, g)
     return EdgeModel(e["from"], e["to"], tuple(tuple(m) for m in e["modes"]), tuple(e["counts"]),
@@ -499,7 +501,7 @@ def _tpgmm_from_dict(t: Mapping[str, Any], n_modes: int, path: Path, field_: str
     try:
         w, mu, cov = (np.array(t[k], float) for k in ("weights", "means", "covariances"))
         model = TPGMM(w, mu, cov, _layout(t["dim"]))
-    except ValueError as err:
+    except (ValueError, TypeError) as err:   # ragged, or not numbers
         raise SkillcellError(f"inconsistent arrays: {err}", path=path, field=field_) from None
     modes = t["modes"]
     if (model.n_frames != len(t["frames"]) or model.n_components != len(modes)
