@@ -147,8 +147,8 @@ def parse_yaml(text: str, path: str | Path) -> Any:
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise SkillcellError(f"not valid YAML{where}: {getattr(e, 'problem', e)}",
-                             path=path) from None
+        problem = " ".join(str(getattr(e, "problem", e)).split())   # a ReaderError has lines
+        raise SkillcellError(f"not valid YAML{where}: {problem}", path=path) from None
     check_tree(tree, path, max_nodes=MAX_NODES)
     return tree
 

@@ -331,6 +331,7 @@ def test_a_cycle_through_a_long_ladder_names_the_entry_that_closes_it(tmp_path):
     ("xx: {1: 2}", "field /xx: expected a string key (got 1)"),
     ("xx: 2024-02-30", "line 186, column 5: day is out of range for month"),
     ("xx: [0.5, -.inf]", "field /xx/1: expected a finite number (got -inf)"),
+    ("xx: \x1f", "unacceptable character #x001f"),   # found by the fuzzer: a message of 2 lines
 ])
 def test_hostile_yaml_is_refused_in_one_line_naming_where(tmp_path, text, expected):
     path = tmp_path / "cell.yaml"
