@@ -30,7 +30,7 @@ VALID = {
     "bus-command": {"reason": "test"},
     "bus-event": {"kind": "skill_started", "time": 1.0, "goal": "g1", "skill": "Pi_St"},
 }
-FUZZ = settings(max_examples=1500, deadline=None, database=None,
+FUZZ = settings(max_examples=1800, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow])
 
 scalars = st.one_of(st.none(), st.booleans(), st.floats(allow_nan=True, allow_infinity=True),
