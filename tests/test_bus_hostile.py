@@ -5,7 +5,6 @@ garbage, or have the kernel's view plan on a state that is not its driver's."""
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from pathlib import Path
@@ -13,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from loopback import task1_on_free_port
 
 from skillcell.bus.codec import decode, encode, state_message
 from skillcell.bus.driver_node import DriverNode
@@ -24,14 +24,7 @@ from skillcell.execution.safety import robot_limits
 from skillcell.placement import home_placements
 from skillcell.plugins import load_driver
 
-ROOT = Path(__file__).resolve().parents[1]
 NAN_REFERENCE = b'{"seq":1,"state_seq":-1,"joints":[NaN,-0.5,0,-2.3,0,1.8,0.785],"gripper":0.04}'
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Bus:
@@ -39,12 +32,7 @@ class Bus:
     real time in a thread, and a peer that connects like any client."""
 
     def __init__(self, tmp: Path, name: str = "driver", bus: str = "") -> None:
-        text = (ROOT / "cells" / "scrabble-task1.yaml").read_text()
-        text = text.replace("bus: {mode: peer, multicast_scouting: false}",
-                            f'bus: {{mode: peer, multicast_scouting: false, '
-                            f'listen: ["tcp/127.0.0.1:{free_port()}"]{bus}}}')
-        (tmp / "cell.yaml").write_text(text)
-        self.cell = load_cell(tmp / "cell.yaml")
+        self.cell = load_cell(task1_on_free_port(tmp, bus))
         self.keys = Keys(self.cell.name)
         self.kernel = open_session(self.cell, "kernel")
         self.peer = open_session(self.cell, "client")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -13,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from loopback import task1_on_free_port
 
 from skillcell.bus.codec import decode
 from skillcell.bus.keys import Keys
@@ -20,20 +20,8 @@ from skillcell.bus.session import open_session
 from skillcell.config import load_cell
 from skillcell.placement import home_placements
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 START_S = 60.0
-
-
-def cell_on_free_port(tmp: Path) -> Path:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    text = (ROOT / "cells" / "scrabble-task1.yaml").read_text().replace(
-        "bus: {mode: peer, multicast_scouting: false}",
-        f'bus: {{mode: peer, multicast_scouting: false, listen: ["tcp/127.0.0.1:{port}"]}}')
-    (tmp / "cell.yaml").write_text(text)
-    return tmp / "cell.yaml"
 
 
 def skillcell(*args: str, out: Path) -> subprocess.Popen:
@@ -66,7 +54,7 @@ def children(pid: int) -> list[int]:
 def test_a_driver_started_without_a_problem_starts_with_the_arm_and_objects_at_home(tmp_path):
     """It used to start with the arm at the URDF's zeros (joint 4 outside its limits) and the
     objects parked under the table, falling."""
-    path = cell_on_free_port(tmp_path)
+    path = task1_on_free_port(tmp_path)
     cell = load_cell(path)
     states = []
     with open_session(cell, "kernel") as session:
@@ -86,7 +74,7 @@ def test_a_driver_started_without_a_problem_starts_with_the_arm_and_objects_at_h
 
 
 def test_the_driver_of_skillcell_run_ends_when_its_kernel_is_killed(tmp_path, task1_gtn_file):
-    path = cell_on_free_port(tmp_path)
+    path = task1_on_free_port(tmp_path)
     kernel = skillcell("run", str(path), "--gtn", str(task1_gtn_file), out=tmp_path / "run.out")
     try:
         driver = wait_for(lambda: children(kernel.pid), START_S, "driver process")[0]
@@ -104,7 +92,7 @@ def test_the_driver_of_skillcell_run_ends_when_its_kernel_is_killed(tmp_path, ta
 
 
 def test_a_driver_whose_parent_is_not_the_one_named_stops_at_once(tmp_path):
-    path = cell_on_free_port(tmp_path)
+    path = task1_on_free_port(tmp_path)
     driver = skillcell("driver", str(path), "--parent", "1", out=tmp_path / "driver.out")
     assert driver.wait(timeout=START_S) == 0
     assert "parent 1 is gone" in (tmp_path / "driver.out").read_text()

@@ -5,13 +5,13 @@ and a cell on the bus answering a remote client."""
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from loopback import task1_on_free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -44,13 +44,7 @@ def test_the_installed_wheel_runs_every_command_outside_the_checkout(installed, 
     assert all(name in listed for name in ("task1", "task2", "task3", "assembly"))
     assert "is valid" in skillcell(installed, "cell", "check", "task1", cwd=tmp_path)
     assert "--train" in skillcell(installed, "bench", "--help", cwd=tmp_path)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    config = (ROOT / "cells" / "scrabble-task1.yaml").read_text().replace(
-        "bus: {mode: peer, multicast_scouting: false}",
-        f'bus: {{mode: peer, multicast_scouting: false, listen: ["tcp/127.0.0.1:{port}"]}}')
-    (tmp_path / "cell.yaml").write_text(config)
+    task1_on_free_port(tmp_path)
     run = subprocess.Popen([str(installed / "skillcell"), "run", "cell.yaml", "--gtn",
                             str(task1_gtn_file)], cwd=tmp_path, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
