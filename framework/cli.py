@@ -445,6 +445,18 @@ def build_parser() -> argparse.ArgumentParser:
                      "in a secured cell, the certificate used)")
     rem.set_defaults(run=_remote)
 
+    web = sub.add_parser("web", help="the operator's web page of a cell: its state in 3D, decisions, "
+                         "GTN and controls, fed live from the bus")
+    web.add_argument("cell", help=cell_help)
+    web.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080; 0: any free one)")
+    web.add_argument("--address", default="127.0.0.1",
+                     help="address to serve on (default 127.0.0.1; 0.0.0.0: every interface)")
+    web.add_argument("--gtn", type=Path,
+                     help="the kernel's GTN file, to draw (default runs/<cell>/gtn.json)")
+    web.add_argument("--operator", help="command as this operator (default: the cell's first; "
+                     "in a secured cell, the certificate used)")
+    web.set_defaults(run=_web)
+
     certs = sub.add_parser("certs", help="a secured cell's certificates: a CA, and a certificate "
                            "and key per identity (kernel, driver, recorder, each operator)")
     certs.add_argument("cell", help=cell_help)
@@ -527,6 +539,14 @@ def _remote(args: argparse.Namespace) -> int:
                           wait=not args.no_wait, timeout=args.timeout, reason=args.reason,
                           duration=args.duration, as_json=args.json, explain=args.explain,
                           operator=args.operator)
+
+
+def _web(args: argparse.Namespace) -> int:
+    from skillcell.operate import default_gtn
+    from skillcell.web.server import serve
+    cell = _load(args.cell)
+    return serve(cell, args.gtn or default_gtn(cell), address=args.address, port=args.port,
+                 operator=args.operator)
 
 
 def _certs(args: argparse.Namespace) -> int:
