@@ -410,6 +410,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--gui", action="store_true", help="show the emulated cell (PyBullet GUI)")
     run.add_argument("--pin", action="store_true",
                      help="the driver on the first CPU, the kernel on the others")
+    run.add_argument("--web", type=int, metavar="PORT",
+                     help="also serve the cell's web page on localhost:PORT (skillcell web)")
     run.set_defaults(run=_run)
 
     kern = sub.add_parser("kernel", help="the kernel alone: it finds the cell's driver over zenoh")
@@ -518,7 +520,7 @@ def _run(args: argparse.Namespace) -> int:
     kernel_cpus, driver_cpus = split if split else (args.cpus, None)
     return operate.run_kernel(cell, gtn=args.gtn, log=args.log, goal_problem=args.problem, once=args.once,
                               driver=operate.driver_command(cell, args.problem, args.gui, driver_cpus),
-                              cpus=kernel_cpus)
+                              cpus=kernel_cpus, web=args.web)
 
 
 def _kernel(args: argparse.Namespace) -> int:

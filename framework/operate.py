@@ -108,11 +108,12 @@ def _print_event(event: dict[str, Any]) -> None:
 
 def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
                driver: list[str] | None = None, goal_problem: int | None = None, once: bool = False,
-               cpus: list[int] | None = None) -> int:
+               cpus: list[int] | None = None, web: int | None = None) -> int:
     """The kernel on the bus until SIGINT/SIGTERM (or, with ``once``, until its first goal ends).
     ``driver``: a command line started as the cell's driver beside it (``skillcell run``) and
-    stopped with it. ``goal_problem``: pursue validation problem K's goal as soon as the driver
-    is up. ``log``: record the bus to this MCAP file. ``cpus``: run on these CPUs only."""
+    stopped with it. ``web``: serve the cell's web page on this port (``skillcell web``, a child
+    process stopped with it). ``goal_problem``: pursue validation problem K's goal as soon as the
+    driver is up. ``log``: record the bus to this MCAP file. ``cpus``: run on these CPUs only."""
     from skillcell.kernel import Kernel
     pin_to(cpus)
     gtn_path = gtn or default_gtn(cell)
@@ -128,6 +129,7 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
     recorder = BusRecorder(session, cell.name, log) if log else None
     kernel = Kernel(cell, session, model, bundles, hooks)
     child = subprocess.Popen(driver) if driver else None
+    page = subprocess.Popen(web_command(cell, web, gtn_path)) if web is not None else None
     stop = threading.Event()
     _until_signalled(stop)
     remote = Remote(cell, session)
@@ -158,12 +160,13 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
             recorder.close()
             print(f"execution log: {log} ({recorder.written} messages; {recorder.refused} malformed, "
                   "not written)", flush=True)
-        if child is not None:
-            child.send_signal(signal.SIGTERM)
-            try:
-                child.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                child.kill()
+        for process in (child, page):
+            if process is not None:
+                process.send_signal(signal.SIGTERM)
+                try:
+                    process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    process.kill()
         session.close()
     return code
 
@@ -181,6 +184,12 @@ def driver_command(cell: Cell, problem: int | None, gui: bool | None, cpus: list
     if cpus:
         cmd += ["--cpus", ",".join(map(str, cpus))]
     return cmd
+
+
+def web_command(cell: Cell, port: int, gtn: Path) -> list[str]:
+    """The command line of ``skillcell web`` for ``cell`` on ``port``, drawing ``gtn``."""
+    return [sys.executable, "-m", "skillcell", "web", str(cell.path), "--port", str(port),
+            "--gtn", str(gtn)]
 
 
 def split_cpus() -> tuple[list[int], list[int]] | None:

@@ -8,6 +8,7 @@ The tests share one cell and one page and run in file order."""
 
 from __future__ import annotations
 
+import http.client
 import json
 import os
 import shutil
@@ -30,12 +31,24 @@ from skillcell.config import load_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 TOKEN = "test-token-7d1e"
-STATES_KEPT = 20_000   # the last 20 s of states
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(not shutil.which(CHROMIUM),
-                                                   reason=f"no {CHROMIUM} (apt-get install chromium)")]
+STATES_KEPT = 20_000  # the last 20 s of states
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not shutil.which(CHROMIUM), reason=f"no {CHROMIUM} (apt-get install chromium)"
+    ),
+]
 
 
 class WebCell:
@@ -45,9 +58,10 @@ class WebCell:
     def __init__(self, tmp: Path, gtn: Path) -> None:
         text = (ROOT / "cells" / "scrabble-task1.yaml").read_text()
         port = free_port()
-        text = text.replace("bus: {mode: peer, multicast_scouting: false}",
-                            f'bus: {{mode: peer, multicast_scouting: false, '
-                            f'listen: ["tcp/127.0.0.1:{port}"]}}')
+        text = text.replace(
+            "bus: {mode: peer, multicast_scouting: false}",
+            f'bus: {{mode: peer, multicast_scouting: false, listen: ["tcp/127.0.0.1:{port}"]}}',
+        )
         assert str(port) in text, "the shipped bus line changed"
         self.path = tmp / "cell.yaml"
         self.path.write_text(text)
@@ -55,17 +69,26 @@ class WebCell:
         self.keys = Keys(self.cell.name)
         self.tmp, self.web_port = tmp, free_port()
         self.env = {**os.environ, "SKILLCELL_WEB_TOKEN": TOKEN}
-        self.procs = [self.spawn("kernel", "--gtn", str(gtn)),
-                      self.spawn("driver", "--problem", str(SAME_STANCE)),
-                      self.spawn("web", "--gtn", str(gtn), "--port", str(self.web_port))]
+        self.procs = [
+            self.spawn("kernel", "--gtn", str(gtn)),
+            self.spawn("driver", "--problem", str(SAME_STANCE)),
+            self.spawn("web", "--gtn", str(gtn), "--port", str(self.web_port)),
+        ]
         self.client = Remote(self.cell)
         self.events: list[dict] = []
         self.states: deque[dict] = deque(maxlen=STATES_KEPT)
         s = self.client.session
-        self._subs = [s.declare_subscriber(self.keys.events, lambda smp: self.events.append(
-                          decode(smp.payload.to_bytes(), "bus-event", str(smp.key_expr)))),
-                      s.declare_subscriber(self.keys.state, lambda smp: self.states.append(
-                          json.loads(smp.payload.to_bytes())))]
+        self._subs = [
+            s.declare_subscriber(
+                self.keys.events,
+                lambda smp: self.events.append(
+                    decode(smp.payload.to_bytes(), "bus-event", str(smp.key_expr))
+                ),
+            ),
+            s.declare_subscriber(
+                self.keys.state, lambda smp: self.states.append(json.loads(smp.payload.to_bytes()))
+            ),
+        ]
         try:
             self.client.wait_for_kernel(START_S)
             self.wait_until(lambda: self.client.status()["driver"] == "alive", START_S)
@@ -80,8 +103,12 @@ class WebCell:
 
     def spawn(self, role: str, *args: str) -> subprocess.Popen:
         with open(self.tmp / f"{role}.out", "w") as out:
-            return subprocess.Popen([sys.executable, "-m", "skillcell", role, str(self.path), *args],
-                                    stdout=out, stderr=subprocess.STDOUT, env=self.env)
+            return subprocess.Popen(
+                [sys.executable, "-m", "skillcell", role, str(self.path), *args],
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                env=self.env,
+            )
 
     def page_served(self) -> bool:
         try:
@@ -130,6 +157,7 @@ def rig(tmp_path_factory, task1_gtn_file):
 @pytest.fixture(scope="module")
 def page(rig):
     from playwright.sync_api import sync_playwright
+
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
@@ -137,7 +165,9 @@ def page(rig):
             errors: list[str] = []
             tab.on("pageerror", lambda e: errors.append(str(e)))
             tab.goto(rig.url)
-            tab.wait_for_function("() => window.skillcell && window.skillcell.ready", timeout=30_000)
+            tab.wait_for_function(
+                "() => window.skillcell && window.skillcell.ready", timeout=30_000
+            )
             tab.errors = errors
             yield tab
         finally:
@@ -157,18 +187,24 @@ def test_the_page_loads_and_shows_the_cells_objects(rig, page):
     assert set(scene) == set(rig.cell.objects) | set(rig.cell.fixtures)
     observed = rig.states[-1]["objects"]
     for name in rig.cell.objects:
-        assert scene[name]["visible"] and scene[name]["meshes"] == len(rig.cell.objects[name].parts)
+        assert scene[name]["visible"] and scene[name]["meshes"] == len(
+            rig.cell.objects[name].parts
+        )
         assert np.allclose(scene[name]["position"], observed[name][:3], atol=5e-3)
-        assert page.locator(f'#objects li[data-object="{name}"]').inner_text().startswith(f"{name}: ")
+        assert (
+            page.locator(f'#objects li[data-object="{name}"]').inner_text().startswith(f"{name}: ")
+        )
     assert page.evaluate("() => skillcell.webgl") and page.locator("#canvas canvas").count() == 1
-    page.wait_for_function("() => skillcell.arm.every((link) => link.children.length > 0)", timeout=20_000)
+    page.wait_for_function(
+        "() => skillcell.arm.every((link) => link.children.length > 0)", timeout=20_000
+    )
     drawn = page.evaluate("() => skillcell.arm.map((link) => link.name)")
     assert "panda_hand" in drawn and "panda_link4" in drawn
     nodes = page.eval_on_selector_all("#gtn .node", "ns => ns.map((n) => n.dataset.node)")
     assert {"<start>", "<end>", "Pi_Fl", "Reset"} <= set(nodes)
     page.wait_for_timeout(4500)
     rate = page.evaluate("() => skillcell.stateRate")
-    assert 15 <= rate <= 30, rate   # down-sampled from 1 kHz to 25 Hz, and not falling behind
+    assert 15 <= rate <= 30, rate  # down-sampled from 1 kHz to 25 Hz, and not falling behind
     assert "kernel idle" in page.locator("#status").inner_text()
     assert page.locator("#stop").is_visible()
     assert not page.errors, page.errors
@@ -179,23 +215,72 @@ def test_a_control_without_the_token_is_refused_and_nothing_moves(rig, page):
     page.fill("#token", "")
     page.fill("#problem", str(SAME_STANCE))
     page.click("#goal")
-    page.wait_for_function("() => document.querySelector('#message').className.includes('refused')")
+    page.wait_for_function(
+        "() => document.querySelector('#message').className.includes('refused')"
+    )
     assert "token" in _message(page)[1]
     page.fill("#token", "not-the-token")
     for button in ("#pause", "#stop", "#goal"):
         page.click(button)
         page.wait_for_function(
-            "() => document.querySelector('#message').textContent.includes(\"not the cell's\")")
+            "() => document.querySelector('#message').textContent.includes(\"not the cell's\")"
+        )
         page.evaluate("() => { document.querySelector('#message').textContent = ''; }")
-    answer = page.request.post(rig.url + "api/control", data=json.dumps({"action": "stop"}),
-                               headers={"Content-Type": "application/json"})
+    answer = page.request.post(
+        rig.url + "api/control",
+        data=json.dumps({"action": "stop"}),
+        headers={"Content-Type": "application/json"},
+    )
     assert answer.status == 403 and "token" in answer.json()["error"]
     time.sleep(2.0)
-    commanded = [e for e in rig.events[mark:] if e["kind"] in ("goal_accepted", "paused", "stopped", "error")]
-    assert not commanded, commanded                  # nothing reached the bus
+    commanded = [
+        e
+        for e in rig.events[mark:]
+        if e["kind"] in ("goal_accepted", "paused", "stopped", "error")
+    ]
+    assert not commanded, commanded  # nothing reached the bus
     assert np.abs(np.subtract(rig.states[-1]["joints"], before)).max() < 1e-4
     status = rig.client.status()
     assert status["kernel"] == "idle" and status["goals"] == {"reached": 0, "failed": 0}
+
+
+def _raw(rig, method: str, path: str, body: bytes | None = None, **headers: str):
+    """``(status, answer)`` of one request sent as given (no path clean-up on the way)."""
+    connection = http.client.HTTPConnection("127.0.0.1", rig.web_port, timeout=10)
+    try:
+        connection.putrequest(method, path, skip_accept_encoding=True)
+        for name, value in headers.items():
+            connection.putheader(name.replace("_", "-"), value)
+        if body is not None and "Content_Length" not in headers:
+            connection.putheader("Content-Length", str(len(body)))
+        connection.endheaders(body)
+        answer = connection.getresponse()
+        return answer.status, answer.read()
+    finally:
+        connection.close()
+
+
+def test_the_server_serves_only_its_files_and_refuses_malformed_controls(rig):
+    mark = len(rig.events)
+    for path in ("/static/../server.py", "/static/%2e%2e/server.py", "/robot/../panda.urdf",
+                 "/robot/meshes/visual/link1.obj", "/etc/passwd", "/static/"):
+        assert _raw(rig, "GET", path)[0] == 404, path
+    assert _raw(rig, "GET", "/robot/meshes/collision/link1.obj")[0] == 200
+    token = {"X_Skillcell_Token": TOKEN, "Content_Type": "application/json"}
+    refused = [(b'{"action": "dance"}', "/action"), (b"{not json", "not JSON"),
+               (b'{"action": "goal"}', "/problem"),
+               (b'{"action": "goal", "problem": -1}', "/problem"),
+               (b'{"action": "stop", "action": "goal"}', "twice"),
+               (b'{"action": "pause", "extra": 1}', "extra")]
+    for body, words in refused:
+        status, answer = _raw(rig, "POST", "/api/control", body, **token)
+        assert status == 400 and words in json.loads(answer)["error"], (body, answer)
+    assert _raw(rig, "POST", "/api/control", b"x" * 5000, **token)[0] == 413
+    assert _raw(rig, "POST", "/api/control", None, **token)[0] == 411
+    assert _raw(rig, "POST", "/api/other", b"{}", **token)[0] == 404
+    time.sleep(1.0)
+    assert not [e for e in rig.events[mark:] if e["kind"] != "driver_found"]   # nothing was sent
+    assert rig.client.status()["kernel"] == "idle"
 
 
 def test_a_goal_from_the_page_is_reached_with_the_highlight_following_the_skills(rig, page):
@@ -204,8 +289,9 @@ def test_a_goal_from_the_page_is_reached_with_the_highlight_following_the_skills
     seen = page.evaluate("() => skillcell.highlights.length")
     mark = len(rig.events)
     page.click("#goal")
-    page.wait_for_function("() => document.querySelector('#message').className.includes('ok')",
-                           timeout=120_000)
+    page.wait_for_function(
+        "() => document.querySelector('#message').className.includes('ok')", timeout=120_000
+    )
     gid = rig.wait_event("goal_accepted", 30, since=mark)["goal"]
     assert gid in _message(page)[1]
     result = rig.wait_event("goal_finished", 180, since=mark, goal=gid)
@@ -214,7 +300,7 @@ def test_a_goal_from_the_page_is_reached_with_the_highlight_following_the_skills
     highlights = page.evaluate("() => skillcell.highlights")[seen:]
     assert highlights == ["<start>", *result["skills"], "<end>"]
     plan = page.eval_on_selector_all("#plan li", "ls => ls.map((l) => l.textContent)")
-    assert plan == [*result["skills"], "<end>"]      # every decision of the goal, in order
+    assert plan == [*result["skills"], "<end>"]  # every decision of the goal, in order
     assert page.locator("#decision").get_attribute("data-skill") == "<end>"
     assert "score" in page.locator("#decision").inner_text()
     chosen = page.eval_on_selector_all("#gtn .edge.chosen", "es => es.map((e) => e.dataset.to)")
@@ -228,19 +314,22 @@ def test_stop_from_the_page_holds_the_arm(rig, page):
     page.fill("#problem", str(SECOND))
     page.click("#goal")
     started = rig.wait_event("skill_started", 120, since=mark)
-    time.sleep(1.0)                                   # the arm is moving
+    time.sleep(1.0)  # the arm is moving
     page.click("#stop")
     held = rig.wait_event("driver_held", 10, since=mark)
     result = rig.wait_event("goal_finished", 30, since=mark, goal=started["goal"])
     arrived, at = held["details"]["arrived_at_seq"], held["details"]["at_seq"]
-    assert at - arrived <= 1, held                   # held from the cycle after the stop arrived
+    assert at - arrived <= 1, held  # held from the cycle after the stop arrived
     assert not result["reached"] and "stopped" in result["reason"]
     assert rig.wait_event("stopped", 5, since=mark)["operator"] == rig.client.operator
     time.sleep(0.5)
     at_rest = [m for m in rig.states if m["seq"] >= at + 300]
-    assert at_rest and np.abs(np.subtract(at_rest[-1]["joints"], at_rest[0]["joints"])).max() < 1e-3
-    page.wait_for_function("() => document.querySelector('#status').dataset.kernel === 'stopped'",
-                           timeout=10_000)
+    assert (
+        at_rest and np.abs(np.subtract(at_rest[-1]["joints"], at_rest[0]["joints"])).max() < 1e-3
+    )
+    page.wait_for_function(
+        "() => document.querySelector('#status').dataset.kernel === 'stopped'", timeout=10_000
+    )
     page.click("#resume")
     rig.wait_event("driver_released", 10, since=mark)
     rig.wait_until(lambda: rig.client.status()["kernel"] == "idle", 10)

@@ -17,8 +17,8 @@ from skillcell.bus.remote import Remote
 from skillcell.errors import SkillcellError
 
 TOKEN_ENV = "SKILLCELL_WEB_TOKEN"
-MAX_TOKEN = 256          # characters of a token
-DRAW_S = 120.0           # s to draw a validation problem's goal
+MAX_TOKEN = 256  # characters of a token
+DRAW_S = 120.0  # s to draw a validation problem's goal
 
 
 class Refused(SkillcellError):
@@ -34,6 +34,7 @@ def _draw_goal(cell_path: str, index: int) -> dict[str, list[float]]:
     process: the server itself never loads the simulator)."""
     from skillcell.config import load_cell
     from skillcell.operate import problem_goal
+
     goal = problem_goal(load_cell(cell_path), index)
     return {name: pose.tolist() for name, pose in goal.items()}
 
@@ -51,10 +52,16 @@ class ProblemGoals:
         with self._lock:
             if index not in self._goals:
                 try:
-                    self._goals[index] = self._pool.submit(_draw_goal, self.cell_path, index).result(DRAW_S)
+                    self._goals[index] = self._pool.submit(
+                        _draw_goal, self.cell_path, index
+                    ).result(DRAW_S)
                 except FutureTimeout:
-                    raise Refused(f"validation problem {index} not drawn within {DRAW_S:g} s", 503,
-                                  field="/problem", value=index) from None
+                    raise Refused(
+                        f"validation problem {index} not drawn within {DRAW_S:g} s",
+                        503,
+                        field="/problem",
+                        value=index,
+                    ) from None
             return self._goals[index]
 
     def close(self) -> None:
@@ -67,8 +74,9 @@ def cell_token(environ: dict[str, str]) -> tuple[str, bool]:
     if not token:
         return secrets.token_urlsafe(18), True
     if len(token) > MAX_TOKEN or not token.isprintable():
-        raise SkillcellError(f"the token must be at most {MAX_TOKEN} printable characters",
-                             field=TOKEN_ENV)
+        raise SkillcellError(
+            f"the token must be at most {MAX_TOKEN} printable characters", field=TOKEN_ENV
+        )
     return token, False
 
 
@@ -83,8 +91,10 @@ class Controls:
         """Check the token, then the request (``schemas/web-control.schema.json``), then send it;
         what was sent. Raises :class:`Refused` (nothing sent) or :class:`SkillcellError`."""
         if not token:
-            raise Refused("refused: this control needs the cell's token (enter it on the page)", 403)
-        if not hmac.compare_digest(token.encode(errors="replace")[:MAX_TOKEN + 1], self._token):
+            raise Refused(
+                "refused: this control needs the cell's token (enter it on the page)", 403
+            )
+        if not hmac.compare_digest(token.encode(errors="replace")[: MAX_TOKEN + 1], self._token):
             raise Refused("refused: the token is not the cell's", 403)
         request = decode(body, "web-control", "/api/control")
         action = request["action"]
@@ -94,5 +104,7 @@ class Controls:
         if "problem" not in request:
             raise Refused("a goal needs a validation problem", 400, field="/problem")
         problem = request["problem"]
-        gid = self.remote.send_goal(self.goals.goal(problem), f"web-{problem}-{secrets.token_hex(3)}")
+        gid = self.remote.send_goal(
+            self.goals.goal(problem), f"web-{problem}-{secrets.token_hex(3)}"
+        )
         return {"sent": "goal", "goal": gid, "problem": problem, "operator": self.remote.operator}

@@ -18,12 +18,12 @@ from skillcell.errors import SkillcellError
 from skillcell.planning.explain import explain_decision
 from skillcell.web.scene import ArmPoses
 
-STATE_HZ = 25.0          # states sent to the page per second (the driver publishes 1000)
-STATUS_S = 1.0           # s between two status queries
-KEPT_EVENTS = 100        # the last events a page gets when it opens
-KEPT_DECISIONS = 200     # decisions of the current goal kept for the plan so far
-PAGE_QUEUE = 512         # messages waiting for one page; a page further behind is dropped
-MAX_PAGES = 16           # pages open at once
+STATE_HZ = 25.0  # states sent to the page per second (the driver publishes 1000)
+STATUS_S = 1.0  # s between two status queries
+KEPT_EVENTS = 100  # the last events a page gets when it opens
+KEPT_DECISIONS = 200  # decisions of the current goal kept for the plan so far
+PAGE_QUEUE = 512  # messages waiting for one page; a page further behind is dropped
+MAX_PAGES = 16  # pages open at once
 
 
 class Hub:
@@ -56,7 +56,7 @@ class Hub:
                 except queue.Full:
                     self._pages.discard(page)
                     page.get_nowait()
-                    page.put_nowait(None)   # its reader ends the stream
+                    page.put_nowait(None)  # its reader ends the stream
 
     def __len__(self) -> int:
         with self._lock:
@@ -78,10 +78,14 @@ class Feed:
         self._events: deque = deque(maxlen=KEPT_EVENTS)
         self._plan: dict[str, Any] = {"goal": None, "decisions": deque(maxlen=KEPT_DECISIONS)}
         keys = remote.keys
-        self._subs = [remote.session.declare_subscriber(keys.state, self._on_state),
-                      remote.session.declare_subscriber(keys.explain, self._on_explain)]
-        self._threads = [threading.Thread(target=f, name=f"skillcell-web-{f.__name__}", daemon=True)
-                         for f in (self._tick_states, self._pump_events, self._poll_status)]
+        self._subs = [
+            remote.session.declare_subscriber(keys.state, self._on_state),
+            remote.session.declare_subscriber(keys.explain, self._on_explain),
+        ]
+        self._threads = [
+            threading.Thread(target=f, name=f"skillcell-web-{f.__name__}", daemon=True)
+            for f in (self._tick_states, self._pump_events, self._poll_status)
+        ]
         for t in self._threads:
             t.start()
 
@@ -89,28 +93,37 @@ class Feed:
         """Everything a page needs when it opens."""
         with self._lock:
             plan = {"goal": self._plan["goal"], "decisions": list(self._plan["decisions"])}
-            return {"type": "snapshot", **self._snapshot, "events": list(self._events), "plan": plan,
-                    "rate": self.rates()}
+            return {
+                "type": "snapshot",
+                **self._snapshot,
+                "events": list(self._events),
+                "plan": plan,
+                "rate": self.rates(),
+            }
 
     def rates(self) -> dict[str, float]:
         return {"page_hz": STATE_HZ, "states_in": self.states_in, "states_out": self.states_out}
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        self._latest = sample.payload.to_bytes()   # parsed only if still the latest at a tick
+        self._latest = sample.payload.to_bytes()  # parsed only if still the latest at a tick
         self.states_in += 1
 
     def _tick_states(self) -> None:
         tick = time.monotonic()
         while not self._closed.wait(max(0.0, tick - time.monotonic())):
-            tick = max(tick + 1 / STATE_HZ, time.monotonic() - 1 / STATE_HZ)   # no burst after a stall
+            tick = max(
+                tick + 1 / STATE_HZ, time.monotonic() - 1 / STATE_HZ
+            )  # no burst after a stall
             raw, self._latest = self._latest, None
             if raw is None:
                 continue
             try:
                 m = decode(raw, "bus-state", self.remote.keys.state)
             except BusMessageError:
-                continue   # the kernel reports malformed states; the page shows the next one
-            state = {k: m[k] for k in ("seq", "t", "joints", "gripper", "grasped", "objects", "stopped")}
+                continue  # the kernel reports malformed states; the page shows the next one
+            state = {
+                k: m[k] for k in ("seq", "t", "joints", "gripper", "grasped", "objects", "stopped")
+            }
             state["arm"] = self.arm.poses(m["joints"], m["gripper"])
             state["type"] = "state"
             with self._lock:
@@ -129,10 +142,14 @@ class Feed:
             d = decode(sample.payload.to_bytes(), "bus-explain", str(sample.key_expr))
             lines = explain_decision(d)
         except BusMessageError as e:
-            self.hub.send({"type": "event", "event": {"kind": "malformed", "time": time.time(),
-                                                      "reason": str(e)}})
+            self.hub.send(
+                {
+                    "type": "event",
+                    "event": {"kind": "malformed", "time": time.time(), "reason": str(e)},
+                }
+            )
             return
-        except (KeyError, TypeError, ValueError) as e:   # valid by the schema, yet not explainable
+        except (KeyError, TypeError, ValueError) as e:  # valid by the schema, yet not explainable
             lines = [f"(cannot be explained: {type(e).__name__} {e})"]
         message = {"type": "explain", "decision": d, "lines": lines}
         with self._lock:

@@ -31,8 +31,12 @@ class LinkMesh:
 
 
 def _origin(element: ET.Element | None) -> np.ndarray:
-    xyz = [float(v) for v in (element.get("xyz", "0 0 0") if element is not None else "0 0 0").split()]
-    rpy = [float(v) for v in (element.get("rpy", "0 0 0") if element is not None else "0 0 0").split()]
+    xyz = [
+        float(v) for v in (element.get("xyz", "0 0 0") if element is not None else "0 0 0").split()
+    ]
+    rpy = [
+        float(v) for v in (element.get("rpy", "0 0 0") if element is not None else "0 0 0").split()
+    ]
     return np.r_[xyz, Rotation.from_euler("xyz", rpy).as_quat()]
 
 
@@ -50,7 +54,9 @@ def urdf_meshes(model: Path) -> list[LinkMesh]:
             mesh = collision.find("geometry/mesh")
             name = mesh.get("filename", "") if mesh is not None else ""
             relative = name.removeprefix(PACKAGE)
-            if not relative.endswith(".obj") or not (folder / relative).resolve().is_relative_to(folder):
+            if not relative.endswith(".obj") or not (folder / relative).resolve().is_relative_to(
+                folder
+            ):
                 continue
             meshes.append(LinkMesh(link.get("name"), relative, _origin(collision.find("origin"))))
     return meshes
@@ -65,8 +71,11 @@ class ArmPoses:
         self.data = self.model.createData()
         self.frames = [self.model.getFrameId(link) for link in links]
         self.world_from_base = pin.XYZQUATToSE3(np.asarray(cell.robot.base, float))
-        self.revolute = [j for j in range(1, self.model.njoints)
-                         if self.model.joints[j].shortname().startswith("JointModelR")]
+        self.revolute = [
+            j
+            for j in range(1, self.model.njoints)
+            if self.model.joints[j].shortname().startswith("JointModelR")
+        ]
         self.prismatic = [j for j in range(1, self.model.njoints) if j not in self.revolute]
 
     def poses(self, joints: list[float], gripper: float) -> list[list[float]]:
@@ -76,18 +85,34 @@ class ArmPoses:
             q[self.model.joints[j].idx_q] = angle
         for j in self.prismatic:
             i = self.model.joints[j].idx_q
-            q[i] = np.clip(gripper / 2, self.model.lowerPositionLimit[i], self.model.upperPositionLimit[i])
+            q[i] = np.clip(
+                gripper / 2, self.model.lowerPositionLimit[i], self.model.upperPositionLimit[i]
+            )
         pin.framesForwardKinematics(self.model, self.data, q)
-        return [np.round(pin.SE3ToXYZQUAT(self.world_from_base * self.data.oMf[f]), 5).tolist()
-                for f in self.frames]
+        return [
+            np.round(pin.SE3ToXYZQUAT(self.world_from_base * self.data.oMf[f]), 5).tolist()
+            for f in self.frames
+        ]
 
 
 def _body(body: Body, kind: str) -> dict[str, Any]:
-    parts = [{"kind": p.kind, "size": list(p.size), "at": p.at.tolist(), "rotation": p.rotation.tolist()}
-             for p in body.parts]
+    parts = [
+        {
+            "kind": p.kind,
+            "size": list(p.size),
+            "at": p.at.tolist(),
+            "rotation": p.rotation.tolist(),
+        }
+        for p in body.parts
+    ]
     pose = body.pose.tolist() if isinstance(body, Fixture) else None
-    return {"name": body.name, "kind": kind, "color": list(body.color or (0.6, 0.6, 0.6, 1)),
-            "pose": pose, "parts": parts}
+    return {
+        "name": body.name,
+        "kind": kind,
+        "color": list(body.color or (0.6, 0.6, 0.6, 1)),
+        "pose": pose,
+        "parts": parts,
+    }
 
 
 def gtn_graph(gtn: GTN) -> dict[str, Any]:
@@ -106,8 +131,11 @@ def gtn_graph(gtn: GTN) -> dict[str, Any]:
     layers = {n: depth.get(n, inner) for n in gtn.nodes if n != end}
     layers[end] = inner + 1
     edges = [{"from": e.source, "to": e.target, "plans": sum(e.counts)} for e in gtn.edges]
-    return {"nodes": [{"name": n, "layer": layers[n]} for n in gtn.nodes], "edges": edges,
-            "threshold": gtn.threshold}
+    return {
+        "nodes": [{"name": n, "layer": layers[n]} for n in gtn.nodes],
+        "edges": edges,
+        "threshold": gtn.threshold,
+    }
 
 
 def scene(cell: Cell, meshes: list[LinkMesh], gtn: GTN) -> dict[str, Any]:
@@ -115,5 +143,11 @@ def scene(cell: Cell, meshes: list[LinkMesh], gtn: GTN) -> dict[str, Any]:
     bodies = [_body(f, "fixture") for f in cell.fixtures.values()]
     bodies += [_body(o, "object") for o in cell.objects.values()]
     arm = [{"link": m.link, "mesh": m.mesh, "origin": m.origin.tolist()} for m in meshes]
-    return {"cell": cell.name, "description": cell.description, "bodies": bodies, "arm": arm,
-            "home": cell.robot.home.tolist(), "gtn": gtn_graph(gtn)}
+    return {
+        "cell": cell.name,
+        "description": cell.description,
+        "bodies": bodies,
+        "arm": arm,
+        "home": cell.robot.home.tolist(),
+        "gtn": gtn_graph(gtn),
+    }

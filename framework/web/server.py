@@ -19,17 +19,31 @@ from skillcell.bus.remote import Remote
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.planning.gtn import load_gtn
-from skillcell.web.controls import MAX_TOKEN, TOKEN_ENV, Controls, ProblemGoals, Refused, cell_token
+from skillcell.web.controls import (
+    MAX_TOKEN,
+    TOKEN_ENV,
+    Controls,
+    ProblemGoals,
+    Refused,
+    cell_token,
+)
 from skillcell.web.feed import Feed
 from skillcell.web.scene import ArmPoses, scene, urdf_meshes
 
-MAX_BODY = 4096          # bytes of a control request
-KEEPALIVE_S = 10.0       # s between two comments on an idle stream
-TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-         ".css": "text/css; charset=utf-8", ".obj": "text/plain; charset=utf-8",
-         ".png": "image/png", ".json": "application/json"}
-POLICY = ("default-src 'self'; img-src 'self' data: blob:; style-src 'self'; "
-          "connect-src 'self'; frame-ancestors 'none'")
+MAX_BODY = 4096  # bytes of a control request
+KEEPALIVE_S = 10.0  # s between two comments on an idle stream
+TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".obj": "text/plain; charset=utf-8",
+    ".png": "image/png",
+    ".json": "application/json",
+}
+POLICY = (
+    "default-src 'self'; img-src 'self' data: blob:; style-src 'self'; "
+    "connect-src 'self'; frame-ancestors 'none'"
+)
 
 
 def _static() -> dict[str, bytes]:
@@ -42,7 +56,9 @@ class Page:
     """What the handler serves: the static files, the robot's meshes, the scene, the live feed
     and the controls."""
 
-    def __init__(self, scene_json: bytes, meshes: dict[str, Path], feed: Feed, controls: Controls) -> None:
+    def __init__(
+        self, scene_json: bytes, meshes: dict[str, Path], feed: Feed, controls: Controls
+    ) -> None:
         self.static, self.scene, self.meshes = _static(), scene_json, meshes
         self.feed, self.controls = feed, controls
 
@@ -54,7 +70,7 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
         server_version = "skillcell-web"
         protocol_version = "HTTP/1.1"
 
-        def log_message(self, format: str, *args: Any) -> None:   # noqa: A002 (the base's name)
+        def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (the base's name)
             if args and str(args[1])[:1] in "45":
                 sys.stderr.write(f"web: {self.address_string()} {format % args}\n")
 
@@ -71,13 +87,17 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
         def _json(self, code: int, message: dict[str, Any]) -> None:
             self._send(code, json.dumps(message).encode(), TYPES[".json"])
 
-        def do_GET(self) -> None:   # noqa: N802 (http.server's name)
+        def do_GET(self) -> None:  # noqa: N802 (http.server's name)
             path = self.path.split("?", 1)[0]
             name = "index.html" if path == "/" else path.removeprefix("/static/")
             if path.startswith("/static/") or path == "/":
                 if name in page.static:
-                    return self._send(200, page.static[name], TYPES.get(Path(name).suffix, "text/plain"),
-                                      cache=name != "index.html")
+                    return self._send(
+                        200,
+                        page.static[name],
+                        TYPES.get(Path(name).suffix, "text/plain"),
+                        cache=name != "index.html",
+                    )
             elif path.startswith("/robot/") and path.removeprefix("/robot/") in page.meshes:
                 mesh = page.meshes[path.removeprefix("/robot/")]
                 return self._send(200, mesh.read_bytes(), TYPES[".obj"], cache=True)
@@ -104,7 +124,7 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
                         self.wfile.write(b": alive\n\n")
                         self.wfile.flush()
                         continue
-                    if text is None:   # fell behind: dropped, the page reconnects
+                    if text is None:  # fell behind: dropped, the page reconnects
                         return
                     self._event(text)
             except (BrokenPipeError, ConnectionResetError):
@@ -117,7 +137,7 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
             self.wfile.write(b"data: " + text.encode() + b"\n\n")
             self.wfile.flush()
 
-        def do_POST(self) -> None:   # noqa: N802 (http.server's name)
+        def do_POST(self) -> None:  # noqa: N802 (http.server's name)
             if self.path != "/api/control":
                 return self._json(404, {"error": f"no such control: {self.path[:100]}"})
             try:
@@ -127,7 +147,7 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
             if not 0 <= length <= MAX_BODY:
                 return self._json(413, {"error": f"a control is at most {MAX_BODY} bytes"})
             body = self.rfile.read(length)
-            token = self.headers.get("X-Skillcell-Token", "")[:MAX_TOKEN + 1]
+            token = self.headers.get("X-Skillcell-Token", "")[: MAX_TOKEN + 1]
             try:
                 answer = page.controls.act(body, token)
             except Refused as e:
@@ -143,8 +163,16 @@ class WebServer:
     """The page of ``cell`` on ``address:port`` (port 0: any free one), commanding as
     ``operator``, its GTN drawn from ``gtn``. Serves from a thread until :meth:`close`."""
 
-    def __init__(self, cell: Cell, gtn: Path, *, address: str = "127.0.0.1", port: int = 8080,
-                 operator: str | None = None, token: str | None = None) -> None:
+    def __init__(
+        self,
+        cell: Cell,
+        gtn: Path,
+        *,
+        address: str = "127.0.0.1",
+        port: int = 8080,
+        operator: str | None = None,
+        token: str | None = None,
+    ) -> None:
         meshes = urdf_meshes(cell.robot.model)
         graph = load_gtn(gtn, cell)
         self.token, self.generated = (token, False) if token else cell_token(dict(os.environ))
@@ -154,17 +182,24 @@ class WebServer:
         info = scene(cell, meshes, graph)
         info["operator"] = self.remote.operator
         files = {m.mesh: cell.robot.model.parent / m.mesh for m in meshes}
-        page = Page(json.dumps(info).encode(), files, self.feed,
-                    Controls(self.remote, self.token, self.goals))
+        page = Page(
+            json.dumps(info).encode(),
+            files,
+            self.feed,
+            Controls(self.remote, self.token, self.goals),
+        )
         try:
             self.httpd = ThreadingHTTPServer((address, port), handler(page))
         except OSError as e:
             self._close_bus()
-            raise SkillcellError(f"cannot serve on {address}:{port}: {e.strerror}", field="--port",
-                                 value=port) from None
+            raise SkillcellError(
+                f"cannot serve on {address}:{port}: {e.strerror}", field="--port", value=port
+            ) from None
         self.httpd.daemon_threads = True
         self.address, self.port = self.httpd.server_address[:2]
-        self._thread = threading.Thread(target=self.httpd.serve_forever, name="skillcell-web", daemon=True)
+        self._thread = threading.Thread(
+            target=self.httpd.serve_forever, name="skillcell-web", daemon=True
+        )
         self._thread.start()
 
     @property
@@ -194,8 +229,11 @@ def serve(cell: Cell, gtn: Path, *, address: str, port: int, operator: str | Non
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with WebServer(cell, gtn, address=address, port=port, operator=operator) as web:
-        print(f"skillcell web: {cell.name} on {web.url} (GTN {gtn}; state to the page at "
-              f"{web.feed.rates()['page_hz']:g} Hz; commands as {web.remote.operator})", flush=True)
+        print(
+            f"skillcell web: {cell.name} on {web.url} (GTN {gtn}; state to the page at "
+            f"{web.feed.rates()['page_hz']:g} Hz; commands as {web.remote.operator})",
+            flush=True,
+        )
         if web.generated:
             print(f"no {TOKEN_ENV} set: the token for control is {web.token}", flush=True)
         while not stop.wait(0.5):

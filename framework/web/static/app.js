@@ -33,7 +33,8 @@ function partMesh(part, color) {
     geometry.rotateX(Math.PI / 2);   // three's cylinders lie along y, the config's along z
   }
   const material = new THREE.MeshStandardMaterial({
-    color: new THREE.Color(color[0], color[1], color[2]), transparent: color[3] < 1, opacity: color[3],
+    color: new THREE.Color(color[0], color[1], color[2]),
+    transparent: color[3] < 1, opacity: color[3],
   });
   const mesh = new THREE.Mesh(geometry, material);
   setPose(mesh, [...part.at, ...part.rotation]);
@@ -54,7 +55,9 @@ function build3d(info) {
     scene.add(group);
     page.bodies[body.name] = group;
   }
-  const steel = new THREE.MeshStandardMaterial({ color: 0xf2f2f2, metalness: 0.1, roughness: 0.6 });
+  const steel = new THREE.MeshStandardMaterial({
+    color: 0xf2f2f2, metalness: 0.1, roughness: 0.6,
+  });
   const loader = new OBJLoader();
   for (const m of info.arm) {
     const link = new THREE.Group();
@@ -147,7 +150,8 @@ function buildGtn(graph) {
     const path = document.createElementNS(SVG, 'path');
     const [x1, y1, x2, y2] = [a.x + w, a.y + h / 2, b.x, b.y + h / 2];
     const bend = x2 > x1 ? 0 : 40;   // a back edge goes round
-    path.setAttribute('d', `M${x1},${y1} C${x1 + 30},${y1 + bend} ${x2 - 30},${y2 + bend} ${x2},${y2}`);
+    const curve = `C${x1 + 30},${y1 + bend} ${x2 - 30},${y2 + bend} ${x2},${y2}`;
+    path.setAttribute('d', `M${x1},${y1} ${curve}`);
     path.setAttribute('class', 'edge');
     path.dataset.from = e.from;
     path.dataset.to = e.to;
@@ -161,9 +165,8 @@ function buildGtn(graph) {
     g.setAttribute('class', 'node');
     g.dataset.node = n.name;
     const rect = document.createElementNS(SVG, 'rect');
-    for (const [k, v] of Object.entries({ x: where[n.name].x, y: where[n.name].y, width: w, height: h, rx: 4 })) {
-      rect.setAttribute(k, v);
-    }
+    const box = { x: where[n.name].x, y: where[n.name].y, width: w, height: h, rx: 4 };
+    for (const [k, v] of Object.entries(box)) rect.setAttribute(k, v);
     const text = document.createElementNS(SVG, 'text');
     text.setAttribute('x', where[n.name].x + w / 2);
     text.setAttribute('y', where[n.name].y + h / 2);
@@ -210,14 +213,18 @@ function showDecision(message) {
   const d = message.decision, c = d.chosen;
   const box = $('decision');
   const pass = c.score >= d.threshold;
-  const free = Object.entries(c.free).map(([k, v]) => `${k} = [${v.map((x) => x.toFixed(3)).join(', ')}]`);
+  const free = Object.entries(c.free)
+    .map(([k, v]) => `${k} = [${v.map((x) => x.toFixed(3)).join(', ')}]`);
   const rows = [
     ['goal', d.goal], ['at node', d.node], ['chosen', `${c.from} -> ${c.skill} (mode ${c.mode})`],
     ['parameters', free.join('; ') || 'none'],
     ['score', `${fmt(c.score)} ${pass ? '≥' : '<'} threshold ${d.threshold}`],
     ['decided by', d.decided_by ?? ''],
   ];
-  if (d.recovery) rows.push(['recovery', `${d.recovery.reason}: ${d.recovery.recovered ? 'recovered' : 'unrecoverable'}`]);
+  if (d.recovery) {
+    const outcome = d.recovery.recovered ? 'recovered' : 'unrecoverable';
+    rows.push(['recovery', `${d.recovery.reason}: ${outcome}`]);
+  }
   const table = el('table');
   for (const [k, v] of rows) {
     const tr = el('tr');
@@ -251,7 +258,9 @@ function showEvent(e) {
   if (e.kind === 'goal_started') { showPlan(e.goal, []); setCurrent('<start>'); }
   if (e.kind === 'skill_started') setCurrent(e.skill);
   if (e.kind === 'goal_finished') setCurrent(e.reached ? '<end>' : null);
-  if (e.kind === 'error' && /\/cmd\//.test(e.key || '')) say(`the kernel refused it: ${e.reason}`, 'refused');
+  if (e.kind === 'error' && /\/cmd\//.test(e.key || '')) {
+    say(`the kernel refused it: ${e.reason}`, 'refused');
+  }
 }
 
 function showStatus(m) {
@@ -274,14 +283,17 @@ let counted = 0;
 setInterval(() => {
   page.stateRate = counted / 2;
   counted = 0;
-  $('rate').textContent = `state ${page.stateRate.toFixed(1)} Hz on this page (down-sampled from ` +
-    'the driver\'s control rate)';
+  $('rate').textContent = `state ${page.stateRate.toFixed(1)} Hz on this page ` +
+    '(down-sampled from the driver\'s control rate)';
 }, 2000);
 
 function handle(m) {
   if (m.type === 'state') { counted += 1; showState(m); }
   else if (m.type === 'event') showEvent(m.event);
-  else if (m.type === 'explain') { showDecision(m); showPlan(m.decision.goal, [m.decision.chosen]); }
+  else if (m.type === 'explain') {
+    showDecision(m);
+    showPlan(m.decision.goal, [m.decision.chosen]);
+  }
   else if (m.type === 'status') showStatus(m);
   else if (m.type === 'snapshot') {
     $('events').replaceChildren();
@@ -311,7 +323,8 @@ async function control(action, extra = {}) {
       headers: { 'Content-Type': 'application/json', 'X-Skillcell-Token': token },
     });
     const answer = await r.json();
-    if (r.ok) say(`${action} sent as ${answer.operator}${answer.goal ? ': goal ' + answer.goal : ''}`, 'ok');
+    const goal = answer.goal ? `: goal ${answer.goal}` : '';
+    if (r.ok) say(`${action} sent as ${answer.operator}${goal}`, 'ok');
     else say(answer.error, 'refused');
   } catch (e) {
     say(`${action} not sent: ${e.message}`, 'refused');
@@ -323,7 +336,8 @@ function bindControls() {
   $('stop').addEventListener('click', () => control('stop', { reason: 'stop on the web page' }));
   $('pause').addEventListener('click', () => control('pause'));
   $('resume').addEventListener('click', () => control('resume'));
-  $('goal').addEventListener('click', () => control('goal', { problem: Number($('problem').value) }));
+  $('goal').addEventListener('click',
+    () => control('goal', { problem: Number($('problem').value) }));
 }
 
 async function main() {
