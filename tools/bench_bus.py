@@ -8,9 +8,13 @@ takes: jerk-limited moves through joint waypoints about the home posture). Print
 - state-to-reference round trip p50, p99 and max (from the driver publishing state k to it
   receiving the first reference sent after the kernel had state k), and the kernel's share;
 - Ruckig's cycle time p50 and p99;
-- messages lost: gaps in the numbers of states and of references.
+- messages lost: gaps in the numbers of states and of references;
+- with ``--web GTN``: the load a ``skillcell web`` page server adds (its own process, one page
+  reading its stream): the states it receives and their bytes per second, the states it sends the
+  page, and its CPU time; compare the figures above with and without it.
 
     python tools/bench_bus.py [cells/scrabble-task1.yaml] [--seconds 10] [--no-pin] [--json FILE]
+                              [--web runs/scrabble-task1/gtn.json]
 """
 
 from __future__ import annotations
@@ -79,6 +83,34 @@ def driver_process(cell_path: Path, port: int, seconds: float, out: mp.Queue, cp
     session.close()
 
 
+def web_process(cell_path: Path, port: int, gtn: Path, ready: mp.Event, start: mp.Event,
+                stop: mp.Event, out: mp.Queue) -> None:
+    """A page server on the bench's bus and one page reading its stream, measured from ``start``
+    until ``stop`` (the motion)."""
+    import urllib.request
+
+    from skillcell.web.server import WebServer
+    with WebServer(on_port(cell_path, port), gtn, port=0, token="bench") as web:
+        ready.set()
+        page_states, page_bytes = 0, 0
+        with urllib.request.urlopen(web.url + "api/stream", timeout=10) as stream:
+            for line in stream:
+                if not start.is_set():
+                    continue
+                if not page_bytes:
+                    before, cpu0, t0 = web.feed.rates(), time.process_time(), time.perf_counter()
+                page_bytes += len(line)
+                page_states += line.startswith(b'data: {"seq"')
+                if stop.is_set():
+                    break
+            wall, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+        after = web.feed.rates()
+    out.put({"wall_s": wall, "cpu_share": cpu / wall,
+             "bus_states_per_s": (after["states_in"] - before["states_in"]) / wall,
+             "bus_bytes_per_s": (after["bytes_in"] - before["bytes_in"]) / wall,
+             "page_states_per_s": page_states / wall, "page_bytes_per_s": page_bytes / wall})
+
+
 def swings(cell, n: int) -> JointReference:
     home = np.asarray(cell.robot.home, float)
     joints = np.array([home + SWING * (1 if k % 2 else -1) if k % 3 else home for k in range(1, n + 1)])
@@ -97,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="also write the figures here")
     ap.add_argument("--no-pin", action="store_true", help="leave both processes to the scheduler (default: "
                     "the driver on the first CPU, the kernel side on the others, as skillcell run --pin)")
+    ap.add_argument("--web", type=Path, metavar="GTN",
+                    help="also run a skillcell web page server (drawing this GTN) and one page")
     args = ap.parse_args(argv)
     split = None if args.no_pin else split_cpus()
     kernel_cpus, driver_cpus = split or (None, None)
@@ -111,6 +145,12 @@ def main(argv: list[str] | None = None) -> int:
     watch = session.declare_subscriber(bus.keys.state, lambda _: received_at.append(time.perf_counter()))
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
+    if args.web:
+        web_ready, web_start, web_stop, web_out = ctx.Event(), ctx.Event(), ctx.Event(), ctx.Queue()
+        web = ctx.Process(target=web_process, args=(args.cell, port, args.web, web_ready, web_start,
+                                                    web_stop, web_out))
+        web.start()
+        web_ready.wait(60)
     lead = 2.0   # s of driver cycles before and after the motion
     child = ctx.Process(target=driver_process,
                         args=(args.cell, port, args.seconds + 3 * lead, out, driver_cpus))
@@ -123,10 +163,17 @@ def main(argv: list[str] | None = None) -> int:
     motion = MotionPath(cell.robot, bus)
     n = int(args.seconds / WAYPOINT_S)
     t0 = time.perf_counter()
+    if args.web:
+        web_start.set()
     run = motion.execute(swings(cell, n))
     motion_s = time.perf_counter() - t0
+    if args.web:
+        web_stop.set()
     d = out.get(timeout=args.seconds + 60)
     child.join(timeout=30)
+    if args.web:
+        page = web_out.get(timeout=30)
+        web.join(timeout=30)
     watch.undeclare()
     bus.close()
     session.close()
@@ -148,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         "lost": {"states": bus.lost_states, "states_refused": bus.refused, "references": d["references_lost"],
                  "references_sent": bus.commands, "references_received": d["references"]},
     }
+    if args.web:
+        figures["web"] = page
     pinned = f"driver on CPU {driver_cpus}, kernel on {kernel_cpus}" if split else "not pinned"
     print(f"control loop over zenoh on loopback ({cell.name}, {args.seconds:g} s of motion, "
           f"{run.cycles} control cycles; {pinned}):")
@@ -167,6 +216,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  lost: {lost['states']} states ({lost['states_refused']} refused as malformed), "
           f"{lost['references']} references "
           f"({lost['references_received']} of {lost['references_sent']} references received)")
+    if args.web:
+        print(f"  web page server: {page['bus_states_per_s']:.0f} states/s from the bus "
+              f"({page['bus_bytes_per_s'] / 1e3:.0f} kB/s), {page['page_states_per_s']:.1f} states/s "
+              f"to the page ({page['page_bytes_per_s'] / 1e3:.1f} kB/s), "
+              f"{100 * page['cpu_share']:.0f}% of a CPU")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
     return 0

@@ -70,6 +70,7 @@ class Feed:
     def __init__(self, remote: Remote, arm: ArmPoses) -> None:
         self.remote, self.arm, self.hub = remote, arm, Hub()
         self.states_in = 0
+        self.bytes_in = 0
         self.states_out = 0
         self._latest: bytes | None = None
         self._lock = threading.Lock()
@@ -102,11 +103,14 @@ class Feed:
             }
 
     def rates(self) -> dict[str, float]:
-        return {"page_hz": STATE_HZ, "states_in": self.states_in, "states_out": self.states_out}
+        """States (and their bytes) received from the bus, and sent to the pages, so far."""
+        return {"page_hz": STATE_HZ, "states_in": self.states_in, "bytes_in": self.bytes_in,
+                "states_out": self.states_out}
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        self._latest = sample.payload.to_bytes()  # parsed only if still the latest at a tick
+        raw = self._latest = sample.payload.to_bytes()  # parsed only if still the latest at a tick
         self.states_in += 1
+        self.bytes_in += len(raw)
 
     def _tick_states(self) -> None:
         tick = time.monotonic()
