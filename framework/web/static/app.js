@@ -55,8 +55,8 @@ function build3d(info) {
     scene.add(group);
     page.bodies[body.name] = group;
   }
-  const steel = new THREE.MeshStandardMaterial({
-    color: 0xf2f2f2, metalness: 0.1, roughness: 0.6,
+  const steel = new THREE.MeshStandardMaterial({   // flat, both sides: the meshes' normals vary
+    color: 0xf2f2f2, metalness: 0.1, roughness: 0.6, flatShading: true, side: THREE.DoubleSide,
   });
   const loader = new OBJLoader();
   for (const m of info.arm) {
@@ -65,7 +65,10 @@ function build3d(info) {
     scene.add(link);
     page.arm.push(link);
     loader.load('/robot/' + m.mesh, (obj) => {
-      obj.traverse((c) => { if (c.isMesh) c.material = steel; });
+      obj.traverse((c) => {   // a mesh file's stray line elements are not part of the body
+        if (c.isMesh) c.material = steel;
+        else if (c.isLine || c.isPoints) c.visible = false;
+      });
       setPose(obj, m.origin);
       link.add(obj);
       page.render();
