@@ -146,9 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     if args.web:
-        web_ready, web_start, web_stop, web_out = ctx.Event(), ctx.Event(), ctx.Event(), ctx.Queue()
-        web = ctx.Process(target=web_process, args=(args.cell, port, args.web, web_ready, web_start,
-                                                    web_stop, web_out))
+        web_ready, web_start, web_stop = ctx.Event(), ctx.Event(), ctx.Event()
+        web_out = ctx.Queue()
+        web = ctx.Process(target=web_process, args=(args.cell, port, args.web, web_ready,
+                                                    web_start, web_stop, web_out))
         web.start()
         web_ready.wait(60)
     lead = 2.0   # s of driver cycles before and after the motion
@@ -218,8 +219,8 @@ def main(argv: list[str] | None = None) -> int:
           f"({lost['references_received']} of {lost['references_sent']} references received)")
     if args.web:
         print(f"  web page server: {page['bus_states_per_s']:.0f} states/s from the bus "
-              f"({page['bus_bytes_per_s'] / 1e3:.0f} kB/s), {page['page_states_per_s']:.1f} states/s "
-              f"to the page ({page['page_bytes_per_s'] / 1e3:.1f} kB/s), "
+              f"({page['bus_bytes_per_s'] / 1e3:.0f} kB/s), "
+              f"{page['page_states_per_s']:.1f} states/s to the page ({page['page_bytes_per_s'] / 1e3:.1f} kB/s), "
               f"{100 * page['cpu_share']:.0f}% of a CPU")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
