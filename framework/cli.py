@@ -447,10 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
                      "in a secured cell, the certificate used)")
     rem.set_defaults(run=_remote)
 
-    web = sub.add_parser("web", help="the operator's web page of a cell: its state in 3D, decisions, "
-                         "GTN and controls, fed live from the bus")
+    web = sub.add_parser("web", help="the operator's web page of a cell: its state in 3D, "
+                         "decisions, GTN and controls, fed live from the bus")
     web.add_argument("cell", help=cell_help)
-    web.add_argument("--port", type=int, default=8080, help="HTTP port (default 8080; 0: any free one)")
+    web.add_argument("--port", type=int, default=8080,
+                     help="HTTP port (default 8080; 0: any free one)")
     web.add_argument("--address", default="127.0.0.1",
                      help="address to serve on (default 127.0.0.1; 0.0.0.0: every interface)")
     web.add_argument("--gtn", type=Path,

@@ -220,7 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.web:
         print(f"  web page server: {page['bus_states_per_s']:.0f} states/s from the bus "
               f"({page['bus_bytes_per_s'] / 1e3:.0f} kB/s), "
-              f"{page['page_states_per_s']:.1f} states/s to the page ({page['page_bytes_per_s'] / 1e3:.1f} kB/s), "
+              f"{page['page_states_per_s']:.1f} states/s to the page "
+              f"({page['page_bytes_per_s'] / 1e3:.1f} kB/s), "
               f"{100 * page['cpu_share']:.0f}% of a CPU")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
