@@ -14,9 +14,9 @@ import pytest
 
 from skillcell.config import load_cell
 from skillcell.execution.kinematics import ArmKinematics
+from skillcell.execution.links import ArmPoses, urdf_meshes
 from skillcell.web.controls import Controls, Refused, cell_token
 from skillcell.web.feed import PAGE_QUEUE, Hub
-from skillcell.web.scene import ArmPoses, urdf_meshes
 
 ROOT = Path(__file__).resolve().parents[1]
 CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")

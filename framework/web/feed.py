@@ -15,8 +15,8 @@ import zenoh
 from skillcell.bus.codec import BusMessageError, decode
 from skillcell.bus.remote import Remote
 from skillcell.errors import SkillcellError
+from skillcell.execution.links import ArmPoses
 from skillcell.planning.explain import explain_decision
-from skillcell.web.scene import ArmPoses
 
 STATE_HZ = 25.0  # states sent to the page per second (the driver publishes 1000)
 STATUS_S = 1.0  # s between two status queries

@@ -18,6 +18,7 @@ from typing import Any
 from skillcell.bus.remote import Remote
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
+from skillcell.execution.links import ArmPoses, urdf_meshes
 from skillcell.planning.gtn import load_gtn
 from skillcell.web.controls import (
     MAX_TOKEN,
@@ -28,7 +29,7 @@ from skillcell.web.controls import (
     cell_token,
 )
 from skillcell.web.feed import Feed
-from skillcell.web.scene import ArmPoses, scene, urdf_meshes
+from skillcell.web.scene import scene
 
 MAX_BODY = 4096  # bytes of a control request
 KEEPALIVE_S = 10.0  # s between two comments on an idle stream
