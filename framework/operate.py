@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from skillcell.bus.foxglove import FoxgloveScene
 from skillcell.bus.keys import Keys
 from skillcell.bus.log import BusRecorder, replay
 from skillcell.bus.remote import Remote
@@ -126,7 +127,7 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
     for failed in hooks.failed:
         print(f"plugin {failed.name} ({failed.distribution}) failed to load: {failed.error}", file=sys.stderr)
     session = open_session(cell, "kernel")
-    recorder = BusRecorder(session, cell.name, log) if log else None
+    recorder = BusRecorder(session, cell.name, log, FoxgloveScene(cell)) if log else None
     kernel = Kernel(cell, session, model, bundles, hooks)
     child = subprocess.Popen(driver) if driver else None
     page = subprocess.Popen(web_command(cell, web, gtn_path)) if web is not None else None

@@ -1,6 +1,9 @@
 """Execution logs: everything published on a cell's bus, recorded to MCAP, one channel per key
 with its payload's JSON Schema (encoding ``jsonschema``, message encoding ``json``), so Foxglove
-opens it; and replayed onto a bus with the recorded timing.
+opens it; and replayed onto a bus with the recorded timing. Given the cell, the recorder also
+writes the arm's, fixtures' and objects' frames at :data:`TF_HZ` and their shapes every
+:data:`SCENE_S` in Foxglove's well-known schemas (:mod:`skillcell.bus.foxglove`), for its 3D
+panel; those are not bus messages and are not replayed.
 
 A message that does not validate is not written to its key's channel (its refusal, an
 ``events/error``, is). The file is written in chunks as it goes, one at least every
@@ -22,7 +25,8 @@ from mcap.writer import CompressionType, Writer
 
 from skillcell import __version__
 from skillcell.bus.codec import BusMessageError, decode
-from skillcell.bus.keys import Keys
+from skillcell.bus.foxglove import SCENE_SCHEMA, SCENE_TOPIC, TF_SCHEMA, TF_TOPIC, FoxgloveScene
+from skillcell.bus.keys import ROOT, Keys
 from skillcell.errors import SkillcellError
 from skillcell.mcapfiles import McapStream, Recovery
 from skillcell.schema import schema
@@ -30,12 +34,16 @@ from skillcell.schema import schema
 PROFILE = "skillcell-bus"
 CHUNK = 1 << 20   # bytes per MCAP chunk at most
 FLUSH_S = 0.25    # s between chunks at most: what a killed recorder loses
+TF_HZ = 30.0      # Foxglove frames per second (of the driver's states at 1 kHz)
+SCENE_S = 1.0     # s between two Foxglove scene updates (the shapes, for a panel opened late)
 
 
 class BusRecorder:
-    """Records ``skillcell/<cell>/**`` on ``session`` to ``path`` until :meth:`close`."""
+    """Records ``skillcell/<cell>/**`` on ``session`` to ``path`` until :meth:`close`; with
+    ``scene``, also the cell's frames and shapes for Foxglove."""
 
-    def __init__(self, session: zenoh.Session, cell: str, path: str | Path) -> None:
+    def __init__(self, session: zenoh.Session, cell: str, path: str | Path,
+                 scene: FoxgloveScene | None = None) -> None:
         self.keys, self.path = Keys(cell), Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
@@ -47,6 +55,8 @@ class BusRecorder:
         self._channels: dict[str, int] = {}
         self.written = 0
         self.refused = 0
+        self.scene = scene
+        self._next_tf = self._next_scene = 0
         self._closed = threading.Event()
         self._flusher = threading.Thread(target=self._flush_every, daemon=True)
         self._flusher.start()
@@ -66,6 +76,22 @@ class BusRecorder:
             self._channels[key] = self._mcap.register_channel(key, "json", self._schemas[name])
         return self._channels[key]
 
+    def _foxglove(self, topic: str, name: str, data: bytes, now: int) -> None:
+        """Write ``data`` on Foxglove topic ``topic`` of schema ``name`` (under the lock)."""
+        if topic not in self._channels:
+            sid = self._mcap.register_schema(name, "jsonschema", json.dumps(schema(name)).encode())
+            self._channels[topic] = self._mcap.register_channel(topic, "json", sid)
+        self._mcap.add_message(self._channels[topic], log_time=now, data=data, publish_time=now)
+
+    def _add_frames(self, state: dict, now: int) -> None:
+        """The Foxglove frames of ``state`` if due, and the shapes if due (under the lock)."""
+        if now >= self._next_scene:
+            self._foxglove(SCENE_TOPIC, SCENE_SCHEMA, self.scene.scene(now), now)
+            self._next_scene = now + int(SCENE_S * 1e9)
+        if now >= self._next_tf:
+            self._foxglove(TF_TOPIC, TF_SCHEMA, self.scene.transforms(state, now), now)
+            self._next_tf = now + int(1e9 / TF_HZ)
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         name = self.keys.schema_of(key)
@@ -73,7 +99,7 @@ class BusRecorder:
             return
         data = sample.payload.to_bytes()
         try:
-            decode(data, name, key)
+            message = decode(data, name, key)
         except BusMessageError:
             self.refused += 1
             return
@@ -83,6 +109,8 @@ class BusRecorder:
             now = time.time_ns()   # under the lock: file order is log-time order
             self._mcap.add_message(self._channel(key, name), log_time=now, data=data, publish_time=now)
             self.written += 1
+            if self.scene is not None and name == "bus-state":
+                self._add_frames(message, now)
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -127,7 +155,7 @@ def replay(path: str | Path, emit: Callable[[str, bytes], None], speed: float = 
     start_wall, start_log, sent = time.perf_counter(), None, 0
     with open_log(path) as log:
         for key, t, data in log_messages(log):
-            if keys is not None and keys not in key:
+            if not key.startswith(f"{ROOT}/") or (keys is not None and keys not in key):
                 continue
             if start_log is None:
                 start_log = t
