@@ -458,6 +458,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="the kernel's GTN file, to draw (default runs/<cell>/gtn.json)")
     web.add_argument("--operator", help="command as this operator (default: the cell's first; "
                      "in a secured cell, the certificate used)")
+    web.add_argument("--parent", type=int, metavar="PID",
+                     help="end when process PID (the kernel that started it) is gone")
     web.set_defaults(run=_web)
 
     certs = sub.add_parser("certs", help="a secured cell's certificates: a CA, and a certificate "
@@ -549,7 +551,7 @@ def _web(args: argparse.Namespace) -> int:
     from skillcell.web.server import serve
     cell = _load(args.cell)
     return serve(cell, args.gtn or default_gtn(cell), address=args.address, port=args.port,
-                 operator=args.operator)
+                 operator=args.operator, parent=args.parent)
 
 
 def _certs(args: argparse.Namespace) -> int:

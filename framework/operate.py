@@ -46,12 +46,13 @@ def problem_goal(cell: Cell, index: int) -> dict[str, np.ndarray]:
         driver.close()
 
 
-def _until_signalled(stop: threading.Event) -> None:
+def until_signalled(stop: threading.Event) -> None:
+    """Set ``stop`` on SIGINT or SIGTERM."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
 
 
-def _watch_parent(parent: int, stop: threading.Event) -> None:
+def watch_parent(parent: int, stop: threading.Event) -> None:
     """Set ``stop`` once process ``parent`` is no longer this process's parent (it died: the
     child was handed to another), checked every ``PARENT_WATCH_S``."""
     def watch() -> None:
@@ -78,9 +79,9 @@ def run_driver(cell: Cell, *, problem: int | None = None, gui: bool | None = Non
     session = open_session(cell, "driver")
     node = DriverNode(cell, driver, session, name)
     stop = threading.Event()
-    _until_signalled(stop)
+    until_signalled(stop)
     if parent is not None:
-        _watch_parent(parent, stop)
+        watch_parent(parent, stop)
     loop = threading.Thread(target=node.run, daemon=True)
     loop.start()
     print(f"driver {name} of {cell.name}: {cell.driver.plugin} at {cell.driver.control_rate_hz:g} Hz "
@@ -132,7 +133,7 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
     child = subprocess.Popen(driver) if driver else None
     page = subprocess.Popen(web_command(cell, web, gtn_path)) if web is not None else None
     stop = threading.Event()
-    _until_signalled(stop)
+    until_signalled(stop)
     remote = Remote(cell, session)
     print(f"kernel of {cell.name}: GTN {gtn_path}, {len(bundles)} skills; bus {cell.bus.mode} mode, "
           f"listening on {kernel_listen(cell)}{' (secured)' if cell.bus.tls else ''}", flush=True)
@@ -188,9 +189,10 @@ def driver_command(cell: Cell, problem: int | None, gui: bool | None, cpus: list
 
 
 def web_command(cell: Cell, port: int, gtn: Path) -> list[str]:
-    """The command line of ``skillcell web`` for ``cell`` on ``port``, drawing ``gtn``."""
+    """The command line of ``skillcell web`` for ``cell`` on ``port``, drawing ``gtn``, a child
+    of this process that ends when this one does."""
     return [sys.executable, "-m", "skillcell", "web", str(cell.path), "--port", str(port),
-            "--gtn", str(gtn)]
+            "--gtn", str(gtn), "--parent", str(os.getpid())]
 
 
 def split_cpus() -> tuple[list[int], list[int]] | None:

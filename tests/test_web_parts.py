@@ -77,6 +77,6 @@ def test_a_control_without_the_cells_token_is_refused_before_anything_is_read():
 
 
 def test_the_page_server_never_loads_the_simulator():
-    code = ("import sys, skillcell.web.server, skillcell.web.controls; "
+    code = ("import sys, skillcell.web.server, skillcell.web.controls, skillcell.operate; "
             "assert 'pybullet' not in sys.modules, 'pybullet loaded'")
     subprocess.run([sys.executable, "-c", code], check=True)

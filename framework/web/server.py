@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import signal
 import sys
 import threading
 from http import HTTPStatus
@@ -224,11 +223,16 @@ class WebServer:
         self.close()
 
 
-def serve(cell: Cell, gtn: Path, *, address: str, port: int, operator: str | None) -> int:
-    """``skillcell web``: serve until SIGINT/SIGTERM."""
+def serve(cell: Cell, gtn: Path, *, address: str, port: int, operator: str | None,
+          parent: int | None = None) -> int:
+    """``skillcell web``: serve until SIGINT/SIGTERM (or, with ``parent``, until that process is
+    gone)."""
+    from skillcell.operate import until_signalled, watch_parent
+
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    until_signalled(stop)
+    if parent is not None:
+        watch_parent(parent, stop)
     with WebServer(cell, gtn, address=address, port=port, operator=operator) as web:
         print(
             f"skillcell web: {cell.name} on {web.url} (GTN {gtn}; state to the page at "
