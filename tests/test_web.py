@@ -22,14 +22,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_bus import SAME_STANCE, SECOND, START_S, free_port
+from loopback import free_port, task1_on_free_port
+from test_bus import SAME_STANCE, SECOND, START_S
 
 from skillcell.bus.codec import decode
 from skillcell.bus.keys import Keys
 from skillcell.bus.remote import Remote
 from skillcell.config import load_cell
 
-ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
     "--headless",
@@ -56,15 +56,7 @@ class WebCell:
     client of the test's own that records events and states."""
 
     def __init__(self, tmp: Path, gtn: Path) -> None:
-        text = (ROOT / "cells" / "scrabble-task1.yaml").read_text()
-        port = free_port()
-        text = text.replace(
-            "bus: {mode: peer, multicast_scouting: false}",
-            f'bus: {{mode: peer, multicast_scouting: false, listen: ["tcp/127.0.0.1:{port}"]}}',
-        )
-        assert str(port) in text, "the shipped bus line changed"
-        self.path = tmp / "cell.yaml"
-        self.path.write_text(text)
+        self.path = task1_on_free_port(tmp)
         self.cell = load_cell(self.path)
         self.keys = Keys(self.cell.name)
         self.tmp, self.web_port = tmp, free_port()
