@@ -286,9 +286,18 @@ def test_a_goal_from_the_page_is_reached_with_the_highlight_following_the_skills
     )
     gid = rig.wait_event("goal_accepted", 30, since=mark)["goal"]
     assert gid in _message(page)[1]
+    page.wait_for_function("() => document.querySelector('#progress').textContent.includes("
+                           "'s to the goal')", timeout=60_000)
     result = rig.wait_event("goal_finished", 180, since=mark, goal=gid)
     assert result["reached"], result
     page.wait_for_function("() => skillcell.current === '<end>'", timeout=10_000)
+    finished = page.evaluate("() => Date.now() / 1000")
+    predicted = [p for p in page.evaluate("() => skillcell.predictions") if p["goal"] == gid]
+    assert [p["skill"] for p in predicted] == result["skills"]
+    for p in predicted:   # what the page said at each skill's start, against what it took
+        print(f"time to the goal at {p['skill']}: predicted {p['toGoal']:.1f} s, "
+              f"took {finished - p['at']:.1f} s")
+    assert all(p["toGoal"] > 0 for p in predicted)
     highlights = page.evaluate("() => skillcell.highlights")[seen:]
     assert highlights == ["<start>", *result["skills"], "<end>"]
     plan = page.eval_on_selector_all("#plan li", "ls => ls.map((l) => l.textContent)")

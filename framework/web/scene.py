@@ -7,6 +7,7 @@ from collections import deque
 from typing import Any
 
 from skillcell.config import Body, Cell, Fixture
+from skillcell.errors import SkillcellError
 from skillcell.execution.links import LinkMesh
 from skillcell.planning.gtn import GTN
 
@@ -54,6 +55,22 @@ def gtn_graph(gtn: GTN) -> dict[str, Any]:
     }
 
 
+def skill_durations(cell: Cell) -> dict[str, float]:
+    """Each skill's expected duration, s: the sum of its TP-HSMM's mean stays (left to right,
+    one stay per component); a skill whose bundle does not load is left out."""
+    from skillcell.plugins import load_skill
+
+    durations = {}
+    for name in cell.skills:
+        try:
+            bundle = load_skill(name, cell=cell.name)
+        except SkillcellError:
+            continue
+        chain = bundle.trajectory.model.chain
+        durations[name] = round(float(chain.duration_mean.sum() * bundle.trajectory.dt), 3)
+    return durations
+
+
 def scene(cell: Cell, meshes: list[LinkMesh], gtn: GTN) -> dict[str, Any]:
     """What the page is told once: the bodies, the arm's meshes, the GTN's graph."""
     bodies = [_body(f, "fixture") for f in cell.fixtures.values()]
@@ -66,4 +83,5 @@ def scene(cell: Cell, meshes: list[LinkMesh], gtn: GTN) -> dict[str, Any]:
         "arm": arm,
         "home": cell.robot.home.tolist(),
         "gtn": gtn_graph(gtn),
+        "durations": skill_durations(cell),
     }

@@ -9,6 +9,7 @@ const SVG = 'http://www.w3.org/2000/svg';
 const page = {
   scene: null, bodies: {}, arm: [], render: () => {}, webgl: false,
   current: null, highlights: [], plan: [], planGoal: null, stateRate: 0, lastState: null,
+  durations: {}, running: null, chosen: null, predictions: [],
 };
 window.skillcell = page;   // for the browser tests and the curious
 
@@ -245,11 +246,41 @@ function showDecision(message) {
   box.replaceChildren(table, alts);
   box.dataset.skill = c.skill;
   $('explain').textContent = message.lines.join('\n');
+  page.chosen = c;
   setChosen(c.from, c.skill);
 }
 
+// -- progress: the skills' expected durations (their TP-HSMMs' mean stays) ----------------------
+function toGoal(now) {
+  const r = page.running, c = page.chosen;
+  if (!r) return null;
+  const left = Math.max(0, (page.durations[r.skill] ?? 0) - (now - r.since));
+  const next = c && c.skill === r.skill ? c.plan.slice(c.plan.indexOf(c.skill) + 1) : [];
+  return { s: left + next.reduce((sum, k) => sum + (page.durations[k] ?? 0), 0), next };
+}
+
+function showProgress() {
+  const r = page.running, now = Date.now() / 1000;
+  if (!r) { $('progress').textContent = ''; return; }
+  const expected = page.durations[r.skill];
+  const goal = toGoal(now);
+  $('progress').textContent = `${r.skill}: ${(now - r.since).toFixed(1)} s of ` +
+    `${expected === undefined ? '?' : expected.toFixed(1)} s expected; about ` +
+    `${goal.s.toFixed(0)} s to the goal (${goal.next.join(' ') || 'no skill'} next, ` +
+    'as in the plan of the chosen mode)';
+}
+setInterval(showProgress, 250);
+
+function startSkill(e, live) {
+  const since = live ? Date.now() / 1000 : e.time;   // live: this page's clock, not the kernel's
+  page.running = { skill: e.skill, goal: e.goal, since };
+  if (live) {
+    page.predictions.push({ goal: e.goal, skill: e.skill, at: since, toGoal: toGoal(since).s });
+  }
+}
+
 // -- events, status --------------------------------------------------------------------------
-function showEvent(e) {
+function showEvent(e, live = true) {
   const bits = [new Date(e.time * 1000).toLocaleTimeString(), e.kind];
   for (const k of ['goal', 'skill', 'reason']) if (e[k]) bits.push(String(e[k]));
   if (e.operator) bits.push(`(by ${e.operator})`);
@@ -259,8 +290,8 @@ function showEvent(e) {
   $('events').prepend(li);
   while ($('events').children.length > 60) $('events').lastChild.remove();
   if (e.kind === 'goal_started') { showPlan(e.goal, []); setCurrent('<start>'); }
-  if (e.kind === 'skill_started') setCurrent(e.skill);
-  if (e.kind === 'goal_finished') setCurrent(e.reached ? '<end>' : null);
+  if (e.kind === 'skill_started') { setCurrent(e.skill); startSkill(e, live); }
+  if (e.kind === 'goal_finished') { setCurrent(e.reached ? '<end>' : null); page.running = null; }
   if (e.kind === 'error' && /\/cmd\//.test(e.key || '')) {
     say(`the kernel refused it: ${e.reason}`, 'refused');
   }
@@ -300,7 +331,7 @@ function handle(m) {
   else if (m.type === 'status') showStatus(m);
   else if (m.type === 'snapshot') {
     $('events').replaceChildren();
-    m.events.forEach(showEvent);
+    m.events.forEach((e) => showEvent(e, false));
     page.planGoal = null;
     showPlan(m.plan.goal, m.plan.decisions);
     if (m.explain) showDecision(m.explain);
@@ -348,6 +379,7 @@ async function main() {
   $('cell').textContent = info.cell;
   document.title = `${info.cell} · skillcell web`;
   $('cell').title = `${info.description} (commands as ${info.operator})`;
+  page.durations = info.durations;
   build3d(info);
   buildGtn(info.gtn);
   listObjects(info);
