@@ -9,7 +9,7 @@ const SVG = 'http://www.w3.org/2000/svg';
 const page = {
   scene: null, bodies: {}, arm: [], render: () => {}, webgl: false,
   current: null, highlights: [], plan: [], planGoal: null, stateRate: 0, lastState: null,
-  durations: {}, running: null, chosen: null, predictions: [],
+  durations: {}, running: null, chosen: null, predictions: [], took: { actual: 0, expected: 0 },
 };
 window.skillcell = page;   // for the browser tests and the curious
 
@@ -251,12 +251,17 @@ function showDecision(message) {
 }
 
 // -- progress: the skills' expected durations (their TP-HSMMs' mean stays) ----------------------
+// scaled by how much longer than their stays the skills finished on this page took
+function ratio() {
+  return page.took.expected > 0 ? page.took.actual / page.took.expected : 1;
+}
+
 function toGoal(now) {
-  const r = page.running, c = page.chosen;
+  const r = page.running, c = page.chosen, k = ratio();
   if (!r) return null;
-  const left = Math.max(0, (page.durations[r.skill] ?? 0) - (now - r.since));
+  const left = Math.max(0, k * (page.durations[r.skill] ?? 0) - (now - r.since));
   const next = c && c.skill === r.skill ? c.plan.slice(c.plan.indexOf(c.skill) + 1) : [];
-  return { s: left + next.reduce((sum, k) => sum + (page.durations[k] ?? 0), 0), next };
+  return { s: left + k * next.reduce((sum, n) => sum + (page.durations[n] ?? 0), 0), next };
 }
 
 function showProgress() {
@@ -265,9 +270,9 @@ function showProgress() {
   const expected = page.durations[r.skill];
   const goal = toGoal(now);
   $('progress').textContent = `${r.skill}: ${(now - r.since).toFixed(1)} s of ` +
-    `${expected === undefined ? '?' : expected.toFixed(1)} s expected; about ` +
+    `${expected === undefined ? '?' : (ratio() * expected).toFixed(1)} s expected; about ` +
     `${goal.s.toFixed(0)} s to the goal (${goal.next.join(' ') || 'no skill'} next, ` +
-    'as in the plan of the chosen mode)';
+    `as in the plan of the chosen mode; the stays × ${ratio().toFixed(2)}, as measured here)`;
 }
 setInterval(showProgress, 250);
 
@@ -277,6 +282,13 @@ function startSkill(e, live) {
   if (live) {
     page.predictions.push({ goal: e.goal, skill: e.skill, at: since, toGoal: toGoal(since).s });
   }
+}
+
+function finishSkill(e) {
+  const r = page.running;
+  if (!r || r.skill !== e.skill || page.durations[e.skill] === undefined) return;
+  page.took.actual += Date.now() / 1000 - r.since;
+  page.took.expected += page.durations[e.skill];
 }
 
 // -- events, status --------------------------------------------------------------------------
@@ -291,6 +303,7 @@ function showEvent(e, live = true) {
   while ($('events').children.length > 60) $('events').lastChild.remove();
   if (e.kind === 'goal_started') { showPlan(e.goal, []); setCurrent('<start>'); }
   if (e.kind === 'skill_started') { setCurrent(e.skill); startSkill(e, live); }
+  if (e.kind === 'skill_finished' && live) finishSkill(e);
   if (e.kind === 'goal_finished') { setCurrent(e.reached ? '<end>' : null); page.running = null; }
   if (e.kind === 'error' && /\/cmd\//.test(e.key || '')) {
     say(`the kernel refused it: ${e.reason}`, 'refused');
