@@ -493,7 +493,8 @@ skills:
     description: send the arm home
     objects: []
     demo:
-      start: {letter_L: {region: platform, stance: standing}}
-      after: [Pi_St_L, Tr_St_L]
-      steps:
+      count: 40
+      setups: preceding   # from wherever each skill that can precede it leaves the arm
+      steps:   # up first: beside an object just put down, going home straight could sweep it away
+        - {move: {lift: 0.06}, gripper: open, duration: 0.6}
         - {move: {home: true}, gripper: open, duration: 2.5}

@@ -151,6 +151,37 @@ class DemoSetup:
     after: tuple[str, ...] = ()
 
 
+PRECEDING = "preceding"   # demo setups: from where every skill that can precede leaves the cell
+
+
+def held_at_start(skill: Skill) -> str | None:
+    """The object ``skill``'s script needs held when it starts (its first move carries it), or None
+    for a script that starts with the hand empty."""
+    for step in (skill.demo or {}).get("steps", []):
+        move = step.get("move")
+        if move:
+            return move["carry"]["object"] if "carry" in move else None
+    return None
+
+
+def held_at_end(skill: Skill) -> str | None:
+    """The object ``skill``'s script leaves held (its ``expect``), or None."""
+    held = [o for o, e in (skill.demo or {}).get("expect", {}).items() if e.get("held")]
+    return held[0] if held else None
+
+
+def can_precede(before: Skill, skill: Skill) -> bool:
+    """Whether ``before`` can be followed by ``skill`` in a demonstration: both scripted, the hand
+    left as ``skill`` needs it, ``before`` with setups of its own and not ending at home (the arm
+    where every other start of ``skill`` already has it)."""
+    if before.name == skill.name or before.demo is None or skill.demo is None:
+        return False
+    if before.demo.get("setups") == PRECEDING:
+        return False
+    homes = any("home" in (st.get("move") or {}) for st in before.demo["steps"])
+    return not homes and held_at_end(before) == held_at_start(skill)
+
+
 @dataclass(frozen=True)
 class Skill:
     name: str
@@ -476,7 +507,7 @@ class _Builder:
                     yaw_range = self.range(p["range"], f"{f}/free/{j}/range")
                     free.append(FreeParameter(p["name"], "yaw", range=yaw_range))
             setups = (DemoSetup(),)
-            if "demo" in s:
+            if "demo" in s and s["demo"].get("setups") != PRECEDING:
                 setups = tuple(self.setup(raw, objects, regions, names, s["name"], g)
                                for raw, g in self.setup_fields(s["demo"], f"{f}/demo"))
             skill = Skill(s["name"], tuple(s["objects"]), tuple(free), s.get("description", ""),
@@ -485,11 +516,28 @@ class _Builder:
                 self.demo(skill, objects, regions, names, f"{f}/demo")
             skills[skill.name] = skill
         self.no_cycles(skills)
+        for i, s in enumerate(raw_skills):
+            if s.get("demo", {}).get("setups") == PRECEDING:
+                skills[s["name"]] = replace(skills[s["name"]], setups=self.preceding(
+                    skills[s["name"]], skills, f"/skills/{i}/demo/setups"))
+        self.no_cycles(skills)   # again, through the derived setups
         return skills
+
+    def preceding(self, skill: Skill, skills: dict[str, Skill], f: str) -> tuple[DemoSetup, ...]:
+        """The setups of a script that starts from wherever a skill that can precede it leaves the
+        arm and the objects: each setup of each such skill (config order), followed by it."""
+        out = tuple(DemoSetup(setup.start, (*setup.after, p.name))
+                    for p in skills.values() if can_precede(p, skill) for setup in p.setups)
+        if not out:
+            raise self.fail("expected at least one skill that can precede this one (one with a "
+                            "demo script that leaves the hand as this one needs it)", f, PRECEDING)
+        return out
 
     @staticmethod
     def setup_fields(demo: dict, f: str) -> list[tuple[dict, str]]:
         """The raw setups of a demo script with their fields: its ``setups``, else the script itself."""
+        if demo.get("setups") == PRECEDING:
+            return []   # derived from the other skills' setups once they are built
         if "setups" in demo:
             return [(raw, f"{f}/setups/{i}") for i, raw in enumerate(demo["setups"])]
         return [(demo, f)]
@@ -568,7 +616,13 @@ class _Builder:
 
         def entries(name: str) -> Iterator[tuple[str, str]]:
             demo = skills[name].demo or {}
-            for raw, g in self.setup_fields(demo, f"/skills/{index[name]}/demo"):
+            f = f"/skills/{index[name]}/demo"
+            if demo.get("setups") == PRECEDING:   # derived: the field is the `setups` that asks
+                for setup in skills[name].setups:
+                    for a in setup.after:
+                        yield f"{f}/setups", a
+                return
+            for raw, g in self.setup_fields(demo, f):
                 for j, a in enumerate(raw.get("after", [])):
                     yield f"{g}/after/{j}", a
 

@@ -258,16 +258,21 @@ def test_cycle_among_demo_prerequisites_is_refused(tmp_path):
     error = refusal(path)
     text = str(error)
     assert text.startswith(f"{path}: field /skills/"), text
-    assert error.field.endswith("/after/0")
+    assert error.field in ("/skills/0/demo/after/0", "/skills/9/demo/setups"), error.field
     assert "demonstration prerequisites form a cycle: Pi_St -> Reset -> Pi_St" in text
     assert error.value in ("Pi_St", "Reset")
 
 
 def test_demo_setups_are_used_in_turn_and_checked_by_field(tmp_path):
     raw = task1()
+    skill(raw, "Reset")["demo"]["setups"] = [
+        {"start": {"letter": {"region": "platform", "stance": "standing"}},
+         "after": ["Pi_St", "Tr_St"]},
+        {"start": {"letter": {"region": "platform", "stance": "lying"}},
+         "after": ["Pi_Fl", "Tr_Fl"]}]
     cell = build_cell(raw, tmp_path / "cell.yaml")
     reset = cell.skill("Reset")
-    assert [s.after for s in reset.setups[:2]] == [("Pi_St", "Tr_St"), ("Pi_Fl", "Tr_Fl")]
+    assert [s.after for s in reset.setups] == [("Pi_St", "Tr_St"), ("Pi_Fl", "Tr_Fl")]
     assert reset.setup(len(reset.setups)) == reset.setups[0]
     skill(raw, "Reset")["demo"]["setups"][1]["after"][1] = "Tr_Nowhere"
     error = refusal(write(tmp_path, raw))
@@ -275,6 +280,23 @@ def test_demo_setups_are_used_in_turn_and_checked_by_field(tmp_path):
     raw = task1()
     skill(raw, "Reset")["demo"]["after"] = ["Pi_St"]   # setups replace start and after: not both
     assert "/skills/9/demo" in str(refusal(write(tmp_path, raw)))
+
+
+def test_setups_preceding_start_where_every_skill_that_can_precede_leaves_the_hand(tmp_path):
+    cell = load_cell(TASK1)
+    reset = cell.skill("Reset")   # empty-handed at its start: after each put-down, from its setups
+    assert [s.after for s in reset.setups] == [("Pi_Si", "Re_St2Fl"), ("Pi_Fl", "Re_Fl2St"),
+                                               ("Pi_St", "Tr_St"), ("Pi_Fl", "Tr_Fl")]
+    assert reset.setups[0].start == cell.skill("Re_St2Fl").setup(0).start
+    raw = task1()   # Ro_St needs the letter held: after the three picks and Ro_Fl
+    skill(raw, "Ro_St")["demo"] = {**skill(raw, "Ro_St")["demo"], "setups": "preceding"}
+    del skill(raw, "Ro_St")["demo"]["start"], skill(raw, "Ro_St")["demo"]["after"]
+    ro_st = build_cell(raw, tmp_path / "cell.yaml").skill("Ro_St")
+    assert [s.after[-1] for s in ro_st.setups] == ["Pi_St", "Pi_Si", "Pi_Fl", "Ro_Fl"]
+    raw = task1()   # nothing else leaves the hand empty: nothing can precede the only put-down
+    raw["skills"] = [s for s in raw["skills"] if s["name"] in ("Pi_St", "Reset")]
+    error = refusal(write(tmp_path, raw))
+    assert error.field == "/skills/1/demo/setups" and error.value == "preceding", error
 
 
 def test_longer_cycle_is_refused(tmp_path):
@@ -287,7 +309,7 @@ def test_longer_cycle_is_refused(tmp_path):
 
 def test_cycle_error_points_at_the_after_entry_that_holds_the_value(tmp_path):
     raw = task1()
-    skill(raw, "Pi_St")["demo"]["after"] = ["Reset"]
+    skill(raw, "Pi_St")["demo"]["after"] = ["Ro_St"]   # Ro_St -> Pi_St already
     error = refusal(write(tmp_path, raw))
     at = resolve(raw, error.field)
     assert error.value == at or (isinstance(at, list) and error.value in at), (error.field, at, error.value)
@@ -442,7 +464,7 @@ def test_home_outside_the_joint_limits_is_refused(tmp_path):
 @pytest.mark.parametrize("change, field", [
     (lambda raw: skill(raw, "Tr_St")["demo"]["steps"][0]["move"]["carry"].update(object="box"),
      "carry/object"),
-    (lambda raw: skill(raw, "Reset")["demo"]["setups"][0]["after"].append("Pi_Bx"), "setups/0/after/2"),
+    (lambda raw: skill(raw, "Tr_St")["demo"]["after"].append("Pi_Bx"), "after/1"),
     (lambda raw: skill(raw, "Pi_St").update(free=[{"name": "yaw", "kind": "yaw", "range": [0, 1]}]),
      "free/0/name"),
     (lambda raw: raw["regions"]["platform"]["x"].__setitem__(0, float("nan")), "regions/platform/x/0"),
