@@ -35,6 +35,18 @@ def wrap(angle: float) -> float:
     return float(math.pi - (math.pi - angle) % (2 * math.pi))
 
 
+def round_about_z(obj: ObjectSpec) -> bool:
+    """Whether ``obj`` looks the same turned by any angle about its own z axis: every part a
+    cylinder on that axis (a peg)."""
+    if any(part.kind != "cylinder" for part in obj.parts):   # first: the goal test asks often
+        return False
+    for part in obj.parts:
+        axis = Rotation.from_quat(part.rotation).apply([0.0, 0.0, 1.0])
+        if abs(abs(axis[2]) - 1) > 1e-6 or np.abs(part.at[:2]).max() > 1e-6:
+            return False
+    return True
+
+
 def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
     """The stance ``obj`` is in at ``pose`` and its yaw, or ``name=None`` if it is tilted."""
     names, turns = _stance_turns(obj.symmetry, tuple((n, tuple(q)) for n, q in obj.stances.items()))

@@ -89,3 +89,32 @@ def test_a_bad_problems_section_is_refused_naming_the_field(tmp_path):
     del raw["problems"]
     with pytest.raises(SkillcellError, match="no problems section"):
         draw_problem(build_cell(raw, ROOT / "cells" / "x.yaml"), "training", 0, seed=0)
+
+
+ASSEMBLY = load_cell(ROOT / "cells" / "assembly.yaml")
+
+
+def test_assembly_goals_are_what_the_scripts_reach_and_the_others_are_reported():
+    problems = generate_problems(ASSEMBLY, "training", 40, seed=3)
+    cap = ASSEMBLY.objects["cap"]
+    for p in problems:
+        start, end = stance_of(cap, p.initial["cap"]), stance_of(cap, p.goal["cap"])
+        assert start.name == end.name   # no script re-orients a cap from where the problems put it
+        assert abs(start.yaw - end.yaw) < 1e-6   # and none turns it: it keeps its heading
+        region = "peg_top" if end.name == "standing" else "pallet_inside"
+        assert in_region(ASSEMBLY, ASSEMBLY.regions[region], p.goal["cap"], p.goal, margin=1e-6)
+    dropped = [why for p in problems for why in p.unreachable]
+    assert dropped and all(why.startswith("cap: no script turns it from") for why in dropped)
+    assert Problem.from_dict(problems[0].to_dict()).unreachable == problems[0].unreachable
+    assert not any(p.unreachable for p in generate_problems(TASK1, "training", 40, seed=3))
+
+
+def test_a_cylinder_is_at_its_goal_at_any_heading_a_letter_is_not():
+    p = draw_problem(ASSEMBLY, "validation", 0, seed=0)
+    turned = {o: pose.copy() for o, pose in p.goal.items()}
+    turned["peg"][3:] = Rotation.from_euler("z", 1.3).as_quat()
+    assert not [line for line in unmet(ASSEMBLY, turned, p.goal) if line.startswith("peg")]
+    q = draw_problem(TASK1, "validation", 0, seed=0)
+    letter = q.goal["letter"].copy()
+    letter[3:] = (Rotation.from_euler("z", 1.3) * Rotation.from_quat(letter[3:])).as_quat()
+    assert "deg from its goal yaw" in " ".join(unmet(TASK1, {"letter": letter}, q.goal))

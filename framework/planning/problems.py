@@ -2,6 +2,11 @@
 config's ``problems`` section under a seed, and the goal test of the benchmark (every object
 within 1.5 cm and 10 degrees of its goal, in its goal stance, and the arm home).
 
+Goals respect what the skills can do: an object no skill turns (none has a free yaw parameter
+that carries it) keeps the heading it starts with in the drawn goal, and the heading of an object
+that looks the same turned by any angle about its axis (a cylinder) is not tested at all; a
+symmetric object is tested in its nearest turn.
+
 Problem ``k`` of a split is drawn from its own random stream ``(seed, split, k)``, so the training
 and validation sets are disjoint and any problem can be redrawn alone. With a driver, each
 drawn state is made physical: placed, left to settle, and kept as it settled (a cap put on a peg
@@ -21,7 +26,9 @@ import numpy as np
 from skillcell.config import Cell, Placement
 from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver
-from skillcell.placement import sample_placements, stance_of, wrap
+from skillcell.placement import round_about_z, sample_placements, stance_of, wrap
+from skillcell.planning import reach
+from skillcell.skills.parameters import carried_object
 from skillcell.state import CellState
 
 POSITION_TOL = 0.015            # m
@@ -42,16 +49,19 @@ class Problem:
     initial: dict[str, np.ndarray]
     goal: dict[str, np.ndarray]
     redraws: int = 0
+    unreachable: tuple[str, ...] = ()   # why each goal drawn before was dropped
 
     def to_dict(self) -> dict[str, Any]:
         return {"split": self.split, "index": self.index, "seed": self.seed, "redraws": self.redraws,
+                "unreachable": list(self.unreachable),
                 "initial": {k: v.tolist() for k, v in self.initial.items()},
                 "goal": {k: v.tolist() for k, v in self.goal.items()}}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Problem:
         poses = {part: {k: np.array(v, float) for k, v in d[part].items()} for part in ("initial", "goal")}
-        return cls(d["split"], d["index"], d["seed"], poses["initial"], poses["goal"], d.get("redraws", 0))
+        return cls(d["split"], d["index"], d["seed"], poses["initial"], poses["goal"],
+                   d.get("redraws", 0), tuple(d.get("unreachable", ())))
 
 
 def _choose(rng: np.random.Generator, options: dict[str, tuple[Placement, ...]]) -> dict[str, Placement]:
@@ -81,21 +91,48 @@ def draw_problem(cell: Cell, split: str, index: int, seed: int, driver: Driver |
         raise SkillcellError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     rng = np.random.default_rng([seed, SPLITS[split], index])
     redraws = 0
+    dropped: list[str] = []
     for _ in range(MAX_DRAWS):
         initial = sample_placements(rng, cell, _choose(rng, cell.problems.initial))
         if driver is not None and (initial := _settled(cell, driver, initial)) is None:
             redraws += 1
             continue
         kept = {o: initial[o] for o in cell.objects if o not in cell.problems.goal}
-        goal = sample_placements(rng, cell, _choose(rng, cell.problems.goal))
+        chosen = _choose(rng, cell.problems.goal)
+        goal = sample_placements(rng, cell, chosen)
+        goal = {o: _keep_heading(cell, o, pose, initial[o]) for o, pose in goal.items()}
         goal |= kept   # not named in the goal: stays where it started (and supports the same)
+        if (why := reach.unreachable(cell, initial, goal, chosen)) is not None:
+            dropped.append(why)
+            continue
         if driver is not None and (goal := _settled(cell, driver, goal)) is None:
             redraws += 1
             continue
-        return Problem(split, index, seed, initial, goal, redraws)
-    raise SkillcellError(f"no physically stable {split} problem {index} in {MAX_DRAWS} draws; the "
-                         "problems section asks for placements the objects cannot rest in",
+        return Problem(split, index, seed, initial, goal, redraws, tuple(dropped))
+    why = f" (out of the scripts' reach: {'; '.join(sorted(set(dropped)))})" if dropped else ""
+    raise SkillcellError(f"no physically stable, reachable {split} problem {index} in "
+                         f"{MAX_DRAWS} draws; the problems section asks for placements the "
+                         f"objects cannot rest in or the skills cannot reach{why}",
                          path=cell.path, field="/problems")
+
+
+def turned_by_skills(cell: Cell, name: str) -> bool:
+    """Whether some skill of ``cell`` sets the heading of object ``name`` (a free yaw parameter of
+    a skill that carries it)."""
+    return any(p.kind == "yaw" and carried_object(s) == name
+               for s in cell.skills.values() for p in s.free)
+
+
+def _keep_heading(cell: Cell, name: str, goal: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """The goal pose (7,) of ``name`` with the heading it starts with if no skill turns it (and
+    it would not be tested anyway for a round object), else ``goal``."""
+    obj = cell.objects[name]
+    if turned_by_skills(cell, name):
+        return goal
+    want = stance_of(obj, goal)
+    if want.name is None:
+        return goal
+    return np.r_[goal[:3], obj.orientation(want.name, stance_of(obj, start).yaw)]
 
 
 def generate_problems(cell: Cell, split: str, count: int, seed: int,
@@ -116,6 +153,8 @@ def unmet(cell: Cell, poses: dict[str, np.ndarray], goal: dict[str, np.ndarray])
             out.append(f"{name} is {100 * miss:.1f} cm from its goal")
         if have.name != want.name:
             out.append(f"{name} is {have.name or 'tilted'}, not {want.name}")
+        elif round_about_z(obj):
+            continue   # the same at every heading
         elif _yaw_miss(have.yaw, want.yaw, obj.symmetry) > ANGLE_TOL:
             out.append(f"{name} is {math.degrees(_yaw_miss(have.yaw, want.yaw, obj.symmetry)):.0f} deg "
                        "from its goal yaw")
