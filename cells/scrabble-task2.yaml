@@ -75,6 +75,7 @@ skills:
     description: pick a standing letter from the top
     objects: [letter]
     demo:
+      count: 24   # more starts than a frame has state dimensions (15): fewer overfit it
       start: {letter: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -87,6 +88,7 @@ skills:
     description: pick a standing letter from the side; only where its foot overhangs the box
     objects: [letter, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter: {region: box_edge, stance: standing, yaw: [-1.65, -1.49]}}
       steps:
@@ -101,6 +103,7 @@ skills:
     description: pick a lying letter from the top
     objects: [letter]
     demo:
+      count: 24
       start: {letter: {region: [platform, box_middle], stance: lying}}
       steps:
         - {move: {grasp: [letter, flat], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -113,6 +116,7 @@ skills:
     description: lay a side-grasped standing letter down on the box
     objects: [letter, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter: {region: box_edge, stance: standing, yaw: [-1.65, -1.49]}}
       after: [Pi_Si]
@@ -127,6 +131,7 @@ skills:
     description: stand a top-grasped lying letter up on the box
     objects: [letter, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter: {region: box_middle, stance: lying, yaw: [3.06, 3.22]}}
       after: [Pi_Fl]
@@ -142,7 +147,8 @@ skills:
     objects: [letter]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter: {region: platform, stance: standing}}
+      count: 24
+      start: {letter: {region: [platform, box_middle], stance: standing}}   # where the pick finds it
       after: [Pi_St]
       steps:
         - {move: {carry: {object: letter, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -153,7 +159,8 @@ skills:
     objects: [letter]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter: {region: platform, stance: lying}}
+      count: 24
+      start: {letter: {region: [platform, box_middle], stance: lying}}   # where the pick finds it
       after: [Pi_Fl]
       steps:
         - {move: {carry: {object: letter, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -164,7 +171,8 @@ skills:
     objects: [letter]
     free: [{name: target, kind: position, region: [workspace, box_edge, box_middle]}]
     demo:
-      start: {letter: {region: platform, stance: standing}}
+      count: 24
+      start: {letter: {region: [platform, box_middle], stance: standing}}   # where the pick finds it
       after: [Pi_St]
       steps:
         - {move: {carry: {object: letter, position: target, height: 0.04}}, duration: 2.2}
@@ -178,7 +186,8 @@ skills:
     objects: [letter]
     free: [{name: target, kind: position, region: [workspace, box_middle]}]
     demo:
-      start: {letter: {region: platform, stance: lying}}
+      count: 24
+      start: {letter: {region: [platform, box_middle], stance: lying}}   # where the pick finds it
       after: [Pi_Fl]
       steps:
         - {move: {carry: {object: letter, position: target, height: 0.04}}, duration: 2.2}
@@ -191,15 +200,17 @@ skills:
     description: send the arm home
     objects: []
     demo:
-      start: {letter: {region: platform, stance: standing}}
-      after: [Pi_St, Tr_St]
-      steps:
+      count: 60
+      setups: preceding   # from wherever each skill that can precede it leaves the arm
+      steps:   # up first: beside an object just put down, going home straight could sweep it away
+        - {move: {lift: 0.06}, gripper: open, duration: 0.6}
         - {move: {home: true}, gripper: open, duration: 2.5}
 
   - name: Pi_Bx
     description: pick the box from the top
     objects: [box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright}}
       steps:
         - {move: {grasp: [box, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -213,6 +224,7 @@ skills:
     objects: [box]
     free: [{name: target, kind: position, region: box_area}]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright}}
       after: [Pi_Bx]
       steps:

@@ -13,7 +13,8 @@ from scipy.special import chdtrc
 
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
-from skillcell.models.frames import Frame
+from skillcell.models.frames import Frame, Layout
+from skillcell.placement import stance_of
 from skillcell.planning.dataset import generate, load_dataset
 from skillcell.planning.explain import explain_episodes
 from skillcell.planning.gtn import EE, END, START, distinct_plans, learn_gtn, load_gtn
@@ -347,3 +348,29 @@ def test_a_free_parameter_of_few_plans_is_decided_by_the_frame_that_holds_it():
     assert var[1] == pytest.approx(prior / 3, rel=1e-9)
     assert y == pytest.approx(0.03 * var[0] / (var[0] + var[1]), rel=1e-6) and y > 0.024
     np.testing.assert_allclose(shrunk[1], fit.covariances[0][1])   # nothing spread in the second
+
+
+def test_search_candidates_follow_what_a_precondition_pins_in_another_objects_frame():
+    """Task-2's Pi_Si wants the letter standing on the box's edge, turned to the box: held over the
+    platform, the letter is offered a yaw and a put-down there, wherever the box stands."""
+    cell = load_cell(ROOT / "cells" / "scrabble-task2.yaml")
+    task2 = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    search = HybridSearch(cell, task2)
+    problem = next(p for p in generate_problems(cell, "training", 10, seed=0)
+                   if stance_of(cell.objects["letter"], p.initial["letter"]).name == "standing")
+    rng = np.random.default_rng(0)
+    for box_yaw in (0.0, 0.15):
+        state = initial_state(cell, problem.initial, search.kinematics)
+        box = state.objects["box"].copy()
+        box[:2] += [0.03, -0.01]
+        box[3:] = [0, 0, np.sin(box_yaw / 2), np.cos(box_yaw / 2)]
+        state = next(s.state for s in search.successors(state, problem.goal, rng) if s.skill == "Pi_St")
+        state.objects["box"] = box
+        yaws = [float(c["yaw"][0]) for c in search.candidates(cell.skill("Ro_St"), state,
+                                                              problem.goal, rng)]
+        assert any(abs(y - (box_yaw - np.pi / 2)) < 0.1 for y in yaws), (box_yaw, yaws)
+        edge = Frame.from_pose(box, Layout.pose_and(0))
+        targets = [c["target"] for c in search.candidates(cell.skill("Tr_St"), state, problem.goal,
+                                                          rng)]
+        local = [np.linalg.solve(edge.A[:3, :3], t - edge.b[:3]) for t in targets]
+        assert any(abs(p[0]) < 0.01 and abs(p[1] + 0.025) < 0.01 for p in local), local

@@ -119,6 +119,9 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
                   "with_execution": _stats([e.total_s for e in episodes]),
                   "each": [{"problem": e.problem.index, "planning": e.planning_s, "with_execution": e.total_s}
                            for e in episodes]},
+        "goals_out_of_reach": {   # drawn, found out of the scripts' reach, redrawn (problems.py)
+            "training": sum(len(s.problem.unreachable) for s in dataset.solved),
+            "validation": sum(len(e.problem.unreachable) for e in episodes)},
         "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in episodes if not e.success],
@@ -148,6 +151,10 @@ def table(report: dict[str, Any]) -> str:
         ("success", f"{100 * report['success_rate']:.0f} % of {report['validation']}",
          f"{100 * success:.0f} %" if success is not None else ""),
     ]
+    dropped = report.get("goals_out_of_reach", {})
+    if any(dropped.values()):
+        rows.append(("goals drawn out of reach, redrawn", f"{dropped['training']} training, "
+                     f"{dropped['validation']} validation", ""))
     w = max(len(r[0]) for r in rows)
     v = max(len(r[1]) for r in rows)
     lines = [f"{'':{w}}  {'skillcell':{v}}  paper", f"{'-' * w}  {'-' * v}  -----"]

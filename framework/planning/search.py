@@ -5,8 +5,9 @@ state every skill whose precondition holds (confidence at least ``precondition``
 with the task parameters the state gives and, for each free parameter, a few candidate values:
 
 - the carried object's goal (its goal position, its goal heading when in the goal stance);
-- where the other skills' preconditions want the object (the mean of their robot-frame Gaussian
-  over it): the paper samples free parameters "from the precondition models";
+- where the other skills' preconditions want the object (the mean of their Gaussian over it in
+  the robot's frame or another object's, where it is narrow): the paper samples free parameters
+  "from the precondition models";
 - values drawn uniformly from the parameter's admissible set: none at first; each time the
   search runs out of states it starts again with one more, up to ``samples``.
 
@@ -109,20 +110,32 @@ class HybridSearch:
         self.base = np.asarray(cell.robot.base, float)
         self._wanted = self._precondition_poses()
 
-    def _precondition_poses(self) -> dict[str, list[np.ndarray]]:
-        """object -> the poses (7,) (world) skills' preconditions pin it to: the mean of each
-        robot-frame Gaussian over the object's block that is narrower than ``PINNED`` (m, standard
+    def _precondition_poses(self) -> dict[str, list[tuple[str, np.ndarray]]]:
+        """object -> the places skills' preconditions pin it to, each ``(frame, pose (7,))``: the
+        mean of a component's Gaussian over the object's block in one of the model's frames (the
+        robot base or another object), where it is narrower than ``PINNED`` (m, standard
         deviation) in x or y (a precondition that holds anywhere adds nothing to random values)."""
-        out: dict[str, list[np.ndarray]] = {}
-        robot = Frame.from_pose(self.base, Layout.pose_and(0))
+        out: dict[str, list[tuple[str, np.ndarray]]] = {}
         for bundle in self.bundles.values():
             model = bundle.precondition
-            p = model.frames.index(ROBOT)
-            for i, o in enumerate(model.objects):
-                block = slice(8 + 7 * i, 15 + 7 * i)
-                for mean, cov in zip(model.model.means[:, p], model.model.covariances[:, p], strict=True):
-                    if np.sqrt(np.diag(cov)[block][:2]).min() < PINNED:
-                        out.setdefault(o, []).append(robot.to_world(mean[block]))
+            for p, frame in enumerate(model.frames):
+                for i, o in enumerate(model.objects):
+                    if frame == o:
+                        continue
+                    block = slice(8 + 7 * i, 15 + 7 * i)
+                    for mean, cov in zip(model.model.means[:, p], model.model.covariances[:, p],
+                                         strict=True):
+                        if np.sqrt(np.diag(cov)[block][:2]).min() < PINNED:
+                            out.setdefault(o, []).append((frame, mean[block]))
+        return out
+
+    def _wanted_poses(self, name: str, state: CellState) -> list[np.ndarray]:
+        """The world poses (7,) the preconditions pin object ``name`` to in ``state``."""
+        out = []
+        for frame, local in self._wanted.get(name, []):
+            pose = self.base if frame == ROBOT else state.objects.get(frame)
+            if pose is not None:
+                out.append(Frame.from_pose(pose, Layout.pose_and(0)).to_world(local))
         return out
 
     # -- the search -----------------------------------------------------------------------------
@@ -197,7 +210,7 @@ class HybridSearch:
         carried = carried_object(skill)
         obj = self.cell.objects[carried]
         now = stance_of(obj, state.objects[carried])
-        wanted = ([goal[carried]] if carried in goal else []) + self._wanted.get(carried, [])
+        wanted = ([goal[carried]] if carried in goal else []) + self._wanted_poses(carried, state)
         options: dict[str, list[np.ndarray]] = {}
         for p in skill.free:
             values = []
