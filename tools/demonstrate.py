@@ -2,11 +2,15 @@
 
     python tools/demonstrate.py cells/scrabble-task1.yaml            # -> cells/demos/scrabble-task1.mcap
     python tools/demonstrate.py CELL --skills Pi_St Tr_St --count 3 --out /tmp/few.mcap
+    python tools/demonstrate.py CELL --skills Reset --reuse cells/demos/CELL.mcap   # only Reset anew
 
 Each skill is demonstrated until ``count`` demonstrations succeed physically (its ``demo.count``
 in the config by default), from random starts drawn under ``--seed``; failed ones are discarded
 and counted in the recording's metadata. Skills run in parallel over ``--jobs`` processes; the
-file is the same whatever the number of jobs.
+file is the same whatever the number of jobs. With ``--reuse FILE``, the skills not named by
+``--skills`` keep their demonstrations (and discard counts) from ``FILE``: since every skill's
+demonstrations come from their own seeds, the file is the one a full run would write as long as
+their scripts are unchanged.
 """
 
 from __future__ import annotations
@@ -28,7 +32,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from teleop import DemonstrationFailed, Teleoperator  # noqa: E402
 
 from skillcell.config import load_cell  # noqa: E402
-from skillcell.demonstrations import Demonstration, DemonstrationWriter  # noqa: E402
+from skillcell.demonstrations import (  # noqa: E402
+    Demonstration,
+    DemonstrationWriter,
+    read_demonstrations,
+    read_meta,
+)
 from skillcell.errors import SkillcellError  # noqa: E402
 from skillcell.execution.motion import MotionPath  # noqa: E402
 
@@ -80,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     parser.add_argument("--out", type=Path, help="recording to write (default cells/demos/<cell>.mcap)")
+    parser.add_argument("--reuse", type=Path,
+                        help="a recording of this cell to take the skills not in --skills from")
     args = parser.parse_args(argv)
     try:
         cell = load_cell(args.cell)
@@ -87,6 +98,15 @@ def main(argv: list[str] | None = None) -> int:
         for name in skills:
             if cell.skill(name).demo is None:
                 raise SkillcellError(f"skill {name} has no demo script", path=args.cell)
+        reused = {}
+        if args.reuse is not None:
+            if not args.skills:
+                raise SkillcellError("--reuse needs --skills: the skills to demonstrate anew")
+            discarded = read_meta(args.reuse)["discarded"]
+            for name in cell.skills:
+                if name not in skills and cell.skill(name).demo is not None:
+                    demos = read_demonstrations(args.reuse, skill=name)
+                    reused[name] = (demos, Counter(discarded.get(name, {})))
     except SkillcellError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -109,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
             why = ", ".join(f"{n} {r}" for r, n in discarded.most_common()) or "none discarded"
             print(f"  [{done}/{len(skills)}] {skill:12s} {len(demos):3d}/{tried:<3d} succeeded "
                   f"({100 * len(demos) / max(tried, 1):5.1f} %), {seconds:6.1f} s; {why}", flush=True)
+    results |= reused
+    skills = [s for s in cell.skills if s in results]   # config order, as a full run writes
     meta = {"seed": args.seed, "tool": "tools/demonstrate.py", "rate_hz": 10,
             "config_sha256": hashlib.sha256(args.cell.read_bytes()).hexdigest()}
     with DemonstrationWriter(out, cell=cell.name, meta=meta) as writer:
