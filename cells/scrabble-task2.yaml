@@ -140,6 +140,7 @@ skills:
         - {move: {carry: {object: letter, stance: standing, height: 0.004}}, duration: 1.0}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.08}, duration: 1.0}
+        - {move: {lift: 0.12}, duration: 0.8}   # the hand spans 10 cm across its fingers: clear of the letter
       expect: {letter: {held: false, stance: standing, region: box_top}}
 
   - name: Ro_St
@@ -202,8 +203,8 @@ skills:
     demo:
       count: 60
       setups: preceding   # from wherever each skill that can precede it leaves the arm
-      steps:   # up first: beside an object just put down, going home straight could sweep it away
-        - {move: {lift: 0.06}, gripper: open, duration: 0.6}
+      steps:   # up first: beside a letter just stood up on the box, going home straight sweeps it off
+        - {move: {lift: 0.10}, gripper: open, duration: 0.8}
         - {move: {home: true}, gripper: open, duration: 2.5}
 
   - name: Pi_Bx
