@@ -381,7 +381,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="a task end to end: training plans by hybrid search, the GTN, "
                                          "validation problems solved online on the emulated arm")
     bench.add_argument("task", help="task1, task2, task3, assembly, or a cell config file")
-    bench.add_argument("--train", type=int, default=100, help="training problems (default 100)")
+    bench.add_argument("--train", type=int,
+                       help="training problems (default the paper's: task1 100, task2 150, task3 500, "
+                            "assembly 80; 100 for another cell)")
     bench.add_argument("--validation", type=int, default=100, help="validation problems (default 100)")
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
@@ -609,6 +611,8 @@ def _bench(args: argparse.Namespace) -> int:
     else:
         bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
     t_skills = time.perf_counter() - t0
+    if args.train is None:
+        args.train = benchmark.PAPER.get(cell.name, (100,))[0]
     report = benchmark.run(cell, bundles, out, train=args.train, validation=args.validation, seed=args.seed,
                            jobs=args.jobs, time_limit=args.time_limit, progress=not args.quiet,
                            extra={"skills_from": args.skills, "t_skills_s": t_skills})
