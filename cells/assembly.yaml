@@ -92,7 +92,7 @@ problems:   # a cap anywhere on the platform; it ends lying in the pallet (defec
   # peg, and the peg is always inserted into the station
   initial: {cap: [{region: platform, stance: standing}, {region: platform, stance: lying}]}
   goal:
-    cap: [{region: pallet_inside, stance: lying}, {region: peg_top, stance: standing}]
+    cap: [{region: pallet, stance: lying}, {region: peg_top, stance: standing}]   # Dr_Fl drops it there
     peg: [{region: hole, stance: standing}]
 
 skills:

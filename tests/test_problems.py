@@ -10,9 +10,10 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from skillcell.config import build_cell, load_cell
+from skillcell.config import Placement, build_cell, load_cell
 from skillcell.errors import SkillcellError
 from skillcell.placement import in_region, stance_of
+from skillcell.planning import reach
 from skillcell.planning.problems import Problem, draw_problem, generate_problems, unmet
 from skillcell.plugins import load_driver
 
@@ -106,6 +107,11 @@ def test_assembly_goals_are_what_the_scripts_reach_and_the_others_are_reported()
     dropped = [why for p in problems for why in p.unreachable]
     assert dropped and all(why.startswith("cap: no script turns it from") for why in dropped)
     assert Problem.from_dict(problems[0].to_dict()).unreachable == problems[0].unreachable
+    lying = next(p for p in problems if stance_of(cap, p.goal["cap"]).name == "lying")
+    aside = {**lying.goal, "cap": lying.goal["cap"] + [0.04, 0, 0, 0, 0, 0, 0]}   # Dr_Fl drops it
+    why = reach.unreachable(ASSEMBLY, lying.initial, aside,   # at the pallet's middle only
+                            {"cap": Placement(("pallet_inside",), "lying")})
+    assert why == "cap: no script leaves it lying where the goal has it", why
     assert not any(p.unreachable for p in generate_problems(TASK1, "training", 40, seed=3))
 
 

@@ -7,8 +7,8 @@ regions of the free position it is carried to, the region it is carried onto, or
 A goal is reachable for an object when its goal stance is its start stance or a move changes one
 to the other from a placement the object is in or that a move in the start stance puts it in (a
 heading no skill turns must then already be in the move's range), and some move leaves it in its
-goal stance on its goal region. One level deep, and only what the scripts say: a goal this
-reports unreachable is one the demonstrator's scripts do not lead to.
+goal stance where the goal has it (within the goal test's 1.5 cm). One level deep, and only what
+the scripts say: a goal this reports unreachable is one the demonstrator's scripts do not lead to.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ import numpy as np
 from skillcell.config import Cell, Placement
 from skillcell.placement import in_region, round_about_z, stance_of, surface_yaw, wrap
 from skillcell.skills.parameters import carried_object
+
+POSITION_TOL = 0.015   # m: the goal test's (problems.py)
 
 
 @dataclass(frozen=True)
@@ -93,11 +95,12 @@ def unreachable(cell: Cell, initial: dict[str, np.ndarray], goal: dict[str, np.n
             return (f"{o}: no script turns it from {start} to {end} from where it is or can "
                     "be put (the scripts' reach)")
         ends = [m for m in mine if m.stance == end and m.places is not None
-                and any(_overlap(cell, a, b) for a in m.places for b in placement.regions)]
+                and any(in_region(cell, cell.regions[a], goal[o], goal, margin=POSITION_TOL)
+                        for a in m.places)]
         if not ends and not (start == end and any(
                 in_region(cell, cell.regions[r], goal[o], goal) for r in placement.regions)
                 and np.linalg.norm(goal[o][:2] - initial[o][:2]) < 1e-9):
-            return f"{o}: no script leaves it {end} on {', '.join(placement.regions)}"
+            return f"{o}: no script leaves it {end} where the goal has it"
     return None
 
 
