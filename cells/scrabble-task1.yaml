@@ -174,7 +174,11 @@ skills:
     objects: []
     demo:
       count: 40
-      setups: preceding   # from wherever each skill that can precede it leaves the arm
+      setups:   # from wherever a skill leaves the arm
+        - {start: {letter: {region: platform, stance: standing}}, after: [Pi_St, Tr_St]}
+        - {start: {letter: {region: platform, stance: lying}}, after: [Pi_Fl, Tr_Fl]}
+        - {start: {letter: {region: edge, stance: standing, yaw: [-1.65, -1.49]}}, after: [Pi_Si, Re_St2Fl]}
+        - {start: {letter: {region: edge_lying, stance: lying, yaw: [3.06, 3.22]}}, after: [Pi_Fl, Re_Fl2St]}
       steps:   # up first: beside a letter just laid down at the edge, going home straight would sweep it off
         - {move: {lift: 0.06}, gripper: open, duration: 0.6}
         - {move: {home: true}, gripper: open, duration: 2.5}

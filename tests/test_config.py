@@ -258,7 +258,7 @@ def test_cycle_among_demo_prerequisites_is_refused(tmp_path):
     error = refusal(path)
     text = str(error)
     assert text.startswith(f"{path}: field /skills/"), text
-    assert error.field in ("/skills/0/demo/after/0", "/skills/9/demo/setups"), error.field
+    assert error.field.endswith("/after/0")
     assert "demonstration prerequisites form a cycle: Pi_St -> Reset -> Pi_St" in text
     assert error.value in ("Pi_St", "Reset")
 
@@ -283,11 +283,18 @@ def test_demo_setups_are_used_in_turn_and_checked_by_field(tmp_path):
 
 
 def test_setups_preceding_start_where_every_skill_that_can_precede_leaves_the_hand(tmp_path):
-    cell = load_cell(TASK1)
+    raw = task1()
+    skill(raw, "Reset")["demo"]["setups"] = "preceding"
+    cell = build_cell(raw, tmp_path / "cell.yaml")
     reset = cell.skill("Reset")   # empty-handed at its start: after each put-down, from its setups
     assert [s.after for s in reset.setups] == [("Pi_Si", "Re_St2Fl"), ("Pi_Fl", "Re_Fl2St"),
                                                ("Pi_St", "Tr_St"), ("Pi_Fl", "Tr_Fl")]
     assert reset.setups[0].start == cell.skill("Re_St2Fl").setup(0).start
+    by_hand = load_cell(TASK1).skill("Reset").setups   # the same as listed by hand
+    assert sorted(s.after for s in reset.setups) == sorted(s.after for s in by_hand)
+    skill(raw, "Pi_St")["demo"]["after"] = ["Reset"]   # a cycle through the derived setups
+    error = refusal(write(tmp_path, raw))
+    assert error.field == "/skills/9/demo/setups" and "Pi_St -> Reset -> Pi_St" in str(error)
     raw = task1()   # Ro_St needs the letter held: after the three picks and Ro_Fl
     skill(raw, "Ro_St")["demo"] = {**skill(raw, "Ro_St")["demo"], "setups": "preceding"}
     del skill(raw, "Ro_St")["demo"]["start"], skill(raw, "Ro_St")["demo"]["after"]
@@ -295,6 +302,7 @@ def test_setups_preceding_start_where_every_skill_that_can_precede_leaves_the_ha
     assert [s.after[-1] for s in ro_st.setups] == ["Pi_St", "Pi_Si", "Pi_Fl", "Ro_Fl"]
     raw = task1()   # nothing else leaves the hand empty: nothing can precede the only put-down
     raw["skills"] = [s for s in raw["skills"] if s["name"] in ("Pi_St", "Reset")]
+    skill(raw, "Reset")["demo"]["setups"] = "preceding"
     error = refusal(write(tmp_path, raw))
     assert error.field == "/skills/1/demo/setups" and error.value == "preceding", error
 
