@@ -26,7 +26,7 @@ from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.gtn import GTN
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems
-from skillcell.plugins import load_planner
+from skillcell.plugins import load_driver, load_planner
 from skillcell.skills.bundle import SkillBundle
 
 PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
@@ -58,7 +58,11 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``)."""
     out.mkdir(parents=True, exist_ok=True)
-    problems = generate_problems(cell, "training", train, seed)
+    driver = load_driver(cell)   # training goals settled as the validation ones are (a cap on a peg
+    try:                         # slides down over it): the search's goal test is the same
+        problems = generate_problems(cell, "training", train, seed, driver)
+    finally:
+        driver.close()
     dataset, t_d = generate(cell, bundles, problems, seed=seed, jobs=jobs, progress=progress,
                             time_limit=time_limit)
     dataset.save(out / "plans.json")
