@@ -67,15 +67,20 @@ def on_port(cell_path: Path, port: int):
                                                              connect=()))
 
 
-def driver_process(cell_path: Path, port: int, seconds: float, out: mp.Queue, cpus: list[int] | None) -> None:
+def driver_process(cell_path: Path, port: int, done, out: mp.Queue, cpus: list[int] | None) -> None:
+    """The driver in real time until ``done`` (an event) is set: the motion's cycles, however
+    long a loaded machine makes them take."""
+    import threading
+
     from skillcell.bus.driver_node import DriverNode
     from skillcell.plugins import load_driver
     pin_to(cpus)
     cell = on_port(cell_path, port)
     session = open_session(cell, "driver")
     node = DriverNode(cell, load_driver(cell, gui=False), session, "bench")
+    threading.Thread(target=lambda: (done.wait(), node.close()), daemon=True).start()
     t0 = time.perf_counter()
-    node.run(duration=seconds)
+    node.run()
     wall = time.perf_counter() - t0
     out.put({"cycles": node.seq, "wall_s": wall, "overruns": node.overruns, "round_trips": node.round_trips,
              "references": node.references, "references_lost": node.references_lost})
@@ -153,8 +158,8 @@ def main(argv: list[str] | None = None) -> int:
         web.start()
         web_ready.wait(60)
     lead = 2.0   # s of driver cycles before and after the motion
-    child = ctx.Process(target=driver_process,
-                        args=(args.cell, port, args.seconds + 3 * lead, out, driver_cpus))
+    done = ctx.Event()
+    child = ctx.Process(target=driver_process, args=(args.cell, port, done, out, driver_cpus))
     child.start()
     deadline = time.monotonic() + 60
     while bus.seq < 0 and time.monotonic() < deadline:   # the driver's process starts
@@ -170,7 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     motion_s = time.perf_counter() - t0
     if args.web:
         web_stop.set()
-    d = out.get(timeout=args.seconds + 60)
+    time.sleep(lead)
+    done.set()
+    d = out.get(timeout=60)
     child.join(timeout=30)
     if args.web:
         page = web_out.get(timeout=30)
