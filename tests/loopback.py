@@ -1,8 +1,11 @@
-"""Cells for tests on their own loopback port: a free port, and Task-1's config listening on one."""
+"""Cells for tests on their own loopback port: a free port, Task-1's config listening on one, and
+its processes ended."""
 
 from __future__ import annotations
 
+import signal
 import socket
+import subprocess
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,3 +27,14 @@ def task1_on_free_port(folder: Path, bus: str = "", name: str = "cell.yaml") -> 
                                      f'listen: ["tcp/127.0.0.1:{free_port()}"]{bus}}}')
     (folder / name).write_text(text)
     return folder / name
+
+
+def end(process: subprocess.Popen, timeout: float = 15.0) -> None:
+    """``process`` ended: asked with SIGTERM, killed if it is still there after ``timeout`` s."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGTERM)
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()

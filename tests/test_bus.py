@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from loopback import end
 from mcap.reader import make_reader
 from test_plugins import install_example, with_path
 
@@ -109,13 +110,7 @@ class Cell:
         self._watch.undeclare()
         self.client.close()
         for p in (self.driver, self.kernel):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            end(p)
 
 
 @pytest.fixture(scope="module")

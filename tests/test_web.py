@@ -12,7 +12,6 @@ import http.client
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from loopback import free_port, task1_on_free_port
+from loopback import end, free_port, task1_on_free_port
 from test_bus import SAME_STANCE, SECOND, START_S
 
 from skillcell.bus.codec import decode
@@ -130,13 +129,7 @@ class WebCell:
             sub.undeclare()
         self.client.close()
         for p in reversed(self.procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            end(p)
 
 
 @pytest.fixture(scope="module")
