@@ -23,6 +23,10 @@ MAX_TRIES = 200                       # random placements drawn before giving up
 TIE = 1e-6                            # rad: tilts closer than this are equal
 
 
+class PlacementFailed(SkillcellError):
+    """No rest pose clear of the other objects was found in a region (it may be too small)."""
+
+
 @dataclass(frozen=True)
 class Stance:
     name: str | None    # None when the object is in none of its stances (tilted)
@@ -178,7 +182,7 @@ def _place(rng: np.random.Generator, cell: Cell, name: str, p: Placement, region
                + footprint_radius(cell.objects[n]) + clearance
                for n, other in poses.items() if chosen[n][1].surface == region.surface):
             return pose
-    raise SkillcellError(f"cannot place {name} on region {region.name} clear of the other objects "
+    raise PlacementFailed(f"cannot place {name} on region {region.name} clear of the other objects "
                          f"in {MAX_TRIES} tries: the region is too small", path=cell.path,
                          field=f"/regions/{region.name}")
 

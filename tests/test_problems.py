@@ -124,3 +124,20 @@ def test_a_cylinder_is_at_its_goal_at_any_heading_a_letter_is_not():
     letter = q.goal["letter"].copy()
     letter[3:] = (Rotation.from_euler("z", 1.3) * Rotation.from_quat(letter[3:])).as_quat()
     assert "deg from its goal yaw" in " ".join(unmet(TASK1, {"letter": letter}, q.goal))
+
+
+def test_three_letters_without_room_for_the_last_are_drawn_again():
+    """Where the first letters leave no room for the third the problem is drawn again; a region
+    that can never hold them all is reported naming it."""
+    task3 = load_cell(ROOT / "cells" / "scrabble-task3.yaml")
+    redrawn = [p for p in generate_problems(task3, "training", 60, seed=0) if p.redraws]
+    assert redrawn, "seed 0 has a problem whose first draw left no room (55)"
+    for p in redrawn:
+        names = sorted(p.goal)
+        for i, a in enumerate(names):
+            for b in names[i + 1:]:
+                assert np.linalg.norm(p.initial[a][:2] - p.initial[b][:2]) > 0.05
+    raw = yaml.safe_load((ROOT / "cells" / "scrabble-task3.yaml").read_text())
+    raw["regions"]["platform"] = {"surface": "platform", "x": [0.40, 0.45], "y": [0.10, 0.14]}
+    with pytest.raises(SkillcellError, match="no room: cannot place letter_. on region platform"):
+        draw_problem(build_cell(raw, ROOT / "cells" / "x.yaml"), "training", 0, seed=0)

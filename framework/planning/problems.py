@@ -26,7 +26,13 @@ import numpy as np
 from skillcell.config import Cell, Placement
 from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver
-from skillcell.placement import round_about_z, sample_placements, stance_of, wrap
+from skillcell.placement import (
+    PlacementFailed,
+    round_about_z,
+    sample_placements,
+    stance_of,
+    wrap,
+)
 from skillcell.planning import reach
 from skillcell.skills.parameters import carried_object
 from skillcell.state import CellState
@@ -92,14 +98,20 @@ def draw_problem(cell: Cell, split: str, index: int, seed: int, driver: Driver |
     rng = np.random.default_rng([seed, SPLITS[split], index])
     redraws = 0
     dropped: list[str] = []
+    placing: list[str] = []
     for _ in range(MAX_DRAWS):
-        initial = sample_placements(rng, cell, _choose(rng, cell.problems.initial))
-        if driver is not None and (initial := _settled(cell, driver, initial)) is None:
+        try:   # an unlucky first object can leave no room for the last: drawn again
+            initial = sample_placements(rng, cell, _choose(rng, cell.problems.initial))
+            if driver is not None and (initial := _settled(cell, driver, initial)) is None:
+                redraws += 1
+                continue
+            chosen = _choose(rng, cell.problems.goal)
+            goal = sample_placements(rng, cell, chosen)
+        except PlacementFailed as e:
+            placing.append(e.message)
             redraws += 1
             continue
         kept = {o: initial[o] for o in cell.objects if o not in cell.problems.goal}
-        chosen = _choose(rng, cell.problems.goal)
-        goal = sample_placements(rng, cell, chosen)
         goal = {o: _keep_heading(cell, o, pose, initial[o]) for o, pose in goal.items()}
         goal |= kept   # not named in the goal: stays where it started (and supports the same)
         if (why := reach.unreachable(cell, initial, goal, chosen)) is not None:
@@ -110,6 +122,7 @@ def draw_problem(cell: Cell, split: str, index: int, seed: int, driver: Driver |
             continue
         return Problem(split, index, seed, initial, goal, redraws, tuple(dropped))
     why = f" (out of the scripts' reach: {'; '.join(sorted(set(dropped)))})" if dropped else ""
+    why += f" (no room: {'; '.join(sorted(set(placing)))})" if placing else ""
     raise SkillcellError(f"no physically stable, reachable {split} problem {index} in "
                          f"{MAX_DRAWS} draws; the problems section asks for placements the "
                          f"objects cannot rest in or the skills cannot reach{why}",
