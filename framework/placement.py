@@ -21,6 +21,7 @@ from skillcell.models.frames import normalize_quaternion, rotation_matrix
 STANCE_TOLERANCE = math.radians(10)   # an object is in a stance when its tilt from it is below this
 MAX_TRIES = 200                       # random placements drawn before giving up
 TIE = 1e-6                            # rad: tilts closer than this are equal
+SUPPORT_GAP = 0.01                    # m: an object this close above another's top rests on it
 
 
 class PlacementFailed(SkillcellError):
@@ -135,6 +136,43 @@ def surface_below(cell: Cell, point: np.ndarray, poses: dict[str, np.ndarray], e
         if lo[0] <= point[0] <= hi[0] and lo[1] <= point[1] <= hi[1] and hi[2] <= point[2] + 1e-6:
             best = max(best, float(hi[2]))
     return best
+
+
+def resting_on(cell: Cell, poses: dict[str, np.ndarray]) -> dict[str, str]:
+    """object -> the object it rests on (its bottom within ``SUPPORT_GAP`` m of that object's top,
+    its origin's x, y inside that object's hull), for the objects that rest on another."""
+    hulls = {n: cell.objects[n].points() @ rotation_matrix(normalize_quaternion(p[3:])).T + p[:3]
+             for n, p in poses.items()}
+    out = {}
+    for name, pose in poses.items():
+        bottom = float(hulls[name][:, 2].min())
+        for other, hull in hulls.items():
+            lo, hi = hull.min(axis=0), hull.max(axis=0)
+            if (other != name and abs(bottom - hi[2]) <= SUPPORT_GAP
+                    and lo[0] <= pose[0] <= hi[0] and lo[1] <= pose[1] <= hi[1]):
+                out[name] = other
+                break
+    return out
+
+
+def crowding(cell: Cell, name: str, point: np.ndarray, poses: dict[str, np.ndarray]) -> list[str]:
+    """The objects that object ``name`` put down at the surface point ``point`` (3,) would crowd:
+    their footprint circle (:func:`footprint_radius`) overlaps its own, and they are not under the
+    point (what it is put on, and what that rests on)."""
+    mine = footprint_radius(cell.objects[name])
+    out = []
+    for other, pose in poses.items():
+        if other == name:
+            continue
+        hull = cell.objects[other].points() @ rotation_matrix(normalize_quaternion(pose[3:])).T
+        hull += pose[:3]
+        lo, hi = hull.min(axis=0), hull.max(axis=0)
+        under = (hi[2] <= point[2] + SUPPORT_GAP and lo[0] <= point[0] <= hi[0]
+                 and lo[1] <= point[1] <= hi[1])
+        near = np.linalg.norm(point[:2] - pose[:2]) < mine + footprint_radius(cell.objects[other])
+        if near and not under:
+            out.append(other)
+    return out
 
 
 def footprint_radius(obj: ObjectSpec) -> float:

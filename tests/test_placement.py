@@ -12,10 +12,12 @@ from scipy.spatial.transform import Rotation
 
 from skillcell.config import Placement, load_cell
 from skillcell.placement import (
+    crowding,
     footprint_radius,
     home_placements,
     in_region,
     rest_pose,
+    resting_on,
     sample_placements,
     stance_of,
     surface_below,
@@ -102,3 +104,30 @@ def test_a_letter_on_the_box_edge_takes_its_yaw_from_the_box():
         box_yaw = stance_of(TASK3.objects["box"], poses["box"]).yaw
         letter_yaw = stance_of(TASK3.objects["letter_L"], poses["letter_L"]).yaw
         assert -1.65 <= wrap(letter_yaw - box_yaw) <= -1.49
+
+
+def _stack() -> dict[str, np.ndarray]:
+    """Task-3's letters lying stacked, J on C on L, on the platform; the box at home."""
+    poses = home_placements(TASK3)
+    x, y, z = 0.48, 0.15, surface_height(TASK3, TASK3.regions["platform"], poses)
+    for name in ("letter_L", "letter_C", "letter_J"):
+        poses[name] = rest_pose(TASK3.objects[name], np.array([x, y, z]), "lying", 0.0)
+        z = float(poses[name][2] + TASK3.objects[name].extent_z(poses[name][3:])[1])
+    return poses
+
+
+def test_what_rests_on_what_is_read_from_the_poses():
+    poses = _stack()
+    assert resting_on(TASK3, poses) == {"letter_C": "letter_L", "letter_J": "letter_C"}
+    poses["letter_C"] = poses["letter_C"] + np.r_[0.12, 0, 0, 0, 0, 0, 0]   # slid out from under J
+    assert resting_on(TASK3, poses) == {}
+
+
+def test_a_put_down_into_another_object_is_crowding_onto_it_is_not():
+    poses = _stack()
+    top = poses["letter_J"][:3] + [0, 0, TASK3.objects["letter_J"].extent_z(poses["letter_J"][3:])[1]]
+    assert crowding(TASK3, "letter_C", top, poses) == []         # on J, over C and L
+    floor = np.r_[top[:2] + [0.06, 0.0], 0.05]
+    assert set(crowding(TASK3, "letter_C", floor, poses)) == {"letter_L", "letter_J"}
+    far = np.r_[0.36, 0.26, 0.05]
+    assert crowding(TASK3, "letter_C", far, poses) == []

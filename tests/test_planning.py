@@ -374,3 +374,30 @@ def test_search_candidates_follow_what_a_precondition_pins_in_another_objects_fr
                                                           rng)]
         local = [np.linalg.solve(edge.A[:3, :3], t - edge.b[:3]) for t in targets]
         assert any(abs(p[0]) < 0.01 and abs(p[1] + 0.025) < 0.01 for p in local), local
+
+
+TASK3 = load_cell(ROOT / "cells" / "scrabble-task3.yaml")
+
+
+def _stacked_goal() -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Task-3 problem 0's start, and a goal with J on C on L lying where L is to go."""
+    from skillcell.placement import rest_pose, surface_height
+    problem = generate_problems(TASK3, "training", 1, seed=0)[0]
+    goal = dict(problem.goal)
+    x, y = goal["letter_L"][:2]
+    z = surface_height(TASK3, TASK3.regions["platform"], goal)
+    for name in ("letter_L", "letter_C", "letter_J"):
+        goal[name] = rest_pose(TASK3.objects[name], np.array([x, y, z]), "lying", 0.3)
+        z = float(goal[name][2] + TASK3.objects[name].extent_z(goal[name][3:])[1])
+    return problem.initial, goal
+
+
+def test_a_stack_is_searched_from_the_bottom_after_what_is_already_in_place():
+    from skillcell.planning.search import goal_stages
+    initial, goal = _stacked_goal()
+    kinematics = HybridSearch(CELL, {s: load_skill(s, cell=CELL.name) for s in CELL.skills}).kinematics
+    state = initial_state(TASK3, initial, kinematics)
+    stages = goal_stages(TASK3, state, {k: goal[k] for k in ("letter_J", "letter_C", "letter_L", "box")})
+    assert [list(s) for s in stages] == [["box"], ["box", "letter_L"], ["box", "letter_L", "letter_C"],
+                                         ["box", "letter_L", "letter_C", "letter_J"]]
+    assert goal_stages(TASK3, state, {"box": goal["box"]}) == [{"box": goal["box"]}]

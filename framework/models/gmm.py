@@ -103,6 +103,14 @@ class GMM:
                                    self.layout.quaternion_slices, self.precisions,
                                    self._half_logdet_precision)
 
+    def mahalanobis2(self, x: np.ndarray) -> np.ndarray:
+        """``(N, K)`` squared Mahalanobis distance of each sample to each component's mean,
+        quaternion blocks with their better sign."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        _, y = G.folded_deviations(x[None], self.means[:, None, :], self.precision_cholesky,
+                                   self.layout.quaternion_slices, self.precisions)
+        return np.sum(y * y, axis=-1).T
+
     def log_pdf(self, x: np.ndarray) -> np.ndarray:
         """``(N,)`` log-density of samples ``x`` (N, D) under the mixture."""
         return logsumexp(self.component_log_pdf(x) + self.log_weights, axis=1)

@@ -6,10 +6,13 @@ TP-GMMs (eq. 4) over what follows ``a_k`` when ``a_l`` comes next:
 - one per free parameter ``p`` of ``a_l``: the frame (7,) it was given, in the frames of the robot
   base and of ``a_l``'s objects in the current state and in the goal;
 - one per object ``o`` of ``a_l``: its pose (7,) in the frames of the robot base, ``a_l``'s other
-  objects, ``a_l``'s free parameters and ``a_l``'s objects in the goal. A skill that involves no
-  object, and the end node, are judged by every object's pose in the frames of the robot base and
-  its goal, and by the end effector's pose and gap (8,) in the frames of the robot base and of
-  every object's goal.
+  objects, ``a_l``'s free parameters and ``a_l``'s objects in the goal;
+- one per other object of the goal: its pose in the frames of the robot base and its goal, so
+  that a skill is taken only when the other objects are as far along as the plans had them (the
+  letter a stack stands on in place before the next one is picked, one letter finished before
+  the next is started). A skill that involves no object, and the end node, are judged by every
+  object's pose so, and by the end effector's pose and gap (8,) in the frames of the robot base
+  and of every object's goal.
 
 Each TP-GMM has one component per distinct discrete plan that holds the edge (eq. 5), fitted to
 that plan's samples only, so component ``m`` of every TP-GMM of an edge is the same mode; its
@@ -341,7 +344,8 @@ def _edge_specs(cell: Cell, target: str, goal_objects: Sequence[str]
         return params, judged_by_goal
     entities = {o: (robot, *(("now", q) for q in skill.objects if q != o), *free, *goals)
                 for o in skill.objects}
-    return params, entities
+    others = {o: judged_by_goal[o] for o in goal_objects if o not in skill.objects}
+    return params, entities | others
 
 
 def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Mapping[str, Any] | None = None,

@@ -33,8 +33,8 @@ from skillcell.config import Cell, Skill
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.models.frames import Frame, Layout
-from skillcell.placement import stance_of, surface_below
-from skillcell.planning.problems import POSITION_TOL, goal_reached
+from skillcell.placement import crowding, resting_on, stance_of, surface_below
+from skillcell.planning.problems import POSITION_TOL, goal_reached, unmet
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.conditions import ROBOT
 from skillcell.skills.parameters import carried_object, draw_free, task_frames
@@ -141,20 +141,31 @@ class HybridSearch:
     # -- the search -----------------------------------------------------------------------------
     def solve(self, state: CellState, goal: Mapping[str, np.ndarray], *, seed: int | None = None) -> Plan:
         """A plan from ``state`` to ``goal`` (object -> (7,) pose), the arm home at the end;
-        raises :class:`NoPlan`. Searched first with the informed candidates only, then, each time
-        the search runs out of states, again with one more uniform draw per free parameter (up to
-        ``samples``), all within the time limit."""
+        raises :class:`NoPlan`. The goal is pursued in stages (:func:`goal_stages`), each a
+        search from where the one before ended: first with the informed candidates only, then,
+        each time it runs out of states, again with one more uniform draw per free parameter (up
+        to ``samples``); all within the time limit."""
         rng = np.random.default_rng(self.seed if seed is None else seed)
         t0 = time.perf_counter()
-        expanded = 0
-        for draws in range(self.samples + 1):
-            plan, n = self._search(state, goal, rng, draws, t0)
-            expanded += n
-            if plan is not None:
-                plan.expanded, plan.seconds = expanded, time.perf_counter() - t0
-                return plan
-        raise NoPlan(f"no plan: every reachable state was expanded ({expanded}, with up to {self.samples} "
-                     "uniform draws per free parameter) without reaching the goal")
+        steps: list[Step] = []
+        cost, expanded, now = 0.0, 0, state
+        for stage in goal_stages(self.cell, state, goal):
+            for draws in range(self.samples + 1):
+                try:
+                    plan, n = self._search(now, stage, rng, draws, t0)
+                except NoPlan as e:
+                    raise NoPlan(f"{e.message}, reaching {_names(stage)}") from None
+                expanded += n
+                if plan is not None:
+                    break
+            else:
+                raise NoPlan(f"no plan: every state reaching {_names(stage)} was expanded "
+                             f"({expanded}, with up to {self.samples} uniform draws per free "
+                             "parameter) without reaching the goal")
+            steps += plan.steps
+            cost += plan.cost
+            now = plan.steps[-1].state if plan.steps else now
+        return Plan(state, steps, cost, expanded, time.perf_counter() - t0)
 
     def _search(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
                 draws: int, t0: float) -> tuple[Plan | None, int]:
@@ -188,11 +199,14 @@ class HybridSearch:
                    draws: int = 0) -> Iterator[Step]:
         """Every skill whose precondition holds at ``state``, with each candidate of its free values
         (``draws`` of them uniform)."""
+        on = resting_on(self.cell, state.objects)
         for name, bundle in self.bundles.items():
+            skill = self.cell.skill(name)
+            if any(under in skill.objects and top not in skill.objects for top, under in on.items()):
+                continue   # it would move an object with another on it, which no model predicts
             confidence = bundle.confidence(state, self.base)
             if confidence < self.precondition:
                 continue
-            skill = self.cell.skill(name)
             for free in self.candidates(skill, state, goal, rng, draws):
                 try:
                     frames = task_frames(self.cell, skill, state, free)
@@ -225,6 +239,8 @@ class HybridSearch:
                     if there.name == now.name and p.range[0] <= there.yaw <= p.range[1]:
                         values.append(np.array([there.yaw]))
             values += [draw_free(self.cell, skill, rng, state)[p.name] for _ in range(draws)]
+            if p.kind == "position":   # not put down into another object
+                values = [v for v in values if not crowding(self.cell, carried, v, state.objects)]
             options[p.name] = _distinct(values, p.kind)
         names = list(options)
         return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*options.values())]
@@ -239,6 +255,35 @@ class HybridSearch:
             yaw = st.yaw % (2 * math.pi / obj.symmetry)
             parts += [tuple(np.round(pose[:3] / dp).astype(int)), st.name, round(yaw / dyaw)]
         return tuple(parts)
+
+
+def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
+                ) -> list[dict[str, np.ndarray]]:
+    """The goals the search reaches one after the other, each adding an object to the one before:
+    first the objects already at their goal (kept there from then on), then the others, an
+    object after the one its goal rests on (a stack is built from the bottom), else in the cell's
+    order. The last stage is ``goal``."""
+    placed = [o for o in goal if not unmet(cell, state.objects, {o: goal[o]})]
+    below = resting_on(cell, {**state.objects, **goal})
+    order: list[str] = []
+
+    def add(o: str, seen: tuple[str, ...] = ()) -> None:
+        if o in order or o in placed or o in seen:
+            return
+        if below.get(o) in goal:
+            add(below[o], (*seen, o))
+        order.append(o)
+
+    for o in goal:
+        add(o)
+    stages = [{o: goal[o] for o in placed}] if placed else []
+    for k in range(len(order)):
+        stages.append({o: goal[o] for o in (*placed, *order[:k + 1])})
+    return stages or [dict(goal)]
+
+
+def _names(goal: Mapping[str, np.ndarray]) -> str:
+    return ", ".join(goal) if goal else "the arm home"
 
 
 def _distinct(values: list[np.ndarray], kind: str) -> list[np.ndarray]:

@@ -12,7 +12,7 @@ model: demonstrations are turned to agree before learning, a state is judged in 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import chdtrc
@@ -27,6 +27,7 @@ from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
 
 ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
 DEMOS_PER_COMPONENT = 8   # demonstrations per precondition component, at least
+CACHED_FRAMES = 4096      # models put in frames kept per condition model (a search asks again)
 
 
 def state_layout(n_objects: int) -> Layout:
@@ -50,6 +51,7 @@ class ConditionModel:
     frames: tuple[str, ...]
     model: TPGMM
     ee_symmetry: int = 1
+    _in_frames: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def layout(self) -> Layout:
@@ -59,7 +61,16 @@ class ConditionModel:
         missing = [n for n in self.frames if n not in frame_poses]
         if missing:
             raise SkillcellError(f"skill {self.skill} needs the poses of frames {', '.join(missing)}")
-        return self.model.in_frames([Frame.from_pose(frame_poses[n], self.layout) for n in self.frames])
+        poses = [np.asarray(frame_poses[n], float) for n in self.frames]
+        key = b"".join(p.tobytes() for p in poses)
+        gmm = self._in_frames.get(key)
+        if gmm is None:
+            if len(self._in_frames) >= CACHED_FRAMES:
+                self._in_frames.clear()
+            layout = self.layout
+            gmm = self._in_frames[key] = self.model.in_frames([Frame.from_pose(p, layout)
+                                                               for p in poses])
+        return gmm
 
     def log_likelihood(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
         """Log-density (nats) of ``state`` (its likeliest end-effector variant) under the model put
@@ -69,10 +80,7 @@ class ConditionModel:
     def confidence(self, state: np.ndarray, frame_poses: Mapping[str, np.ndarray]) -> float:
         """In [0, 1]: how typical ``state`` is of what the model has seen (see the module)."""
         gmm = self._gmm(frame_poses)
-        at_state = gmm.component_log_pdf(variants(state, self.ee_symmetry))
-        at_peak = np.diag(gmm.component_log_pdf(gmm.means))
-        distance2 = 2 * (at_peak - at_state)
-        return float(chdtrc(gmm.dim, distance2.min()))
+        return float(chdtrc(gmm.dim, gmm.mahalanobis2(variants(state, self.ee_symmetry)).min()))
 
     def predict(self, frame_poses: Mapping[str, np.ndarray]) -> np.ndarray:
         """The expected state (mean of the heaviest component) in these frames."""
