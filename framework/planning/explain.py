@@ -66,6 +66,8 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
                    f"planning {1e3 * e['planning_s']:.1f} ms, {e['total_s']:.1f} s in all")
         for d in e["decisions"]:
             out += explain_decision(d)
+            if "refused" in d:
+                out.append(f"    refused: {d['refused']}; deciding again without it")
             if "unreachable" in d:
                 out.append(f"    execution: {d['unreachable']}; nothing moved, deciding again without it")
             if d.get("no_change"):

@@ -27,6 +27,7 @@ from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
 from skillcell.execution.trial import pose_error, run_learned, settle
 from skillcell.models.frames import normalize_quaternion
+from skillcell.planning.admissible import refusal
 from skillcell.planning.gtn import END, GTN, START
 from skillcell.planning.problems import Problem, goal_reached
 from skillcell.plugins import Hooks
@@ -117,6 +118,12 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             passed_over.append(tried)
             continue
         skill = decision.skill
+        why = refusal(cell, cell.skill(skill), decision.chosen.free, state)
+        if why is not None:   # the geometry forbids it: decide again without this option
+            episode.decisions[-1]["refused"] = why
+            episode.reason = why
+            passed_over.append(tried)
+            continue
         episode.skills.append(skill)
         cycles = iter(range(10**9))
         hook = (lambda s=skill, c=cycles: on_cycle(s, next(c))) if on_cycle else None

@@ -33,7 +33,8 @@ from skillcell.config import Cell, Skill
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.models.frames import Frame, Layout
-from skillcell.placement import crowding, resting_on, stance_of, surface_below
+from skillcell.placement import resting_on, stance_of, surface_below
+from skillcell.planning.admissible import crowded_target, moves_a_load
 from skillcell.planning.problems import POSITION_TOL, goal_reached, unmet
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.conditions import ROBOT
@@ -202,8 +203,8 @@ class HybridSearch:
         on = resting_on(self.cell, state.objects)
         for name, bundle in self.bundles.items():
             skill = self.cell.skill(name)
-            if any(under in skill.objects and top not in skill.objects for top, under in on.items()):
-                continue   # it would move an object with another on it, which no model predicts
+            if moves_a_load(skill, on):
+                continue
             confidence = bundle.confidence(state, self.base)
             if confidence < self.precondition:
                 continue
@@ -239,8 +240,9 @@ class HybridSearch:
                     if there.name == now.name and p.range[0] <= there.yaw <= p.range[1]:
                         values.append(np.array([there.yaw]))
             values += [draw_free(self.cell, skill, rng, state)[p.name] for _ in range(draws)]
-            if p.kind == "position":   # not put down into another object
-                values = [v for v in values if not crowding(self.cell, carried, v, state.objects)]
+            if p.kind == "position":
+                values = [v for v in values
+                          if not crowded_target(self.cell, skill, {p.name: v}, state)]
             options[p.name] = _distinct(values, p.kind)
         names = list(options)
         return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*options.values())]
