@@ -108,11 +108,14 @@ def _stats(x: list[float]) -> dict[str, float]:
 def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, episodes: list[Episode],
             seed: int) -> dict:
     per_problem = [s.plan.seconds for s in dataset.solved if s.plan is not None]
+    expanded = [s.plan.expanded for s in dataset.solved if s.plan is not None]
     t_e = [d["t_ms"] for e in episodes for d in e.decisions]
     return {
         "cell": cell.name, "seed": seed, "skillcell_version": __version__,
         "train": len(dataset.solved), "validation": len(episodes),
         "t_D_s": {"total": t_d, "per_problem": _stats(per_problem), "each": per_problem,
+                  "time_limit": dataset.provenance["search"].get("time_limit"),
+                  "expanded": {**_stats(expanded), "each": expanded},
                   "unsolved": [{"problem": s.problem.index, "reason": s.reason}
                                for s in dataset.solved if s.plan is None]},
         "gtn": {"nodes": len(gtn.nodes), "edges": len(gtn.edges), "tpgmms": gtn.n_tpgmms,
@@ -155,6 +158,11 @@ def table(report: dict[str, Any]) -> str:
         ("success", f"{100 * report['success_rate']:.0f} % of {report['validation']}",
          f"{100 * success:.0f} %" if success is not None else ""),
     ]
+    if "expanded" in report["t_D_s"]:   # reports before it was kept lack it
+        effort = report["t_D_s"]["expanded"]
+        after = next(i for i, r in enumerate(rows) if r[0].startswith("t_D")) + 1
+        rows.insert(after, ("search effort: states expanded", f"{effort['median']:.0f} median, "
+                        f"{effort['max']:.0f} max (limit {report['t_D_s']['time_limit']} s)", ""))
     dropped = report.get("goals_out_of_reach", {})
     if any(dropped.values()):
         rows.append(("goals drawn out of reach, redrawn", f"{dropped['training']} training, "
