@@ -8,4 +8,5 @@
 - ``explain``: decision records made readable (Sec. V-B-4).
 - ``online``: decide, execute on the arm, observe, until the goal or an unrecoverable state.
 - ``benchmark``: a task end to end, reported beside the paper.
+- ``summary``: the tasks run in turn and combined: one report, one table, PNG figures.
 """
