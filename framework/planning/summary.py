@@ -212,6 +212,13 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
                      for f in e["report"]["t_D_s"]["unsolved"]]
     if failures:
         lines += ["", "Failures:", "", *failures]
+    redrawn = []
+    for e in summary["tasks"]:
+        g = e.get("report", {}).get("goals_out_of_reach", {})
+        if any(g.values()):
+            redrawn.append(f"- {_name(e)}: {g['training']} training, {g['validation']} validation")
+    if redrawn:
+        lines += ["", "Goals drawn out of the scripts' reach, redrawn:", "", *redrawn]
     return "\n".join(lines)
 
 
@@ -241,12 +248,12 @@ def figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
         ax.set(title=title, ylabel=ylabel, xticks=x, xticklabels=labels)
         return fig, ax
 
-    def bars(ax, offset, values, mask, label, color, fmt):
+    def bars(ax, offset, values, mask, label, color, texts):
         values = np.asarray(values, float)
         keep = np.flatnonzero(mask)
         if keep.size:
             drawn = ax.bar(x[keep] + offset, values[keep], 0.25, label=label, color=color)
-            ax.bar_label(drawn, labels=[fmt(v) for v in values[keep]], fontsize=8)
+            ax.bar_label(drawn, labels=[texts[i] for i in keep], fontsize=8)
 
     def failed(ax, offset, y):
         for i in np.flatnonzero(~np.asarray(ok)):
@@ -256,8 +263,10 @@ def figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
     fig, ax = axes("success rate on the validation problems", "success [%]")
     ours = [100 * e["report"]["success_rate"] if e["status"] == "ok" else 0.0 for e in tasks]
     paper = [100 * e["paper"]["success_rate"] if e["paper"] else 0.0 for e in tasks]
-    bars(ax, -0.13, ours, ok, "skillcell", "tab:blue", lambda v: f"{v:.0f}")
-    bars(ax, 0.13, paper, has_paper, "paper", "0.6", lambda v: f"{v:.0f}")
+    bars(ax, -0.13, ours, ok, "skillcell", "tab:blue",
+         [f"{v:.0f} % of {e['report']['validation']}" if "report" in e else ""
+          for v, e in zip(ours, tasks, strict=True)])
+    bars(ax, 0.13, paper, has_paper, "paper", "0.6", [f"{v:.0f} %" for v in paper])
     failed(ax, -0.13, 3)
     ax.set_ylim(0, 125)
     ax.legend(loc="upper center", ncols=2, fontsize=8)
@@ -270,11 +279,12 @@ def figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
     total = [e["report"]["t_V_s"]["with_execution"]["median"] if e["status"] == "ok" else 0.0
              for e in tasks]
     paper = [e["paper"]["t_V_s"] if e["paper"] else 0.0 for e in tasks]
-    bars(ax, -0.26, planning, np.asarray(planning) > 0, "skillcell, planning only", "tab:cyan",
-         _duration)   # a log scale has no zero: missing and zero times are left out
-    bars(ax, 0.0, total, np.asarray(total) > 0, "skillcell, with execution", "tab:blue",
-         _duration)
-    bars(ax, 0.26, paper, np.asarray(paper) > 0, "paper", "0.6", _duration)
+    for offset, values, label, color in [   # a log scale has no zero: missing times left out
+            (-0.26, planning, "skillcell, planning only", "tab:cyan"),
+            (0.0, total, "skillcell, with execution", "tab:blue"),
+            (0.26, paper, "paper", "0.6")]:
+        bars(ax, offset, values, np.asarray(values) > 0, label, color,
+             [_duration(v) for v in values])
     ax.set_yscale("log")
     drawn = [v for v in planning + total + paper if v > 0]
     low = min(drawn, default=1e-3)
