@@ -380,7 +380,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="a task end to end: training plans by hybrid search, the GTN, "
                                          "validation problems solved online on the emulated arm")
-    bench.add_argument("task", help="task1, task2, task3, assembly, or a cell config file")
+    bench.add_argument("task", help="task1, task2, task3, assembly, or a cell config file; all: "
+                                    "the four in turn, one report, table and figures; report DIR "
+                                    "[REPORT ...]: the table and figures again from report files")
+    bench.add_argument("paths", nargs="*", type=Path, metavar="DIR [REPORT ...]",
+                       help="for report: the directory, and the report files to combine (default "
+                            "DIR/report.json)")
     bench.add_argument("--train", type=int,
                        help="training problems (default the paper's: task1 100, task2 150, task3 500, "
                             "assembly 80; 100 for another cell)")
@@ -390,7 +395,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--time-limit", type=float, default=5.0,
                        help="s of hybrid search per training problem (default 5)")
     bench.add_argument("--out", type=Path,
-                       help="directory for the dataset, GTN and episodes (default runs/<cell>)")
+                       help="directory for the dataset, GTN and episodes (default runs/<cell>; "
+                            "for all runs/bench-all, each task in a folder named by its cell)")
     bench.add_argument("--skills", choices=["recording", "plugins"], default="recording",
                        help="learn the skill bundles from the cell's recording first (default), or use "
                             "the installed skill plugins")
@@ -591,13 +597,33 @@ def _log_repair(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    if args.task == "report":
+        return _bench_report(args)
+    if args.paths:
+        given = " ".join(map(str, args.paths))
+        raise SkillcellError(f"bench {args.task} takes no more arguments (given {given}); only "
+                             "bench report DIR [REPORT ...] does")
+    if args.task == "all":
+        return _bench_all(args)
+    from skillcell.planning import benchmark
+    report = _bench_task(args.task, args, args.out)
+    _write_json(args.json, report)
+    print(benchmark.table(report))
+    return 0
+
+
+def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
+    """One task's benchmark (``out`` default runs/<cell>); returns its report."""
     from skillcell.config import load_cell
     from skillcell.planning import benchmark
     from skillcell.plugins import load_skill
     from skillcell.shipped import cell_path, recording_of
-    path = cell_path(args.task)
+    path = cell_path(task)
     cell = load_cell(path)
-    out = args.out or Path("runs") / cell.name
+    out = out or Path("runs") / cell.name
+    train = args.train if args.train is not None else benchmark.PAPER.get(cell.name, (100,))[0]
+    print(f"{cell.name}: {train} training and {args.validation} validation problems "
+          f"(seed {args.seed}); files in {out}/", flush=True)
     t0 = time.perf_counter()
     if args.skills == "recording":   # demonstrations to bundles, as the paper's Alg. 1 starts
         from skillcell.skills.bundle import load_bundle
@@ -611,18 +637,70 @@ def _bench(args: argparse.Namespace) -> int:
     else:
         bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
     t_skills = time.perf_counter() - t0
-    if args.train is None:
-        args.train = benchmark.PAPER.get(cell.name, (100,))[0]
-    report = benchmark.run(cell, bundles, out, train=args.train, validation=args.validation, seed=args.seed,
-                           jobs=args.jobs, time_limit=args.time_limit, progress=not args.quiet,
-                           extra={"skills_from": args.skills, "t_skills_s": t_skills})
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
-    print(f"{cell.name}: {args.train} training and {args.validation} validation problems (seed {args.seed}); "
-          f"files in {out}/")
-    print(benchmark.table(report))
+    return benchmark.run(cell, bundles, out, train=train, validation=args.validation,
+                         seed=args.seed, jobs=args.jobs, time_limit=args.time_limit,
+                         progress=not args.quiet,
+                         extra={"skills_from": args.skills, "t_skills_s": t_skills})
+
+
+def _bench_all(args: argparse.Namespace) -> int:
+    """The four tasks in turn; exit status 0 if every one ran to its report, else 1."""
+    from skillcell.config import load_cell
+    from skillcell.planning import benchmark, summary
+    from skillcell.shipped import SHORT_NAMES, cell_path
+    if args.recording is not None:
+        raise SkillcellError("--recording names one task's recording: not with bench all")
+    out = args.out or Path("runs") / "bench-all"
+    tasks = [(task, load_cell(cell_path(task)).name) for task in SHORT_NAMES]
+    if not summary.can_plot():
+        print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
+    options = {"train": "the paper's" if args.train is None else args.train,
+               "validation": args.validation, "seed": args.seed, "jobs": args.jobs,
+               "time_limit": args.time_limit, "skills": args.skills}
+
+    def one(task: str) -> dict:
+        report = _bench_task(task, args, out / dict(tasks)[task])
+        print(benchmark.table(report), flush=True)
+        return report
+
+    result = summary.run_tasks(tasks, one, out, options, say=lambda line: print(line, flush=True))
+    _write_json(args.json, result)
+    _bench_outputs(result, out)
+    failed = [e["task"] for e in result["tasks"] if e["status"] != "ok"]
+    print(f"{len(tasks) - len(failed)} of {len(tasks)} tasks ran to their report"
+          + (f" ({', '.join(failed)} failed)" if failed else "")
+          + f", in {result['seconds']:.0f} s")
+    return 0 if result["all_succeeded"] else 1
+
+
+def _bench_report(args: argparse.Namespace) -> int:
+    """``bench report DIR [REPORT ...]``: the summary, table and figures again from reports."""
+    from skillcell.planning import summary
+    if not args.paths:
+        raise SkillcellError("bench report needs the directory: bench report DIR [REPORT ...]")
+    out, *sources = args.paths
+    result = summary.load(sources or [out / "report.json"])
+    return _bench_outputs(result, out, figures_needed=True)
+
+
+def _bench_outputs(result: dict, out: Path, figures_needed: bool = False) -> int:
+    """Write and print the summary's table, and its figures if matplotlib is installed (an error
+    if ``figures_needed``)."""
+    from skillcell.planning import summary
+    written = summary.save(result, out)
+    print(summary.markdown_table(result))
+    if summary.can_plot() or figures_needed:
+        written += summary.figures(result, out)
+    else:
+        print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
+    print("wrote " + ", ".join(map(str, written)))
     return 0
+
+
+def _write_json(path: Path | None, data: dict) -> None:
+    if path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
 
 
 def _explain(args: argparse.Namespace) -> int:
