@@ -176,7 +176,8 @@ def _columns(entry: Mapping[str, Any]) -> list[str]:
             f"{r['train'] - len(r['t_D_s']['unsolved'])} of {r['train']}",
             f"{_duration(r['t_D_s']['total'])} ({_duration(r['t_D_s']['per_problem']['median'])}"
             "/problem)",
-            f"({g['nodes']}, {g['edges']}, {g['tpgmms']}), {len(g['plans'])} plans",
+            f"({g['nodes']}, {g['edges']}, {g['tpgmms']}), {len(g['plans'])} "
+            + ("plan" if len(g["plans"]) == 1 else "plans"),
             _duration(r["t_L_s"]), f"{r['t_E_ms']['median']:.3g} ms",
             f"{_duration(t_v['with_execution']['median'])} "
             f"({_duration(t_v['planning']['median'])} planning)",
