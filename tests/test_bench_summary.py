@@ -85,16 +85,21 @@ def test_a_failed_task_is_recorded_and_the_others_still_run(ran):
         "t_L_s": 2.8, "t_V_s": 5.8, "t_E_s": 0.7, "success_rate": 1.0}
 
 
-def test_an_unexpected_exception_is_recorded_with_its_traceback(tmp_path):
+def test_an_exception_or_a_report_of_another_shape_is_recorded(tmp_path):
     def broken(task):
         if task == "task1":
             raise ZeroDivisionError("division by zero")
-        return report(dict(TASKS)[task])
-    result = summary.run_tasks(TASKS[:2], broken, tmp_path, {}, say=lambda _: None)
-    first, second = result["tasks"]
+        r = report(dict(TASKS)[task])
+        if task == "task2":   # a report of another shape: refused as the task's failure
+            del r["t_E_ms"]
+        return r
+    result = summary.run_tasks(TASKS[:3], broken, tmp_path, {}, say=lambda _: None)
+    first, second, third = result["tasks"]
     assert first["error"] == "ZeroDivisionError: division by zero"
     assert "Traceback" in first["traceback"] and "broken" in first["traceback"]
-    assert second["status"] == "ok"
+    assert second["status"] == "failed" and "the report of task2" in second["error"]
+    assert "'t_E_ms' is a required property" in second["error"]
+    assert third["status"] == "ok"
 
 
 def test_the_table_has_a_row_per_task_beside_the_papers_figures(ran):

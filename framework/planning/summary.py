@@ -32,12 +32,12 @@ FORMAT = "skillcell-bench-summary"
 FORMAT_VERSION = 1
 FIGURES = ("success.png", "solve_time.png")
 NO_PLOT = ("the PNG figures need matplotlib: pip install 'skillcell[plot]' (in a checkout: "
-            "pip install -e '.[plot]'), then skillcell bench report DIR")
+           "pip install -e '.[plot]'), then skillcell bench report DIR")
 
 
 def paper_figures(cell: str) -> dict[str, Any] | None:
-    """The paper's figures for ``cell`` (``benchmark.PAPER``) by name; None if it has not the
-    task."""
+    """The paper's figures for ``cell`` (``benchmark.PAPER``) by name; None for a cell that the
+    paper has not."""
     if cell not in PAPER:
         return None
     xi, t_d, (nodes, edges, tpgmms), t_l, t_v, t_e, success = PAPER[cell]
@@ -61,10 +61,10 @@ def run_tasks(tasks: Sequence[tuple[str, str]], run_one: Callable[[str], Mapping
               say: Callable[[str], None] = print) -> dict[str, Any]:
     """Run each ``(task, cell)`` in turn as ``run_one(task)``, which returns the task's report.
 
-    A task that raises is recorded with its error (and traceback, unless a ``SkillcellError``) and
-    the next one runs. The summary is saved to ``out`` (:func:`save`) after every task, so an
-    interrupted run keeps the tasks done; it is returned. ``say`` gets one line per task started
-    and finished."""
+    A task that raises, or whose report lacks what the table needs, is recorded with its error
+    (and traceback, unless a ``SkillcellError``) and the next one runs. The summary is saved to
+    ``out`` (:func:`save`) after every task, so an interrupted run keeps the tasks done; it is
+    returned. ``say`` gets one line per task started and finished."""
     started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     t0 = time.perf_counter()
     entries: list[dict[str, Any]] = []
@@ -73,7 +73,9 @@ def run_tasks(tasks: Sequence[tuple[str, str]], run_one: Callable[[str], Mapping
         say(f"[{k}/{len(tasks)}] {task} ({cell})")
         t = time.perf_counter()
         try:
-            result: dict[str, Any] = {"status": "ok", "report": dict(run_one(task))}
+            report = dict(run_one(task))
+            validate(report, "bench-report", what=f"the report of {task}:")
+            result: dict[str, Any] = {"status": "ok", "report": report}
         except Exception as e:   # recorded, and the other tasks still run
             result = {"status": "failed", "error": _error_text(e)}
             if not isinstance(e, SkillcellError):
