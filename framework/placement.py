@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from functools import cache
 
 import numpy as np
+from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from skillcell.config import Cell, ObjectSpec, Placement, Region
@@ -22,6 +23,7 @@ STANCE_TOLERANCE = math.radians(10)   # an object is in a stance when its tilt f
 MAX_TRIES = 200                       # random placements drawn before giving up
 TIE = 1e-6                            # rad: tilts closer than this are equal
 SUPPORT_GAP = 0.01                    # m: an object this close above another's top rests on it
+CLEARANCE = 0.01                      # m between objects put down side by side
 
 
 class PlacementFailed(SkillcellError):
@@ -155,11 +157,13 @@ def resting_on(cell: Cell, poses: dict[str, np.ndarray]) -> dict[str, str]:
     return out
 
 
-def crowding(cell: Cell, name: str, point: np.ndarray, poses: dict[str, np.ndarray]) -> list[str]:
-    """The objects that object ``name`` put down at the surface point ``point`` (3,) would crowd:
-    their footprint circle (:func:`footprint_radius`) overlaps its own, and they are not under the
-    point (what it is put on, and what that rests on)."""
-    mine = footprint_radius(cell.objects[name])
+def crowding(cell: Cell, name: str, point: np.ndarray, poses: dict[str, np.ndarray],
+             clearance: float = CLEARANCE) -> list[str]:
+    """The objects that object ``name``, put down at the surface point ``point`` (3,) as it is
+    turned now (``poses[name]``), would crowd: their footprints (the convex hulls of the bodies
+    seen from above) come closer than ``clearance`` m, and they are not under the point (what it
+    is put on, and what that rests on)."""
+    mine = footprint(cell.objects[name], poses[name][3:]) + point[:2]
     out = []
     for other, pose in poses.items():
         if other == name:
@@ -169,10 +173,29 @@ def crowding(cell: Cell, name: str, point: np.ndarray, poses: dict[str, np.ndarr
         lo, hi = hull.min(axis=0), hull.max(axis=0)
         under = (hi[2] <= point[2] + SUPPORT_GAP and lo[0] <= point[0] <= hi[0]
                  and lo[1] <= point[1] <= hi[1])
-        near = np.linalg.norm(point[:2] - pose[:2]) < mine + footprint_radius(cell.objects[other])
-        if near and not under:
+        if not under and _apart(mine, footprint(cell.objects[other], pose[3:]) + pose[:2]) < clearance:
             out.append(other)
     return out
+
+
+def footprint(obj: ObjectSpec, orientation: np.ndarray) -> np.ndarray:
+    """(n, 2) vertices, counter-clockwise, of the object's outline seen from above at
+    ``orientation`` (x, y relative to its frame origin, m)."""
+    xy = (obj.points() @ rotation_matrix(normalize_quaternion(orientation)).T)[:, :2]
+    return xy[ConvexHull(xy).vertices]
+
+
+def _apart(a: np.ndarray, b: np.ndarray) -> float:
+    """The widest gap (m) between convex polygons ``a`` and ``b`` (n, 2) along an edge normal of
+    either; negative when they overlap (separating axes)."""
+    best = -np.inf
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.c_[edges[:, 1], -edges[:, 0]] / np.linalg.norm(edges, axis=1)[:, None]
+        pa, pb = a @ normals.T, b @ normals.T
+        gaps = np.maximum(pb.min(axis=0) - pa.max(axis=0), pa.min(axis=0) - pb.max(axis=0))
+        best = max(best, float(gaps.max()))
+    return best
 
 
 def footprint_radius(obj: ObjectSpec) -> float:

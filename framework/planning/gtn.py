@@ -7,18 +7,23 @@ TP-GMMs (eq. 4) over what follows ``a_k`` when ``a_l`` comes next:
   base and of ``a_l``'s objects in the current state and in the goal;
 - one per object ``o`` of ``a_l``: its pose (7,) in the frames of the robot base, ``a_l``'s other
   objects, ``a_l``'s free parameters and ``a_l``'s objects in the goal;
-- one per other object of the goal: its pose in the frames of the robot base and its goal, so
-  that a skill is taken only when the other objects are as far along as the plans had them (the
-  letter a stack stands on in place before the next one is picked, one letter finished before
-  the next is started). A skill that involves no object, and the end node, are judged by every
-  object's pose so, and by the end effector's pose and gap (8,) in the frames of the robot base
-  and of every object's goal.
+- a *gate* per other object of the goal (for a skill that involves objects): its pose in the
+  frame of its goal, one component per mode, fitted where every plan of the mode had it at its
+  goal and open (uninformative) where not: a skill is taken only when the objects its plans had
+  finished are (the letter a stack stands on in place before the next is picked). Gates count
+  in the score, not in the density. A skill that involves no object, and the end node, are
+  judged by every object's pose in the frames of the robot base and its goal, and by the end
+  effector's pose and gap (8,) in the frames of the robot base and of every object's goal.
 
-Each TP-GMM has one component per distinct discrete plan that holds the edge (eq. 5), fitted to
-that plan's samples only, so component ``m`` of every TP-GMM of an edge is the same mode; its
-covariance has a floor (``PRIOR_*``) under the scatter of the predicted states the plans hold,
-which is narrower than a physical cell's. Online (:meth:`GTN.decide`), for each outgoing edge
-and mode the free parameters are the component's mean in the current and goal frames (eq. 6);
+Each TP-GMM has one component per mode of the edge (eq. 5), fitted to that mode's samples only: a
+mode is a distinct discrete plan as the edge sees it, its skills that involve the edge's objects
+(the target's, else the source's) and the resets right after them; an edge between two skills
+without objects (a reset to the end) has one mode. With one object that is the whole plan; with
+several, an object's part of the plan is one mode whatever the others' parts. Component ``m`` of
+every TP-GMM of an edge is the same mode; its covariance has a floor (``PRIOR_*``) under the
+scatter of the predicted states the plans hold, which is narrower than a physical cell's. Online
+(:meth:`GTN.decide`), for each outgoing edge and mode the free parameters are the component's mean
+in the current and goal frames (eq. 6);
 each judged entity gets
 
 - a *confidence*: the chi-square tail of its squared Mahalanobis distance in the frame that finds
@@ -54,8 +59,8 @@ from skillcell.models.frames import POSE_DIM, Frame, Layout, pose_frames
 from skillcell.models.gaussians import oas_shrunk
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
-from skillcell.planning.problems import Problem
-from skillcell.planning.scoring import CompiledEdges, FrameRef
+from skillcell.planning.problems import Problem, unmet
+from skillcell.planning.scoring import GATE, CompiledEdges, FrameRef
 from skillcell.planning.search import Plan
 from skillcell.skills.parameters import carried_object
 from skillcell.skills.symmetry import variants
@@ -65,6 +70,7 @@ START, END = "<start>", "<end>"
 FORMAT = "skillcell-gtn"
 FORMAT_VERSION = 1
 EE = "<ee>"                   # the end effector, judged for skills without objects
+OPEN = 1e6                    # an open gate's covariance, in priors: it never objects
 # eq. (9): a score below this means the state is not as learned. On Task-1's 100 validation problems
 # the chosen options of solved problems score above it 99.8 % of the time; 1e-9 let a failed
 # grasp go on to a turn (success 96 %), 1e-6 gave 97 %, 1e-4 98 %, 1e-3 94 % (recovery loops)
@@ -94,6 +100,7 @@ class EdgeModel:
     counts: tuple[int, ...]
     params: dict[str, EdgeTPGMM]
     entities: dict[str, EdgeTPGMM]
+    gates: dict[str, EdgeTPGMM] = field(default_factory=dict)
 
 
 @dataclass
@@ -178,7 +185,7 @@ class GTN:
 
     @property
     def n_tpgmms(self) -> int:
-        return sum(len(e.params) + len(e.entities) for e in self.edges)
+        return sum(len(e.params) + len(e.entities) + len(e.gates) for e in self.edges)
 
     # -- Alg. 2 ---------------------------------------------------------------------------------
     def decide(self, node: str, state: CellState, goal: Mapping[str, np.ndarray],
@@ -244,7 +251,8 @@ class GTN:
             i, m = compiled.options[o]
             e = compiled.edges[i]
             slots = compiled.slots_of_option[o]
-            entities = {n: confidences[s] for n, s in zip(e.entities, slots, strict=True)}
+            names = [*e.entities, *(f"{g} {GATE}" for g in e.gates)]
+            entities = {n: confidences[s] for n, s in zip(names, slots, strict=True)}
             frames = {n: scored.free[f] for n, f in compiled.free_of_option[o].items()}
             options.append(Option(e.source, e.target, m, e.modes[m], scores[o], entities, densities[o],
                                   frames=frames))
@@ -283,7 +291,7 @@ class GTN:
     def _entity_state(entity: str, state: CellState) -> np.ndarray:
         if entity == EE:
             return np.r_[state.ee, state.gripper]
-        return state.objects[entity]
+        return state.objects[entity.removesuffix(f" {GATE}")]
 
     # -- files ----------------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -298,7 +306,8 @@ class GTN:
                 "edges": [{"from": e.source, "to": e.target, "modes": [list(m) for m in e.modes],
                            "counts": list(e.counts),
                            "params": {k: tpgmm(v) for k, v in e.params.items()},
-                           "entities": {k: tpgmm(v) for k, v in e.entities.items()}} for e in self.edges]}
+                           "entities": {k: tpgmm(v) for k, v in e.entities.items()},
+                           "gates": {k: tpgmm(v) for k, v in e.gates.items()}} for e in self.edges]}
 
     def save(self, path: str | Path) -> Path:
         """Write the GTN to ``path`` (JSON), atomically."""
@@ -344,8 +353,7 @@ def _edge_specs(cell: Cell, target: str, goal_objects: Sequence[str]
         return params, judged_by_goal
     entities = {o: (robot, *(("now", q) for q in skill.objects if q != o), *free, *goals)
                 for o in skill.objects}
-    others = {o: judged_by_goal[o] for o in goal_objects if o not in skill.objects}
-    return params, entities | others
+    return params, entities
 
 
 def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Mapping[str, Any] | None = None,
@@ -361,7 +369,8 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
         for n in range(len(sequence) - 1):
             frames = plan.steps[n].frames if n < len(plan.steps) else {}
             edge = (sequence[n], sequence[n + 1])
-            samples.setdefault(edge, []).append((skills, states[n], frames, problem.goal))
+            samples.setdefault(edge, []).append((_mode(cell, skills, *edge), states[n], frames,
+                                                 problem.goal))
     goal_objects = sorted({o for p, _ in plans for o in p.goal})
     base = np.asarray(cell.robot.base, float)
     edges = []
@@ -375,8 +384,13 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
             value = ((lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE
                      else (lambda r, o=entity: r[1].objects[o]))
             entities[entity] = _fit_modes(rows, modes, spec, value, base, floor=True)
+        gates = {}
+        if target != END and cell.skill(target).objects:
+            for o in goal_objects:
+                if o not in cell.skill(target).objects:
+                    gates[o] = _fit_gate(cell, rows, modes, o, base)
         counts = tuple(sum(r[0] == m for r in rows) for m in modes)
-        edges.append(EdgeModel(source, target, modes, counts, params, entities))
+        edges.append(EdgeModel(source, target, modes, counts, params, entities, gates))
     prov = {"skillcell_version": __version__, "plans": len(plans), **(provenance or {})}
     return GTN(cell, edges, distinct_plans(plans), prov, threshold)
 
@@ -403,6 +417,40 @@ def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeT
         of_mode.append(i)
     w = np.array(weights, float)
     return EdgeTPGMM(tuple(spec), TPGMM(w / w.sum(), np.array(means), np.array(covs), layout), tuple(of_mode))
+
+
+def _fit_gate(cell: Cell, rows, modes, name: str, base: np.ndarray) -> EdgeTPGMM:
+    """The gate of object ``name`` (see the module): per mode, its pose in the frame of its goal,
+    fitted with the floor where every row of the mode has it at its goal (the goal test), else
+    open (``OPEN`` times the prior)."""
+    spec: tuple[FrameRef, ...] = (("goal", name),)
+    layout = _layout(POSE_DIM)
+    weights, means, covs = [], [], []
+    for m in modes:
+        mine = [r for r in rows if r[0] == m]
+        Z = np.array([[_frame(spec[0], r, layout, base).to_local(r[1].objects[name])] for r in mine])
+        placed = all(not unmet(cell, {name: r[1].objects[name]}, {name: r[3][name]}) for r in mine)
+        reg = _prior(layout) * (len(mine) + 1)
+        fit = fit_tpgmm(Z, 1, layout, init="kmeans", reg_covar=reg).model
+        weights.append(len(mine))
+        means.append(fit.means[0])
+        covs.append(fit.covariances[0] if placed else np.diag(OPEN * _prior(layout))[None])
+    w = np.array(weights, float)
+    return EdgeTPGMM(spec, TPGMM(w / w.sum(), np.array(means), np.array(covs), layout),
+                     tuple(range(len(modes))))
+
+
+def _mode(cell: Cell, skills: Sequence[str], source: str, target: str) -> tuple[str, ...]:
+    """The discrete plan ``skills`` as edge ``source -> target`` sees it (see the module)."""
+    def objects(name: str) -> set[str]:
+        return set() if name in (START, END) else set(cell.skill(name).objects)
+
+    about = objects(target) or objects(source)
+    if not about:
+        return ()
+    kept = [s for i, s in enumerate(skills) if objects(s) & about
+            or (not objects(s) and i > 0 and objects(skills[i - 1]) & about)]
+    return tuple(kept)
 
 
 def _shrunk(covariances: np.ndarray, n: int, reg: np.ndarray, layout: Layout) -> np.ndarray:
@@ -482,10 +530,12 @@ def _edge_from_dict(e: Mapping[str, Any], cell: Cell, path: Path, field_: str) -
     dims = {"params": dict.fromkeys(free, POSE_DIM),
             "entities": {EE: POSE_DIM + 1, **dict.fromkeys(cell.objects, POSE_DIM)}}
     models: dict[str, dict[str, EdgeTPGMM]] = {}
+    dims["gates"] = dict.fromkeys(cell.objects, POSE_DIM)
     for part, wanted in (("params", "a free parameter of " + e["to"]),
-                         ("entities", f"{EE} or an object of cell {cell.name}")):
+                         ("entities", f"{EE} or an object of cell {cell.name}"),
+                         ("gates", f"an object of cell {cell.name}")):
         models[part] = {}
-        for name, t in e[part].items():
+        for name, t in e.get(part, {}).items():
             g = f"{field_}/{part}/{name}"
             expect_name(name, dims[part], wanted, path, g)
             if t["dim"] != dims[part][name]:
@@ -497,7 +547,7 @@ def _edge_from_dict(e: Mapping[str, Any], cell: Cell, path: Path, field_: str) -
                 expect_name(frame, frames[kind], f"a {kind} frame", path, f"{g}/frames/{j}/1")
             models[part][name] = _tpgmm_from_dict(t, len(e["modes"]), path, g)
     return EdgeModel(e["from"], e["to"], tuple(tuple(m) for m in e["modes"]), tuple(e["counts"]),
-                     models["params"], models["entities"])
+                     models["params"], models["entities"], models["gates"])
 
 
 def _tpgmm_from_dict(t: Mapping[str, Any], n_modes: int, path: Path, field_: str) -> EdgeTPGMM:

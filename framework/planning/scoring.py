@@ -37,6 +37,7 @@ from skillcell.models.tpgmm import product_in_frames
 FrameRef = tuple[str, str]    # ("robot", ""), ("now", object), ("goal", object) or ("free", parameter)
 IDENTITY = np.array([0.0, 0, 0, 0, 0, 0, 1])   # stands in for a frame the state lacks
 TINY = 1e-300   # a score or density below this is 0 (its reciprocal stays finite)
+GATE = "(in place)"   # a gate's slot is named "<object> (in place)" (see gtn.py)
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ class CompiledEdges:
 
     def __init__(self, edges: Sequence) -> None:
         self.edges = list(edges)
-        specs = [[*e.params.values(), *e.entities.values()] for e in self.edges]
+        specs = [[*e.params.values(), *e.entities.values(), *e.gates.values()] for e in self.edges]
         self.needs = [{r for t in ts for r in t.frames if r[0] != "free"} for ts in specs]
         self.refs: list[FrameRef] = sorted(set().union(*self.needs))
         at = {r: i for i, r in enumerate(self.refs)}
@@ -93,10 +94,12 @@ class CompiledEdges:
             self.free_of_option.append({name: free_at.setdefault((i, name, m), len(free_at))
                                         for name in e.params})
             self.slots_of_option.append([entity_at.setdefault((i, entity, m), len(entity_at))
-                                         for entity in e.entities])
-        # every option judges at least one entity, its slots numbered in turn
+                                         for entity in (*e.entities, *_gates(e))])
+        # every option judges at least one entity, its slots numbered in turn, gates last
         self.first_slot = np.array([slots[0] for slots in self.slots_of_option], dtype=int)
-        self.entities_of_option = np.array([len(slots) for slots in self.slots_of_option], float)
+        self.dense = np.ones(len(entity_at), bool)   # the slots the density counts: not gates
+        for (i, entity, _), slot in entity_at.items():
+            self.dense[slot] = entity not in _gates(self.edges[i])
         self.n_free = len(free_at)
         params, entities = {}, {}
         for i, e in enumerate(self.edges):
@@ -104,7 +107,7 @@ class CompiledEdges:
                 for c in range(len(e.modes)):   # component m is mode m's
                     rows = params.setdefault((t.model.dim, len(t.frames)), [])
                     rows.append((t, c, [at[r] for r in t.frames], free_at[(i, name, c)]))
-            for entity, t in e.entities.items():
+            for entity, t in [*e.entities.items(), *zip(_gates(e), e.gates.values(), strict=True)]:
                 for c, m in enumerate(t.modes):
                     frames = [len(at) + free_at[(i, r[1], m)] if r[0] == "free" else at[r] for r in t.frames]
                     rows = entities.setdefault((t.model.dim, len(t.frames), entity), [])
@@ -146,14 +149,22 @@ class CompiledEdges:
         confidence = chdtrc(self.slot_dims, d2)
         density = np.exp(log_density / self.slot_dims)
         valid = [o for o, (i, _) in enumerate(self.options) if self.needs[i] <= refs.keys()]
-        return Scored(valid, self._harmonic_means(confidence), self._harmonic_means(density), confidence,
-                      free)
+        every = np.ones(len(self.dense), bool)
+        return Scored(valid, self._harmonic_means(confidence, every),
+                      self._harmonic_means(density, self.dense), confidence, free)
 
-    def _harmonic_means(self, values: np.ndarray) -> np.ndarray:
-        """Per option (O,), the harmonic mean of ``values`` (S,) over its entity slots; 0 where one
-        is under ``TINY`` (the mean is then at most ``TINY`` times the number of slots)."""
-        means = self.entities_of_option / np.add.reduceat(1.0 / np.maximum(values, TINY), self.first_slot)
-        return means * (np.minimum.reduceat(values, self.first_slot) >= TINY)
+    def _harmonic_means(self, values: np.ndarray, counted: np.ndarray) -> np.ndarray:
+        """Per option (O,), the harmonic mean of ``values`` (S,) over its ``counted`` entity slots;
+        0 where one is under ``TINY`` (the mean is then at most ``TINY`` times their number)."""
+        kept = np.where(counted, values, 1.0)
+        n = np.add.reduceat(counted.astype(float), self.first_slot)
+        sums = np.add.reduceat(np.where(counted, 1.0 / np.maximum(kept, TINY), 0.0), self.first_slot)
+        return n / sums * (np.minimum.reduceat(kept, self.first_slot) >= TINY)
+
+
+def _gates(edge) -> list[str]:
+    """The slot names of an edge's gates: ``"<object> (in place)"``, the object's state judged."""
+    return [f"{g} {GATE}" for g in edge.gates]
 
 
 def _stack(rows: list, entity: str | None) -> _Rows:

@@ -33,7 +33,7 @@ from skillcell.config import Cell, Skill
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.models.frames import Frame, Layout
-from skillcell.placement import resting_on, stance_of, surface_below
+from skillcell.placement import crowding, resting_on, stance_of, surface_below
 from skillcell.planning.admissible import crowded_target, moves_a_load
 from skillcell.planning.problems import POSITION_TOL, goal_reached, unmet
 from skillcell.skills.bundle import SkillBundle
@@ -44,6 +44,8 @@ from skillcell.state import CellState
 MERGE = (0.01, math.radians(10), 0.01)   # m, rad, m: states closer than this are one search node
 MIN_CONFIDENCE = 1e-300
 PINNED = 0.01                             # m: a precondition this narrow in x or y names a place
+DRAW_TRIES = 20                           # uniform draws of a position before one is clear
+ASIDE = 3                                 # skills to move an object out of the way, at least
 
 
 @dataclass(frozen=True)
@@ -174,7 +176,8 @@ class HybridSearch:
         the frontier empties) and the states expanded."""
         order = itertools.count()
         unmet = goal_reached(self.cell, state, dict(goal), self.home_ee)
-        frontier = [_Node(self.heuristic * len(unmet), next(order), 0.0, state, (), unmet)]
+        frontier = [_Node(self.heuristic * self._togo(state, goal, unmet), next(order), 0.0, state,
+                          (), unmet)]
         seen: set = set()
         expanded = 0
         while frontier:
@@ -192,9 +195,28 @@ class HybridSearch:
             for step in self.successors(node.state, goal, rng, draws):
                 cost = node.cost + 1.0 - math.log(max(step.confidence, MIN_CONFIDENCE))
                 unmet = goal_reached(self.cell, step.state, dict(goal), self.home_ee)
-                heapq.heappush(frontier, _Node(cost + self.heuristic * len(unmet), next(order), cost,
+                togo = self._togo(step.state, goal, unmet)
+                heapq.heappush(frontier, _Node(cost + self.heuristic * togo, next(order), cost,
                                                step.state, (*node.steps, step), unmet))
         return None, expanded
+
+    def _reserved(self, name: str, point: np.ndarray, state: CellState,
+                  goal: Mapping[str, np.ndarray]) -> bool:
+        """Whether object ``name`` put down at ``point`` (3,) would stand where another object
+        not yet at its goal is to go."""
+        return any(crowding(self.cell, name, point, {name: state.objects[name], o: pose})
+                   for o, pose in goal.items() if o != name and unmet_for(self.cell, state, o, pose))
+
+    def _togo(self, state: CellState, goal: Mapping[str, np.ndarray], unmet: list[str]) -> int:
+        """The heuristic's count: the unmet goal conditions and, for each object not yet at its
+        goal, ``ASIDE`` for each object that stands where its goal is."""
+        blocking = 0
+        for o, pose in goal.items():
+            if not unmet_for(self.cell, state, o, pose):
+                continue
+            bottom = np.r_[pose[:2], pose[2] + self.cell.objects[o].extent_z(pose[3:])[0]]
+            blocking += len(crowding(self.cell, o, bottom, {**state.objects, o: pose}))
+        return len(unmet) + ASIDE * blocking
 
     def successors(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
                    draws: int = 0) -> Iterator[Step]:
@@ -239,10 +261,17 @@ class HybridSearch:
                     there = stance_of(obj, pose)
                     if there.name == now.name and p.range[0] <= there.yaw <= p.range[1]:
                         values.append(np.array([there.yaw]))
-            values += [draw_free(self.cell, skill, rng, state)[p.name] for _ in range(draws)]
             if p.kind == "position":
                 values = [v for v in values
                           if not crowded_target(self.cell, skill, {p.name: v}, state)]
+            for _ in range(draws):   # a uniform draw where nothing stands or is to go (aside)
+                for _ in range(DRAW_TRIES):
+                    v = draw_free(self.cell, skill, rng, state)[p.name]
+                    if p.kind != "position" or not (
+                            crowded_target(self.cell, skill, {p.name: v}, state)
+                            or self._reserved(carried, v, state, goal)):
+                        values.append(v)
+                        break
             options[p.name] = _distinct(values, p.kind)
         names = list(options)
         return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*options.values())]
@@ -263,25 +292,41 @@ def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
                 ) -> list[dict[str, np.ndarray]]:
     """The goals the search reaches one after the other, each adding an object to the one before:
     first the objects already at their goal (kept there from then on), then the others, an
-    object after the one its goal rests on (a stack is built from the bottom), else in the cell's
-    order. The last stage is ``goal``."""
+    object after the one its goal rests on (a stack is built from the bottom) and after those
+    of its level or below that stand where its goal is, else in the cell's order (a circle of
+    them is cut where it closes). The last stage is ``goal``."""
     placed = [o for o in goal if not unmet(cell, state.objects, {o: goal[o]})]
     below = resting_on(cell, {**state.objects, **goal})
     order: list[str] = []
 
+    def level(o: str, seen: tuple[str, ...] = ()) -> int:   # in the goal's stacks, from 0
+        under = below.get(o)
+        return 0 if under not in goal or under in seen else 1 + level(under, (*seen, o))
+
+    def first(o: str) -> list[str]:   # what goes before o: its support, then what is in its way
+        pose = goal[o]
+        bottom = np.r_[pose[:2], pose[2] + cell.objects[o].extent_z(pose[3:])[0]]
+        crowded = crowding(cell, o, bottom, {**state.objects, o: pose})
+        return [p for p in [below.get(o), *crowded] if p in goal and level(p) <= level(o)]
+
     def add(o: str, seen: tuple[str, ...] = ()) -> None:
         if o in order or o in placed or o in seen:
             return
-        if below.get(o) in goal:
-            add(below[o], (*seen, o))
+        for p in first(o):
+            add(p, (*seen, o))
         order.append(o)
 
-    for o in goal:
+    for o in sorted(goal, key=level):
         add(o)
     stages = [{o: goal[o] for o in placed}] if placed else []
     for k in range(len(order)):
         stages.append({o: goal[o] for o in (*placed, *order[:k + 1])})
     return stages or [dict(goal)]
+
+
+def unmet_for(cell: Cell, state: CellState, name: str, pose: np.ndarray) -> bool:
+    """Whether object ``name`` is off its goal ``pose`` in ``state``."""
+    return bool(unmet(cell, state.objects, {name: pose}))
 
 
 def _names(goal: Mapping[str, np.ndarray]) -> str:
