@@ -119,6 +119,7 @@ skills:
     description: pick the standing letter_L from the top
     objects: [letter_L]
     demo:
+      count: 24
       start: {letter_L: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter_L, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -131,6 +132,7 @@ skills:
     description: pick the standing letter_L from the side where its foot overhangs the box
     objects: [letter_L, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_L: {region: box_edge_L, stance: standing, yaw: [-1.65, -1.49]}}
       steps:
@@ -145,6 +147,7 @@ skills:
     description: pick the lying letter_L from the top (also from the box or another letter)
     objects: [letter_L]
     demo:
+      count: 24
       start: {letter_L: {region: [platform, box_middle], stance: lying}}
       steps:
         - {move: {grasp: [letter_L, flat], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -157,6 +160,7 @@ skills:
     description: lay the side-grasped standing letter_L down on the box
     objects: [letter_L, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_L: {region: box_edge_L, stance: standing, yaw: [-1.65, -1.49]}}
       after: [Pi_Si_L]
@@ -171,6 +175,7 @@ skills:
     description: stand the top-grasped lying letter_L up on the box
     objects: [letter_L, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_L: {region: box_middle, stance: lying, yaw: [3.06, 3.22]}}
       after: [Pi_Fl_L]
@@ -179,6 +184,7 @@ skills:
         - {move: {carry: {object: letter_L, stance: standing, height: 0.004}}, duration: 1.0}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.08}, duration: 1.0}
+        - {move: {lift: 0.12}, duration: 0.8}   # the hand spans 10 cm across its fingers
       expect: {letter_L: {held: false, stance: standing, region: box_top}}
 
   - name: Ro_St_L
@@ -186,7 +192,8 @@ skills:
     objects: [letter_L]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter_L: {region: platform, stance: standing}}
+      count: 24
+      start: {letter_L: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_L]
       steps:
         - {move: {carry: {object: letter_L, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -197,7 +204,8 @@ skills:
     objects: [letter_L]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter_L: {region: platform, stance: lying}}
+      count: 24
+      start: {letter_L: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_L]
       steps:
         - {move: {carry: {object: letter_L, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -208,7 +216,8 @@ skills:
     objects: [letter_L]
     free: [{name: target, kind: position, region: [workspace, box_edge_L, box_middle]}]
     demo:
-      start: {letter_L: {region: platform, stance: standing}}
+      count: 24
+      start: {letter_L: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_L]
       steps:
         - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 2.2}
@@ -222,7 +231,8 @@ skills:
     objects: [letter_L]
     free: [{name: target, kind: position, region: [workspace, box_middle, on_C, on_J]}]
     demo:
-      start: {letter_L: {region: platform, stance: lying}}
+      count: 24
+      start: {letter_L: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_L]
       steps:
         - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 2.2}
@@ -235,6 +245,7 @@ skills:
     description: pick the standing letter_C from the top
     objects: [letter_C]
     demo:
+      count: 24
       start: {letter_C: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter_C, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -247,6 +258,7 @@ skills:
     description: pick the standing letter_C from the side where its foot overhangs the box
     objects: [letter_C, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_C: {region: box_edge_C, stance: standing, yaw: [-1.65, -1.49]}}
       steps:
@@ -261,6 +273,7 @@ skills:
     description: pick the lying letter_C from the top (also from the box or another letter)
     objects: [letter_C]
     demo:
+      count: 24
       start: {letter_C: {region: [platform, box_middle], stance: lying}}
       steps:
         - {move: {grasp: [letter_C, flat], offset: [0, 0, 0.10]}, gripper: 0.045, duration: 1.6}
@@ -273,6 +286,7 @@ skills:
     description: lay the side-grasped standing letter_C down on the box
     objects: [letter_C, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_C: {region: box_edge_C, stance: standing, yaw: [-1.65, -1.49]}}
       after: [Pi_Si_C]
@@ -287,6 +301,7 @@ skills:
     description: stand the top-grasped lying letter_C up on the box
     objects: [letter_C, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_C: {region: box_middle, stance: lying, yaw: [3.06, 3.22]}}
       after: [Pi_Fl_C]
@@ -295,6 +310,7 @@ skills:
         - {move: {carry: {object: letter_C, stance: standing, height: 0.004}}, duration: 1.0}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.08}, duration: 1.0}
+        - {move: {lift: 0.12}, duration: 0.8}   # the hand spans 10 cm across its fingers
       expect: {letter_C: {held: false, stance: standing, region: box_top}}
 
   - name: Ro_St_C
@@ -302,7 +318,8 @@ skills:
     objects: [letter_C]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter_C: {region: platform, stance: standing}}
+      count: 24
+      start: {letter_C: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_C]
       steps:
         - {move: {carry: {object: letter_C, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -313,7 +330,8 @@ skills:
     objects: [letter_C]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter_C: {region: platform, stance: lying}}
+      count: 24
+      start: {letter_C: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_C]
       steps:
         - {move: {carry: {object: letter_C, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -324,7 +342,8 @@ skills:
     objects: [letter_C]
     free: [{name: target, kind: position, region: [workspace, box_edge_C, box_middle]}]
     demo:
-      start: {letter_C: {region: platform, stance: standing}}
+      count: 24
+      start: {letter_C: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_C]
       steps:
         - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 2.2}
@@ -338,7 +357,8 @@ skills:
     objects: [letter_C]
     free: [{name: target, kind: position, region: [workspace, box_middle, on_L, on_J]}]
     demo:
-      start: {letter_C: {region: platform, stance: lying}}
+      count: 24
+      start: {letter_C: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_C]
       steps:
         - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 2.2}
@@ -351,6 +371,7 @@ skills:
     description: pick the standing letter_J from the top
     objects: [letter_J]
     demo:
+      count: 24
       start: {letter_J: {region: [platform, box_middle], stance: standing}}
       steps:
         - {move: {grasp: [letter_J, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -363,6 +384,7 @@ skills:
     description: pick the standing letter_J from the side where its foot overhangs the box
     objects: [letter_J, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_J: {region: box_edge_J, stance: standing, yaw: [1.49, 1.65]}}
       steps:
@@ -377,6 +399,7 @@ skills:
     description: pick the lying letter_J from the top (also from the box or another letter)
     objects: [letter_J]
     demo:
+      count: 24
       start: {letter_J: {region: [platform, box_middle], stance: lying}}
       steps:
         - {move: {grasp: [letter_J, flat], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -389,6 +412,7 @@ skills:
     description: lay the side-grasped standing letter_J down on the box
     objects: [letter_J, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_J: {region: box_edge_J, stance: standing, yaw: [1.49, 1.65]}}
       after: [Pi_Si_J]
@@ -403,6 +427,7 @@ skills:
     description: stand the top-grasped lying letter_J up on the box
     objects: [letter_J, box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright, yaw: [-0.2, 0.2]},
               letter_J: {region: box_middle, stance: lying, yaw: [3.06, 3.22]}}
       after: [Pi_Fl_J]
@@ -411,6 +436,7 @@ skills:
         - {move: {carry: {object: letter_J, stance: standing, height: 0.004}}, duration: 1.0}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.08}, duration: 1.0}
+        - {move: {lift: 0.12}, duration: 0.8}   # the hand spans 10 cm across its fingers
       expect: {letter_J: {held: false, stance: standing, region: box_top}}
 
   - name: Ro_St_J
@@ -418,7 +444,8 @@ skills:
     objects: [letter_J]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter_J: {region: platform, stance: standing}}
+      count: 24
+      start: {letter_J: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_J]
       steps:
         - {move: {carry: {object: letter_J, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -429,7 +456,8 @@ skills:
     objects: [letter_J]
     free: [{name: yaw, kind: yaw, range: [-3.14159, 3.14159]}]
     demo:
-      start: {letter_J: {region: platform, stance: lying}}
+      count: 24
+      start: {letter_J: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_J]
       steps:
         - {move: {carry: {object: letter_J, yaw: yaw, height: 0.12}}, duration: 2.5}
@@ -440,7 +468,8 @@ skills:
     objects: [letter_J]
     free: [{name: target, kind: position, region: [workspace, box_edge_J, box_middle]}]
     demo:
-      start: {letter_J: {region: platform, stance: standing}}
+      count: 24
+      start: {letter_J: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_J]
       steps:
         - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 2.2}
@@ -454,7 +483,8 @@ skills:
     objects: [letter_J]
     free: [{name: target, kind: position, region: [workspace, box_middle, on_L, on_C]}]
     demo:
-      start: {letter_J: {region: platform, stance: lying}}
+      count: 24
+      start: {letter_J: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_J]
       steps:
         - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 2.2}
@@ -467,6 +497,7 @@ skills:
     description: pick the box from the top
     objects: [box]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright}}
       steps:
         - {move: {grasp: [box, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
@@ -480,6 +511,7 @@ skills:
     objects: [box]
     free: [{name: target, kind: position, region: box_area}]
     demo:
+      count: 24
       start: {box: {region: box_area, stance: upright}}
       after: [Pi_Bx]
       steps:
@@ -493,8 +525,8 @@ skills:
     description: send the arm home
     objects: []
     demo:
-      count: 40
+      count: 90
       setups: preceding   # from wherever each skill that can precede it leaves the arm
-      steps:   # up first: beside an object just put down, going home straight could sweep it away
-        - {move: {lift: 0.06}, gripper: open, duration: 0.6}
+      steps:   # up first: beside a letter just stood up on the box, going home straight sweeps it off
+        - {move: {lift: 0.10}, gripper: open, duration: 0.8}
         - {move: {home: true}, gripper: open, duration: 2.5}

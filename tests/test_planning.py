@@ -14,7 +14,7 @@ from scipy.special import chdtrc
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
 from skillcell.models.frames import Frame, Layout
-from skillcell.placement import stance_of
+from skillcell.placement import crowding, stance_of
 from skillcell.planning.dataset import generate, load_dataset
 from skillcell.planning.explain import explain_episodes
 from skillcell.planning.gtn import EE, END, START, distinct_plans, learn_gtn, load_gtn
@@ -403,3 +403,26 @@ def test_a_stack_is_searched_from_the_bottom_after_what_is_already_in_place():
     assert [list(s) for s in stages] == [["box"], ["box", "letter_L"], ["box", "letter_L", "letter_C"],
                                          ["box", "letter_L", "letter_C", "letter_J"]]
     assert goal_stages(TASK3, state, {"box": goal["box"]}) == [{"box": goal["box"]}]
+def test_an_object_with_another_on_it_is_not_moved_and_nothing_is_put_down_into_another():
+    """With C lying on L, no skill that moves L is expanded (it would carry C off or tip it, which
+    no effect model predicts); a letter held over the platform is offered no put-down into C."""
+    task3 = {s: load_skill(s, cell=TASK3.name) for s in TASK3.skills}
+    search = HybridSearch(TASK3, task3)
+    initial, goal = _stacked_goal()
+    stack = {**initial, "letter_L": goal["letter_L"], "letter_C": goal["letter_C"]}
+    state = initial_state(TASK3, stack, search.kinematics)
+    rng = np.random.default_rng(0)
+    assert task3["Pi_Fl_L"].confidence(state, search.base) >= search.precondition
+    expanded = {s.skill for s in search.successors(state, goal, rng)}
+    assert "Pi_Fl_L" not in expanded, expanded
+    pick = "Pi_Fl_J" if stance_of(TASK3.objects["letter_J"], initial["letter_J"]).name == "lying" \
+        else "Pi_St_J"
+    held = next(s.state for s in search.successors(state, goal, rng) if s.skill == pick)
+    put = "Tr_" + pick[3:]
+    targets = [c["target"] for c in search.candidates(TASK3.skill(put), held, goal, rng, draws=40)]
+    assert targets
+    for t in targets:
+        assert not crowding(TASK3, "letter_J", t, held.objects), t
+    crowded = {**goal, "letter_J": np.r_[stack["letter_L"][:2] + [0.05, 0], goal["letter_J"][2:]]}
+    near = [c["target"] for c in search.candidates(TASK3.skill(put), held, crowded, rng)]
+    assert not any(np.linalg.norm(t[:2] - crowded["letter_J"][:2]) < 0.015 for t in near), near
