@@ -170,6 +170,21 @@ def test_an_object_moved_by_hand_is_where_it_was_put_and_no_longer_held(rig):
     assert stance_of(letter, now).name == "standing"
 
 
+def test_an_object_struck_at_its_top_falls_over_at_the_next_cycle(rig):
+    """An impulse across a standing letter's thickness at its top knocks it over: it comes to
+    rest lying beside where it stood; nothing moves before the next control cycle."""
+    cell, driver, _ = rig
+    at_home(cell, driver)
+    driver.step(100)
+    standing = driver.state().objects["letter"]
+    driver.push_object("letter", np.array([0.0, -0.02, 0.0]), standing[:3] + np.r_[0, 0, 0.04])
+    np.testing.assert_array_equal(driver.state().objects["letter"], standing)
+    driver.step(1500)
+    fallen = driver.state().objects["letter"]
+    assert stance_of(cell.objects["letter"], fallen).name == "lying"
+    assert 0.02 < standing[1] - fallen[1] < 0.08 and abs(fallen[0] - standing[0]) < 0.02
+
+
 @pytest.mark.parametrize("name", ["scrabble-task1", "assembly"])
 def test_fixtures_stand_where_the_config_puts_them(name):
     """PyBullet's bounding box of each fixture has the top the config computes (the station's

@@ -43,3 +43,7 @@ class FaultInjection(Protocol):
 
     def drop_grasp(self) -> None:
         """Let go of whatever the gripper holds, as if it slipped."""
+
+    def push_object(self, name: str, impulse: np.ndarray, point: np.ndarray) -> None:
+        """Strike object ``name`` with ``impulse`` (3,) N s at ``point`` (3,) m, both in the world,
+        during the next control cycle, as if knocked; the physics decides where it goes."""

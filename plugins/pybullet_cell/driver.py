@@ -190,6 +190,12 @@ class PyBulletCell:
         clear of them."""
         self._let_go()
 
+    def push_object(self, name: str, impulse: np.ndarray, point: np.ndarray) -> None:
+        """PyBullet applies an external force during the next step only: the impulse over one."""
+        force = np.asarray(impulse, float) / self.control_period
+        self.sim.applyExternalForce(self.objects[name], -1, force.tolist(),
+                                    np.asarray(point, float).tolist(), pybullet.WORLD_FRAME)
+
     def _let_go(self) -> None:
         """The grasp goes; the fingers pass through what they held until they are clear of it."""
         if self.held is not None:
