@@ -1,0 +1,144 @@
+"""The paper's two assembly faults (Sec. VI-B) on the emulated cell (PyBullet DIRECT), with a GTN
+learned from the hybrid search's plans: (I) the operator takes the lying cap and stands it up
+after ``Pi_Fl`` has started, so the pick closes on nothing; (II) the cap, stood up by
+``Re_Fl2St``, falls back lying as it is let go. Each is detected (no edge out of the skill just
+run scores the threshold), recovered by scoring every edge (eq. 10), and the cap is attached to
+the peg all the same, as the benchmark's goal test finds it."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skillcell.config import Cell, load_cell
+from skillcell.execution.motion import MotionPath
+from skillcell.placement import region_to_world, rest_pose, stance_of
+from skillcell.planning.dataset import generate
+from skillcell.planning.explain import explain_decision
+from skillcell.planning.gtn import THRESHOLD, learn_gtn
+from skillcell.planning.online import solve_online
+from skillcell.planning.problems import Problem, draw_problem, generate_problems, unmet
+from skillcell.plugins import load_driver, load_skill
+
+ROOT = Path(__file__).resolve().parents[1]
+CELL = load_cell(ROOT / "cells" / "assembly.yaml")
+CAP = CELL.objects["cap"]
+KNOCK = 0.03   # N s at the top of the 60 g cap: enough to tip it over
+
+
+def _from_the_edge(cell: Cell) -> Cell:
+    """``cell`` with its problems' cap starting lying where ``Re_Fl2St``'s demonstrations start it
+    and going onto the peg. The cell's own problems draw a lying cap anywhere on the platform,
+    from where no script stands it up (such goals are dropped as out of reach), so none of their
+    plans re-orients it, as both faults need."""
+    at_edge = cell.skill("Re_Fl2St").setups[0].start["cap"]
+    onto_peg = tuple(p for p in cell.problems.goal["cap"] if p.stance == "standing")
+    return replace(cell, problems=replace(cell.problems, initial={"cap": (at_edge,)},
+                                          goal={**cell.problems.goal, "cap": onto_peg}))
+
+
+EDGE = _from_the_edge(CELL)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    """A GTN from 18 training plans (seed 11): 12 of the cell's problems, 6 from the edge."""
+    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    driver = load_driver(CELL)
+    problems = (generate_problems(CELL, "training", 12, seed=11, driver=driver)
+                + generate_problems(EDGE, "training", 6, seed=11, driver=driver))
+    data, _ = generate(CELL, bundles, problems, seed=11, jobs=2, progress=False)
+    gtn = learn_gtn(CELL, data.plans)
+    assert any("Re_Fl2St" in plan for plan in gtn.plans), gtn.plans
+    yield gtn, bundles, MotionPath(CELL.robot, driver)
+    driver.close()
+
+
+@pytest.fixture(scope="module")
+def problem(rig) -> Problem:
+    """The first validation problem from the edge (seed 7) that the cell solves without a fault,
+    through the re-orientation."""
+    gtn, bundles, motion = rig
+    for k in range(5):
+        p = draw_problem(EDGE, "validation", k, 7, motion.driver)
+        episode = solve_online(CELL, gtn, bundles, motion, p)
+        if episode.success and "Re_Fl2St" in episode.skills:
+            return p
+    raise AssertionError("no validation problem from the edge is solved through Re_Fl2St")
+
+
+def _detected_after(episode, skill: str) -> dict:
+    """The first decision after ``skill`` that recovered; asserts that it detected a failure: every
+    edge out of ``skill`` scored below the threshold."""
+    first = next(d for d in episode.decisions if d["recovery"] and d["node"] == skill)
+    out = [a["score"] for a in first["alternatives"] if a["from"] == skill]
+    assert out and max(out) < THRESHOLD == first["threshold"], out
+    assert first["recovery"]["recovered"]
+    assert f"failure detected after {skill}" in "\n".join(explain_decision(first))
+    return first
+
+
+def _goal_met(motion, problem: Problem) -> None:
+    assert not unmet(CELL, motion.driver.state().objects, problem.goal)
+
+
+def test_cap_stood_up_by_the_operator_after_the_pick_started_is_detected_and_recovered(
+        rig, problem):
+    """Put down in the platform's middle with the heading ``Re_Fl2St`` would give it (no skill
+    turns the cap: another heading would be off the goal); the pick closes on nothing."""
+    gtn, bundles, motion = rig
+    region = CELL.regions["platform"]
+    moved = []
+
+    def fault(skill: str, cycle: int) -> None:   # while the arm comes down to the lying cap
+        if skill == "Pi_Fl" and cycle == 800 and not moved:
+            state = motion.driver.state()
+            cap = state.objects["cap"]
+            middle = np.array([np.mean(region.x), np.mean(region.y)])
+            point = region_to_world(CELL, region, middle, state.objects)
+            standing = rest_pose(CAP, point, "standing", stance_of(CAP, cap).yaw)
+            motion.driver.move_object("cap", standing)
+            moved.append(cycle)
+
+    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    assert moved, "the fault was not injected"
+    assert episode.success, (episode.reason, episode.skills)
+    assert _detected_after(episode, "Pi_Fl")["chosen"]["skill"] == "Pi_St"   # picked standing
+    after = episode.skills[episode.skills.index("Pi_Fl") + 1:]
+    assert after == ["Pi_St", "At_St", "Reset"], episode.skills
+    _goal_met(motion, problem)
+
+
+def test_cap_falling_back_lying_as_Re_Fl2St_lets_go_is_detected_and_recovered(rig, problem):
+    gtn, bundles, motion = rig
+    knocked, then = [], []
+    held = []
+
+    def fault(skill: str, cycle: int) -> None:   # as the fingers open, the cap tips back over
+        if knocked:
+            if skill != "Re_Fl2St" and not then:   # where the first Re_Fl2St left it
+                then.append(stance_of(CAP, motion.driver.state().objects["cap"]).name)
+            return
+        if skill != "Re_Fl2St":
+            return
+        state = motion.driver.state()
+        if state.grasped:
+            held.append(cycle)
+        elif held:
+            cap = state.objects["cap"]
+            away = (cap[:2] - state.ee[:2]) / np.linalg.norm(cap[:2] - state.ee[:2])
+            top = cap[:3] + np.r_[0, 0, CAP.points()[:, 2].max()]   # it stands: its top is up
+            motion.driver.push_object("cap", KNOCK * np.r_[away, 0.0], top)
+            knocked.append(cycle)
+
+    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    assert knocked, "the fault was not injected"
+    assert then == ["lying"]
+    assert episode.success, (episode.reason, episode.skills)
+    first = _detected_after(episode, "Re_Fl2St")
+    assert first["chosen"]["skill"] == "Pi_Fl"   # picked again where it fell
+    assert episode.skills.count("Re_Fl2St") == 2   # and stood up again
+    _goal_met(motion, problem)
