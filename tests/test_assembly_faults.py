@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from skillcell.config import Cell, load_cell
 from skillcell.execution.motion import MotionPath
@@ -53,7 +54,7 @@ def rig():
     data, _ = generate(CELL, bundles, problems, seed=11, jobs=2, progress=False)
     gtn = learn_gtn(CELL, data.plans)
     assert any("Re_Fl2St" in plan for plan in gtn.plans), gtn.plans
-    yield gtn, bundles, MotionPath(CELL.robot, driver)
+    yield gtn, bundles, MotionPath(CELL.robot, driver), data
     driver.close()
 
 
@@ -61,7 +62,7 @@ def rig():
 def problem(rig) -> Problem:
     """The first validation problem from the edge (seed 7) that the cell solves without a fault,
     through the re-orientation."""
-    gtn, bundles, motion = rig
+    gtn, bundles, motion, _ = rig
     for k in range(5):
         p = draw_problem(EDGE, "validation", k, 7, motion.driver)
         episode = solve_online(CELL, gtn, bundles, motion, p)
@@ -85,11 +86,15 @@ def _goal_met(motion, problem: Problem) -> None:
     assert not unmet(CELL, motion.driver.state().objects, problem.goal)
 
 
+@pytest.mark.parametrize("where, chosen, after", [
+    ("aside", "Pi_St", ["Pi_St", "At_St", "Reset"]),   # Pi_Fl closes on nothing: picked standing
+    ("in place", "At_St", ["At_St", "Reset"]),         # Pi_Fl closes on it standing: as held
+])
 def test_cap_stood_up_by_the_operator_after_the_pick_started_is_detected_and_recovered(
-        rig, problem):
-    """Put down in the platform's middle with the heading ``Re_Fl2St`` would give it (no skill
-    turns the cap: another heading would be off the goal); the pick closes on nothing."""
-    gtn, bundles, motion = rig
+        rig, problem, where, chosen, after):
+    """Put down in the platform's middle or where it lay, with the heading ``Re_Fl2St`` would
+    give it (no skill turns the cap: another heading would be off the goal)."""
+    gtn, bundles, motion, _ = rig
     region = CELL.regions["platform"]
     moved = []
 
@@ -98,7 +103,8 @@ def test_cap_stood_up_by_the_operator_after_the_pick_started_is_detected_and_rec
             state = motion.driver.state()
             cap = state.objects["cap"]
             middle = np.array([np.mean(region.x), np.mean(region.y)])
-            point = region_to_world(CELL, region, middle, state.objects)
+            point = (region_to_world(CELL, region, middle, state.objects) if where == "aside"
+                     else np.r_[cap[:2], CELL.fixtures["platform"].top()])
             standing = rest_pose(CAP, point, "standing", stance_of(CAP, cap).yaw)
             motion.driver.move_object("cap", standing)
             moved.append(cycle)
@@ -106,16 +112,14 @@ def test_cap_stood_up_by_the_operator_after_the_pick_started_is_detected_and_rec
     episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
     assert moved, "the fault was not injected"
     assert episode.success, (episode.reason, episode.skills)
-    assert _detected_after(episode, "Pi_Fl")["chosen"]["skill"] == "Pi_St"   # picked standing
-    after = episode.skills[episode.skills.index("Pi_Fl") + 1:]
-    assert after == ["Pi_St", "At_St", "Reset"], episode.skills
+    assert _detected_after(episode, "Pi_Fl")["chosen"]["skill"] == chosen
+    assert episode.skills[episode.skills.index("Pi_Fl") + 1:] == after, episode.skills
     _goal_met(motion, problem)
 
 
 def test_cap_falling_back_lying_as_Re_Fl2St_lets_go_is_detected_and_recovered(rig, problem):
-    gtn, bundles, motion = rig
-    knocked, then = [], []
-    held = []
+    gtn, bundles, motion, _ = rig
+    held, knocked, then = [], [], []
 
     def fault(skill: str, cycle: int) -> None:   # as the fingers open, the cap tips back over
         if knocked:
@@ -142,3 +146,17 @@ def test_cap_falling_back_lying_as_Re_Fl2St_lets_go_is_detected_and_recovered(ri
     assert first["chosen"]["skill"] == "Pi_Fl"   # picked again where it fell
     assert episode.skills.count("Re_Fl2St") == 2   # and stood up again
     _goal_met(motion, problem)
+
+
+def test_a_symmetric_object_is_judged_in_its_nearest_turn(rig):
+    """The square cap looks the same turned by 90 degrees about its axis: the state after a
+    plan's ``At_St`` with the cap so turned scores every edge out of ``At_St`` as it is."""
+    gtn, _, _, data = rig
+    problem, plan = next((p, plan) for p, plan in data.plans if "At_St" in plan.skills)
+    state = plan.steps[plan.skills.index("At_St")].state
+    cap = state.objects["cap"]
+    quarter = Rotation.from_quat(cap[3:]) * Rotation.from_euler("z", 90, degrees=True)
+    turned = replace(state, objects={**state.objects, "cap": np.r_[cap[:3], quarter.as_quat()]})
+    as_is, other = (gtn.options("At_St", s, problem.goal) for s in (state, turned))
+    assert max(o.score for o in as_is) >= THRESHOLD
+    assert [o.score for o in other] == pytest.approx([o.score for o in as_is], rel=1e-9)

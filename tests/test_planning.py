@@ -135,7 +135,8 @@ def test_gtn_options_are_the_tpgmms_own_figures(dataset):
                 for entity, t in edge.entities.items():
                     layout = t.model.layout
                     x = np.r_[state.ee, state.gripper] if entity == EE else state.objects[entity]
-                    xs = variants(x, CELL.robot.ee_symmetry) if entity == EE else x[None]
+                    xs = variants(x, CELL.robot.ee_symmetry if entity == EE
+                                  else CELL.objects[entity].symmetry)
                     frames = [Frame.from_pose(refs[r], layout) for r in t.frames]
                     mine = [c for c, mode in enumerate(t.modes) if mode == m]
                     worst = min(max(_mahalanobis(f.to_local(v), t.model, c, p) for p, f in enumerate(frames))

@@ -36,9 +36,12 @@ each judged entity gets
   free parameter's scatter over a mode's few plans is shrunk towards its mean spread in each
   frame, so that a frame seen to vary one way is not taken to hold the parameter the others.
 
-The mode's score and density are their harmonic means over the entities (eq. 7). Among the
-options whose score passes the threshold the densest is chosen (eq. 8); if none passes, every edge
-is scored (eq. 10); if none passes then either, the state is reported unrecoverable.
+An entity that looks the same turned (the end effector by the gripper's ``ee_symmetry`` about
+its approach axis, an object by its ``symmetry`` about its own axis) is judged in its nearest
+variant, as the goal test takes it. The mode's score and density are their harmonic means over
+the entities (eq. 7). Among the options whose score passes the threshold the densest is chosen
+(eq. 8); if none passes, every edge is scored (eq. 10); if none passes then either, the state is
+reported unrecoverable.
 """
 
 from __future__ import annotations
@@ -284,8 +287,12 @@ class GTN:
         return refs
 
     def _variants(self, entity: str, x: np.ndarray) -> np.ndarray:
-        """The end effector's state in each of its symmetric variants; an object's as it is."""
-        return variants(x, self.cell.robot.ee_symmetry) if entity == EE else x[None]
+        """The entity's state in each of its symmetric variants, judged by the nearest: the end
+        effector's (the gripper's turns about its approach axis), an object's and its gate's (its
+        turns about its own axis, as the goal test takes them)."""
+        if entity == EE:
+            return variants(x, self.cell.robot.ee_symmetry)
+        return variants(x, self.cell.objects[entity.removesuffix(f" {GATE}")].symmetry)
 
     @staticmethod
     def _entity_state(entity: str, state: CellState) -> np.ndarray:

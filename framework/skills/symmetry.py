@@ -43,8 +43,9 @@ def turn_state(x: np.ndarray, k: int, n: int) -> np.ndarray:
 
 
 def variants(x: np.ndarray, n: int) -> np.ndarray:
-    """``(n, D)`` the state ``x`` (D,) with its end effector in each of the ``n`` variants (the
-    first ``x`` itself)."""
+    """``(n, D)`` the state ``x`` (D,) whose first 7 coordinates are a pose (the end effector's,
+    or a symmetric object's) with that pose turned about its own z into each of the ``n``
+    variants (the first ``x`` itself)."""
     out = np.repeat(np.asarray(x, dtype=float)[None], n, axis=0)
     if n > 1:
         out[1:, 3:7] = _turns(np.arange(1, n), n) @ quaternion_left_matrix(out[0, 3:7]).T
