@@ -7,13 +7,15 @@ TP-GMMs (eq. 4) over what follows ``a_k`` when ``a_l`` comes next:
   base and of ``a_l``'s objects in the current state and in the goal;
 - one per object ``o`` of ``a_l``: its pose (7,) in the frames of the robot base, ``a_l``'s other
   objects, ``a_l``'s free parameters and ``a_l``'s objects in the goal;
-- a *gate* per other object of the goal (for a skill that involves objects): its pose in the
-  frame of its goal, one component per mode, fitted where every plan of the mode had it at its
-  goal and open (uninformative) where not: a skill is taken only when the objects its plans had
-  finished are (the letter a stack stands on in place before the next is picked). Gates count
-  in the score, not in the density. A skill that involves no object, and the end node, are
-  judged by every object's pose in the frames of the robot base and its goal, and by the end
-  effector's pose and gap (8,) in the frames of the robot base and of every object's goal.
+- a *gate* per other object of the goal: its pose in the frame of its goal, one component per
+  mode, fitted where every plan of the mode had it at its goal and open (uninformative) where
+  not: a skill is taken only when the objects its plans had finished are (the letter a stack
+  stands on in place before the next is picked). Gates count in the score, not in the density.
+
+A skill that involves no object (a reset) is judged by the end effector's pose and gap (8,) in
+the frames of the robot base and of every object's goal, and by the source skill's objects'
+poses in the frames of the robot base and their goal, gating the others; the end node, and a
+reset after the start, judge every object so.
 
 Each TP-GMM has one component per mode of the edge (eq. 5), fitted to that mode's samples only: a
 mode is a distinct discrete plan as the edge sees it, its skills that involve the edge's objects
@@ -345,22 +347,29 @@ def free_value(cell: Cell, skill_name: str, name: str, frame: np.ndarray, state:
 
 
 # -- Alg. 1 -------------------------------------------------------------------------------------
-def _edge_specs(cell: Cell, target: str, goal_objects: Sequence[str]
-                ) -> tuple[dict[str, tuple[FrameRef, ...]], dict[str, tuple[FrameRef, ...]]]:
+def _edge_specs(cell: Cell, source: str, target: str, goal_objects: Sequence[str]
+                ) -> tuple[dict[str, tuple[FrameRef, ...]], dict[str, tuple[FrameRef, ...]],
+                           list[str]]:
+    """What edge ``source -> target`` models: its free parameters' and judged entities' frames,
+    and the objects it gates (see the module)."""
     robot: FrameRef = ("robot", "")
     every_goal = tuple(("goal", o) for o in goal_objects)
     judged_by_goal = {**{o: (robot, ("goal", o)) for o in goal_objects}, EE: (robot, *every_goal)}
     if target == END:
-        return {}, judged_by_goal
+        return {}, judged_by_goal, []
     skill = cell.skill(target)
     goals = tuple(("goal", o) for o in skill.objects if o in goal_objects)
     params = {p.name: (robot, *(("now", o) for o in skill.objects), *goals) for p in skill.free}
     free = tuple(("free", p.name) for p in skill.free)
-    if not skill.objects:
-        return params, judged_by_goal
+    if not skill.objects:   # judged by the source's objects and the hand, gating the others
+        about = set() if source == START else set(cell.skill(source).objects)
+        if not about:
+            return params, judged_by_goal, []
+        judged = {k: v for k, v in judged_by_goal.items() if k == EE or k in about}
+        return params, judged, [o for o in goal_objects if o not in about]
     entities = {o: (robot, *(("now", q) for q in skill.objects if q != o), *free, *goals)
                 for o in skill.objects}
-    return params, entities
+    return params, entities, [o for o in goal_objects if o not in skill.objects]
 
 
 def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Mapping[str, Any] | None = None,
@@ -383,7 +392,7 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
     edges = []
     for (source, target), rows in samples.items():
         modes = tuple(dict.fromkeys(r[0] for r in rows))   # eq. (5): the distinct discrete plans
-        params_spec, entities_spec = _edge_specs(cell, target, goal_objects)
+        params_spec, entities_spec, gated = _edge_specs(cell, source, target, goal_objects)
         params, entities = {}, {}
         for name, spec in params_spec.items():
             params[name] = _fit_modes(rows, modes, spec, lambda r, n=name: r[2][n], base, floor=False)
@@ -391,11 +400,7 @@ def learn_gtn(cell: Cell, plans: Sequence[tuple[Problem, Plan]], provenance: Map
             value = ((lambda r: np.r_[r[1].ee, r[1].gripper]) if entity == EE
                      else (lambda r, o=entity: r[1].objects[o]))
             entities[entity] = _fit_modes(rows, modes, spec, value, base, floor=True)
-        gates = {}
-        if target != END and cell.skill(target).objects:
-            for o in goal_objects:
-                if o not in cell.skill(target).objects:
-                    gates[o] = _fit_gate(cell, rows, modes, o, base)
+        gates = {o: _fit_gate(cell, rows, modes, o, base) for o in gated}
         counts = tuple(sum(r[0] == m for r in rows) for m in modes)
         edges.append(EdgeModel(source, target, modes, counts, params, entities, gates))
     prov = {"skillcell_version": __version__, "plans": len(plans), **(provenance or {})}
