@@ -35,7 +35,8 @@ from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
 from skillcell.state import CellState
 
-MAX_STEPS = 30   # skills per problem before the loop is called stuck
+MAX_STEPS = 30   # skills per problem before the loop is called stuck, at least
+STUCK = 2        # times the GTN's longest plan: skills before the loop is called stuck
 LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
 LOOKAHEAD_ROOM = 0.15   # rad from every joint limit that is enough for a skill looked ahead (it starts
                         # from a prediction)
@@ -64,7 +65,7 @@ class Episode:
 
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-                 problem: Problem, *, max_steps: int = MAX_STEPS,
+                 problem: Problem, *, max_steps: int | None = None,
                  on_cycle: Callable[[str, int], None] | None = None) -> Episode:
     """Put the cell in ``problem``'s initial state and solve it with ``gtn`` (:func:`pursue`)."""
     t0 = time.perf_counter()
@@ -76,14 +77,15 @@ def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motio
 
 
 def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-           problem: Problem, *, max_steps: int = MAX_STEPS,
+           problem: Problem, *, max_steps: int | None = None,
            on_cycle: Callable[[str, int], None] | None = None,
            before_decision: Callable[[], None] | None = None, hooks: Hooks | None = None) -> Episode:
     """Reach ``problem.goal`` from the arm's current state: decide, execute, observe, until the GTN
     reaches its end node or cannot go on. ``on_cycle(skill, cycle)`` is called after every
     control cycle (faults injected in tests, an operator's stop), ``before_decision()`` before
     every decision (a pause), and ``hooks`` get the lifecycle (:mod:`skillcell.hookspecs`).
-    What these raise ends the pursuit and passes on to the caller."""
+    What these raise ends the pursuit and passes on to the caller. After ``max_steps`` skills
+    (default ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) it gives up."""
     t0 = time.perf_counter()
     hooks = hooks or Hooks()
     name = cell.name
@@ -92,6 +94,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     episode = Episode(problem, False, None)
     node = START
     passed_over: list[tuple[str, str, int]] = []   # tried at this state: unreachable, a false end, no change
+    if max_steps is None:
+        max_steps = max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
     for _ in range(max_steps):
         if before_decision is not None:
             before_decision()
