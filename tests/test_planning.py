@@ -91,8 +91,6 @@ def test_gtn_holds_the_distinct_plans_and_replays_them(dataset):
     for edge in gtn.edges:   # eq. (5): one component per distinct plan holding the edge
         holding = [p for p in gtn.plans if any((a, b) == (edge.source, edge.target)
                                                for a, b in zip((START, *p), (*p, END), strict=True))]
-        if edge.target == END:   # from a reset, which involves no object: one mode
-            holding = [()]
         assert list(edge.modes) == holding
         for t in edge.params.values():
             assert t.model.n_components == len(holding) and t.modes == tuple(range(len(holding)))

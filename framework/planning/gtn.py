@@ -20,9 +20,9 @@ reset after the start, judge every object so.
 Each TP-GMM has one component per mode of the edge (eq. 5), fitted to that mode's samples only: a
 mode is a distinct discrete plan as the edge sees it, its skills that involve the edge's objects
 (the target's, else the source's) and the resets right after them; an edge between two skills
-without objects (a reset to the end) has one mode. With one object that is the whole plan; with
-several, an object's part of the plan is one mode whatever the others' parts. Component ``m`` of
-every TP-GMM of an edge is the same mode; its covariance has a floor (``PRIOR_*``) under the
+without objects (a reset to the end) sees the whole plan. With one object that is the whole plan;
+with several, an object's part of the plan is one mode whatever the others' parts. Component ``m``
+of every TP-GMM of an edge is the same mode; its covariance has a floor (``PRIOR_*``) under the
 scatter of the predicted states the plans hold, which is narrower than a physical cell's. Online
 (:meth:`GTN.decide`), for each outgoing edge and mode the free parameters are the component's mean
 in the current and goal frames (eq. 6);
@@ -459,7 +459,7 @@ def _mode(cell: Cell, skills: Sequence[str], source: str, target: str) -> tuple[
 
     about = objects(target) or objects(source)
     if not about:
-        return ()
+        return tuple(skills)
     kept = [s for i, s in enumerate(skills) if objects(s) & about
             or (not objects(s) and i > 0 and objects(skills[i - 1]) & about)]
     return tuple(kept)
