@@ -19,7 +19,7 @@ from skillcell.placement import rest_pose, stance_of
 from skillcell.planning.dataset import generate
 from skillcell.planning.explain import explain_decision
 from skillcell.planning.gtn import learn_gtn
-from skillcell.planning.online import carried, reference_checks, solve_online
+from skillcell.planning.online import carried, gtn_follow, reference_checks, solve_online
 from skillcell.planning.problems import Problem, draw_problem, generate_problems
 from skillcell.plugins import load_driver, load_skill
 from skillcell.skills.parameters import task_frames
@@ -138,7 +138,8 @@ def test_a_reference_that_turns_the_held_letter_off_its_effect_is_not_valid(rig)
     assert held.grasped
     turn_skill = "Ro_St" if start == "standing" else "Ro_Fl"
     free = {"yaw": np.array([stance_of(LETTER, held.objects["letter"]).yaw + 1.0])}
-    valid, room = reference_checks(CELL, gtn, bundles, motion, problem.goal, turn_skill, held, free, 0)
+    follow = gtn_follow(gtn, problem.goal)
+    valid, room = reference_checks(CELL, follow, bundles, motion, turn_skill, held, free, 0)
     assert room is None   # nothing ahead to check at depth 0
     frames = task_frames(CELL, CELL.skill(turn_skill), held, free)
     x = next(bundles[turn_skill].trajectory.references(np.r_[held.ee, held.gripper_command], frames,
@@ -157,7 +158,8 @@ def test_a_grasp_closing_on_a_turning_hand_is_not_valid(rig):
     motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
     state = motion.driver.state()
     pick = "Pi_St" if stance_of(LETTER, state.objects["letter"]).name == "standing" else "Pi_Fl"
-    valid, _ = reference_checks(CELL, gtn, bundles, motion, problem.goal, pick, state, {}, 0)
+    valid, _ = reference_checks(CELL, gtn_follow(gtn, problem.goal), bundles, motion, pick, state,
+                                {}, 0)
     frames = task_frames(CELL, CELL.skill(pick), state, {})
     x = next(bundles[pick].trajectory.references(np.r_[state.ee, state.gripper_command], frames))
     assert valid(x)
@@ -209,7 +211,8 @@ def test_a_pick_takes_the_gripper_variant_that_leaves_the_turn_after_it_room_at_
             continue
         motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
         state = motion.driver.state()
-        valid, room = reference_checks(CELL, gtn, bundles, motion, problem.goal, "Pi_St", state, {}, 1)
+        follow = gtn_follow(gtn, problem.goal)
+        valid, room = reference_checks(CELL, follow, bundles, motion, "Pi_St", state, {}, 1)
         frames = task_frames(CELL, CELL.skill("Pi_St"), state, {})
         rooms = []
         for x in model.references(np.r_[state.ee, state.gripper_command], frames):

@@ -45,6 +45,10 @@ FINGER_SPEED = 0.01    # m/s of commanded gap: the fingers move
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
 
+Follow = Callable[[str, CellState, int], tuple[str, dict[str, np.ndarray]] | None]
+"""What the planner would do after ``skill`` at a predicted ``state``, ``k`` skills after the one
+checked (1 the next): the skill and its free values, or None (nothing follows, or the end)."""
+
 
 @dataclass
 class Episode:
@@ -134,8 +138,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         hooks.call("skill_started", cell=name, skill=skill,
                    free={k: v.tolist() for k, v in decision.chosen.free.items()})
         try:
-            valid, room = reference_checks(cell, gtn, bundles, motion, problem.goal, skill, state,
-                                           decision.chosen.free, LOOKAHEAD)
+            valid, room = reference_checks(cell, gtn_follow(gtn, problem.goal), bundles, motion,
+                                           skill, state, decision.chosen.free, LOOKAHEAD)
             outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook,
                                   valid=valid, room=room, enough=LOOKAHEAD_ROOM)
         except SkillcellError as e:   # its task parameters cannot be set in this state
@@ -166,13 +170,25 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     return episode
 
 
-def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-                     goal: Mapping[str, np.ndarray], skill: str, state: CellState,
-                     free: Mapping[str, np.ndarray], depth: int) -> tuple[Valid, Room | None]:
+def gtn_follow(gtn: GTN, goal: Mapping[str, np.ndarray]) -> Follow:
+    """What ``gtn`` would choose next towards ``goal`` (:data:`Follow`)."""
+    def follow(skill: str, state: CellState, k: int) -> tuple[str, dict[str, np.ndarray]] | None:
+        decision = gtn.decide(skill, state, goal)
+        if decision.chosen is None or decision.skill == END:
+            return None
+        return decision.skill, decision.chosen.free
+    return follow
+
+
+def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBundle],
+                     motion: MotionPath, skill: str, state: CellState,
+                     free: Mapping[str, np.ndarray], depth: int,
+                     ahead: int = 1) -> tuple[Valid, Room | None]:
     """For the references of ``skill`` from ``state`` with ``free``: whether one does what the
     skill is for (``valid``), and the room it leaves the next ``depth`` skills (``room``; ``None``
-    for ``depth`` 0): the least distance (rad) of a joint from its limit along their references,
-    ``-inf`` if one is unreachable, ``inf`` if none follows.
+    for ``depth`` 0), as ``follow`` chooses them (``ahead`` the index it gets for the next): the
+    least distance (rad) of a joint from its limit along their references, ``-inf`` if one is
+    unreachable, ``inf`` if none follows.
 
     What it is for: the hand turns no more than ``FINGER_TURN`` while the fingers move (a grasp
     closing on a spinning hand knocks the object away, as a reference turned the long way round
@@ -180,7 +196,7 @@ def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], m
     open, and so must end within ``HELD_ERROR`` of where the skill's effect model puts it (a
     reference from the gripper's other variant turns it a half-turn off). What follows: the
     state after the skill as its effect model predicts it, the arm where the reference ends (its
-    joints, pose and gap; holding if the fingers are closed past half-way), the skill the GTN
+    joints, pose and gap; holding if the fingers are closed past half-way), the skill the planner
     then chooses, and its references solved from there
     (:func:`~skillcell.execution.runner.choose_reference`, taking one with ``LOOKAHEAD_ROOM``, or
     else the roomiest), and so on. Among references the arm reaches alike, a pick so keeps the
@@ -206,22 +222,22 @@ def reference_checks(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], m
         gap = float(x[-1, 7])
         end = replace(predicted, joints=joints.joints[-1], ee=_pose(x[-1]), gripper=gap, gripper_command=gap,
                       grasped=gap < cell.robot.gripper_max / 2)
-        decision = gtn.decide(skill, end, goal)
-        if decision.chosen is None or decision.skill == END:
+        chosen = follow(skill, end, ahead)
+        if chosen is None:
             return np.inf
-        after = decision.chosen.free
+        following, after = chosen
         try:
-            frames_next = task_frames(cell, cell.skill(decision.skill), end, after)
+            frames_next = task_frames(cell, cell.skill(following), end, after)
         except SkillcellError:   # the next skill's parameters cannot be set there: not the arm's matter
             return np.inf
-        valid_next, room_next = reference_checks(cell, gtn, bundles, motion, goal, decision.skill, end,
-                                                 after, depth - 1)
+        valid_next, room_next = reference_checks(cell, follow, bundles, motion, following, end,
+                                                 after, depth - 1, ahead + 1)
 
         def room_along(joints_next: JointReference, x_next: np.ndarray) -> float:
             own = motion.kinematics.room(joints_next.joints)
             return own if room_next is None else min(own, room_next(joints_next, x_next))
         try:
-            _, left = choose_reference(bundles[decision.skill].trajectory, motion, np.r_[end.ee, gap],
+            _, left = choose_reference(bundles[following].trajectory, motion, np.r_[end.ee, gap],
                                        end.joints, frames_next, holding=end.grasped, valid=valid_next,
                                        room=room_along, enough=LOOKAHEAD_ROOM)
         except (Unreachable, NoReference):

@@ -142,20 +142,22 @@ class HybridSearch:
         return out
 
     # -- the search -----------------------------------------------------------------------------
-    def solve(self, state: CellState, goal: Mapping[str, np.ndarray], *, seed: int | None = None) -> Plan:
+    def solve(self, state: CellState, goal: Mapping[str, np.ndarray], *, seed: int | None = None,
+              time_limit: float | None = None) -> Plan:
         """A plan from ``state`` to ``goal`` (object -> (7,) pose), the arm home at the end;
         raises :class:`NoPlan`. The goal is pursued in stages (:func:`goal_stages`), each a
         search from where the one before ended: first with the informed candidates only, then,
         each time it runs out of states, again with one more uniform draw per free parameter (up
-        to ``samples``); all within the time limit."""
+        to ``samples``); all within ``time_limit`` (s; default the search's)."""
         rng = np.random.default_rng(self.seed if seed is None else seed)
+        limit = self.time_limit if time_limit is None else time_limit
         t0 = time.perf_counter()
         steps: list[Step] = []
         cost, expanded, now = 0.0, 0, state
         for stage in goal_stages(self.cell, state, goal):
             for draws in range(self.samples + 1):
                 try:
-                    plan, n = self._search(now, stage, rng, draws, t0)
+                    plan, n = self._search(now, stage, rng, draws, t0, limit)
                 except NoPlan as e:
                     raise NoPlan(f"{e.message}, reaching {_names(stage)}") from None
                 expanded += n
@@ -171,9 +173,9 @@ class HybridSearch:
         return Plan(state, steps, cost, expanded, time.perf_counter() - t0)
 
     def _search(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
-                draws: int, t0: float) -> tuple[Plan | None, int]:
-        """One best-first search with ``draws`` uniform draws per free parameter: the plan (None if
-        the frontier empties) and the states expanded."""
+                draws: int, t0: float, limit: float) -> tuple[Plan | None, int]:
+        """One best-first search with ``draws`` uniform draws per free parameter, until ``limit``
+        s after ``t0``: the plan (None if the frontier empties) and the states expanded."""
         order = itertools.count()
         unmet = goal_reached(self.cell, state, dict(goal), self.home_ee)
         frontier = [_Node(self.heuristic * self._togo(state, goal, unmet), next(order), 0.0, state,
@@ -188,8 +190,8 @@ class HybridSearch:
             if key in seen:
                 continue
             seen.add(key)
-            if time.perf_counter() - t0 > self.time_limit:
-                raise NoPlan(f"no plan within the time limit of {self.time_limit:g} s "
+            if time.perf_counter() - t0 > limit:
+                raise NoPlan(f"no plan within the time limit of {limit:.3g} s "
                              f"({expanded} states expanded with {draws} uniform draws)")
             expanded += 1
             for step in self.successors(node.state, goal, rng, draws):

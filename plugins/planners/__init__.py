@@ -1,9 +1,10 @@
 """The built-in planners (entry point group ``skillcell.planners``).
 
 A planner plugin is a callable ``factory(cell, bundles, **options)``. A search planner's factory
-gives an object with ``solve(state, goal, seed=) -> Plan`` (raising ``NoPlan``); an online
-planner's gives an object with ``learn(plans) -> model``, where the model has
-``decide(node, state, goal) -> Decision``, ``save(path)`` and ``load(path)``.
+gives an object with ``solve(state, goal, seed=, time_limit=) -> Plan`` (raising ``NoPlan``;
+the time limit in s, default the planner's); an online planner's gives an object with
+``learn(plans) -> model``, where the model has ``decide(node, state, goal) -> Decision``,
+``save(path)`` and ``load(path)``.
 """
 
 from __future__ import annotations
