@@ -44,6 +44,20 @@ def explain_decision(d: dict[str, Any]) -> list[str]:
     return lines
 
 
+def explain_search(d: dict[str, Any]) -> list[str]:
+    """Lines explaining one search of a baseline
+    (:func:`~skillcell.planning.baselines.solve_with_search`)."""
+    head = f"  {d['planner']} search from {d['node']} (budget {d['budget_s']:.3g} s)"
+    if d["plan"] is None:
+        return [f"{head}: no plan: {d['no_plan']}  [{d['t_ms']:.1f} ms]"]
+    plan = " ".join(s["skill"] for s in d["plan"])
+    lines = [f"{head}: plan {plan}, {d['expanded']} states expanded  [{d['t_ms']:.1f} ms]",
+             f"    executed: {' '.join(d['executed']) or 'nothing'}"]
+    if d["left_plan"]:
+        lines.append(f"    left the plan: {d['left_plan']}")
+    return lines
+
+
 def explain_episodes(path: str | Path, *, problem: int | None = None, failed_only: bool = False) -> str:
     """The decisions of the episodes in ``path`` (``episodes.json`` of ``skillcell bench``)."""
     path = Path(path)
@@ -65,6 +79,9 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
         out.append(f"problem {e['problem']['index']}: {verdict}; {len(e['skills'])} skills, "
                    f"planning {1e3 * e['planning_s']:.1f} ms, {e['total_s']:.1f} s in all")
         for d in e["decisions"]:
+            if "planner" in d:   # a baseline's search (skillcell.planning.baselines)
+                out += explain_search(d)
+                continue
             out += explain_decision(d)
             if "refused" in d:
                 out.append(f"    refused: {d['refused']}; deciding again without it")

@@ -1,0 +1,167 @@
+"""Baselines beside the GTN (shared BENCHMARK.md, issue 17), run on the same validation problems.
+
+**Hb-lfd online**: the hybrid search (the cell's search planner) plans from the observed state
+and its plan is executed skill by skill on the arm the way the GTN's loop executes a skill
+(:func:`~skillcell.planning.online.pursue`: the geometry's refusals, the reference checks with
+the plan's next skills looked ahead, the learned skill run); it plans again from the observed
+state when a skill cannot be done (refused, unreachable, not startable), when a skill's outcome
+departs from its prediction (an object off the predicted pose by the goal test's tolerances),
+or when the plan ends short of the goal. All searches of one problem share one time limit:
+``RATIO`` times the GTN's median planning time per problem in the same run, at least ``FLOOR_S``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from skillcell.config import Cell
+from skillcell.errors import SkillcellError
+from skillcell.execution.motion import MotionPath
+from skillcell.execution.trial import run_learned, settle
+from skillcell.planning import online
+from skillcell.planning.admissible import refusal
+from skillcell.planning.gtn import START
+from skillcell.planning.online import Episode, Follow
+from skillcell.planning.problems import Problem, goal_reached, unmet
+from skillcell.planning.search import NoPlan, Plan
+from skillcell.skills.bundle import SkillBundle
+from skillcell.state import CellState
+
+HB_LFD = "hb-lfd"
+BASELINES = (HB_LFD,)   # the baselines built so far (issue 17 also names hb-mp, mlp, npi)
+RATIO = 100.0     # the time limit per problem, in GTN planning times (BENCHMARK.md)
+FLOOR_S = 1.0     # s: the least time limit per problem, whatever the GTN takes
+SEARCHES = 5      # searches per problem at most: the first and four re-plans
+
+
+def time_limit(gtn_planning_s: Sequence[float]) -> float:
+    """The time limit (s) per problem for Hb-lfd: ``RATIO`` times the median of the GTN's
+    planning times per problem ``gtn_planning_s`` (s), at least ``FLOOR_S``."""
+    median = float(np.median(gtn_planning_s)) if len(gtn_planning_s) else 0.0
+    return max(FLOOR_S, RATIO * median)
+
+
+def solve_with_search(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle],
+                      motion: MotionPath, problem: Problem, limit: float, *, seed: int = 0,
+                      searches: int = SEARCHES, max_steps: int = online.MAX_STEPS,
+                      on_cycle: Callable[[str, int], None] | None = None) -> Episode:
+    """Put the cell in ``problem``'s initial state and solve it with ``search`` (an object with
+    ``solve(state, goal, seed=, time_limit=) -> Plan``, raising ``NoPlan``), planning again from
+    the observed state as the module says, at most ``searches`` times and ``max_steps`` skills,
+    all searches within ``limit`` s; ``on_cycle(skill, cycle)`` after every control cycle (as
+    for :func:`~skillcell.planning.online.pursue`). ``planning_s`` is the searches' time; each
+    search is one decision record (``planner`` ``hb-lfd``: where it started, its budget, the
+    plan and its effort or why there was none, the skills executed and why the plan was left)."""
+    t0 = time.perf_counter()
+    motion.driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
+    state = settle(motion)
+    home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
+    episode = Episode(problem, False, None)
+    node = START
+    for k in range(searches):
+        missing = goal_reached(cell, state, problem.goal, home)
+        if not missing:
+            episode.success, episode.reason = True, None
+            break
+        if len(episode.skills) >= max_steps:
+            episode.reason = f"no goal after {max_steps} skills ({'; '.join(missing)})"
+            break
+        budget = limit - episode.planning_s
+        record: dict[str, Any] = {"planner": HB_LFD, "node": node, "budget_s": budget, "t_ms": 0.0,
+                                  "plan": None, "expanded": None, "no_plan": None, "executed": [],
+                                  "left_plan": None}
+        episode.decisions.append(record)
+        if k:   # why the last plan was left, or that it ended short of the goal
+            episode.decisions[-2]["left_plan"] = (episode.decisions[-2]["left_plan"]
+                                                  or "the plan ended short of the goal: "
+                                                  + "; ".join(missing))
+        if budget <= 0:
+            record["no_plan"] = f"the time limit of {limit:.3g} s is used up"
+            episode.reason = f"no plan from {node} (search {k + 1}): {record['no_plan']}"
+            break
+        t = time.perf_counter()
+        try:
+            plan = search.solve(state, problem.goal, seed=seed + 1000 * problem.index + k,
+                                time_limit=budget)
+        except NoPlan as e:
+            seconds = time.perf_counter() - t
+            episode.planning_s += seconds
+            record.update(no_plan=e.message, t_ms=1e3 * seconds)
+            episode.reason = f"no plan from {node} (search {k + 1}): {e.message}"
+            break
+        episode.planning_s += plan.seconds
+        record.update(t_ms=1e3 * plan.seconds, expanded=plan.expanded,
+                      plan=[{"skill": s.skill, "free": {n: v.tolist() for n, v in s.free.items()}}
+                            for s in plan.steps])
+        state, node, left = _execute(cell, bundles, motion, plan, state, node, episode,
+                                     max_steps, on_cycle)
+        record["left_plan"] = left
+    else:
+        missing = goal_reached(cell, state, problem.goal, home)
+        episode.success = not missing
+        episode.reason = None if episode.success else (
+            f"goal not reached after {searches} searches ({'; '.join(missing)}); last plan left: "
+            f"{episode.decisions[-1]['left_plan'] or 'it ended short of the goal'}")
+    episode.total_s = time.perf_counter() - t0
+    return episode
+
+
+def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath, plan: Plan,
+             state: CellState, node: str, episode: Episode,
+             max_steps: int, on_cycle: Callable[[str, int], None] | None
+             ) -> tuple[CellState, str, str | None]:
+    """Run ``plan``'s skills from the observed ``state`` (after skill ``node``) until one cannot be
+    done or departs from its prediction; the observed state, the last skill run and why the
+    plan was left (None: every step done as predicted)."""
+    record = episode.decisions[-1]
+    for i, step in enumerate(plan.steps):
+        if len(episode.skills) >= max_steps:
+            return state, node, f"{max_steps} skills run"
+        why = refusal(cell, cell.skill(step.skill), step.free, state)
+        if why is not None:
+            episode.reason = why
+            return state, node, f"{step.skill} refused: {why}"
+        try:
+            valid, room = online.reference_checks(cell, plan_follow(plan, i), bundles, motion,
+                                                  step.skill, state, step.free, online.LOOKAHEAD)
+            cycles = iter(range(10**9))
+            hook = (lambda s=step.skill, c=cycles: on_cycle(s, next(c))) if on_cycle else None
+            outcome = run_learned(cell, bundles[step.skill], motion, step.free, on_cycle=hook,
+                                  valid=valid, room=room, enough=online.LOOKAHEAD_ROOM)
+        except SkillcellError as e:   # its task parameters cannot be set in this state
+            episode.reason = f"{step.skill} could not start: {e.message}"
+            return state, node, episode.reason
+        if outcome.unreachable:   # nothing moved
+            episode.reason = f"{step.skill} unreachable: {outcome.unreachable}"
+            return state, node, episode.reason
+        episode.skills.append(step.skill)
+        record["executed"].append(step.skill)
+        state, node = outcome.observed, step.skill
+        off = departure(cell, step.state, state)
+        if off is not None:
+            episode.reason = f"{step.skill} departed from its prediction: {off}"
+            return state, node, episode.reason
+    return state, node, None
+
+
+def plan_follow(plan: Plan, i: int) -> Follow:
+    """What follows step ``i`` of ``plan`` (:data:`~skillcell.planning.online.Follow`): its next
+    steps' skills and free values, whatever the predicted state."""
+    def follow(skill: str, state: CellState,
+               ahead: int) -> tuple[str, dict[str, np.ndarray]] | None:
+        j = i + ahead
+        return (plan.steps[j].skill, plan.steps[j].free) if j < len(plan.steps) else None
+    return follow
+
+
+def departure(cell: Cell, predicted: CellState, observed: CellState) -> str | None:
+    """How ``observed`` departs from the ``predicted`` state after a skill: each object off by more
+    than the goal test's tolerances (:func:`~skillcell.planning.problems.unmet`; the effect models
+    predict the objects, not the grasp flag); None if it does not."""
+    off = [line.replace("its goal", "its prediction")
+           for line in unmet(cell, observed.objects, predicted.objects)]
+    return "; ".join(off) or None

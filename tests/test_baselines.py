@@ -1,0 +1,100 @@
+"""The baselines beside the GTN (issue 17) on Task-1's shipped skill bundles and the emulated arm
+(PyBullet DIRECT): Hb-lfd online solves validation problems physically, planning again from the
+observed state, and reports its planning time; a time limit too small fails with its reason."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skillcell.config import load_cell
+from skillcell.execution.motion import MotionPath
+from skillcell.placement import rest_pose
+from skillcell.planning import baselines
+from skillcell.planning.explain import explain_search
+from skillcell.planning.problems import draw_problem, goal_reached
+from skillcell.plugins import load_driver, load_planner, load_skill
+from skillcell.state import CellState
+
+ROOT = Path(__file__).resolve().parents[1]
+CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+LETTER = CELL.objects["letter"]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    driver = load_driver(CELL)
+    yield bundles, MotionPath(CELL.robot, driver)
+    driver.close()
+
+
+@pytest.mark.parametrize("index", [0, 1])   # the same stance; a stance change (11 skills)
+def test_hb_lfd_solves_a_validation_problem_physically_and_times_its_planning(rig, index):
+    bundles, motion = rig
+    search = load_planner(CELL, "search", bundles, seed=0)   # the cell's hybrid search plugin
+    problem = draw_problem(CELL, "validation", index, 7, motion.driver)
+    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, 5.0)
+    assert episode.success, episode.reason
+    home = motion.kinematics.fk(np.asarray(CELL.robot.home, float))
+    assert not goal_reached(CELL, motion.driver.state(), problem.goal, home)   # physically there
+    assert episode.skills[-1] == "Reset"
+    first = episode.decisions[0]
+    assert first["planner"] == "hb-lfd" and first["node"] == "<start>" and first["expanded"] > 0
+    assert [s["skill"] for s in first["plan"]][:len(first["executed"])] == first["executed"]
+    assert sum(len(d["executed"]) for d in episode.decisions) == len(episode.skills)
+    assert 0 < episode.planning_s <= 5.0 and episode.planning_s < episode.total_s
+    assert episode.planning_s == pytest.approx(sum(d["t_ms"] for d in episode.decisions) / 1e3)
+    assert "plan" in explain_search(first)[0]
+
+
+def test_a_letter_knocked_over_is_seen_and_solved_by_planning_again(rig):
+    bundles, motion = rig
+    search = load_planner(CELL, "search", bundles, seed=0)
+    problem = draw_problem(CELL, "validation", 6, 7, motion.driver)   # standing to standing
+    knocked = []
+
+    def fault(skill: str, cycle: int) -> None:   # put down standing, then knocked over lying
+        if skill == "Reset" and cycle == 300 and not knocked:
+            where = problem.initial["letter"]
+            motion.driver.move_object("letter", rest_pose(LETTER, np.r_[where[:2], 0.05], "lying", 0.5))
+            knocked.append(cycle)
+
+    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, 5.0,
+                                          on_cycle=fault)
+    assert knocked, "the fault was not injected"
+    assert episode.success, (episode.reason, episode.skills)
+    first, again = episode.decisions[:2]
+    assert "Reset departed from its prediction" in first["left_plan"]
+    assert "letter is lying, not standing" in first["left_plan"]
+    assert again["node"] == "Reset" and "Re_Fl2St" in again["executed"]   # stood up again
+    assert "left the plan: Reset departed" in "\n".join(explain_search(first))
+
+
+def test_a_time_limit_too_small_is_a_failure_with_its_reason(rig):
+    bundles, motion = rig
+    search = load_planner(CELL, "search", bundles, seed=0)
+    problem = draw_problem(CELL, "validation", 0, 7, motion.driver)
+    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, 1e-4)
+    assert not episode.success and not episode.skills
+    assert "time limit of 0.0001 s" in episode.reason and "<start>" in episode.reason
+    assert episode.decisions[0]["plan"] is None
+    assert "no plan" in explain_search(episode.decisions[0])[0]
+
+
+def test_the_time_limit_is_a_hundred_gtn_planning_times_at_least_the_floor():
+    assert baselines.time_limit([0.02, 0.03, 0.025]) == pytest.approx(2.5)
+    assert baselines.time_limit([0.001]) == baselines.FLOOR_S
+    assert baselines.time_limit([]) == baselines.FLOOR_S
+
+
+def test_a_departure_from_the_prediction_names_the_object():
+    pose = np.array([0.5, 0.0, 0.03, 0, 0, 0, 1.0])
+    predicted = CellState(0.0, np.zeros(7), np.r_[0.3, 0, 0.5, 1.0, 0, 0, 0], 0.08, 0.08, False,
+                          {"letter": pose})
+    assert baselines.departure(CELL, predicted, predicted) is None
+    moved = CellState(0.0, np.zeros(7), predicted.ee, 0.08, 0.08, False,
+                      {"letter": pose + np.r_[0.03, 0, 0, 0, 0, 0, 0]})
+    assert baselines.departure(CELL, predicted, moved) == "letter is 3.0 cm from its prediction"
