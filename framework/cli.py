@@ -402,6 +402,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "the installed skill plugins")
     bench.add_argument("--recording", type=Path,
                        help="recording to learn from (default cells/demos/<cell>.mcap beside the config)")
+    bench.add_argument("--baselines", default="", metavar="NAMES",
+                       help="baselines run after the GTN on the same validation problems, comma "
+                            "separated: hb-lfd (the hybrid search online); default none")
     bench.add_argument("--json", type=Path, help="also write the report here")
     bench.add_argument("--quiet", action="store_true", help="no progress bars")
     bench.set_defaults(run=_bench)
@@ -603,6 +606,12 @@ def _bench(args: argparse.Namespace) -> int:
         given = " ".join(map(str, args.paths))
         raise SkillcellError(f"bench {args.task} takes no more arguments (given {given}); only "
                              "bench report DIR [REPORT ...] does")
+    from skillcell.planning.baselines import BASELINES
+    args.baselines = tuple(b.strip() for b in args.baselines.split(",") if b.strip())
+    unknown = [b for b in args.baselines if b not in BASELINES]
+    if unknown:
+        raise SkillcellError(f"--baselines: no baseline {', '.join(unknown)} (built: "
+                             f"{', '.join(BASELINES)})")
     if args.task == "all":
         return _bench_all(args)
     from skillcell.planning import benchmark
@@ -639,7 +648,7 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
     t_skills = time.perf_counter() - t0
     return benchmark.run(cell, bundles, out, train=train, validation=args.validation,
                          seed=args.seed, jobs=args.jobs, time_limit=args.time_limit,
-                         progress=not args.quiet,
+                         progress=not args.quiet, baselines=args.baselines,
                          extra={"skills_from": args.skills, "t_skills_s": t_skills})
 
 
@@ -656,7 +665,8 @@ def _bench_all(args: argparse.Namespace) -> int:
         print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
     options = {"train": "the paper's" if args.train is None else args.train,
                "validation": args.validation, "seed": args.seed, "jobs": args.jobs,
-               "time_limit": args.time_limit, "skills": args.skills}
+               "time_limit": args.time_limit, "skills": args.skills,
+               "baselines": list(args.baselines)}
 
     def one(task: str) -> dict:
         report = _bench_task(task, args, out / dict(tasks)[task])

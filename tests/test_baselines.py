@@ -1,21 +1,25 @@
 """The baselines beside the GTN (issue 17) on Task-1's shipped skill bundles and the emulated arm
 (PyBullet DIRECT): Hb-lfd online solves validation problems physically, planning again from the
-observed state, and reports its planning time; a time limit too small fails with its reason."""
+observed state, and reports its planning time; a time limit too small fails with its reason; the
+benchmark's report and table carry it and the report schema accepts it."""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from skillcell.config import load_cell
+from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
 from skillcell.placement import rest_pose
-from skillcell.planning import baselines
+from skillcell.planning import baselines, benchmark
 from skillcell.planning.explain import explain_search
 from skillcell.planning.problems import draw_problem, goal_reached
 from skillcell.plugins import load_driver, load_planner, load_skill
+from skillcell.schema import validate
 from skillcell.state import CellState
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,3 +102,39 @@ def test_a_departure_from_the_prediction_names_the_object():
     moved = CellState(0.0, np.zeros(7), predicted.ee, 0.08, 0.08, False,
                       {"letter": pose + np.r_[0.03, 0, 0, 0, 0, 0, 0]})
     assert baselines.departure(CELL, predicted, moved) == "letter is 3.0 cm from its prediction"
+
+
+def _report() -> dict:
+    """A task report with an Hb-lfd section, of the shapes ``benchmark.run`` writes."""
+    stats = {"median": 0.02, "p99": 0.03, "max": 0.03}
+    hb = {"planner": "hybrid search online", "time_limit_s": 2.0, "time_limit_rule": "100 x",
+          "validation": 2, "success_rate": 0.5, "planning_ratio_to_gtn": 15.0,
+          "t_V_s": {"planning": {"median": 0.3, "p99": 0.4, "max": 0.4},
+                    "with_execution": {"median": 20.0, "p99": 21.0, "max": 21.0}},
+          "searches": stats, "expanded": stats, "episodes": "hb-lfd-episodes.json",
+          "failures": [{"problem": 1, "reason": "no plan from <start> (search 1): no plan",
+                        "skills": []}]}
+    return {"cell": CELL.name, "seed": 1, "train": 5, "validation": 2,
+            "t_D_s": {"total": 1.0, "per_problem": stats, "unsolved": [], "time_limit": 5.0,
+                      "expanded": {**stats, "each": [1]}},
+            "gtn": {"nodes": 5, "edges": 6, "tpgmms": 7, "plans": [["Pi_St", "Reset"]]},
+            "t_L_s": 0.1, "t_E_ms": stats, "t_V_s": {"planning": stats, "with_execution": stats},
+            "success_rate": 1.0, "failures": [], "baselines": {"hb-lfd": hb}}
+
+
+def test_the_report_and_table_carry_hb_lfd_beside_the_gtn():
+    report = _report()
+    validate(report, "bench-report")
+    text = benchmark.table(report)
+    assert "Hb-lfd online: success" in text and "50 % of 2" in text
+    assert "300.0 ms median (15 x GTN's)" in text and "2.00 s per problem" in text
+    assert "Hb-lfd failed: validation problem 1: no plan" in text
+    bad = copy.deepcopy(report)
+    bad["baselines"]["hb-lfd"]["success_rate"] = 2.0
+    with pytest.raises(SkillcellError, match="success_rate"):
+        validate(bad, "bench-report")
+
+
+def test_an_unknown_baseline_is_refused_by_name(tmp_path):
+    with pytest.raises(SkillcellError, match="no baseline mlp"):
+        benchmark.run(CELL, {}, tmp_path, train=1, validation=1, baselines=("mlp",))

@@ -3,8 +3,9 @@ from them, and validation problems solved online with physical execution; one JS
 table beside the paper's row.
 
 Everything it makes goes to ``out/``: ``plans.json`` (the dataset Xi), ``gtn.json``,
-``episodes.json`` (each validation problem's decisions, for ``skillcell explain``) and
-``report.json``.
+``episodes.json`` (each validation problem's decisions, for ``skillcell explain``),
+``<baseline>-episodes.json`` for each baseline asked for (:mod:`skillcell.planning.baselines`,
+run on the same validation problems after the GTN) and ``report.json``.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,9 @@ from tqdm import tqdm
 
 from skillcell import __version__
 from skillcell.config import Cell, load_cell
+from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
+from skillcell.planning import baselines as baseline_planners
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.gtn import GTN
 from skillcell.planning.online import Episode, solve_online
@@ -53,10 +56,33 @@ def _validate(job: tuple[int, int]) -> Episode:
     return solve_online(w["cell"], w["gtn"], w["bundles"], w["motion"], problem)
 
 
+def _init_hb_lfd(cell_path: str, bundles: Mapping[str, SkillBundle], limit: float,
+                 seed: int) -> None:
+    from skillcell.plugins import load_driver
+    cell = load_cell(cell_path)
+    _WORKER.update(cell=cell, bundles=bundles, limit=limit, seed=seed,
+                   search=load_planner(cell, "search", bundles, time_limit=limit, seed=seed),
+                   motion=MotionPath(cell.robot, load_driver(cell)))
+
+
+def _solve_hb_lfd(job: tuple[int, int]) -> Episode:
+    index, seed = job
+    w = _WORKER
+    problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
+    return baseline_planners.solve_with_search(w["cell"], w["search"], w["bundles"], w["motion"],
+                                               problem, w["limit"], seed=w["seed"])
+
+
 def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
         seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True,
-        extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The whole benchmark; returns the report (also written to ``out/report.json``)."""
+        extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = ()) -> dict[str, Any]:
+    """The whole benchmark; returns the report (also written to ``out/report.json``).
+    ``baselines`` (names in :data:`~skillcell.planning.baselines.BASELINES`) are run after the
+    GTN on the same validation problems and reported under ``baselines``."""
+    unknown = [b for b in baselines if b not in baseline_planners.BASELINES]
+    if unknown:
+        raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
+                             f"{', '.join(baseline_planners.BASELINES)})")
     out.mkdir(parents=True, exist_ok=True)
     driver = load_driver(cell)   # training goals settled as the validation ones are (a cap on a peg
     try:                         # slides down over it): the search's goal test is the same
@@ -75,25 +101,40 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, jobs, progress)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
     report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed)}
+    if baseline_planners.HB_LFD in baselines:
+        limit = baseline_planners.time_limit([e.planning_s for e in episodes])
+        runs = _run_jobs(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed), _solve_hb_lfd,
+                         validation, seed, jobs, progress, baseline_planners.HB_LFD)
+        name = f"{baseline_planners.HB_LFD}-episodes.json"
+        (out / name).write_text(json.dumps([e.to_dict() for e in runs], allow_nan=False) + "\n")
+        hb = _hb_lfd_report(runs, limit, episodes, name)
+        report["baselines"] = {baseline_planners.HB_LFD: hb}
     (out / "report.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
     return report
 
 
 def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle], count: int, seed: int,
                     jobs: int, progress: bool) -> list[Episode]:
+    return _run_jobs(_init_validation, (str(cell.path), str(model), dict(bundles)), _validate,
+                     count, seed, jobs, progress, "validation")
+
+
+def _run_jobs(init: Any, args: tuple, solve: Any, count: int, seed: int, jobs: int, progress: bool,
+              desc: str) -> list[Episode]:
+    """Validation problems ``0 .. count - 1`` of ``seed``, each ``solve((index, seed))`` in
+    ``jobs`` processes set up by ``init(*args)``; the episodes in problem order."""
     jobs_list = [(k, seed) for k in range(count)]
-    init = (str(cell.path), str(model), dict(bundles))
-    bar = tqdm(total=count, desc="validation", unit="problem", disable=not progress, leave=False)
+    bar = tqdm(total=count, desc=desc, unit="problem", disable=not progress, leave=False)
     episodes = []
     if jobs > 1:
-        with multiprocessing.get_context("spawn").Pool(jobs, _init_validation, init) as pool:
-            for e in pool.imap(_validate, jobs_list):
+        with multiprocessing.get_context("spawn").Pool(jobs, init, args) as pool:
+            for e in pool.imap(solve, jobs_list):
                 episodes.append(e)
                 bar.update()
     else:
-        _init_validation(*init)
+        init(*args)
         for j in jobs_list:
-            episodes.append(_validate(j))
+            episodes.append(solve(j))
             bar.update()
         _WORKER["motion"].driver.close()
     bar.close()
@@ -135,6 +176,36 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
     }
 
 
+def _hb_lfd_report(runs: list[Episode], limit: float, gtn_episodes: list[Episode],
+                   episodes_file: str) -> dict[str, Any]:
+    """Hb-lfd online's part of the report: its time limit and rule, success, times, effort and
+    failures, and its planning time against the GTN's on the same problems."""
+    searches = [e.decisions for e in runs]
+    gtn_median = float(np.median([e.planning_s for e in gtn_episodes])) if gtn_episodes else 0.0
+    own_median = float(np.median([e.planning_s for e in runs])) if runs else 0.0
+    return {
+        "planner": "the hybrid search online, planning again from the observed state",
+        "time_limit_s": limit,
+        "time_limit_rule": (f"{baseline_planners.RATIO:g} x the GTN's median planning time per "
+                            f"problem in this run ({1e3 * gtn_median:.1f} ms), at least "
+                            f"{baseline_planners.FLOOR_S:g} s; shared by a problem's searches "
+                            f"(at most {baseline_planners.SEARCHES})"),
+        "validation": len(runs),
+        "success_rate": float(np.mean([e.success for e in runs])) if runs else 0.0,
+        "t_V_s": {"planning": _stats([e.planning_s for e in runs]),
+                  "with_execution": _stats([e.total_s for e in runs]),
+                  "each": [{"problem": e.problem.index, "planning": e.planning_s,
+                            "with_execution": e.total_s} for e in runs]},
+        "searches": _stats([len(d) for d in searches]),
+        "expanded": _stats([r["expanded"] for d in searches for r in d
+                            if r["expanded"] is not None]),
+        "planning_ratio_to_gtn": own_median / gtn_median if gtn_median > 0 else None,
+        "episodes": episodes_file,
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+                     for e in runs if not e.success],
+    }
+
+
 def table(report: dict[str, Any]) -> str:
     """The report as a table beside the paper's row for the same task."""
     xi, t_d, g, t_l, t_v, t_e, success = PAPER.get(report["cell"], (None,) * 7)
@@ -167,12 +238,28 @@ def table(report: dict[str, Any]) -> str:
     if any(dropped.values()):
         rows.append(("goals drawn out of reach, redrawn", f"{dropped['training']} training, "
                      f"{dropped['validation']} validation", ""))
+    hb = report.get("baselines", {}).get(baseline_planners.HB_LFD)
+    if hb is not None:
+        ratio = hb["planning_ratio_to_gtn"]
+        rows += [
+            ("Hb-lfd online: time limit", f"{hb['time_limit_s']:.2f} s per problem",
+             "100 x GTN's solution time"),
+            ("Hb-lfd online: t_V, planning",
+             f"{hb['t_V_s']['planning']['median'] * 1e3:.1f} ms median"
+             + (f" ({ratio:.0f} x GTN's)" if ratio is not None else ""), "about 100 x GTN's"),
+            ("Hb-lfd online: t_V, with execution",
+             f"{hb['t_V_s']['with_execution']['median']:.1f} s median", ""),
+            ("Hb-lfd online: success",
+             f"{100 * hb['success_rate']:.0f} % of {hb['validation']}", ""),
+        ]
     w = max(len(r[0]) for r in rows)
     v = max(len(r[1]) for r in rows)
     lines = [f"{'':{w}}  {'skillcell':{v}}  paper", f"{'-' * w}  {'-' * v}  -----"]
     lines += [f"{a:{w}}  {b:{v}}  {c}" for a, b, c in rows]
     for f in report["failures"]:
         lines.append(f"  failed: validation problem {f['problem']}: {f['reason']}")
+    for f in hb["failures"] if hb is not None else []:
+        lines.append(f"  Hb-lfd failed: validation problem {f['problem']}: {f['reason']}")
     for f in report["t_D_s"]["unsolved"]:
         lines.append(f"  no training plan: problem {f['problem']}: {f['reason']}")
     return "\n".join(lines)
