@@ -666,7 +666,7 @@ def _bench_all(args: argparse.Namespace) -> int:
     options = {"train": "the paper's" if args.train is None else args.train,
                "validation": args.validation, "seed": args.seed, "jobs": args.jobs,
                "time_limit": args.time_limit, "skills": args.skills,
-               "baselines": list(args.baselines)}
+               **({"baselines": list(args.baselines)} if args.baselines else {})}
 
     def one(task: str) -> dict:
         report = _bench_task(task, args, out / dict(tasks)[task])

@@ -1,7 +1,7 @@
 """The baselines beside the GTN (issue 17) on Task-1's shipped skill bundles and the emulated arm
 (PyBullet DIRECT): Hb-lfd online solves validation problems physically, planning again from the
 observed state, and reports its planning time; a time limit too small fails with its reason; the
-benchmark's report and table carry it and the report schema accepts it."""
+benchmark's report, its table and the bench summary carry it, and the schemas accept it."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
 from skillcell.placement import rest_pose
-from skillcell.planning import baselines, benchmark
+from skillcell.planning import baselines, benchmark, summary
 from skillcell.planning.explain import explain_search
 from skillcell.planning.problems import draw_problem, goal_reached
 from skillcell.plugins import load_driver, load_planner, load_skill
@@ -133,6 +133,16 @@ def test_the_report_and_table_carry_hb_lfd_beside_the_gtn():
     bad["baselines"]["hb-lfd"]["success_rate"] = 2.0
     with pytest.raises(SkillcellError, match="success_rate"):
         validate(bad, "bench-report")
+
+
+def test_the_bench_summary_lists_hb_lfd_beside_the_gtn(tmp_path):
+    entry = {"task": "task1", "cell": CELL.name, "status": "ok", "report": _report(),
+             "seconds": 1.0, "paper": summary.paper_figures(CELL.name)}
+    result = summary.combine([entry], {"baselines": ["hb-lfd"]})
+    summary.save(result, tmp_path)   # checked against both schemas
+    text = summary.markdown_table(summary.load([tmp_path / "report.json"]))
+    assert "Hb-lfd online 50 % of 2 (GTN 100 %)" in text and "(15 x the GTN's)" in text
+    assert "- task1 (scrabble-task1): Hb-lfd: validation problem 1: no plan" in text
 
 
 def test_an_unknown_baseline_is_refused_by_name(tmp_path):

@@ -215,6 +215,7 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
                      for f in e["report"]["t_D_s"]["unsolved"]]
     if failures:
         lines += ["", "Failures:", "", *failures]
+    lines += _baselines(summary)
     redrawn = []
     for e in summary["tasks"]:
         g = e.get("report", {}).get("goals_out_of_reach", {})
@@ -223,6 +224,30 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
     if redrawn:
         lines += ["", "Goals drawn out of the scripts' reach, redrawn:", "", *redrawn]
     return "\n".join(lines)
+
+
+def _baselines(summary: Mapping[str, Any]) -> list[str]:
+    """Markdown lines for the baselines the tasks ran (``bench --baselines``), each beside the
+    GTN's figures of the same run, and their failures; none if no task ran one."""
+    rows, failures = [], []
+    for e in summary["tasks"]:
+        hb = e.get("report", {}).get("baselines", {}).get("hb-lfd")
+        if hb is None:
+            continue
+        ratio = hb.get("planning_ratio_to_gtn")
+        t_v = hb["t_V_s"]
+        rows.append(f"- {_name(e)}: Hb-lfd online {100 * hb['success_rate']:.0f} % of "
+                    f"{hb['validation']} (GTN {100 * e['report']['success_rate']:.0f} %), "
+                    f"planning {_duration(t_v['planning']['median'])} per problem median"
+                    + (f" ({ratio:.0f} x the GTN's)" if ratio is not None else "")
+                    + f", {_duration(t_v['with_execution']['median'])} with execution; time "
+                    f"limit {hb['time_limit_s']:.3g} s ({hb['time_limit_rule']})")
+        failures += [f"- {_name(e)}: Hb-lfd: validation problem {f['problem']}: {f['reason']}"
+                     for f in hb["failures"]]
+    if not rows:
+        return []
+    return ["", "Baselines on the same validation problems:", "", *rows,
+            *(["", "Baseline failures:", "", *failures] if failures else [])]
 
 
 def can_plot() -> bool:
