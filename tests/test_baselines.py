@@ -62,8 +62,8 @@ def test_a_letter_knocked_over_is_seen_and_solved_by_planning_again(rig):
 
     def fault(skill: str, cycle: int) -> None:   # put down standing, then knocked over lying
         if skill == "Reset" and cycle == 300 and not knocked:
-            where = problem.initial["letter"]
-            motion.driver.move_object("letter", rest_pose(LETTER, np.r_[where[:2], 0.05], "lying", 0.5))
+            where = np.r_[problem.initial["letter"][:2], 0.05]
+            motion.driver.move_object("letter", rest_pose(LETTER, where, "lying", 0.5))
             knocked.append(cycle)
 
     episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, 5.0,
@@ -108,7 +108,7 @@ def _report() -> dict:
     """A task report with an Hb-lfd section, of the shapes ``benchmark.run`` writes."""
     stats = {"median": 0.02, "p99": 0.03, "max": 0.03}
     hb = {"planner": "hybrid search online", "time_limit_s": 2.0, "time_limit_rule": "100 x",
-          "validation": 2, "success_rate": 0.5, "planning_ratio_to_gtn": 15.0,
+          "validation": 2, "success_rate": 0.5, "planning_ratio_to_gtn": 15.0, "solved_by_both": 1,
           "t_V_s": {"planning": {"median": 0.3, "p99": 0.4, "max": 0.4},
                     "with_execution": {"median": 20.0, "p99": 21.0, "max": 21.0}},
           "searches": stats, "expanded": stats, "episodes": "hb-lfd-episodes.json",
@@ -127,7 +127,8 @@ def test_the_report_and_table_carry_hb_lfd_beside_the_gtn():
     validate(report, "bench-report")
     text = benchmark.table(report)
     assert "Hb-lfd online: success" in text and "50 % of 2" in text
-    assert "300.0 ms median (15 x GTN's)" in text and "2.00 s per problem" in text
+    assert "300.0 ms median (15 x GTN's, on the 1 both solved)" in text
+    assert "2.00 s per problem" in text
     assert "Hb-lfd failed: validation problem 1: no plan" in text
     bad = copy.deepcopy(report)
     bad["baselines"]["hb-lfd"]["success_rate"] = 2.0
@@ -141,7 +142,8 @@ def test_the_bench_summary_lists_hb_lfd_beside_the_gtn(tmp_path):
     result = summary.combine([entry], {"baselines": ["hb-lfd"]})
     summary.save(result, tmp_path)   # checked against both schemas
     text = summary.markdown_table(summary.load([tmp_path / "report.json"]))
-    assert "Hb-lfd online 50 % of 2 (GTN 100 %)" in text and "(15 x the GTN's)" in text
+    assert "Hb-lfd online 50 % of 2 (GTN 100 %)" in text
+    assert "(15 x the GTN's on the 1 problems both solved)" in text
     assert "- task1 (scrabble-task1): Hb-lfd: validation problem 1: no plan" in text
 
 

@@ -102,7 +102,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
     report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed)}
     if baseline_planners.HB_LFD in baselines:
-        limit = baseline_planners.time_limit([e.planning_s for e in episodes])
+        limit = baseline_planners.time_limit(_solution_times(episodes))
         runs = _run_jobs(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed), _solve_hb_lfd,
                          validation, seed, jobs, progress, baseline_planners.HB_LFD)
         name = f"{baseline_planners.HB_LFD}-episodes.json"
@@ -176,18 +176,27 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
     }
 
 
+def _solution_times(episodes: list[Episode]) -> list[float]:
+    """The GTN's planning time (s) per problem it solved, or per problem if it solved none."""
+    return [e.planning_s for e in episodes if e.success] or [e.planning_s for e in episodes]
+
+
 def _hb_lfd_report(runs: list[Episode], limit: float, gtn_episodes: list[Episode],
                    episodes_file: str) -> dict[str, Any]:
     """Hb-lfd online's part of the report: its time limit and rule, success, times, effort and
-    failures, and its planning time against the GTN's on the same problems."""
+    failures, and its planning time against the GTN's: the median ratio per problem, over the
+    problems both solved (``runs`` and ``gtn_episodes`` in the same problem order)."""
     searches = [e.decisions for e in runs]
-    gtn_median = float(np.median([e.planning_s for e in gtn_episodes])) if gtn_episodes else 0.0
-    own_median = float(np.median([e.planning_s for e in runs])) if runs else 0.0
+    times = _solution_times(gtn_episodes)
+    gtn_median = float(np.median(times)) if times else 0.0
+    both = [(b.planning_s, g.planning_s) for b, g in zip(runs, gtn_episodes, strict=True)
+            if b.success and g.success and g.planning_s > 0]
     return {
         "planner": "the hybrid search online, planning again from the observed state",
         "time_limit_s": limit,
         "time_limit_rule": (f"{baseline_planners.RATIO:g} x the GTN's median planning time per "
-                            f"problem in this run ({1e3 * gtn_median:.1f} ms), at least "
+                            f"problem it solved in this run ({1e3 * gtn_median:.1f} ms; of all "
+                            "if it solved none), at least "
                             f"{baseline_planners.FLOOR_S:g} s; shared by a problem's searches "
                             f"(at most {baseline_planners.SEARCHES})"),
         "validation": len(runs),
@@ -199,7 +208,8 @@ def _hb_lfd_report(runs: list[Episode], limit: float, gtn_episodes: list[Episode
         "searches": _stats([len(d) for d in searches]),
         "expanded": _stats([r["expanded"] for d in searches for r in d
                             if r["expanded"] is not None]),
-        "planning_ratio_to_gtn": own_median / gtn_median if gtn_median > 0 else None,
+        "planning_ratio_to_gtn": float(np.median([b / g for b, g in both])) if both else None,
+        "solved_by_both": len(both),
         "episodes": episodes_file,
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in runs if not e.success],
@@ -246,7 +256,8 @@ def table(report: dict[str, Any]) -> str:
              "100 x GTN's solution time"),
             ("Hb-lfd online: t_V, planning",
              f"{hb['t_V_s']['planning']['median'] * 1e3:.1f} ms median"
-             + (f" ({ratio:.0f} x GTN's)" if ratio is not None else ""), "about 100 x GTN's"),
+             + (f" ({ratio:.2g} x GTN's, on the {hb['solved_by_both']} both solved)"
+                if ratio is not None else ""), "about 100 x GTN's"),
             ("Hb-lfd online: t_V, with execution",
              f"{hb['t_V_s']['with_execution']['median']:.1f} s median", ""),
             ("Hb-lfd online: success",

@@ -239,7 +239,8 @@ def _baselines(summary: Mapping[str, Any]) -> list[str]:
         rows.append(f"- {_name(e)}: Hb-lfd online {100 * hb['success_rate']:.0f} % of "
                     f"{hb['validation']} (GTN {100 * e['report']['success_rate']:.0f} %), "
                     f"planning {_duration(t_v['planning']['median'])} per problem median"
-                    + (f" ({ratio:.0f} x the GTN's)" if ratio is not None else "")
+                    + (f" ({ratio:.2g} x the GTN's on the {hb['solved_by_both']} problems both "
+                       "solved)" if ratio is not None else "")
                     + f", {_duration(t_v['with_execution']['median'])} with execution; time "
                     f"limit {hb['time_limit_s']:.3g} s ({hb['time_limit_rule']})")
         failures += [f"- {_name(e)}: Hb-lfd: validation problem {f['problem']}: {f['reason']}"
