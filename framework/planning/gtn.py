@@ -188,6 +188,11 @@ class GTN:
     def nodes(self) -> list[str]:
         return sorted({e.source for e in self.edges} | {e.target for e in self.edges})
 
+    def modes(self, source: str, target: str) -> int:
+        """How many modes edge ``source -> target`` has (0 if there is no such edge)."""
+        edge = self._edge.get((source, target))
+        return len(edge.modes) if edge else 0
+
     @property
     def n_tpgmms(self) -> int:
         return sum(len(e.params) + len(e.entities) + len(e.gates) for e in self.edges)

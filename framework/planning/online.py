@@ -122,8 +122,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.reason = "; ".join(missing) or None
             if episode.success:
                 break
-            episode.decisions[-1]["goal_not_met"] = episode.reason   # decide again without this end
-            passed_over.append(tried)
+            episode.decisions[-1]["goal_not_met"] = episode.reason   # decide again without the end
+            passed_over += [(tried[0], END, m) for m in range(gtn.modes(tried[0], END))]
             continue
         skill = decision.skill
         why = refusal(cell, cell.skill(skill), decision.chosen.free, state)
