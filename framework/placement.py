@@ -44,7 +44,7 @@ def wrap(angle: float) -> float:
 
 def round_about_z(obj: ObjectSpec) -> bool:
     """Whether ``obj`` looks the same turned by any angle about its own z axis: every part a
-    cylinder on that axis (a peg)."""
+    cylinder on that axis (a pin)."""
     if any(part.kind != "cylinder" for part in obj.parts):   # first: the goal test asks often
         return False
     for part in obj.parts:
@@ -176,6 +176,13 @@ def crowding(cell: Cell, name: str, point: np.ndarray, poses: dict[str, np.ndarr
         if not under and _apart(mine, footprint(cell.objects[other], pose[3:]) + pose[:2]) < clearance:
             out.append(other)
     return out
+
+
+def in_the_way(cell: Cell, name: str, pose: np.ndarray, poses: dict[str, np.ndarray]) -> list[str]:
+    """The objects of ``poses`` that object ``name`` at rest at ``pose`` (7,) would crowd
+    (:func:`crowding` at the point under its bottom)."""
+    bottom = np.r_[pose[:2], pose[2] + cell.objects[name].extent_z(pose[3:])[0]]
+    return crowding(cell, name, bottom, {**poses, name: pose})
 
 
 def footprint(obj: ObjectSpec, orientation: np.ndarray) -> np.ndarray:

@@ -84,7 +84,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
                              f"{', '.join(baseline_planners.BASELINES)})")
     out.mkdir(parents=True, exist_ok=True)
-    driver = load_driver(cell)   # training goals settled as the validation ones are (a cap on a peg
+    driver = load_driver(cell)   # training goals settled as the validation ones are (an object put on another
     try:                         # slides down over it): the search's goal test is the same
         problems = generate_problems(cell, "training", train, seed, driver)
     finally:

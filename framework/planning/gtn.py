@@ -9,7 +9,7 @@ TP-GMMs (eq. 4) over what follows ``a_k`` when ``a_l`` comes next:
   objects, ``a_l``'s free parameters and ``a_l``'s objects in the goal;
 - a *gate* per other object of the goal: its pose in the frame of its goal, one component per
   mode, fitted where every plan of the mode had it at its goal and open (uninformative) where
-  not: a skill is taken only when the objects its plans had finished are (the letter a stack
+  not: a skill is taken only when the objects its plans had finished are (the object a stack
   stands on in place before the next is picked). Gates count in the score, not in the density.
 
 A skill that involves no object (a reset) is judged by the end effector's pose and gap (8,) in
@@ -65,7 +65,7 @@ from skillcell.models.gaussians import oas_shrunk
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
 from skillcell.planning.problems import Problem, unmet
-from skillcell.planning.scoring import GATE, CompiledEdges, FrameRef
+from skillcell.planning.scoring import GATE, CompiledEdges, FrameRef, gate_names
 from skillcell.planning.search import Plan
 from skillcell.skills.parameters import carried_object
 from skillcell.skills.symmetry import variants
@@ -261,7 +261,7 @@ class GTN:
             i, m = compiled.options[o]
             e = compiled.edges[i]
             slots = compiled.slots_of_option[o]
-            names = [*e.entities, *(f"{g} {GATE}" for g in e.gates)]
+            names = [*e.entities, *gate_names(e)]
             entities = {n: confidences[s] for n, s in zip(names, slots, strict=True)}
             frames = {n: scored.free[f] for n, f in compiled.free_of_option[o].items()}
             options.append(Option(e.source, e.target, m, e.modes[m], scores[o], entities, densities[o],

@@ -94,12 +94,12 @@ class CompiledEdges:
             self.free_of_option.append({name: free_at.setdefault((i, name, m), len(free_at))
                                         for name in e.params})
             self.slots_of_option.append([entity_at.setdefault((i, entity, m), len(entity_at))
-                                         for entity in (*e.entities, *_gates(e))])
+                                         for entity in (*e.entities, *gate_names(e))])
         # every option judges at least one entity, its slots numbered in turn, gates last
         self.first_slot = np.array([slots[0] for slots in self.slots_of_option], dtype=int)
         self.dense = np.ones(len(entity_at), bool)   # the slots the density counts: not gates
         for (i, entity, _), slot in entity_at.items():
-            self.dense[slot] = entity not in _gates(self.edges[i])
+            self.dense[slot] = entity not in gate_names(self.edges[i])
         self.n_free = len(free_at)
         params, entities = {}, {}
         for i, e in enumerate(self.edges):
@@ -107,7 +107,7 @@ class CompiledEdges:
                 for c in range(len(e.modes)):   # component m is mode m's
                     rows = params.setdefault((t.model.dim, len(t.frames)), [])
                     rows.append((t, c, [at[r] for r in t.frames], free_at[(i, name, c)]))
-            for entity, t in [*e.entities.items(), *zip(_gates(e), e.gates.values(), strict=True)]:
+            for entity, t in [*e.entities.items(), *zip(gate_names(e), e.gates.values(), strict=True)]:
                 for c, m in enumerate(t.modes):
                     frames = [len(at) + free_at[(i, r[1], m)] if r[0] == "free" else at[r] for r in t.frames]
                     rows = entities.setdefault((t.model.dim, len(t.frames), entity), [])
@@ -162,7 +162,7 @@ class CompiledEdges:
         return n / sums * (np.minimum.reduceat(kept, self.first_slot) >= TINY)
 
 
-def _gates(edge) -> list[str]:
+def gate_names(edge) -> list[str]:
     """The slot names of an edge's gates: ``"<object> (in place)"``, the object's state judged."""
     return [f"{g} {GATE}" for g in edge.gates]
 

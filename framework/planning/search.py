@@ -33,7 +33,7 @@ from skillcell.config import Cell, Skill
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.models.frames import Frame, Layout
-from skillcell.placement import crowding, resting_on, stance_of, surface_below
+from skillcell.placement import crowding, in_the_way, resting_on, stance_of, surface_below
 from skillcell.planning.admissible import crowded_target, moves_a_load
 from skillcell.planning.problems import POSITION_TOL, goal_reached, unmet
 from skillcell.skills.bundle import SkillBundle
@@ -216,8 +216,7 @@ class HybridSearch:
         for o, pose in goal.items():
             if not unmet_for(self.cell, state, o, pose):
                 continue
-            bottom = np.r_[pose[:2], pose[2] + self.cell.objects[o].extent_z(pose[3:])[0]]
-            blocking += len(crowding(self.cell, o, bottom, {**state.objects, o: pose}))
+            blocking += len(in_the_way(self.cell, o, pose, state.objects))
         return len(unmet) + ASIDE * blocking
 
     def successors(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
@@ -306,9 +305,7 @@ def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
         return 0 if under not in goal or under in seen else 1 + level(under, (*seen, o))
 
     def first(o: str) -> list[str]:   # what goes before o: its support, then what is in its way
-        pose = goal[o]
-        bottom = np.r_[pose[:2], pose[2] + cell.objects[o].extent_z(pose[3:])[0]]
-        crowded = crowding(cell, o, bottom, {**state.objects, o: pose})
+        crowded = in_the_way(cell, o, goal[o], state.objects)
         return [p for p in [below.get(o), *crowded] if p in goal and level(p) <= level(o)]
 
     def add(o: str, seen: tuple[str, ...] = ()) -> None:
