@@ -29,7 +29,7 @@ from skillcell.execution.trial import pose_error, run_learned, settle
 from skillcell.models.frames import normalize_quaternion
 from skillcell.planning.admissible import refusal
 from skillcell.planning.gtn import END, GTN, START
-from skillcell.planning.problems import Problem, goal_reached
+from skillcell.planning.problems import POSITION_TOL, Problem, goal_reached, unmet
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
@@ -42,6 +42,8 @@ LOOKAHEAD_ROOM = 0.15   # rad from every joint limit that is enough for a skill 
                         # from a prediction)
 FINGER_TURN = 20.0     # degrees the hand may turn while its fingers move
 FINGER_SPEED = 0.01    # m/s of commanded gap: the fingers move
+AT_OBJECT = 0.06       # m from an object's frame: the fingers there may touch it
+AGAIN = 1        # times a skill is done again from a state it led back to (after the same skill)
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
 
@@ -61,11 +63,13 @@ class Episode:
     skills: list[str] = field(default_factory=list)
     planning_s: float = 0.0
     total_s: float = 0.0
+    completion: dict[str, Any] | None = None   # where a search took over from the GTN, and why
 
     def to_dict(self) -> dict[str, Any]:
         return {"problem": self.problem.to_dict(), "success": self.success, "reason": self.reason,
                 "skills": self.skills, "planning_s": self.planning_s, "total_s": self.total_s,
-                "decisions": self.decisions}
+                "decisions": self.decisions,
+                **({"completion": self.completion} if self.completion else {})}
 
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
@@ -98,15 +102,20 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     episode = Episode(problem, False, None)
     node = START
     passed_over: list[tuple[str, str, int]] = []   # tried at this state: unreachable, a false end, no change
+    been: list[tuple[str, CellState, tuple[str, str, int]]] = []   # node, state, a skill done there
     if max_steps is None:
         max_steps = max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
     for _ in range(max_steps):
         if before_decision is not None:
             before_decision()
         hooks.call("state_received", cell=name, state=state_message(state, -1, False))
-        decision = gtn.decide(node, state, problem.goal, exclude=passed_over)
+        seen = [t for n, s, t in been if n == node and same_state(cell, s, state)]
+        done_here = sorted({t for t in seen if seen.count(t) > AGAIN})
+        decision = gtn.decide(node, state, problem.goal, exclude=passed_over + done_here)
         episode.planning_s += decision.seconds
         record = decision.to_dict()
+        if done_here:
+            record["been_here"] = [list(t) for t in done_here]
         episode.decisions.append(record)
         hooks.call("decision_made", cell=name, decision=record)
         if decision.recovery is not None:
@@ -163,6 +172,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             passed_over.append(tried)
         else:
             passed_over = []
+            been += [(node, state, (tried[0], skill, m)) for m in range(gtn.modes(tried[0], skill))]
         node, state = skill, outcome.observed
     else:
         episode.reason = f"no end after {max_steps} skills"
@@ -190,11 +200,12 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
     least distance (rad) of a joint from its limit along their references, ``-inf`` if one is
     unreachable, ``inf`` if none follows.
 
-    What it is for: the hand turns no more than ``FINGER_TURN`` while the fingers move (a grasp
-    closing on a spinning hand knocks the object away, as a reference turned the long way round
-    into its grasp does); an object held from the start moves with the hand until the fingers
-    open, and so must end within ``HELD_ERROR`` of where the skill's effect model puts it (a
-    reference from the gripper's other variant turns it a half-turn off). What follows: the
+    What it is for: the hand turns no more than ``FINGER_TURN`` while the fingers move at an
+    object (a grasp closing on a spinning hand knocks the object away, as a reference turned the
+    long way round into its grasp does; fingers shaped on the way there touch nothing); an
+    object held from the start moves with the hand until the fingers open, and so must end
+    within ``HELD_ERROR`` of where the skill's effect model puts it (a reference from the
+    gripper's other variant turns it a half-turn off). What follows: the
     state after the skill as its effect model predicts it, the arm where the reference ends (its
     joints, pose and gap; holding if the fingers are closed past half-way), the skill the planner
     then chooses, and its references solved from there
@@ -206,9 +217,10 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
     predicted = bundles[skill].predict_effect(state, cell.robot.base,
                                               {p.name: frames[p.name] for p in spec.free})
     held = _held(state, spec.objects)
+    at = np.array([p[:3] for p in state.objects.values()]).reshape(-1, 3)
 
     def valid(x: np.ndarray) -> bool:
-        if _turn_while_fingers_move(x, bundles[skill].trajectory.dt) > FINGER_TURN:
+        if _turn_while_fingers_move(x, bundles[skill].trajectory.dt, at) > FINGER_TURN:
             return False
         if held is None:
             return True
@@ -247,10 +259,12 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
     return valid, (room if depth > 0 else None)
 
 
-def _turn_while_fingers_move(x: np.ndarray, dt: float) -> float:
+def _turn_while_fingers_move(x: np.ndarray, dt: float, objects: np.ndarray) -> float:
     """Degrees the hand turns in a reference ``x`` (T, 8) between rows where the commanded gap
-    moves faster than ``FINGER_SPEED``."""
-    moving = np.abs(np.diff(x[:, 7])) > FINGER_SPEED * dt
+    moves faster than ``FINGER_SPEED`` with the hand within ``AT_OBJECT`` of one of the positions
+    ``objects`` (N, 3), in the world."""
+    near = (np.linalg.norm(x[:, None, :3] - objects[None], axis=2) <= AT_OBJECT).any(axis=1)
+    moving = (np.abs(np.diff(x[:, 7])) > FINGER_SPEED * dt) & (near[1:] | near[:-1])
     if not moving.any():
         return 0.0
     q = x[:, 3:7] / np.linalg.norm(x[:, 3:7], axis=1, keepdims=True)
@@ -261,6 +275,13 @@ def _turn_while_fingers_move(x: np.ndarray, dt: float) -> float:
 def _pose(x: np.ndarray) -> np.ndarray:
     """The end-effector pose (7,) of a reference's row (8,), its quaternion made unit."""
     return np.r_[x[:3], normalize_quaternion(x[3:7])]
+
+
+def same_state(cell: Cell, a: CellState, b: CellState) -> bool:
+    """Whether ``a`` and ``b`` are one state within the goal test's tolerances: every object
+    (:func:`~skillcell.planning.problems.unmet`), the hand's position, the grasp."""
+    return (a.grasped == b.grasped and float(np.linalg.norm(a.ee[:3] - b.ee[:3])) <= POSITION_TOL
+            and not unmet(cell, b.objects, a.objects))
 
 
 def _unchanged(before: CellState, after: CellState) -> bool:
