@@ -5,7 +5,9 @@ involve, so neither could foresee the harm).
 - moving an object that carries another the skill does not involve (it would carry it off or
   tip it over);
 - putting the carried object down where it would overlap another object that is not under the
-  point (:func:`~skillcell.placement.crowding`).
+  point (:func:`~skillcell.placement.crowding`);
+- a scripted skill that starts with the hand empty while it holds an object, or one that starts
+  carrying an object the hand does not hold (:func:`~skillcell.config.held_at_start`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from skillcell.config import Cell, Skill
+from skillcell.config import Cell, Skill, held_at_start
 from skillcell.placement import crowding, resting_on
 from skillcell.skills.parameters import carried_object
 from skillcell.state import CellState
@@ -42,7 +44,24 @@ def crowded_target(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
     return None
 
 
+def wrong_hand(skill: Skill, state: CellState) -> str | None:
+    """Why the hand at ``state`` cannot start scripted ``skill``: it holds an object where the
+    script starts empty-handed, or not the one the script carries (the held object is the one
+    nearest the hand); None for a skill without a script."""
+    if skill.demo is None:
+        return None
+    needs = held_at_start(skill)
+    holds = (min(state.objects, key=lambda o: float(np.linalg.norm(state.objects[o][:3]
+                                                                   - state.ee[:3])))
+             if state.grasped and state.objects else None)
+    if needs is None and holds is not None:
+        return f"the hand holds {holds}; {skill.name} starts with an empty hand"
+    if needs is not None and holds != needs:
+        return f"{skill.name} carries {needs}, which the hand does not hold"
+    return None
+
+
 def refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState) -> str | None:
     """Why ``skill`` with ``free`` may not run at ``state`` (see the module), or None."""
-    return (moves_a_load(skill, resting_on(cell, state.objects))
+    return (wrong_hand(skill, state) or moves_a_load(skill, resting_on(cell, state.objects))
             or crowded_target(cell, skill, free, state))
