@@ -405,6 +405,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--baselines", default="", metavar="NAMES",
                        help="baselines run after the GTN on the same validation problems, comma "
                             "separated: hb-lfd (the hybrid search online); default none")
+    bench.add_argument("--completion", type=float, metavar="S",
+                       help="where the GTN stops short of a validation goal, the hybrid search "
+                            "takes over for up to S s (reported beside the GTN's own success); "
+                            "default off")
     bench.add_argument("--json", type=Path, help="also write the report here")
     bench.add_argument("--quiet", action="store_true", help="no progress bars")
     bench.set_defaults(run=_bench)
@@ -649,6 +653,7 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
     return benchmark.run(cell, bundles, out, train=train, validation=args.validation,
                          seed=args.seed, jobs=args.jobs, time_limit=args.time_limit,
                          progress=not args.quiet, baselines=args.baselines,
+                         completion=args.completion,
                          extra={"skills_from": args.skills, "t_skills_s": t_skills})
 
 
@@ -666,7 +671,8 @@ def _bench_all(args: argparse.Namespace) -> int:
     options = {"train": "the paper's" if args.train is None else args.train,
                "validation": args.validation, "seed": args.seed, "jobs": args.jobs,
                "time_limit": args.time_limit, "skills": args.skills,
-               **({"baselines": list(args.baselines)} if args.baselines else {})}
+               **({"baselines": list(args.baselines)} if args.baselines else {}),
+               **({"completion_s": args.completion} if args.completion is not None else {})}
 
     def one(task: str) -> dict:
         report = _bench_task(task, args, out / dict(tasks)[task])

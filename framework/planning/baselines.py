@@ -58,10 +58,24 @@ def solve_with_search(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle
     plan and its effort or why there was none, the skills executed and why the plan was left)."""
     t0 = time.perf_counter()
     motion.driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
-    state = settle(motion)
-    home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
+    settle(motion)
     episode = Episode(problem, False, None)
-    node = START
+    search_on(cell, search, bundles, motion, episode, START, limit, seed=seed, searches=searches,
+              max_steps=max_steps, on_cycle=on_cycle)
+    episode.total_s = time.perf_counter() - t0
+    return episode
+
+
+def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motion: MotionPath,
+              episode: Episode, node: str, limit: float, *, seed: int = 0,
+              searches: int = SEARCHES, max_steps: int = online.MAX_STEPS,
+              on_cycle: Callable[[str, int], None] | None = None) -> None:
+    """Go on with ``episode`` from the arm's current state (after skill ``node``) by searching and
+    executing as :func:`solve_with_search` does, until ``episode.planning_s`` reaches ``limit``
+    s or ``episode.skills`` ``max_steps``; sets its outcome, appends its decision records."""
+    problem = episode.problem
+    state = motion.driver.state()
+    home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
     for k in range(searches):
         missing = goal_reached(cell, state, problem.goal, home)
         if not missing:
@@ -106,8 +120,6 @@ def solve_with_search(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle
         episode.reason = None if episode.success else (
             f"goal not reached after {searches} searches ({'; '.join(missing)}); last plan left: "
             f"{episode.decisions[-1]['left_plan'] or 'it ended short of the goal'}")
-    episode.total_s = time.perf_counter() - t0
-    return episode
 
 
 def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath, plan: Plan,

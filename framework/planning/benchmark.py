@@ -25,6 +25,7 @@ from skillcell.config import Cell, load_cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
 from skillcell.planning import baselines as baseline_planners
+from skillcell.planning.completion import solve_completed
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.gtn import GTN
 from skillcell.planning.online import Episode, solve_online
@@ -42,23 +43,28 @@ PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
 _WORKER: dict[str, Any] = {}
 
 
-def _init_validation(cell_path: str, model_path: str, bundles: Mapping[str, SkillBundle]) -> None:
-    from skillcell.plugins import load_driver
+def _init_validation(cell_path: str, model_path: str, bundles: Mapping[str, SkillBundle],
+                     completion: float | None, seed: int) -> None:
     cell = load_cell(cell_path)
     model = load_planner(cell, "online", bundles).load(model_path)
-    _WORKER.update(cell=cell, gtn=model, bundles=bundles, motion=MotionPath(cell.robot, load_driver(cell)))
+    search = (load_planner(cell, "search", bundles, time_limit=completion, seed=seed)
+              if completion is not None else None)
+    _WORKER.update(cell=cell, gtn=model, bundles=bundles, search=search, limit=completion,
+                   seed=seed, motion=MotionPath(cell.robot, load_driver(cell)))
 
 
 def _validate(job: tuple[int, int]) -> Episode:
     index, seed = job
     w = _WORKER
     problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
+    if w["search"] is not None:
+        return solve_completed(w["cell"], w["gtn"], w["search"], w["bundles"], w["motion"],
+                               problem, limit=w["limit"], seed=w["seed"])
     return solve_online(w["cell"], w["gtn"], w["bundles"], w["motion"], problem)
 
 
 def _init_hb_lfd(cell_path: str, bundles: Mapping[str, SkillBundle], limit: float,
                  seed: int) -> None:
-    from skillcell.plugins import load_driver
     cell = load_cell(cell_path)
     _WORKER.update(cell=cell, bundles=bundles, limit=limit, seed=seed,
                    search=load_planner(cell, "search", bundles, time_limit=limit, seed=seed),
@@ -75,10 +81,13 @@ def _solve_hb_lfd(job: tuple[int, int]) -> Episode:
 
 def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
         seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True,
-        extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = ()) -> dict[str, Any]:
+        extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = (),
+        completion: float | None = None) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``).
     ``baselines`` (names in :data:`~skillcell.planning.baselines.BASELINES`) are run after the
-    GTN on the same validation problems and reported under ``baselines``."""
+    GTN on the same validation problems and reported under ``baselines``. With ``completion``
+    (s), the search takes over where the GTN stops, for at most that long per problem
+    (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own."""
     unknown = [b for b in baselines if b not in baseline_planners.BASELINES]
     if unknown:
         raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
@@ -98,9 +107,12 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     gtn = planner.learn(plans, {"dataset": "plans.json", "seed": seed})
     t_l = time.perf_counter() - t0
     gtn.save(out / "gtn.json")
-    episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, jobs, progress)
+    episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, jobs, progress,
+                               completion)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
     report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed)}
+    if completion is not None:
+        report["completion"] = _completion_report(episodes, completion)
     if baseline_planners.HB_LFD in baselines:
         limit = baseline_planners.time_limit(_solution_times(episodes))
         runs = _run_jobs(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed), _solve_hb_lfd,
@@ -113,10 +125,13 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     return report
 
 
-def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle], count: int, seed: int,
-                    jobs: int, progress: bool) -> list[Episode]:
-    return _run_jobs(_init_validation, (str(cell.path), str(model), dict(bundles)), _validate,
-                     count, seed, jobs, progress, "validation")
+def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle], count: int,
+                    seed: int, jobs: int, progress: bool,
+                    completion: float | None = None) -> list[Episode]:
+    """Validation problems ``0 .. count - 1`` of ``seed`` solved with the GTN file ``model``
+    (and the search after it, with ``completion`` s), in problem order."""
+    return _run_jobs(_init_validation, (str(cell.path), str(model), dict(bundles), completion,
+                                        seed), _validate, count, seed, jobs, progress, "validation")
 
 
 def _run_jobs(init: Any, args: tuple, solve: Any, count: int, seed: int, jobs: int, progress: bool,
@@ -150,7 +165,8 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
             seed: int) -> dict:
     per_problem = [s.plan.seconds for s in dataset.solved if s.plan is not None]
     expanded = [s.plan.expanded for s in dataset.solved if s.plan is not None]
-    t_e = [d["t_ms"] for e in episodes for d in e.decisions]
+    t_e = [d["t_ms"] for e in episodes for d in e.decisions if "planner" not in d]
+    alone = [e.success and e.completion is None for e in episodes]   # the GTN without a search
     return {
         "cell": cell.name, "seed": seed, "skillcell_version": __version__,
         "train": len(dataset.solved), "validation": len(episodes),
@@ -170,7 +186,26 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
         "goals_out_of_reach": {   # drawn, found out of the scripts' reach, redrawn (problems.py)
             "training": sum(len(s.problem.unreachable) for s in dataset.solved),
             "validation": sum(len(e.problem.unreachable) for e in episodes)},
+        "success_rate": float(np.mean(alone)) if episodes else 0.0,
+        "failures": [{"problem": e.problem.index,
+                      "reason": e.completion["gtn_reason"] if e.completion else e.reason,
+                      "skills": e.skills[:e.completion["after_skills"]] if e.completion
+                      else e.skills}
+                     for e, ok in zip(episodes, alone, strict=True) if not ok],
+    }
+
+
+def _completion_report(episodes: list[Episode], limit: float) -> dict[str, Any]:
+    """The search's part where it took over from the GTN: how often, the success of the two
+    together, their planning times and the failures left."""
+    taken = [e for e in episodes if e.completion is not None]
+    return {
+        "search_limit_s": limit,
+        "used": len(taken),
+        "solved_by_search": sum(e.success for e in taken),
         "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
+        "t_V_s": {"planning": _stats([e.planning_s for e in episodes]),
+                  "with_execution": _stats([e.total_s for e in episodes])},
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in episodes if not e.success],
     }
@@ -248,6 +283,12 @@ def table(report: dict[str, Any]) -> str:
     if any(dropped.values()):
         rows.append(("goals drawn out of reach, redrawn", f"{dropped['training']} training, "
                      f"{dropped['validation']} validation", ""))
+    done = report.get("completion")
+    if done is not None:
+        rows.append(("success, the search completing the GTN",
+                     f"{100 * done['success_rate']:.0f} % of {report['validation']} (search in "
+                     f"{done['used']}, solved {done['solved_by_search']}; "
+                     f"{done['search_limit_s']:g} s each)", ""))
     hb = report.get("baselines", {}).get(baseline_planners.HB_LFD)
     if hb is not None:
         ratio = hb["planning_ratio_to_gtn"]
@@ -269,6 +310,9 @@ def table(report: dict[str, Any]) -> str:
     lines += [f"{a:{w}}  {b:{v}}  {c}" for a, b, c in rows]
     for f in report["failures"]:
         lines.append(f"  failed: validation problem {f['problem']}: {f['reason']}")
+    for f in done["failures"] if done is not None else []:
+        lines.append(f"  failed, completed by the search too: validation problem {f['problem']}: "
+                     f"{f['reason']}")
     for f in hb["failures"] if hb is not None else []:
         lines.append(f"  Hb-lfd failed: validation problem {f['problem']}: {f['reason']}")
     for f in report["t_D_s"]["unsolved"]:

@@ -78,11 +78,19 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
         verdict = "solved" if e["success"] else f"FAILED: {e['reason']}"
         out.append(f"problem {e['problem']['index']}: {verdict}; {len(e['skills'])} skills, "
                    f"planning {1e3 * e['planning_s']:.1f} ms, {e['total_s']:.1f} s in all")
+        completion = e.get("completion")
         for d in e["decisions"]:
             if "planner" in d:   # a baseline's search (skillcell.planning.baselines)
+                if completion:
+                    out.append(f"  after {completion['after_skills']} skills the GTN could not go "
+                               f"on ({completion['gtn_reason']}): the search takes over")
+                    completion = None
                 out += explain_search(d)
                 continue
             out += explain_decision(d)
+            if "been_here" in d:
+                out.append("    been here before after the same skill: not repeating "
+                           + ", ".join(sorted({t[1] for t in d["been_here"]})))
             if "refused" in d:
                 out.append(f"    refused: {d['refused']}; deciding again without it")
             if "unreachable" in d:

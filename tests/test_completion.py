@@ -1,0 +1,136 @@
+"""Where the GTN cannot go on, the hybrid search takes over from the observed state (GTN completion,
+planning/completion.py), and the online loop does not repeat a skill from a state it has already
+been in after the same skill. Task-1's shipped skill bundles on the emulated arm (PyBullet
+DIRECT); the GTN learned from plans that keep the letter's stance, so a problem that turns the
+letter over is beyond it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skillcell.config import load_cell
+from skillcell.execution.motion import MotionPath
+from skillcell.execution.trial import settle
+from skillcell.placement import stance_of
+from skillcell.planning import benchmark, online
+from skillcell.planning.completion import solve_completed
+from skillcell.planning.dataset import generate
+from skillcell.planning.explain import explain_episodes
+from skillcell.planning.gtn import learn_gtn
+from skillcell.planning.online import pursue, same_state, solve_online
+from skillcell.planning.problems import draw_problem, generate_problems, goal_reached
+from skillcell.plugins import load_driver, load_planner, load_skill
+from skillcell.schema import validate
+from skillcell.state import CellState
+
+ROOT = Path(__file__).resolve().parents[1]
+CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+LETTER = CELL.objects["letter"]
+
+
+def _turns(problem) -> bool:
+    return (stance_of(LETTER, problem.initial["letter"]).name
+            != stance_of(LETTER, problem.goal["letter"]).name)
+
+
+@pytest.fixture(scope="module")
+def rig():
+    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    problems = [p for p in generate_problems(CELL, "training", 16, seed=3) if not _turns(p)]
+    data, _ = generate(CELL, bundles, problems[:6], seed=3, jobs=1, progress=False)
+    gtn = learn_gtn(CELL, data.plans)
+    assert not any(s.startswith("Re_") for s in gtn.nodes)   # it cannot turn the letter over
+    driver = load_driver(CELL)
+    yield gtn, bundles, MotionPath(CELL.robot, driver), data
+    driver.close()
+
+
+def _turning_problem(motion):
+    return next(p for k in range(20)
+                if _turns(p := draw_problem(CELL, "validation", k, 7, motion.driver)))
+
+
+def test_the_search_completes_what_the_gtn_cannot_and_says_where(rig, tmp_path):
+    gtn, bundles, motion, _ = rig
+    problem = _turning_problem(motion)
+    alone = solve_online(CELL, gtn, bundles, motion, problem)
+    assert not alone.success and alone.completion is None
+    search = load_planner(CELL, "search", bundles, seed=0)
+    episode = solve_completed(CELL, gtn, search, bundles, motion, problem, limit=10.0)
+    assert episode.success, episode.reason
+    home = motion.kinematics.fk(np.asarray(CELL.robot.home, float))
+    assert not goal_reached(CELL, motion.driver.state(), problem.goal, home)   # physically there
+    done = episode.completion
+    assert done is not None and done["gtn_reason"] == alone.reason
+    assert done["after_skills"] == len(alone.skills)
+    searches = [d for d in episode.decisions if "planner" in d]
+    assert searches and episode.decisions.index(searches[0]) == len(alone.decisions)
+    assert searches[0]["node"] == done["node"]
+    assert any(s.startswith("Re_") for s in episode.skills[done["after_skills"]:])
+    path = tmp_path / "episodes.json"
+    path.write_text(json.dumps([episode.to_dict()]))
+    assert "the search takes over" in explain_episodes(path)
+
+
+def test_the_report_keeps_the_gtn_success_apart_from_the_completed_one(rig):
+    gtn, bundles, motion, dataset = rig
+    search = load_planner(CELL, "search", bundles, seed=0)
+    problems = [draw_problem(CELL, "validation", k, 7, motion.driver) for k in range(8)]
+    turning = next(p for p in problems if _turns(p))
+    keeping = next(p for p in problems
+                   if not _turns(p) and solve_online(CELL, gtn, bundles, motion, p).success)
+    episodes = [solve_completed(CELL, gtn, search, bundles, motion, p, limit=10.0)
+                for p in (keeping, turning)]
+    assert [e.completion is None for e in episodes] == [True, False]
+    assert all(e.success for e in episodes), [e.reason for e in episodes]
+    report = benchmark._report(CELL, dataset, 1.0, gtn, 0.1, episodes, 7)
+    report["completion"] = benchmark._completion_report(episodes, 10.0)
+    validate(report, "bench-report")
+    assert report["success_rate"] == 0.5   # the GTN's own
+    assert report["failures"][0]["reason"] == episodes[1].completion["gtn_reason"]
+    done = report["completion"]
+    assert (done["used"], done["solved_by_search"], done["success_rate"]) == (1, 1, 1.0)
+    text = benchmark.table(report)
+    assert "success, the search completing the GTN  100 % of 2 (search in 1, solved 1" in text
+
+
+def test_a_state_seen_after_the_same_skill_is_not_left_by_the_same_skill_again(rig):
+    gtn, bundles, motion, _ = rig
+    problem = next(p for k in range(20)
+                   if not _turns(p := draw_problem(CELL, "validation", k, 7, motion.driver)))
+    undone = []
+
+    def undo(skill: str, cycle: int) -> None:   # an operator puts the letter back, every time
+        if skill == "Reset" and cycle == 200:
+            motion.driver.move_object("letter", problem.initial["letter"])
+            undone.append(cycle)
+
+    motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
+    settle(motion)
+    episode = pursue(CELL, gtn, bundles, motion, problem, on_cycle=undo)
+    assert len(undone) == 1 + online.AGAIN and not episode.success
+    again = [d for d in episode.decisions if "been_here" in d]
+    assert again, [d["node"] for d in episode.decisions]
+    for d in again:   # what it did there twice before, it does not do a third time
+        assert d["chosen"] is None or d["chosen"]["skill"] not in {t[1] for t in d["been_here"]}
+    assert "unrecoverable" in episode.reason
+    assert len(episode.skills) < online.MAX_STEPS   # it stopped, it did not go round
+
+
+def test_one_state_within_the_goal_tolerances():
+    pose = np.array([0.5, 0.0, 0.03, 0, 0, 0, 1.0])
+    a = CellState(0.0, np.zeros(7), np.r_[0.3, 0, 0.5, 1.0, 0, 0, 0], 0.08, 0.08, False,
+                  {"letter": pose})
+    b = CellState(1.0, np.ones(7), np.r_[0.305, 0, 0.5, 1.0, 0, 0, 0], 0.08, 0.08, False,
+                  {"letter": pose + np.r_[0.01, 0, 0, 0, 0, 0, 0]})
+    assert same_state(CELL, a, b)
+    far = CellState(1.0, np.ones(7), a.ee, 0.08, 0.08, False,
+                    {"letter": pose + np.r_[0.03, 0, 0, 0, 0, 0, 0]})
+    assert not same_state(CELL, a, far)
+    holding = CellState(1.0, np.ones(7), a.ee, 0.02, 0.0, True, {"letter": pose})
+    assert not same_state(CELL, a, holding)
+
