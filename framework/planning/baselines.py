@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -133,31 +134,57 @@ def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
     for i, step in enumerate(plan.steps):
         if len(episode.skills) >= max_steps:
             return state, node, f"{max_steps} skills run"
-        why = refusal(cell, cell.skill(step.skill), step.free, state)
-        if why is not None:
-            episode.reason = why
-            return state, node, f"{step.skill} refused: {why}"
-        try:
-            valid, room = online.reference_checks(cell, plan_follow(plan, i), bundles, motion,
-                                                  step.skill, state, step.free, online.LOOKAHEAD)
-            cycles = iter(range(10**9))
-            hook = (lambda s=step.skill, c=cycles: on_cycle(s, next(c))) if on_cycle else None
-            outcome = run_learned(cell, bundles[step.skill], motion, step.free, on_cycle=hook,
-                                  valid=valid, room=room, enough=online.LOOKAHEAD_ROOM)
-        except SkillcellError as e:   # its task parameters cannot be set in this state
-            episode.reason = f"{step.skill} could not start: {e.message}"
-            return state, node, episode.reason
-        if outcome.unreachable:   # nothing moved
-            episode.reason = f"{step.skill} unreachable: {outcome.unreachable}"
-            return state, node, episode.reason
+        done = run_step(cell, bundles, motion, step.skill, step.free, state, plan_follow(plan, i),
+                        on_cycle)
+        if done.refused is not None:
+            episode.reason = done.refused
+            return state, node, f"{step.skill} refused: {done.refused}"
+        if done.failed is not None:
+            episode.reason = done.failed
+            return state, node, done.failed
         episode.skills.append(step.skill)
         record["executed"].append(step.skill)
-        state, node = outcome.observed, step.skill
+        state, node = done.observed, step.skill
         off = departure(cell, step.state, state)
         if off is not None:
             episode.reason = f"{step.skill} departed from its prediction: {off}"
             return state, node, episode.reason
     return state, node, None
+
+
+@dataclass(frozen=True)
+class Done:
+    """What became of a skill sent to the arm: the observed state after it, or why it was not
+    done, nothing having moved (``refused`` by the geometry, or ``failed``: it could not start or
+    its reference is out of reach)."""
+
+    observed: CellState | None
+    refused: str | None = None
+    failed: str | None = None
+
+
+def run_step(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath, skill: str,
+             free: Mapping[str, np.ndarray], state: CellState, follow: Follow,
+             on_cycle: Callable[[str, int], None] | None = None) -> Done:
+    """Run ``skill`` with ``free`` from the observed ``state`` as the GTN's loop runs a skill
+    (:func:`~skillcell.planning.online.pursue`): the geometry's refusal, the reference checks
+    with what ``follow`` would do next looked ahead ``LOOKAHEAD`` skills, the learned skill on
+    the arm; ``on_cycle(skill, cycle)`` after every control cycle."""
+    why = refusal(cell, cell.skill(skill), free, state)
+    if why is not None:
+        return Done(None, refused=why)
+    try:
+        valid, room = online.reference_checks(cell, follow, bundles, motion, skill, state, free,
+                                              online.LOOKAHEAD)
+        cycles = iter(range(10**9))
+        hook = (lambda c=cycles: on_cycle(skill, next(c))) if on_cycle else None
+        outcome = run_learned(cell, bundles[skill], motion, free, on_cycle=hook, valid=valid,
+                              room=room, enough=online.LOOKAHEAD_ROOM)
+    except SkillcellError as e:   # its task parameters cannot be set in this state
+        return Done(None, failed=f"{skill} could not start: {e.message}")
+    if outcome.unreachable:   # nothing moved
+        return Done(None, failed=f"{skill} unreachable: {outcome.unreachable}")
+    return Done(outcome.observed)
 
 
 def plan_follow(plan: Plan, i: int) -> Follow:
