@@ -404,7 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="recording to learn from (default cells/demos/<cell>.mcap beside the config)")
     bench.add_argument("--baselines", default="", metavar="NAMES",
                        help="baselines run after the GTN on the same validation problems, comma "
-                            "separated: hb-lfd (the hybrid search online); default none")
+                            "separated: hb-lfd (the hybrid search online), mlp, npi (learned "
+                            "policies, need the baselines extra); default none")
     bench.add_argument("--completion", type=float, metavar="S",
                        help="where the GTN stops short of a validation goal, the hybrid search "
                             "takes over for up to S s (reported beside the GTN's own success); "
@@ -610,12 +611,13 @@ def _bench(args: argparse.Namespace) -> int:
         given = " ".join(map(str, args.paths))
         raise SkillcellError(f"bench {args.task} takes no more arguments (given {given}); only "
                              "bench report DIR [REPORT ...] does")
-    from skillcell.planning.baselines import BASELINES
+    from skillcell.planning.baselines import BASELINES, require
     args.baselines = tuple(b.strip() for b in args.baselines.split(",") if b.strip())
     unknown = [b for b in args.baselines if b not in BASELINES]
     if unknown:
         raise SkillcellError(f"--baselines: no baseline {', '.join(unknown)} (built: "
                              f"{', '.join(BASELINES)})")
+    require(args.baselines)
     if args.task == "all":
         return _bench_all(args)
     from skillcell.planning import benchmark

@@ -148,5 +148,5 @@ def test_the_bench_summary_lists_hb_lfd_beside_the_gtn(tmp_path):
 
 
 def test_an_unknown_baseline_is_refused_by_name(tmp_path):
-    with pytest.raises(SkillcellError, match="no baseline mlp"):
-        benchmark.run(CELL, {}, tmp_path, train=1, validation=1, baselines=("mlp",))
+    with pytest.raises(SkillcellError, match="no baseline xgboost"):
+        benchmark.run(CELL, {}, tmp_path, train=1, validation=1, baselines=("xgboost",))

@@ -179,18 +179,18 @@ def test_a_skill_that_moved_nothing_left_the_cell_as_it_was(rig):
     object within 1 cm and 5 degrees, holding what it held."""
     from dataclasses import replace
 
-    from skillcell.planning.online import _unchanged
+    from skillcell.planning.online import unchanged
     gtn, bundles, motion = rig
     motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max,
                         draw_problem(CELL, "validation", 0, 7, motion.driver).initial)
     state = motion.driver.state()
-    assert _unchanged(state, state)
+    assert unchanged(state, state)
     nudged = dict(state.objects, letter=state.objects["letter"] + np.r_[0.005, 0, 0, 0, 0, 0, 0])
-    assert _unchanged(state, replace(state, objects=nudged))
+    assert unchanged(state, replace(state, objects=nudged))
     moved = dict(state.objects, letter=state.objects["letter"] + np.r_[0.02, 0, 0, 0, 0, 0, 0])
-    assert not _unchanged(state, replace(state, objects=moved))
-    assert not _unchanged(state, replace(state, ee=state.ee + np.r_[0, 0, 0.05, 0, 0, 0, 0]))
-    assert not _unchanged(state, replace(state, grasped=not state.grasped))
+    assert not unchanged(state, replace(state, objects=moved))
+    assert not unchanged(state, replace(state, ee=state.ee + np.r_[0, 0, 0.05, 0, 0, 0, 0]))
+    assert not unchanged(state, replace(state, grasped=not state.grasped))
 
 
 def test_a_pick_takes_the_gripper_variant_that_leaves_the_turn_after_it_room_at_the_joints(rig):

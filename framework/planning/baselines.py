@@ -8,14 +8,22 @@ state when a skill cannot be done (refused, unreachable, not startable), when a 
 departs from its prediction (an object off the predicted pose by the goal test's tolerances),
 or when the plan ends short of the goal. All searches of one problem share one time limit:
 ``RATIO`` times the GTN's median planning time per problem in the same run, at least ``FLOOR_S``.
+
+**MLP and NPI** (learned policies, :mod:`skillcell.planning.policy`, which needs PyTorch): at each
+step the policy picks the next skill and its free values from the observed state (and, the NPI,
+the steps before); the skill runs as Hb-lfd's do (:func:`run_step`), the policy's own choices
+at the predicted states looked ahead. A policy ends at its end class (judged by the goal test),
+after ``MAX_STEPS`` skills, when its skill cannot be done, or when it chooses again a skill that
+left the cell as it found it.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -25,18 +33,35 @@ from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import run_learned, settle
 from skillcell.planning import online
 from skillcell.planning.admissible import refusal
-from skillcell.planning.gtn import START
+from skillcell.planning.gtn import END, START
 from skillcell.planning.online import Episode, Follow
 from skillcell.planning.problems import Problem, goal_reached, unmet
 from skillcell.planning.search import NoPlan, Plan
 from skillcell.skills.bundle import SkillBundle
 from skillcell.state import CellState
 
-HB_LFD = "hb-lfd"
-BASELINES = (HB_LFD,)   # the baselines built so far (issue 17 also names hb-mp, mlp, npi)
+HB_LFD, MLP, NPI = "hb-lfd", "mlp", "npi"
+POLICIES = (MLP, NPI)   # learned policies: planner plugins of these names, needing PyTorch
+BASELINES = (HB_LFD, *POLICIES)   # the baselines built so far (issue 17 also names hb-mp)
+NAMES = {HB_LFD: "Hb-lfd", MLP: "MLP", NPI: "NPI"}   # as the paper names them
+DESCRIPTIONS = {
+    MLP: "a 3-layer feed-forward network from (state, goal) to the next skill and its free "
+         "parameters",
+    NPI: "an LSTM policy over the last 5 steps (state, goal, skill run before) to the next skill "
+         "and its free parameters"}
+NO_TORCH = ("the MLP and NPI baselines need PyTorch: pip install 'skillcell[baselines]' (in a "
+            "checkout: pip install -e '.[baselines]')")
 RATIO = 100.0     # the time limit per problem, in GTN planning times (BENCHMARK.md)
 FLOOR_S = 1.0     # s: the least time limit per problem, whatever the GTN takes
 SEARCHES = 5      # searches per problem at most: the first and four re-plans
+ALTERNATIVES = 3  # a policy's runners-up kept in its decision record
+
+
+def require(baselines: Sequence[str]) -> None:
+    """Refuse ``baselines`` naming a learned policy when PyTorch is not installed."""
+    wanted = [b for b in baselines if b in POLICIES]
+    if wanted and importlib.util.find_spec("torch") is None:
+        raise SkillcellError(f"{', '.join(wanted)}: {NO_TORCH}")
 
 
 def time_limit(gtn_planning_s: Sequence[float]) -> float:
@@ -121,6 +146,98 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
         episode.reason = None if episode.success else (
             f"goal not reached after {searches} searches ({'; '.join(missing)}); last plan left: "
             f"{episode.decisions[-1]['left_plan'] or 'it ended short of the goal'}")
+
+
+@dataclass(frozen=True)
+class PolicyDecision:
+    """A learned policy's next ``skill`` (``END``: it ends) after ``node`` and its free values (a
+    point (3,) m, world, or a yaw (1,) rad), the score it gives each class (trained towards 1 for
+    the class taken, 0 for the others; ``skill`` has the highest) and the time it took (s)."""
+
+    planner: str
+    node: str
+    skill: str
+    free: dict[str, np.ndarray]
+    scores: dict[str, float]
+    seconds: float
+
+    def to_dict(self) -> dict[str, Any]:
+        others = sorted((k for k in self.scores if k != self.skill), key=lambda k: -self.scores[k])
+        return {"planner": self.planner, "node": self.node, "skill": self.skill,
+                "score": self.scores[self.skill],
+                "alternatives": [{"skill": k, "score": self.scores[k]}
+                                 for k in others[:ALTERNATIVES]],
+                "free": {k: v.tolist() for k, v in self.free.items()}, "t_ms": 1e3 * self.seconds}
+
+
+class Policy(Protocol):
+    """A learned policy (:class:`skillcell.planning.policy.Policy`): the next skill from the
+    ``history`` of ``(skill run before, observed state)`` pairs (``START`` first, oldest first)."""
+
+    def decide(self, history: Sequence[tuple[str, CellState]],
+               goal: Mapping[str, np.ndarray]) -> PolicyDecision: ...
+
+
+def solve_with_policy(cell: Cell, policy: Policy, bundles: Mapping[str, SkillBundle],
+                      motion: MotionPath, problem: Problem, *, max_steps: int = online.MAX_STEPS,
+                      on_cycle: Callable[[str, int], None] | None = None) -> Episode:
+    """Put the cell in ``problem``'s initial state and pursue its goal with ``policy``, a skill
+    at a time, until it ends as the module says; ``on_cycle`` as for :func:`solve_with_search`.
+    Each decision is one record (:meth:`PolicyDecision.to_dict`, with what became of its
+    skill); ``planning_s`` is the decisions' time, as the GTN's counts its decisions."""
+    t0 = time.perf_counter()
+    motion.driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
+    state = settle(motion)
+    home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
+    episode = Episode(problem, False, None)
+    history = [(START, state)]
+    idle = None   # the last skill, if it left the cell as it found it
+    for _ in range(max_steps):
+        decision = policy.decide(history, problem.goal)
+        episode.planning_s += decision.seconds
+        record = decision.to_dict()
+        episode.decisions.append(record)
+        if decision.skill == END:
+            missing = goal_reached(cell, state, problem.goal, home)
+            episode.success = not missing
+            if missing:
+                record["goal_not_met"] = "; ".join(missing)
+                episode.reason = f"ended with the goal not met: {record['goal_not_met']}"
+            break
+        if decision.skill == idle:
+            record["chosen_again"] = True
+            episode.reason = f"{idle} chosen again after it left the cell as it found it"
+            break
+        done = run_step(cell, bundles, motion, decision.skill, decision.free, state,
+                        policy_follow(policy, history, problem.goal), on_cycle)
+        if done.observed is None:
+            record["not_done"] = done.failed or f"{decision.skill} refused: {done.refused}"
+            episode.reason = record["not_done"]
+            break
+        episode.skills.append(decision.skill)
+        idle = decision.skill if online.unchanged(state, done.observed) else None
+        if idle is not None:
+            record["no_change"] = True
+        state = done.observed
+        history.append((decision.skill, state))
+    else:
+        episode.reason = f"no end after {max_steps} skills"
+    episode.total_s = time.perf_counter() - t0
+    return episode
+
+
+def policy_follow(policy: Policy, history: Sequence[tuple[str, CellState]],
+                  goal: Mapping[str, np.ndarray]) -> Follow:
+    """What ``policy`` would choose after ``history`` and the predicted states of the skills looked
+    ahead (:data:`~skillcell.planning.online.Follow`: the one ``k`` skills after the next comes
+    after the predictions for ``1 .. k``, which the checks make in that order)."""
+    ahead: dict[int, tuple[str, CellState]] = {}
+
+    def follow(skill: str, state: CellState, k: int) -> tuple[str, dict[str, np.ndarray]] | None:
+        ahead[k] = (skill, state)
+        decision = policy.decide([*history, *(ahead[j] for j in range(1, k + 1))], goal)
+        return None if decision.skill == END else (decision.skill, decision.free)
+    return follow
 
 
 def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath, plan: Plan,

@@ -5,7 +5,8 @@ table beside the paper's row.
 Everything it makes goes to ``out/``: ``plans.json`` (the dataset Xi), ``gtn.json``,
 ``episodes.json`` (each validation problem's decisions, for ``skillcell explain``),
 ``<baseline>-episodes.json`` for each baseline asked for (:mod:`skillcell.planning.baselines`,
-run on the same validation problems after the GTN) and ``report.json``.
+run on the same validation problems after the GTN), ``<policy>.zip`` for each learned policy
+(:mod:`skillcell.planning.policy`, trained on the same plans) and ``report.json``.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.gtn import GTN
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems
-from skillcell.plugins import load_driver, load_planner
+from skillcell.plugins import PLANNERS, load, load_driver, load_planner
 from skillcell.skills.bundle import SkillBundle
 
 PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
@@ -39,6 +40,9 @@ PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
     "scrabble-task3": (500, 101, (29, 53, 256), 245, 19.5, 1.5, 0.95),
     "assembly": (80, 2.5, (12, 19, 27), 1.3, 3.8, 0.3, 1.00),
 }
+
+PAPER_LEARNING = {   # BENCHMARK.md: the policies' learning time over the paper's four tasks
+    baseline_planners.MLP: "53 to 120 s", baseline_planners.NPI: "84 to 582 s"}
 
 _WORKER: dict[str, Any] = {}
 
@@ -79,19 +83,37 @@ def _solve_hb_lfd(job: tuple[int, int]) -> Episode:
                                                problem, w["limit"], seed=w["seed"])
 
 
+def _init_policy(cell_path: str, model_path: str, name: str,
+                 bundles: Mapping[str, SkillBundle]) -> None:
+    cell = load_cell(cell_path)
+    policy = load(PLANNERS, name)(cell, bundles).load(model_path)
+    _WORKER.update(cell=cell, bundles=bundles, policy=policy,
+                   motion=MotionPath(cell.robot, load_driver(cell)))
+
+
+def _solve_policy(job: tuple[int, int]) -> Episode:
+    index, seed = job
+    w = _WORKER
+    problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
+    return baseline_planners.solve_with_policy(w["cell"], w["policy"], w["bundles"], w["motion"],
+                                               problem)
+
+
 def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
         seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True,
         extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = (),
         completion: float | None = None) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``).
     ``baselines`` (names in :data:`~skillcell.planning.baselines.BASELINES`) are run after the
-    GTN on the same validation problems and reported under ``baselines``. With ``completion``
-    (s), the search takes over where the GTN stops, for at most that long per problem
-    (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own."""
+    GTN on the same validation problems and reported under ``baselines``; a learned policy is
+    the planner plugin of its name, trained on the GTN's plans with ``seed``. With
+    ``completion`` (s), the search takes over where the GTN stops, for at most that long per
+    problem (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own."""
     unknown = [b for b in baselines if b not in baseline_planners.BASELINES]
     if unknown:
         raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
                              f"{', '.join(baseline_planners.BASELINES)})")
+    baseline_planners.require(baselines)
     out.mkdir(parents=True, exist_ok=True)
     driver = load_driver(cell)   # training goals settled as the validation ones are (an object put on another
     try:                         # slides down over it): the search's goal test is the same
@@ -113,16 +135,32 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed)}
     if completion is not None:
         report["completion"] = _completion_report(episodes, completion)
-    if baseline_planners.HB_LFD in baselines:
-        limit = baseline_planners.time_limit(_solution_times(episodes))
-        runs = _run_jobs(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed), _solve_hb_lfd,
-                         validation, seed, jobs, progress, baseline_planners.HB_LFD)
-        name = f"{baseline_planners.HB_LFD}-episodes.json"
-        (out / name).write_text(json.dumps([e.to_dict() for e in runs], allow_nan=False) + "\n")
-        hb = _hb_lfd_report(runs, limit, episodes, name)
-        report["baselines"] = {baseline_planners.HB_LFD: hb}
+    for baseline in baselines:
+        if baseline == baseline_planners.HB_LFD:
+            limit = baseline_planners.time_limit(_solution_times(episodes))
+            runs = _run_jobs(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed),
+                             _solve_hb_lfd, validation, seed, jobs, progress, baseline)
+            entry = _hb_lfd_report(runs, limit, episodes, _episodes_file(out, baseline, runs))
+        else:
+            learner = load(PLANNERS, baseline)(cell, bundles, seed=seed)
+            t0 = time.perf_counter()
+            policy = learner.learn(plans, {"dataset": "plans.json", "seed": seed})
+            t_policy = time.perf_counter() - t0
+            model = policy.save(out / f"{baseline}.zip")
+            runs = _run_jobs(_init_policy, (str(cell.path), str(model), baseline, dict(bundles)),
+                             _solve_policy, validation, seed, jobs, progress, baseline)
+            entry = _policy_report(baseline, policy.training, t_policy, model.name, runs, episodes,
+                                   _episodes_file(out, baseline, runs))
+        report.setdefault("baselines", {})[baseline] = entry
     (out / "report.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
     return report
+
+
+def _episodes_file(out: Path, baseline: str, runs: list[Episode]) -> str:
+    """Write ``runs`` to ``out/<baseline>-episodes.json``; its name."""
+    name = f"{baseline}-episodes.json"
+    (out / name).write_text(json.dumps([e.to_dict() for e in runs], allow_nan=False) + "\n")
+    return name
 
 
 def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle], count: int,
@@ -251,6 +289,36 @@ def _hb_lfd_report(runs: list[Episode], limit: float, gtn_episodes: list[Episode
     }
 
 
+def _policy_report(name: str, training: Mapping[str, Any], t_l: float, model: str,
+                   runs: list[Episode], gtn_episodes: list[Episode],
+                   episodes_file: str) -> dict[str, Any]:
+    """A learned policy's part of the report: how it was trained (``t_L_s``, the stopping rule,
+    per epoch the loss, next-skill accuracy and frame error), its success, times and failures,
+    and its decision time against the GTN's (the ratio of the medians)."""
+    t_e = [d["t_ms"] for e in runs for d in e.decisions]
+    gtn_t_e = [d["t_ms"] for e in gtn_episodes for d in e.decisions if "planner" not in d]
+    ratio = (float(np.median(t_e) / np.median(gtn_t_e))
+             if t_e and gtn_t_e and np.median(gtn_t_e) > 0 else None)
+    return {
+        "planner": baseline_planners.DESCRIPTIONS[name], "model": model, "t_L_s": t_l,
+        "training": {k: training[k] for k in ("plans", "samples", "epochs", "max_epochs",
+                                              "loss_goal", "stopped", "loss", "accuracy",
+                                              "frame_mse", "history")},
+        "validation": len(runs),
+        "success_rate": float(np.mean([e.success for e in runs])) if runs else 0.0,
+        "t_E_ms": _stats(t_e),
+        "decision_ratio_to_gtn": ratio,
+        "t_V_s": {"planning": _stats([e.planning_s for e in runs]),
+                  "with_execution": _stats([e.total_s for e in runs]),
+                  "each": [{"problem": e.problem.index, "planning": e.planning_s,
+                            "with_execution": e.total_s} for e in runs]},
+        "skills": _stats([len(e.skills) for e in runs]),
+        "episodes": episodes_file,
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+                     for e in runs if not e.success],
+    }
+
+
 def table(report: dict[str, Any]) -> str:
     """The report as a table beside the paper's row for the same task."""
     xi, t_d, g, t_l, t_v, t_e, success = PAPER.get(report["cell"], (None,) * 7)
@@ -304,6 +372,8 @@ def table(report: dict[str, Any]) -> str:
             ("Hb-lfd online: success",
              f"{100 * hb['success_rate']:.0f} % of {hb['validation']}", ""),
         ]
+    for name in baseline_planners.POLICIES:
+        rows += _policy_rows(name, report.get("baselines", {}).get(name))
     w = max(len(r[0]) for r in rows)
     v = max(len(r[1]) for r in rows)
     lines = [f"{'':{w}}  {'skillcell':{v}}  paper", f"{'-' * w}  {'-' * v}  -----"]
@@ -315,7 +385,30 @@ def table(report: dict[str, Any]) -> str:
                      f"{f['reason']}")
     for f in hb["failures"] if hb is not None else []:
         lines.append(f"  Hb-lfd failed: validation problem {f['problem']}: {f['reason']}")
+    for name in baseline_planners.POLICIES:
+        entry = report.get("baselines", {}).get(name, {"failures": []})
+        lines += [f"  {baseline_planners.NAMES[name]} failed: validation problem "
+                  f"{f['problem']}: {f['reason']}" for f in entry["failures"]]
     for f in report["t_D_s"]["unsolved"]:
         lines.append(f"  no training plan: problem {f['problem']}: {f['reason']}")
     return "\n".join(lines)
 
+
+
+def _policy_rows(name: str, entry: Mapping[str, Any] | None) -> list[tuple[str, str, str]]:
+    """The table's rows for learned policy ``name`` (none if it did not run)."""
+    if entry is None:
+        return []
+    label, t = baseline_planners.NAMES[name], entry["training"]
+    ratio = entry["decision_ratio_to_gtn"]
+    return [
+        (f"{label}: t_L, learning", f"{entry['t_L_s']:.1f} s, {t['epochs']} epochs "
+         f"({t['stopped']}; loss {t['loss']:.2g}) on {t['samples']} decisions",
+         PAPER_LEARNING[name]),
+        (f"{label}: t_E, one decision", f"{entry['t_E_ms']['median']:.2f} ms median"
+         + (f" ({ratio:.2g} x GTN's)" if ratio is not None else ""), "about 0.1 s"),
+        (f"{label}: t_V, with execution",
+         f"{entry['t_V_s']['with_execution']['median']:.1f} s median", ""),
+        (f"{label}: success", f"{100 * entry['success_rate']:.0f} % of {entry['validation']}",
+         "about 30 %"),
+    ]

@@ -58,6 +58,21 @@ def explain_search(d: dict[str, Any]) -> list[str]:
     return lines
 
 
+def explain_policy(d: dict[str, Any]) -> list[str]:
+    """Lines explaining one decision of a learned policy
+    (:func:`~skillcell.planning.baselines.solve_with_policy`)."""
+    free = ", ".join(f"{k} = [{', '.join(f'{x:.3f}' for x in v)}]"
+                     for k, v in d["free"].items()) or "none"
+    others = ", ".join(f"{a['skill']} {a['score']:.3g}" for a in d["alternatives"])
+    lines = [f"  {d['planner']}: {d['node']} -> {d['skill']}  score {d['score']:.3g}, free: "
+             f"{free}  [{d['t_ms']:.2f} ms]", f"    alternatives: {others}"]
+    outcome = {"goal_not_met": "the goal is not met: {}", "not_done": "not done: {}",
+               "no_change": "it left the cell as it found it",
+               "chosen_again": "chosen again after it changed nothing: the policy is stuck"}
+    lines += [f"    {text.format(d[k])}" for k, text in outcome.items() if d.get(k)]
+    return lines
+
+
 def explain_episodes(path: str | Path, *, problem: int | None = None, failed_only: bool = False) -> str:
     """The decisions of the episodes in ``path`` (``episodes.json`` of ``skillcell bench``)."""
     path = Path(path)
@@ -80,12 +95,12 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
                    f"planning {1e3 * e['planning_s']:.1f} ms, {e['total_s']:.1f} s in all")
         completion = e.get("completion")
         for d in e["decisions"]:
-            if "planner" in d:   # a baseline's search (skillcell.planning.baselines)
+            if "planner" in d:   # a baseline's search or policy (skillcell.planning.baselines)
                 if completion:
                     out.append(f"  after {completion['after_skills']} skills the GTN could not go "
                                f"on ({completion['gtn_reason']}): the search takes over")
                     completion = None
-                out += explain_search(d)
+                out += explain_search(d) if "plan" in d else explain_policy(d)
                 continue
             out += explain_decision(d)
             if "been_here" in d:

@@ -167,7 +167,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.skills.pop()
             continue
         hooks.call("skill_finished", cell=name, skill=skill, state=state_message(outcome.observed, -1, False))
-        if _unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
+        if unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
             episode.decisions[-1]["no_change"] = True
             passed_over.append(tried)
         else:
@@ -284,7 +284,7 @@ def same_state(cell: Cell, a: CellState, b: CellState) -> bool:
             and not unmet(cell, b.objects, a.objects))
 
 
-def _unchanged(before: CellState, after: CellState) -> bool:
+def unchanged(before: CellState, after: CellState) -> bool:
     """Whether a skill left the cell as it found it: the hand and every object within
     ``UNCHANGED``, holding what it held."""
     if before.grasped != after.grasped:

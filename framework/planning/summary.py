@@ -24,6 +24,7 @@ from skillcell import __version__
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
 from skillcell.parsing import parse_json, read_bytes
+from skillcell.planning.baselines import HB_LFD, NAMES, POLICIES
 from skillcell.planning.benchmark import PAPER
 from skillcell.schema import validate
 from skillcell.shipped import SHORT_NAMES
@@ -231,24 +232,40 @@ def _baselines(summary: Mapping[str, Any]) -> list[str]:
     GTN's figures of the same run, and their failures; none if no task ran one."""
     rows, failures = [], []
     for e in summary["tasks"]:
-        hb = e.get("report", {}).get("baselines", {}).get("hb-lfd")
-        if hb is None:
-            continue
-        ratio = hb.get("planning_ratio_to_gtn")
-        t_v = hb["t_V_s"]
-        rows.append(f"- {_name(e)}: Hb-lfd online {100 * hb['success_rate']:.0f} % of "
-                    f"{hb['validation']} (GTN {100 * e['report']['success_rate']:.0f} %), "
-                    f"planning {_duration(t_v['planning']['median'])} per problem median"
-                    + (f" ({ratio:.2g} x the GTN's on the {hb['solved_by_both']} problems both "
-                       "solved)" if ratio is not None else "")
-                    + f", {_duration(t_v['with_execution']['median'])} with execution; time "
-                    f"limit {hb['time_limit_s']:.3g} s ({hb['time_limit_rule']})")
-        failures += [f"- {_name(e)}: Hb-lfd: validation problem {f['problem']}: {f['reason']}"
-                     for f in hb["failures"]]
+        ran = e.get("report", {}).get("baselines", {})
+        gtn = f"(GTN {100 * e['report']['success_rate']:.0f} %)" if ran else ""
+        for name, entry in ran.items():
+            label = NAMES.get(name, name)
+            title = f"{label} online" if name == HB_LFD else label
+            detail = (_hb_lfd(entry) if name == HB_LFD else _policy(entry) if name in POLICIES
+                      else "")
+            rows.append(f"- {_name(e)}: {title} {100 * entry['success_rate']:.0f} % of "
+                        f"{entry['validation']} {gtn}" + (f", {detail}" if detail else ""))
+            failures += [f"- {_name(e)}: {label}: validation problem {f['problem']}: "
+                         f"{f['reason']}" for f in entry["failures"]]
     if not rows:
         return []
     return ["", "Baselines on the same validation problems:", "", *rows,
             *(["", "Baseline failures:", "", *failures] if failures else [])]
+
+
+def _hb_lfd(hb: Mapping[str, Any]) -> str:
+    ratio = hb.get("planning_ratio_to_gtn")
+    t_v = hb["t_V_s"]
+    return (f"planning {_duration(t_v['planning']['median'])} per problem median"
+            + (f" ({ratio:.2g} x the GTN's on the {hb['solved_by_both']} problems both "
+               "solved)" if ratio is not None else "")
+            + f", {_duration(t_v['with_execution']['median'])} with execution; time "
+            f"limit {hb['time_limit_s']:.3g} s ({hb['time_limit_rule']})")
+
+
+def _policy(entry: Mapping[str, Any]) -> str:
+    t, ratio = entry["training"], entry.get("decision_ratio_to_gtn")
+    return (f"learning {_duration(entry['t_L_s'])} ({t['epochs']} epochs, {t['stopped']}), "
+            f"{entry['t_E_ms']['median']:.3g} ms per decision median"
+            + (f" ({ratio:.2g} x the GTN's)" if ratio is not None else "")
+            + f", {_duration(entry['t_V_s']['with_execution']['median'])} per problem with "
+            "execution")
 
 
 def can_plot() -> bool:

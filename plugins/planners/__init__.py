@@ -4,7 +4,9 @@ A planner plugin is a callable ``factory(cell, bundles, **options)``. A search p
 gives an object with ``solve(state, goal, seed=, time_limit=) -> Plan`` (raising ``NoPlan``;
 the time limit in s, default the planner's); an online planner's gives an object with
 ``learn(plans) -> model``, where the model has ``decide(node, state, goal) -> Decision``,
-``save(path)`` and ``load(path)``.
+``save(path)`` and ``load(path)``; a learned policy's (the MLP and NPI baselines,
+:mod:`skillcell_plugins.planners.policies`) the same, its model's decision
+``decide(history, goal) -> PolicyDecision``.
 """
 
 from __future__ import annotations
