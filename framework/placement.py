@@ -163,19 +163,41 @@ def crowding(cell: Cell, name: str, point: np.ndarray, poses: dict[str, np.ndarr
     turned now (``poses[name]``), would crowd: their footprints (the convex hulls of the bodies
     seen from above) come closer than ``clearance`` m, and they are not under the point (what it
     is put on, and what that rests on)."""
-    mine = footprint(cell.objects[name], poses[name][3:]) + point[:2]
+    mine = _outline(cell.objects[name], poses[name][3:])[0] + point[:2]
     out = []
     for other, pose in poses.items():
         if other == name:
             continue
-        hull = cell.objects[other].points() @ rotation_matrix(normalize_quaternion(pose[3:])).T
-        hull += pose[:3]
-        lo, hi = hull.min(axis=0), hull.max(axis=0)
+        outline, lo, hi = _outline(cell.objects[other], pose[3:])
+        lo, hi = lo + pose[:3], hi + pose[:3]
         under = (hi[2] <= point[2] + SUPPORT_GAP and lo[0] <= point[0] <= hi[0]
                  and lo[1] <= point[1] <= hi[1])
-        if not under and _apart(mine, footprint(cell.objects[other], pose[3:]) + pose[:2]) < clearance:
+        if under or (np.maximum(lo[:2] - mine.max(axis=0), mine.min(axis=0) - hi[:2])
+                     >= clearance).any():   # their boxes seen from above are apart already
+            continue
+        if _apart(mine, outline + pose[:2]) < clearance:
             out.append(other)
     return out
+
+
+_OUTLINES: dict[tuple[int, bytes], tuple[ObjectSpec, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+OUTLINES_KEPT = 4096   # orientations whose outline is kept, for every object together
+
+
+def _outline(obj: ObjectSpec, orientation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`footprint` and the bounding box's corners (3,) of the body turned by
+    ``orientation`` (relative to its frame origin, m), kept for orientations seen before."""
+    key = (id(obj), np.asarray(orientation, float).tobytes())
+    kept = _OUTLINES.get(key)
+    if kept is not None and kept[0] is obj:
+        return kept[1]
+    points = obj.points() @ rotation_matrix(normalize_quaternion(orientation)).T
+    xy = points[:, :2]
+    shape = (xy[ConvexHull(xy).vertices], points.min(axis=0), points.max(axis=0))
+    if len(_OUTLINES) >= OUTLINES_KEPT:
+        _OUTLINES.clear()
+    _OUTLINES[key] = (obj, shape)
+    return shape
 
 
 def in_the_way(cell: Cell, name: str, pose: np.ndarray, poses: dict[str, np.ndarray]) -> list[str]:
@@ -188,8 +210,7 @@ def in_the_way(cell: Cell, name: str, pose: np.ndarray, poses: dict[str, np.ndar
 def footprint(obj: ObjectSpec, orientation: np.ndarray) -> np.ndarray:
     """(n, 2) vertices, counter-clockwise, of the object's outline seen from above at
     ``orientation`` (x, y relative to its frame origin, m)."""
-    xy = (obj.points() @ rotation_matrix(normalize_quaternion(orientation)).T)[:, :2]
-    return xy[ConvexHull(xy).vertices]
+    return _outline(obj, orientation)[0].copy()
 
 
 def _apart(a: np.ndarray, b: np.ndarray) -> float:

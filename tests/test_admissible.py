@@ -58,3 +58,4 @@ def test_a_full_hand_picks_nothing_and_carries_only_what_it_holds():
     assert refusal(TASK3, TASK3.skill("Pi_Fl_L"), {}, empty) is None
     assert "which the hand does not hold" in refusal(TASK3, TASK3.skill("Ro_Fl_C"),
                                                      {"yaw": np.zeros(1)}, empty)
+

@@ -425,3 +425,34 @@ def test_an_object_with_another_on_it_is_not_moved_and_nothing_is_put_down_into_
     crowded = {**goal, "letter_J": np.r_[stack["letter_L"][:2] + [0.05, 0], goal["letter_J"][2:]]}
     near = [c["target"] for c in search.candidates(TASK3.skill(put), held, crowded, rng)]
     assert not any(np.linalg.norm(t[:2] - crowded["letter_J"][:2]) < 0.015 for t in near), near
+
+
+def test_a_stage_moves_only_what_is_off_its_goal_in_its_way_or_on_its_support():
+    """An object neither off the stage's goal, nor where one is to go, nor resting on what the
+    skills moving those involve, is left alone; a pick's predicted state holds its object, so
+    only the held object is carried next."""
+    from skillcell.placement import rest_pose
+    from skillcell.planning.search import moved_objects
+    task3 = {s: load_skill(s, cell=TASK3.name) for s in TASK3.skills}
+    search = HybridSearch(TASK3, task3)
+    assert moved_objects(TASK3.skill("Pi_Si_L")) == ("letter_L",)
+    assert moved_objects(TASK3.skill("Tr_Fl_C")) == ("letter_C",)
+    assert moved_objects(TASK3.skill("Reset")) == ()
+    initial, _ = _stacked_goal()
+    state = initial_state(TASK3, initial, search.kinematics)
+    rng = np.random.default_rng(0)
+    goal = {o: state.objects[o] for o in ("letter_L", "letter_J", "box")}   # all in place
+    goal["letter_C"] = rest_pose(TASK3.objects["letter_C"], np.r_[0.48, 0.13, 0.05], "standing",
+                                 0.5)
+    movable = search._movable(state, goal)
+    assert "letter_C" in movable and "letter_J" not in movable and "box" not in movable
+    steps = list(search.successors(state, goal, rng))
+    assert steps and all(moved_objects(TASK3.skill(s.skill)) in ((), ("letter_C",))
+                         for s in steps), sorted({s.skill for s in steps})
+    on_box = np.r_[state.objects["box"][:2], 0.15]   # the box's top
+    state.objects["letter_L"] = rest_pose(TASK3.objects["letter_L"], on_box, "lying", 0.0)
+    assert "letter_L" in search._movable(state, goal)   # C is turned over on the box
+    pick = next(s for s in steps if s.skill.startswith("Pi_"))
+    assert pick.state.grasped
+    after = {s.skill for s in search.successors(pick.state, goal, rng)}
+    assert after and not any(s.startswith("Pi_") for s in after), after

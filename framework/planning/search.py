@@ -25,16 +25,16 @@ import itertools
 import math
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from skillcell.config import Cell, Skill
+from skillcell.config import Cell, Skill, held_at_end, held_at_start
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.models.frames import Frame, Layout
 from skillcell.placement import crowding, in_the_way, resting_on, stance_of, surface_below
-from skillcell.planning.admissible import crowded_target, moves_a_load
+from skillcell.planning import admissible
 from skillcell.planning.problems import POSITION_TOL, goal_reached, unmet
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.conditions import ROBOT
@@ -112,6 +112,7 @@ class HybridSearch:
         self.home_ee = self.kinematics.fk(np.asarray(cell.robot.home, float))
         self.base = np.asarray(cell.robot.base, float)
         self._wanted = self._precondition_poses()
+        self._moves = {name: moved_objects(cell.skill(name)) for name in cell.skills}
 
     def _precondition_poses(self) -> dict[str, list[tuple[str, np.ndarray]]]:
         """object -> the places skills' preconditions pin it to, each ``(frame, pose (7,))``: the
@@ -224,9 +225,11 @@ class HybridSearch:
         """Every skill whose precondition holds at ``state``, with each candidate of its free values
         (``draws`` of them uniform)."""
         on = resting_on(self.cell, state.objects)
+        movable = self._movable(state, goal)
         for name, bundle in self.bundles.items():
             skill = self.cell.skill(name)
-            if moves_a_load(skill, on):
+            if (self._moves[name] and not set(self._moves[name]) <= movable
+                    or admissible.wrong_hand(skill, state) or admissible.moves_a_load(skill, on)):
                 continue
             confidence = bundle.confidence(state, self.base)
             if confidence < self.precondition:
@@ -238,7 +241,24 @@ class HybridSearch:
                     continue
                 free_frames = {p.name: frames[p.name] for p in skill.free}
                 after = bundle.predict_effect(state, self.base, free_frames)
+                after = replace(after, grasped=after.gripper < self.cell.robot.gripper_max / 2)
                 yield Step(name, free, free_frames, confidence, after)
+
+    def _movable(self, state: CellState, goal: Mapping[str, np.ndarray]) -> set[str]:
+        """The objects a step may move at ``state``: those off their ``goal``, those that stand
+        where one of them is to go or rest on an object that a skill moving one of them
+        involves, and the one the hand holds."""
+        off = [o for o, pose in goal.items() if unmet_for(self.cell, state, o, pose)]
+        out = set(off)
+        involved = {o for name, moved in self._moves.items() if set(moved) & out
+                    for o in self.cell.skill(name).objects}
+        out.update(t for t, u in resting_on(self.cell, state.objects).items() if u in involved)
+        for o in off:
+            out.update(in_the_way(self.cell, o, goal[o], state.objects))
+        if state.grasped and state.objects:
+            out.add(min(state.objects,
+                        key=lambda o: float(np.linalg.norm(state.objects[o][:3] - state.ee[:3]))))
+        return out
 
     def candidates(self, skill: Skill, state: CellState, goal: Mapping[str, np.ndarray],
                    rng: np.random.Generator, draws: int = 0) -> list[dict[str, np.ndarray]]:
@@ -264,12 +284,12 @@ class HybridSearch:
                         values.append(np.array([there.yaw]))
             if p.kind == "position":
                 values = [v for v in values
-                          if not crowded_target(self.cell, skill, {p.name: v}, state)]
+                          if not admissible.crowded_target(self.cell, skill, {p.name: v}, state)]
             for _ in range(draws):   # a uniform draw where nothing stands or is to go (aside)
                 for _ in range(DRAW_TRIES):
                     v = draw_free(self.cell, skill, rng, state)[p.name]
                     if p.kind != "position" or not (
-                            crowded_target(self.cell, skill, {p.name: v}, state)
+                            admissible.crowded_target(self.cell, skill, {p.name: v}, state)
                             or self._reserved(carried, v, state, goal)):
                         values.append(v)
                         break
@@ -287,6 +307,13 @@ class HybridSearch:
             yaw = st.yaw % (2 * math.pi / obj.symmetry)
             parts += [tuple(np.round(pose[:3] / dp).astype(int)), st.name, round(yaw / dyaw)]
         return tuple(parts)
+
+
+def moved_objects(skill: Skill) -> tuple[str, ...]:
+    """The objects ``skill``'s script picks, carries or leaves held (none for a skill without a
+    script, or one that only moves the arm)."""
+    moved = {held_at_start(skill), held_at_end(skill), carried_object(skill) if skill.free else None}
+    return tuple(sorted(o for o in moved if o is not None))
 
 
 def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
