@@ -9,7 +9,7 @@ import numpy as np
 
 from skillcell.config import load_cell
 from skillcell.placement import home_placements, rest_pose, surface_height
-from skillcell.planning.admissible import refusal
+from skillcell.planning.admissible import movable, moved_objects, needless, refusal
 from skillcell.state import CellState
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,3 +59,16 @@ def test_a_full_hand_picks_nothing_and_carries_only_what_it_holds():
     assert "which the hand does not hold" in refusal(TASK3, TASK3.skill("Ro_Fl_C"),
                                                      {"yaw": np.zeros(1)}, empty)
 
+
+
+def test_moving_an_object_where_the_goal_wants_it_and_in_no_way_is_needless():
+    poses = home_placements(TASK3)
+    moves = {n: moved_objects(TASK3.skill(n)) for n in TASK3.skills}
+    goal = dict(poses)
+    goal["letter_C"] = rest_pose(TASK3.objects["letter_C"], np.r_[0.48, 0.13, 0.05], "standing", 0.5)
+    worth = movable(TASK3, _state(poses), goal, moves)
+    assert needless(moves["Pi_Fl_C"], worth) is None
+    assert needless(moves["Reset"], worth) is None
+    assert needless(moves["Pi_Fl_L"], worth) == \
+        "letter_L is where the goal wants it and in no goal's way"
+    assert "letter_L" in movable(TASK3, _state(poses, "letter_L"), goal, moves)   # held: put down

@@ -20,7 +20,7 @@ from skillcell.planning.explain import explain_episodes
 from skillcell.planning.gtn import EE, END, START, distinct_plans, learn_gtn, load_gtn
 from skillcell.planning.problems import generate_problems, goal_reached
 from skillcell.planning.search import HybridSearch, NoPlan, initial_state
-from skillcell.plugins import load_skill
+from skillcell.plugins import load_driver, load_skill
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.symmetry import variants
 
@@ -432,7 +432,7 @@ def test_a_stage_moves_only_what_is_off_its_goal_in_its_way_or_on_its_support():
     skills moving those involve, is left alone; a pick's predicted state holds its object, so
     only the held object is carried next."""
     from skillcell.placement import rest_pose
-    from skillcell.planning.search import moved_objects
+    from skillcell.planning.admissible import movable, moved_objects
     task3 = {s: load_skill(s, cell=TASK3.name) for s in TASK3.skills}
     search = HybridSearch(TASK3, task3)
     assert moved_objects(TASK3.skill("Pi_Si_L")) == ("letter_L",)
@@ -444,15 +444,34 @@ def test_a_stage_moves_only_what_is_off_its_goal_in_its_way_or_on_its_support():
     goal = {o: state.objects[o] for o in ("letter_L", "letter_J", "box")}   # all in place
     goal["letter_C"] = rest_pose(TASK3.objects["letter_C"], np.r_[0.48, 0.13, 0.05], "standing",
                                  0.5)
-    movable = search._movable(state, goal)
-    assert "letter_C" in movable and "letter_J" not in movable and "box" not in movable
+    worth = movable(TASK3, state, goal, search._moves)
+    assert "letter_C" in worth and "letter_J" not in worth and "box" not in worth
     steps = list(search.successors(state, goal, rng))
     assert steps and all(moved_objects(TASK3.skill(s.skill)) in ((), ("letter_C",))
                          for s in steps), sorted({s.skill for s in steps})
     on_box = np.r_[state.objects["box"][:2], 0.15]   # the box's top
     state.objects["letter_L"] = rest_pose(TASK3.objects["letter_L"], on_box, "lying", 0.0)
-    assert "letter_L" in search._movable(state, goal)   # C is turned over on the box
+    assert "letter_L" in movable(TASK3, state, goal, search._moves)   # C is turned over on the box
     pick = next(s for s in steps if s.skill.startswith("Pi_"))
     assert pick.state.grasped
     after = {s.skill for s in search.successors(pick.state, goal, rng)}
     assert after and not any(s.startswith("Pi_") for s in after), after
+
+
+def test_what_a_stage_skills_need_is_moved_though_the_stage_does_not_place_it():
+    """The assembly's cap goes onto the peg (At_St, which involves the peg) before the stage that
+    places the peg: the peg is inserted first all the same."""
+    from skillcell.planning.admissible import moved_objects
+    cell = load_cell(ROOT / "cells" / "assembly.yaml")
+    assert moved_objects(cell.skill("In_Pg")) == ("peg",)   # picked and carried in one script
+    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    search = HybridSearch(cell, bundles)
+    driver = load_driver(cell)   # the goals settled, as the benchmark draws them
+    try:
+        problems = generate_problems(cell, "training", 6, seed=11, driver=driver)
+    finally:
+        driver.close()
+    problem = next(p for p in problems
+                   if np.linalg.norm(p.goal["cap"][:2] - p.goal["peg"][:2]) < 0.01)
+    plan = search.solve(initial_state(cell, problem.initial, search.kinematics), problem.goal)
+    assert plan.skills.index("In_Pg") < plan.skills.index("At_St"), plan.skills

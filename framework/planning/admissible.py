@@ -17,7 +17,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from skillcell.config import Cell, Skill, held_at_start
-from skillcell.placement import crowding, resting_on
+from skillcell.placement import crowding, in_the_way, resting_on
+from skillcell.planning.problems import unmet
 from skillcell.skills.parameters import carried_object
 from skillcell.state import CellState
 
@@ -65,3 +66,45 @@ def refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: Cel
     """Why ``skill`` with ``free`` may not run at ``state`` (see the module), or None."""
     return (wrong_hand(skill, state) or moves_a_load(skill, resting_on(cell, state.objects))
             or crowded_target(cell, skill, free, state))
+
+
+def moved_objects(skill: Skill) -> tuple[str, ...]:
+    """The objects ``skill`` moves: those its script carries, starts holding or expects an
+    effect on (none for a script that only moves the arm); a skill without a script, all its
+    objects."""
+    if skill.demo is None:
+        return skill.objects
+    moved = {s["move"]["carry"]["object"] for s in skill.demo.get("steps", [])
+             if "carry" in (s.get("move") or {})}
+    moved.update(skill.demo.get("expect", {}))
+    start = held_at_start(skill)
+    return tuple(sorted(moved | ({start} if start else set())))
+
+
+def movable(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray],
+            moves: Mapping[str, tuple[str, ...]]) -> set[str]:
+    """The objects worth moving at ``state`` towards ``goal`` (object -> pose (7,)): those off
+    it; those that stand where one of them is to go, or rest on an object that a skill moving
+    one of them involves (``moves``: skill -> :func:`moved_objects`), or are such an object
+    and not in ``goal``; and the one the hand holds (nearest the hand)."""
+    off = [o for o, pose in goal.items() if unmet(cell, state.objects, {o: pose})]
+    out = set(off)
+    involved = {o for name, moved in moves.items() if set(moved) & out
+                for o in cell.skill(name).objects}
+    out.update(o for o in involved if o not in goal)
+    out.update(t for t, u in resting_on(cell, state.objects).items() if u in involved)
+    for o in off:
+        out.update(in_the_way(cell, o, goal[o], state.objects))
+    if state.grasped and state.objects:
+        out.add(min(state.objects,
+                    key=lambda o: float(np.linalg.norm(state.objects[o][:3] - state.ee[:3]))))
+    return out
+
+
+def needless(moved: tuple[str, ...], worth: set[str]) -> str | None:
+    """Why a skill moving ``moved`` is not worth it when only ``worth`` are (:func:`movable`)."""
+    idle = sorted(set(moved) - worth)
+    if idle:
+        return f"{', '.join(idle)} {'is' if len(idle) == 1 else 'are'} where the goal wants it " \
+               "and in no goal's way"
+    return None

@@ -27,7 +27,7 @@ from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
 from skillcell.execution.trial import pose_error, run_learned, settle
 from skillcell.models.frames import normalize_quaternion
-from skillcell.planning.admissible import refusal
+from skillcell.planning.admissible import movable, moved_objects, needless, refusal
 from skillcell.planning.gtn import END, GTN, START
 from skillcell.planning.problems import POSITION_TOL, Problem, goal_reached, unmet
 from skillcell.plugins import Hooks
@@ -103,6 +103,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     node = START
     passed_over: list[tuple[str, str, int]] = []   # tried at this state: unreachable, a false end, no change
     been: list[tuple[str, CellState, tuple[str, str, int]]] = []   # node, state, a skill done there
+    moves = {n: moved_objects(cell.skill(n)) for n in cell.skills}
     if max_steps is None:
         max_steps = max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
     for _ in range(max_steps):
@@ -135,7 +136,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             passed_over += [(tried[0], END, m) for m in range(gtn.modes(tried[0], END))]
             continue
         skill = decision.skill
-        why = refusal(cell, cell.skill(skill), decision.chosen.free, state)
+        why = (refusal(cell, cell.skill(skill), decision.chosen.free, state)
+               or needless(moves[skill], movable(cell, state, problem.goal, moves)))
         if why is not None:   # the geometry forbids it: decide again without this option
             episode.decisions[-1]["refused"] = why
             episode.reason = why

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from skillcell.config import Cell, Skill, held_at_end, held_at_start
+from skillcell.config import Cell, Skill, held_at_end
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.models.frames import Frame, Layout
@@ -112,7 +112,7 @@ class HybridSearch:
         self.home_ee = self.kinematics.fk(np.asarray(cell.robot.home, float))
         self.base = np.asarray(cell.robot.base, float)
         self._wanted = self._precondition_poses()
-        self._moves = {name: moved_objects(cell.skill(name)) for name in cell.skills}
+        self._moves = {name: admissible.moved_objects(cell.skill(name)) for name in cell.skills}
 
     def _precondition_poses(self) -> dict[str, list[tuple[str, np.ndarray]]]:
         """object -> the places skills' preconditions pin it to, each ``(frame, pose (7,))``: the
@@ -225,7 +225,7 @@ class HybridSearch:
         """Every skill whose precondition holds at ``state``, with each candidate of its free values
         (``draws`` of them uniform)."""
         on = resting_on(self.cell, state.objects)
-        movable = self._movable(state, goal)
+        movable = admissible.movable(self.cell, state, goal, self._moves)
         for name, bundle in self.bundles.items():
             skill = self.cell.skill(name)
             if (self._moves[name] and not set(self._moves[name]) <= movable
@@ -241,24 +241,15 @@ class HybridSearch:
                     continue
                 free_frames = {p.name: frames[p.name] for p in skill.free}
                 after = bundle.predict_effect(state, self.base, free_frames)
-                after = replace(after, grasped=after.gripper < self.cell.robot.gripper_max / 2)
+                after = replace(after, grasped=self._holds_after(skill, after))
                 yield Step(name, free, free_frames, confidence, after)
 
-    def _movable(self, state: CellState, goal: Mapping[str, np.ndarray]) -> set[str]:
-        """The objects a step may move at ``state``: those off their ``goal``, those that stand
-        where one of them is to go or rest on an object that a skill moving one of them
-        involves, and the one the hand holds."""
-        off = [o for o, pose in goal.items() if unmet_for(self.cell, state, o, pose)]
-        out = set(off)
-        involved = {o for name, moved in self._moves.items() if set(moved) & out
-                    for o in self.cell.skill(name).objects}
-        out.update(t for t, u in resting_on(self.cell, state.objects).items() if u in involved)
-        for o in off:
-            out.update(in_the_way(self.cell, o, goal[o], state.objects))
-        if state.grasped and state.objects:
-            out.add(min(state.objects,
-                        key=lambda o: float(np.linalg.norm(state.objects[o][:3] - state.ee[:3]))))
-        return out
+    def _holds_after(self, skill: Skill, after: CellState) -> bool:
+        """Whether the hand holds an object after ``skill`` (predicted ``after``): as its script
+        expects, else if the gap is under half the gripper's opening."""
+        if skill.demo is not None:
+            return held_at_end(skill) is not None
+        return after.gripper < self.cell.robot.gripper_max / 2
 
     def candidates(self, skill: Skill, state: CellState, goal: Mapping[str, np.ndarray],
                    rng: np.random.Generator, draws: int = 0) -> list[dict[str, np.ndarray]]:
@@ -307,13 +298,6 @@ class HybridSearch:
             yaw = st.yaw % (2 * math.pi / obj.symmetry)
             parts += [tuple(np.round(pose[:3] / dp).astype(int)), st.name, round(yaw / dyaw)]
         return tuple(parts)
-
-
-def moved_objects(skill: Skill) -> tuple[str, ...]:
-    """The objects ``skill``'s script picks, carries or leaves held (none for a skill without a
-    script, or one that only moves the arm)."""
-    moved = {held_at_start(skill), held_at_end(skill), carried_object(skill) if skill.free else None}
-    return tuple(sorted(o for o in moved if o is not None))
 
 
 def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
