@@ -270,7 +270,7 @@ def _skill_run(args: argparse.Namespace) -> int:
     driver = load_driver(cell, gui=True) if args.gui else load_driver(cell)
     try:
         t0 = time.perf_counter()
-        motion = MotionPath(cell.robot, driver)
+        motion = MotionPath.for_cell(cell, driver)
         outcomes = try_skill(cell, skill.name, motion, load, free=params, seed=args.seed)
         wall = time.perf_counter() - t0
     finally:

@@ -220,6 +220,7 @@ class Robot:
     gripper_max: float        # m
     limits: Limits
     gripper_limits: Limits
+    collision_check: bool = False   # the motion path refuses joint paths that hit a fixture
 
 
 @dataclass(frozen=True)
@@ -375,7 +376,8 @@ class _Builder:
                             "/robot/model", r["model"])
         return Robot(model.resolve(), self.pose(r["base"], "/robot/base"), home,
                      r["ee_link"], r["hand_link"], int(r.get("ee_symmetry", 1)),
-                     float(r.get("gripper_max", 0.08)), _limits(r["limits"]), _limits(r["gripper_limits"]))
+                     float(r.get("gripper_max", 0.08)), _limits(r["limits"]), _limits(r["gripper_limits"]),
+                     bool(r.get("collision_check", False)))
 
     def cell(self) -> Cell:
         raw = self.raw

@@ -111,7 +111,7 @@ class Kernel:
         self._sources = CertifiedSources(session) if cell.bus.tls else None   # before commands
         self._explain = session.declare_publisher(self.keys.explain)
         self.driver = BusDriver(cell, session, report=self._bus_trouble, on_change=self._on_driver)
-        self.motion = MotionPath(cell.robot, self.driver)
+        self.motion = MotionPath.for_cell(cell, self.driver)
         self._decls = [
             session.declare_subscriber(self.keys.commands, self._on_command),
             session.declare_queryable(self.keys.status, self._on_status),

@@ -2,7 +2,9 @@
 
 Cartesian reference (end-effector pose and finger gap over time)
 -> inverse kinematics for every waypoint, warm-started (all solved before anything moves, so an
-   unreachable pose is reported, never sent)
+   unreachable pose is reported, never sent), and, where the cell asks for it
+   (``robot.collision_check``), the joint path tested against the cell's fixtures: one that
+   would hit a fixture is refused as unreachable too
 -> Ruckig: a jerk-limited trajectory through the joint waypoints within the robot's limits,
    one segment per waypoint, at the driver's control rate
 -> joint position commands to the driver, one per control cycle.
@@ -17,7 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
-from skillcell.config import Robot
+from skillcell.config import Cell, Robot
+from skillcell.execution.collision import Collides, CollisionModel
 from skillcell.execution.driver import Driver
 from skillcell.execution.kinematics import ArmKinematics, Unreachable
 from skillcell.state import CellState
@@ -63,22 +66,34 @@ class Execution:
 
 
 class MotionPath:
-    """IK, smoothing and execution of references for ``robot`` on ``driver``."""
+    """IK, smoothing and execution of references for ``robot`` on ``driver``; with
+    ``collision``, joint paths that would hit a fixture are refused (objects are not tested: the
+    fingers are meant to touch them)."""
 
-    def __init__(self, robot: Robot, driver: Driver, kinematics: ArmKinematics | None = None) -> None:
-        self.robot, self.driver = robot, driver
+    def __init__(self, robot: Robot, driver: Driver, kinematics: ArmKinematics | None = None,
+                 collision: CollisionModel | None = None) -> None:
+        self.robot, self.driver, self.collision = robot, driver, collision
         self.kinematics = kinematics or ArmKinematics(robot)
         lim, grip = robot.limits, robot.gripper_limits
         self.max_velocity = np.r_[lim.velocity, grip.velocity]
         self.max_acceleration = np.r_[lim.acceleration, grip.acceleration]
         self.max_jerk = np.r_[lim.jerk, grip.jerk]
 
+    @classmethod
+    def for_cell(cls, cell: Cell, driver: Driver) -> MotionPath:
+        """The motion path of ``cell``'s arm on ``driver``, testing for collisions with the cell's
+        fixtures if its config asks for it (``robot.collision_check``)."""
+        collision = CollisionModel(cell) if cell.robot.collision_check else None
+        return cls(cell.robot, driver, collision=collision)
+
     def solve(self, reference: CartesianReference, start: np.ndarray, *,
               clamp: bool = False) -> JointReference:
         """Joint waypoints for ``reference`` from joint angles ``start``; raises :class:`Unreachable`.
         With ``clamp`` (:meth:`ArmKinematics.ik`) a waypoint the arm reaches only by a jump, some
         joint faster than ``JUMP_SHARE`` of its velocity limit since the waypoint before, is
-        unreachable too: the IK switched the arm's configuration instead of following the path."""
+        unreachable too: the IK switched the arm's configuration instead of following the path.
+        With a collision model, a path from ``start`` through the waypoints that would hit a
+        fixture raises :class:`~skillcell.execution.collision.Collides` (an ``Unreachable``)."""
         t0 = time.perf_counter()
         joints = np.empty((len(reference.t), 7))
         q, t = start, 0.0
@@ -94,6 +109,12 @@ class MotionPath:
                                       jump=float(speed.max()))
             q, t = solution.joints, reference.t[i]
             joints[i] = q
+        if self.collision is not None:
+            hit = self.collision.first_hit(np.r_[[start], joints],
+                                           np.r_[reference.gripper[0], reference.gripper])
+            if hit is not None:
+                i = max(hit[0] - 1, 0)
+                raise Collides(hit[1], reference.poses[i], i)
         return JointReference(reference.t, joints, reference.gripper, time.perf_counter() - t0)
 
     def execute(self, reference: JointReference, *, on_cycle: Callable[[], None] | None = None) -> Execution:

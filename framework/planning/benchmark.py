@@ -54,7 +54,7 @@ def _init_validation(cell_path: str, model_path: str, bundles: Mapping[str, Skil
     search = (load_planner(cell, "search", bundles, time_limit=completion, seed=seed)
               if completion is not None else None)
     _WORKER.update(cell=cell, gtn=model, bundles=bundles, search=search, limit=completion,
-                   seed=seed, motion=MotionPath(cell.robot, load_driver(cell)))
+                   seed=seed, motion=MotionPath.for_cell(cell, load_driver(cell)))
 
 
 def _validate(job: tuple[int, int]) -> Episode:
@@ -72,7 +72,7 @@ def _init_hb_lfd(cell_path: str, bundles: Mapping[str, SkillBundle], limit: floa
     cell = load_cell(cell_path)
     _WORKER.update(cell=cell, bundles=bundles, limit=limit, seed=seed,
                    search=load_planner(cell, "search", bundles, time_limit=limit, seed=seed),
-                   motion=MotionPath(cell.robot, load_driver(cell)))
+                   motion=MotionPath.for_cell(cell, load_driver(cell)))
 
 
 def _solve_hb_lfd(job: tuple[int, int]) -> Episode:
@@ -88,7 +88,7 @@ def _init_policy(cell_path: str, model_path: str, name: str,
     cell = load_cell(cell_path)
     policy = load(PLANNERS, name)(cell, bundles).load(model_path)
     _WORKER.update(cell=cell, bundles=bundles, policy=policy,
-                   motion=MotionPath(cell.robot, load_driver(cell)))
+                   motion=MotionPath.for_cell(cell, load_driver(cell)))
 
 
 def _solve_policy(job: tuple[int, int]) -> Episode:

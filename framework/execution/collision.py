@@ -1,0 +1,182 @@
+"""Collision checking of the arm's joint paths against the cell's fixtures and objects.
+
+The arm is the URDF's collision meshes (each as its convex hull) posed by Pinocchio's forward
+kinematics of the full URDF, fingers included; fixtures and objects are their parts (boxes and
+cylinders) from the cell config. The tests are coal's (the collision library that comes with
+Pinocchio): geometry only, no simulator, so a planner may use it on predicted states. Contacts
+shallower than ``TOLERANCE`` do not count (a settled object sinks a little into what it rests on,
+and fingertips brush the surface under what they grasp). The arm's fixed base link is not
+tested: it stands on what carries it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from skillcell.config import Body, Cell
+from skillcell.execution.kinematics import Unreachable
+
+TOLERANCE = 0.003   # m: a contact at most this deep is no collision
+MAX_STEP = 0.02     # rad: the most a joint turns between two configurations tested on a path
+
+
+@dataclass(frozen=True)
+class Contact:
+    """What hits what: an arm ``link`` (or ``held <object>``) and a fixture or object ``body``."""
+
+    link: str
+    body: str
+
+    def __str__(self) -> str:
+        return f"{self.link} hits {self.body}"
+
+
+class Collides(Unreachable):
+    """A joint path that would hit something (found before anything moves)."""
+
+    def __init__(self, contact: Contact, pose: np.ndarray, index: int) -> None:
+        Exception.__init__(self, f"the joint path to waypoint {index} would collide: {contact}")
+        self.contact, self.pose, self.index, self.jump = contact, np.asarray(pose), index, None
+        self.position_error = self.rotation_error = 0.0
+
+
+def _shape(part) -> coal.ShapeBase:
+    return coal.Box(*part.size) if part.kind == "box" else coal.Cylinder(*part.size)
+
+
+def _part_in_body(part) -> pin.SE3:
+    return pin.XYZQUATToSE3(np.r_[part.at, part.rotation])
+
+
+class CollisionModel:
+    """The arm of ``cell`` against its fixtures (always) and its objects (those :meth:`place`
+    puts, none until then), an object held in the hand moving with it."""
+
+    def __init__(self, cell: Cell, *, tolerance: float = TOLERANCE) -> None:
+        urdf = str(cell.robot.model)
+        self.model = pin.buildModelFromUrdf(urdf)
+        self.geometry = pin.buildGeomFromUrdf(self.model, urdf, pin.COLLISION,
+                                              package_dirs=[str(cell.robot.model.parent)])
+        for g in self.geometry.geometryObjects:
+            g.geometry.buildConvexRepresentation(False)
+            g.geometry = g.geometry.convex
+        self.base_from_world = pin.XYZQUATToSE3(np.asarray(cell.robot.base, float)).inverse()
+        revolute = [j for j in range(1, self.model.njoints)
+                    if self.model.joints[j].shortname().startswith("JointModelR")]
+        self.arm_q = [self.model.joints[j].idx_q for j in revolute]
+        self.finger_q = [self.model.joints[j].idx_q for j in range(1, self.model.njoints)
+                         if j not in revolute]
+        self.hand_joint = revolute[-1]
+        links = [i for i, g in enumerate(self.geometry.geometryObjects) if g.parentJoint > 0]
+        self._names = {i: self.geometry.geometryObjects[i].name.rsplit("_", 1)[0] for i in links}
+        self._bodies: dict[int, str] = {}      # geometry -> fixture or object name
+        self._held: dict[int, str] = {}        # geometry of an object's copy in the hand -> name
+        self._parts: dict[int, pin.SE3] = {}   # object geometry -> its part's pose in the object
+        for name, f in cell.fixtures.items():
+            self._add(f, name, 0, self._in_base(f.pose))
+        for name, o in cell.objects.items():
+            self._add(o, name, 0, pin.SE3.Identity())
+            self._add(o, name, self.hand_joint, pin.SE3.Identity(), held=True)
+        self._pairs: dict[tuple[str, str], list[int]] = {}   # (mover, body) -> pair indices
+        held = list(self._held)
+        for a in [*links, *held]:
+            mover = self._held.get(a)
+            for b, body in self._bodies.items():
+                if body == mover:
+                    continue
+                self.geometry.addCollisionPair(pin.CollisionPair(a, b))
+                key = (mover or "arm", body)
+                self._pairs.setdefault(key, []).append(len(self.geometry.collisionPairs) - 1)
+        self.data = self.model.createData()
+        self.geometry_data = pin.GeometryData(self.geometry)
+        for request in self.geometry_data.collisionRequests:
+            request.security_margin = -tolerance
+        self.fixtures = frozenset(cell.fixtures)
+        self.objects = frozenset(cell.objects)
+        self.place({})
+
+    def _add(self, body: Body, name: str, joint: int, pose: pin.SE3, held: bool = False) -> None:
+        for k, part in enumerate(body.parts):
+            label = f"{'held ' if held else ''}{name}/{k}"
+            i = self.geometry.addGeometryObject(
+                pin.GeometryObject(label, joint, pose * _part_in_body(part), _shape(part)))
+            (self._held if held else self._bodies)[i] = name
+            self._parts[i] = _part_in_body(part)
+
+    def place(self, objects: Mapping[str, np.ndarray], *, ignore: Iterable[str] = (),
+              held: str | None = None, joints: np.ndarray | None = None,
+              gripper: float = 0.0) -> None:
+        """Test against the objects at ``objects`` (name -> (7,) pose, world) from now on, but
+        not those in ``ignore`` (what the fingers are meant to touch); ``held``, at its pose in
+        ``objects``, moves with the hand from the arm at ``joints`` (7,) rad and finger gap
+        ``gripper`` (m) on, and is tested against the fixtures and the other objects placed."""
+        ignore = set(ignore)
+        for i, name in self._bodies.items():
+            if name in objects:
+                self.geometry.geometryObjects[i].placement = (
+                    self._in_base(objects[name]) * self._parts[i])
+        if held is not None:
+            assert joints is not None, "a held object needs the arm's joints it is held at"
+            pin.forwardKinematics(self.model, self.data, self._q(joints, gripper))
+            hand_from_object = self.data.oMi[self.hand_joint].actInv(self._in_base(objects[held]))
+            for i, name in self._held.items():
+                if name == held:
+                    self.geometry.geometryObjects[i].placement = hand_from_object * self._parts[i]
+        active = {"arm", held}
+        live = self.fixtures | {o for o in objects if o not in ignore and o != held}
+        for (mover, body), pairs in self._pairs.items():
+            on = mover in active and body in live
+            for k in pairs:
+                self.geometry_data.activateCollisionPair(k) if on else (
+                    self.geometry_data.deactivateCollisionPair(k))
+
+    def _in_base(self, pose: np.ndarray) -> pin.SE3:
+        """A world pose (7,) in the robot base's frame, the model's."""
+        return self.base_from_world * pin.XYZQUATToSE3(np.asarray(pose, float))
+
+    def _q(self, joints: np.ndarray, gripper: float) -> np.ndarray:
+        q = pin.neutral(self.model)
+        q[self.arm_q] = joints
+        for i in self.finger_q:
+            q[i] = np.clip(gripper / 2, self.model.lowerPositionLimit[i],
+                           self.model.upperPositionLimit[i])
+        return q
+
+    def hit(self, joints: np.ndarray, gripper: float = 0.0) -> Contact | None:
+        """The first contact of the arm at ``joints`` (7,) rad with finger gap ``gripper`` (m)
+        (the held object with it), or None if it is free."""
+        q = self._q(np.asarray(joints, float), gripper)
+        if not pin.computeCollisions(self.model, self.data, self.geometry, self.geometry_data, q,
+                                     True):
+            return None
+        active, results = self.geometry_data.activeCollisionPairs, self.geometry_data.collisionResults
+        k = next(k for k, r in enumerate(results) if active[k] and r.isCollision())   # the first
+        pair = self.geometry.collisionPairs[k]
+        link = self._names.get(pair.first) or f"held {self._held[pair.first]}"
+        return Contact(link, self._bodies[pair.second])
+
+    def first_hit(self, joints: np.ndarray, gripper: np.ndarray | float = 0.0
+                  ) -> tuple[int, Contact] | None:
+        """The first row of the joint path ``joints`` (T, 7) rad (finger gaps ``gripper`` (T,) m,
+        or one for all) at or before which the arm hits something, tested every ``MAX_STEP``
+        of the most turning joint along straight joint segments, and the contact; None if the
+        path is free."""
+        joints = np.asarray(joints, float)
+        gaps = np.broadcast_to(np.asarray(gripper, float), (len(joints),))
+        contact = self.hit(joints[0], float(gaps[0]))
+        if contact is not None:
+            return 0, contact
+        for i in range(1, len(joints)):
+            steps = max(1, int(np.ceil(np.abs(joints[i] - joints[i - 1]).max() / MAX_STEP)))
+            for s in np.linspace(0, 1, steps + 1)[1:]:
+                q = joints[i - 1] + s * (joints[i] - joints[i - 1])
+                contact = self.hit(q, float(gaps[i - 1] + s * (gaps[i] - gaps[i - 1])))
+                if contact is not None:
+                    return i, contact
+        return None
+
