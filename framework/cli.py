@@ -404,8 +404,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="recording to learn from (default cells/demos/<cell>.mcap beside the config)")
     bench.add_argument("--baselines", default="", metavar="NAMES",
                        help="baselines run after the GTN on the same validation problems, comma "
-                            "separated: hb-lfd (the hybrid search online), mlp, npi (learned "
-                            "policies, need the baselines extra); default none")
+                            "separated: hb-lfd (the hybrid search online), hb-mp (the search "
+                            "over RRT-Connect skills in a simulated copy), mlp, npi (learned "
+                            "policies); hb-mp, mlp and npi need the baselines extra; default none")
+    bench.add_argument("--hb-mp-expansions", type=int, default=40, metavar="N",
+                       help="Hb-mp's budget: states expanded per search (default 40)")
     bench.add_argument("--completion", type=float, metavar="S",
                        help="where the GTN stops short of a validation goal, the hybrid search "
                             "takes over for up to S s (reported beside the GTN's own success); "
@@ -655,7 +658,7 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
     return benchmark.run(cell, bundles, out, train=train, validation=args.validation,
                          seed=args.seed, jobs=args.jobs, time_limit=args.time_limit,
                          progress=not args.quiet, baselines=args.baselines,
-                         completion=args.completion,
+                         completion=args.completion, hb_mp_expansions=args.hb_mp_expansions,
                          extra={"skills_from": args.skills, "t_skills_s": t_skills})
 
 

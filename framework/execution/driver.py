@@ -47,3 +47,14 @@ class FaultInjection(Protocol):
     def push_object(self, name: str, impulse: np.ndarray, point: np.ndarray) -> None:
         """Strike object ``name`` with ``impulse`` (3,) N s at ``point`` (3,) m, both in the world,
         during the next control cycle, as if knocked; the physics decides where it goes."""
+
+
+@runtime_checkable
+class Snapshots(Protocol):
+    """An emulated cell whose whole state can be kept and gone back to: a planner's model."""
+
+    def save(self) -> object:
+        """A token for the cell as it is now: arm, objects, grasp, commands, clock."""
+
+    def restore(self, token: object) -> None:
+        """Put the cell back as it was when ``token`` was saved (by this driver)."""

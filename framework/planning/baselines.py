@@ -40,15 +40,17 @@ from skillcell.planning.search import NoPlan, Plan
 from skillcell.skills.bundle import SkillBundle
 from skillcell.state import CellState
 
-HB_LFD, MLP, NPI = "hb-lfd", "mlp", "npi"
+HB_LFD, HB_MP, MLP, NPI = "hb-lfd", "hb-mp", "mlp", "npi"
 POLICIES = (MLP, NPI)   # learned policies: planner plugins of these names, needing PyTorch
-BASELINES = (HB_LFD, *POLICIES)   # the baselines built so far (issue 17 also names hb-mp)
-NAMES = {HB_LFD: "Hb-lfd", MLP: "MLP", NPI: "NPI"}   # as the paper names them
+BASELINES = (HB_LFD, HB_MP, *POLICIES)
+NAMES = {HB_LFD: "Hb-lfd", HB_MP: "Hb-mp", MLP: "MLP", NPI: "NPI"}   # as the paper names them
 DESCRIPTIONS = {
     MLP: "a 3-layer feed-forward network from (state, goal) to the next skill and its free "
          "parameters",
     NPI: "an LSTM policy over the last 5 steps (state, goal, skill run before) to the next skill "
          "and its free parameters"}
+NO_OMPL = ("the Hb-mp baseline needs OMPL: pip install 'skillcell[baselines]' (in a checkout: "
+           "pip install -e '.[baselines]')")
 NO_TORCH = ("the MLP and NPI baselines need PyTorch: pip install 'skillcell[baselines]' (in a "
             "checkout: pip install -e '.[baselines]')")
 RATIO = 100.0     # the time limit per problem, in GTN planning times (BENCHMARK.md)
@@ -58,10 +60,13 @@ ALTERNATIVES = 3  # a policy's runners-up kept in its decision record
 
 
 def require(baselines: Sequence[str]) -> None:
-    """Refuse ``baselines`` naming a learned policy when PyTorch is not installed."""
+    """Refuse ``baselines`` naming a learned policy when PyTorch is not installed, or Hb-mp
+    when OMPL is not."""
     wanted = [b for b in baselines if b in POLICIES]
     if wanted and importlib.util.find_spec("torch") is None:
         raise SkillcellError(f"{', '.join(wanted)}: {NO_TORCH}")
+    if HB_MP in baselines and importlib.util.find_spec("ompl") is None:
+        raise SkillcellError(f"{HB_MP}: {NO_OMPL}")
 
 
 def time_limit(gtn_planning_s: Sequence[float]) -> float:

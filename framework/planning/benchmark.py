@@ -29,6 +29,7 @@ from skillcell.planning import baselines as baseline_planners
 from skillcell.planning.completion import solve_completed
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.gtn import GTN
+from skillcell.planning.hb_mp import EXPANSIONS, solve_with_hb_mp
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.plugins import PLANNERS, load, load_driver, load_planner
@@ -83,6 +84,27 @@ def _solve_hb_lfd(job: tuple[int, int]) -> Episode:
                                                problem, w["limit"], seed=w["seed"])
 
 
+def _defer_hb_mp(cell_path: str, expansions: int) -> None:
+    _WORKER.update(hb_mp=(cell_path, expansions))
+
+
+def _solve_hb_mp(job: tuple[int, int]) -> Episode:
+    """One problem in a process of its own (``maxtasksperchild=1``), whose OMPL sample generator
+    is seeded by the problem: its searches are the same whatever process runs them."""
+    index, seed = job
+    cell_path, expansions = _WORKER.pop("hb_mp")
+    cell = load_cell(cell_path)
+    planner = load(PLANNERS, baseline_planners.HB_MP)(cell, {}, expansions=expansions,
+                                                      seed=seed + 1000 * index)
+    motion = MotionPath.for_cell(cell, load_driver(cell))
+    try:
+        problem = draw_problem(cell, "validation", index, seed, motion.driver)
+        return solve_with_hb_mp(cell, planner, motion, problem, seed=seed)
+    finally:
+        planner.close()
+        motion.driver.close()
+
+
 def _init_policy(cell_path: str, model_path: str, name: str,
                  bundles: Mapping[str, SkillBundle]) -> None:
     cell = load_cell(cell_path)
@@ -102,13 +124,14 @@ def _solve_policy(job: tuple[int, int]) -> Episode:
 def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
         seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True,
         extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = (),
-        completion: float | None = None) -> dict[str, Any]:
+        completion: float | None = None, hb_mp_expansions: int = EXPANSIONS) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``).
     ``baselines`` (names in :data:`~skillcell.planning.baselines.BASELINES`) are run after the
     GTN on the same validation problems and reported under ``baselines``; a learned policy is
     the planner plugin of its name, trained on the GTN's plans with ``seed``. With
     ``completion`` (s), the search takes over where the GTN stops, for at most that long per
-    problem (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own."""
+    problem (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own.
+    Hb-mp searches with a budget of ``hb_mp_expansions`` expanded states per search."""
     unknown = [b for b in baselines if b not in baseline_planners.BASELINES]
     if unknown:
         raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
@@ -141,6 +164,11 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
             runs = _run_jobs(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed),
                              _solve_hb_lfd, validation, seed, jobs, progress, baseline)
             entry = _hb_lfd_report(runs, limit, episodes, _episodes_file(out, baseline, runs))
+        elif baseline == baseline_planners.HB_MP:
+            runs = _run_jobs(_defer_hb_mp, (str(cell.path), hb_mp_expansions), _solve_hb_mp,
+                             validation, seed, jobs, progress, baseline, fresh=True)
+            entry = _hb_mp_report(runs, hb_mp_expansions, episodes,
+                                  _episodes_file(out, baseline, runs))
         else:
             learner = load(PLANNERS, baseline)(cell, bundles, seed=seed)
             t0 = time.perf_counter()
@@ -173,14 +201,17 @@ def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle],
 
 
 def _run_jobs(init: Any, args: tuple, solve: Any, count: int, seed: int, jobs: int, progress: bool,
-              desc: str) -> list[Episode]:
+              desc: str, fresh: bool = False) -> list[Episode]:
     """Validation problems ``0 .. count - 1`` of ``seed``, each ``solve((index, seed))`` in
-    ``jobs`` processes set up by ``init(*args)``; the episodes in problem order."""
+    ``jobs`` processes set up by ``init(*args)``, with ``fresh`` each in a new process (whatever
+    ``jobs``); the episodes in problem order."""
     jobs_list = [(k, seed) for k in range(count)]
     bar = tqdm(total=count, desc=desc, unit="problem", disable=not progress, leave=False)
     episodes = []
-    if jobs > 1:
-        with multiprocessing.get_context("spawn").Pool(jobs, init, args) as pool:
+    if jobs > 1 or fresh:
+        with multiprocessing.get_context("spawn").Pool(jobs, init, args,
+                                                       maxtasksperchild=1 if fresh else None
+                                                       ) as pool:
             for e in pool.imap(solve, jobs_list):
                 episodes.append(e)
                 bar.update()
@@ -289,6 +320,38 @@ def _hb_lfd_report(runs: list[Episode], limit: float, gtn_episodes: list[Episode
     }
 
 
+def _hb_mp_report(runs: list[Episode], expansions: int, gtn_episodes: list[Episode],
+                  episodes_file: str) -> dict[str, Any]:
+    """Hb-mp's part of the report: its budget, success, times, effort (states expanded, skills
+    simulated, joint paths and RRT-Connect searches) and failures, and its planning time against
+    the GTN's: the median ratio per problem over the problems both solved."""
+    searches = [r for e in runs for r in e.decisions]
+    both = [(b.planning_s, g.planning_s) for b, g in zip(runs, gtn_episodes, strict=True)
+            if b.success and g.success and g.planning_s > 0]
+
+    def effort(key: str) -> dict[str, float]:
+        return _stats([r[key] for r in searches if r.get(key) is not None])
+    return {
+        "planner": ("the hybrid search over skills made by RRT-Connect (OMPL) in joint space, "
+                    "simulated in a copy of the cell; heuristic: the goal test's unmet conditions"),
+        "budget_expansions": expansions,
+        "validation": len(runs),
+        "success_rate": float(np.mean([e.success for e in runs])) if runs else 0.0,
+        "t_V_s": {"planning": _stats([e.planning_s for e in runs]),
+                  "with_execution": _stats([e.total_s for e in runs]),
+                  "each": [{"problem": e.problem.index, "planning": e.planning_s,
+                            "with_execution": e.total_s} for e in runs]},
+        "searches": _stats([len(e.decisions) for e in runs]),
+        "expanded": effort("expanded"), "simulated": effort("simulated"),
+        "joint_paths": effort("joint_paths"), "rrt_connect": effort("rrt_connect"),
+        "planning_ratio_to_gtn": float(np.median([b / g for b, g in both])) if both else None,
+        "solved_by_both": len(both),
+        "episodes": episodes_file,
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+                     for e in runs if not e.success],
+    }
+
+
 def _policy_report(name: str, training: Mapping[str, Any], t_l: float, model: str,
                    runs: list[Episode], gtn_episodes: list[Episode],
                    episodes_file: str) -> dict[str, Any]:
@@ -372,6 +435,21 @@ def table(report: dict[str, Any]) -> str:
             ("Hb-lfd online: success",
              f"{100 * hb['success_rate']:.0f} % of {hb['validation']}", ""),
         ]
+    mp = report.get("baselines", {}).get(baseline_planners.HB_MP)
+    if mp is not None:
+        ratio = mp["planning_ratio_to_gtn"]
+        rows += [
+            ("Hb-mp: budget", f"{mp['budget_expansions']} expanded states per search", ""),
+            ("Hb-mp: t_V, planning", f"{mp['t_V_s']['planning']['median']:.1f} s median"
+             + (f" ({ratio:.3g} x GTN's, on the {mp['solved_by_both']} both solved)"
+                if ratio is not None else ""), "about 100 x GTN's"),
+            ("Hb-mp: effort per search", f"{mp['expanded']['median']:.0f} states, "
+             f"{mp['simulated']['median']:.0f} skills simulated, "
+             f"{mp['rrt_connect']['median']:.0f} RRT-Connect searches (median)", ""),
+            ("Hb-mp: t_V, with execution",
+             f"{mp['t_V_s']['with_execution']['median']:.1f} s median", ""),
+            ("Hb-mp: success", f"{100 * mp['success_rate']:.0f} % of {mp['validation']}", ""),
+        ]
     for name in baseline_planners.POLICIES:
         rows += _policy_rows(name, report.get("baselines", {}).get(name))
     w = max(len(r[0]) for r in rows)
@@ -385,7 +463,7 @@ def table(report: dict[str, Any]) -> str:
                      f"{f['reason']}")
     for f in hb["failures"] if hb is not None else []:
         lines.append(f"  Hb-lfd failed: validation problem {f['problem']}: {f['reason']}")
-    for name in baseline_planners.POLICIES:
+    for name in (baseline_planners.HB_MP, *baseline_planners.POLICIES):
         entry = report.get("baselines", {}).get(name, {"failures": []})
         lines += [f"  {baseline_planners.NAMES[name]} failed: validation problem "
                   f"{f['problem']}: {f['reason']}" for f in entry["failures"]]

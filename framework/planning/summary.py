@@ -24,7 +24,7 @@ from skillcell import __version__
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
 from skillcell.parsing import parse_json, read_bytes
-from skillcell.planning.baselines import HB_LFD, NAMES, POLICIES
+from skillcell.planning.baselines import HB_LFD, HB_MP, NAMES, POLICIES
 from skillcell.planning.benchmark import PAPER
 from skillcell.schema import validate
 from skillcell.shipped import SHORT_NAMES
@@ -237,8 +237,8 @@ def _baselines(summary: Mapping[str, Any]) -> list[str]:
         for name, entry in ran.items():
             label = NAMES.get(name, name)
             title = f"{label} online" if name == HB_LFD else label
-            detail = (_hb_lfd(entry) if name == HB_LFD else _policy(entry) if name in POLICIES
-                      else "")
+            detail = (_hb_lfd(entry) if name == HB_LFD else _hb_mp(entry) if name == HB_MP
+                      else _policy(entry) if name in POLICIES else "")
             rows.append(f"- {_name(e)}: {title} {100 * entry['success_rate']:.0f} % of "
                         f"{entry['validation']} {gtn}" + (f", {detail}" if detail else ""))
             failures += [f"- {_name(e)}: {label}: validation problem {f['problem']}: "
@@ -247,6 +247,17 @@ def _baselines(summary: Mapping[str, Any]) -> list[str]:
         return []
     return ["", "Baselines on the same validation problems:", "", *rows,
             *(["", "Baseline failures:", "", *failures] if failures else [])]
+
+
+def _hb_mp(mp: Mapping[str, Any]) -> str:
+    ratio = mp.get("planning_ratio_to_gtn")
+    t_v = mp["t_V_s"]
+    return (f"planning {_duration(t_v['planning']['median'])} per problem median"
+            + (f" ({ratio:.3g} x the GTN's on the {mp['solved_by_both']} problems both "
+               "solved)" if ratio is not None else "")
+            + f", {_duration(t_v['with_execution']['median'])} with execution; budget "
+            f"{mp['budget_expansions']} expanded states per search, "
+            f"{mp['simulated']['median']:.0f} skills simulated per search (median)")
 
 
 def _hb_lfd(hb: Mapping[str, Any]) -> str:

@@ -6,7 +6,8 @@ the time limit in s, default the planner's); an online planner's gives an object
 ``learn(plans) -> model``, where the model has ``decide(node, state, goal) -> Decision``,
 ``save(path)`` and ``load(path)``; a learned policy's (the MLP and NPI baselines,
 :mod:`skillcell_plugins.planners.policies`) the same, its model's decision
-``decide(history, goal) -> PolicyDecision``.
+``decide(history, goal) -> PolicyDecision``. Hb-mp's (``hb-mp``) gives an
+:class:`~skillcell.planning.hb_mp.HbMp`, ``solve(state, goal, seed=, expansions=) -> MotionPlan``.
 """
 
 from __future__ import annotations
@@ -17,9 +18,17 @@ from typing import Any
 
 from skillcell.config import Cell
 from skillcell.planning.gtn import GTN, learn_gtn, load_gtn
+from skillcell.planning.hb_mp import HbMp
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import HybridSearch, Plan
+from skillcell.plugins import load_driver
 from skillcell.skills.bundle import SkillBundle
+
+
+def hb_mp(cell: Cell, bundles: Mapping[str, SkillBundle], **options: Any) -> HbMp:
+    """The paper's Hb-mp: the hybrid search over skills made by RRT-Connect, simulated in a copy
+    of the cell (a driver of the cell's own plugin); it needs no skill bundle."""
+    return HbMp(cell, load_driver(cell), **options)
 
 
 def hybrid_search(cell: Cell, bundles: Mapping[str, SkillBundle], **options: Any) -> HybridSearch:

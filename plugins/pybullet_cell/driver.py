@@ -177,6 +177,36 @@ class PyBulletCell:
             self.sim.disconnect()
             self.sim = None
 
+    # -- Snapshots ----------------------------------------------------------------------------
+    def save(self) -> tuple:
+        """PyBullet's saved state (bodies and contacts) and what it does not keep: the grasp's
+        constraint (its frames), the commands and the grasp sensor's clocks."""
+        grasp = None
+        if self._constraint is not None:
+            info = self.sim.getConstraintInfo(self._constraint)
+            grasp = (self.held, info[6], info[8], self._grasp_gap)   # parent frame pos, orn
+        state = self.sim.saveState()
+        joints = [s[0] for s in self.sim.getJointStates(self.robot, self.arm)]
+        return (state, grasp, self._passing, self._gripper_ref, joints, self._cycles,
+                self._since_reset)
+
+    def restore(self, token: tuple) -> None:
+        state, grasp, passing, gripper_ref, joints, cycles, since = token
+        self._release()
+        self._pass_through(None)
+        self.sim.restoreState(stateId=state)
+        if grasp is not None:
+            name, position, orientation, gap = grasp
+            self._constraint = self.sim.createConstraint(
+                self.robot, self.hand_link, self.objects[name], -1, pybullet.JOINT_FIXED,
+                [0, 0, 0], parentFramePosition=position, childFramePosition=[0, 0, 0],
+                parentFrameOrientation=orientation)
+            self.sim.changeConstraint(self._constraint, maxForce=GRASP_MAX_FORCE)
+            self.held, self._grasp_gap = name, gap
+        self._pass_through(passing)
+        self.command(np.asarray(joints), gripper_ref)
+        self._cycles, self._since_reset = cycles, since
+
     # -- FaultInjection -----------------------------------------------------------------------
     def move_object(self, name: str, pose: np.ndarray) -> None:
         if self.held == name:
