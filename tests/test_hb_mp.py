@@ -6,6 +6,7 @@ path; Hb-mp solves a Task-1 problem physically; a budget too small fails with it
 from __future__ import annotations
 
 import copy
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +19,13 @@ from skillcell.execution.motion import CartesianReference, MotionPath
 from skillcell.execution.trial import settle
 from skillcell.parsing import parse_yaml
 from skillcell.placement import rest_pose
+from skillcell.planning import benchmark, summary
 from skillcell.planning.baselines import HB_MP
 from skillcell.planning.hb_mp import JointPlanner, NoMotionPlan, seed_ompl, solve_with_hb_mp
+from skillcell.planning.online import Episode
 from skillcell.planning.problems import Problem
 from skillcell.plugins import PLANNERS, load, load_driver
+from skillcell.schema import validate
 
 pytest.importorskip("ompl")
 
@@ -137,3 +141,36 @@ def test_a_budget_too_small_fails_with_its_reason(hb_mp):
     assert not episode.success
     assert "no plan (search 1): no plan within the budget of 1 expanded states" in episode.reason
     assert episode.skills == [] and episode.decisions[0]["no_plan"]
+
+
+def test_the_report_table_and_summary_carry_hb_mp_beside_the_gtn(tmp_path):
+    first, second = standing_problem(), dataclasses.replace(standing_problem(), index=1)
+    search = {"planner": HB_MP, "expanded": 6, "simulated": 30, "joint_paths": 90,
+              "rrt_connect": 2, "no_plan": None}
+    runs = [Episode(first, True, None, [search], planning_s=12.0, total_s=30.0),
+            Episode(second, False, "no plan (search 1): no plan within the budget of 40 "
+                    "expanded states (200 skills simulated)",
+                    [{"planner": HB_MP, "expanded": None, "no_plan": "budget"}],
+                    planning_s=50.0, total_s=51.0)]
+    gtn = [Episode(first, True, None, planning_s=0.01, total_s=5.0),
+           Episode(second, True, None, planning_s=0.01, total_s=5.0)]
+    entry = benchmark._hb_mp_report(runs, 40, gtn, "hb-mp-episodes.json")
+    assert entry["planning_ratio_to_gtn"] == pytest.approx(1200.0)
+    assert entry["simulated"]["median"] == 30 and entry["success_rate"] == 0.5
+    stats = {"median": 0.02, "p99": 0.03, "max": 0.03}
+    report = {"cell": CELL.name, "seed": 1, "train": 5, "validation": 2,
+              "t_D_s": {"total": 1.0, "per_problem": stats, "unsolved": [], "time_limit": 5.0},
+              "gtn": {"nodes": 5, "edges": 6, "tpgmms": 7, "plans": [["Pi_St", "Reset"]]},
+              "t_L_s": 0.1, "t_E_ms": stats, "t_V_s": {"planning": stats, "with_execution": stats},
+              "success_rate": 1.0, "failures": [], "baselines": {HB_MP: entry}}
+    validate(report, "bench-report")
+    text = benchmark.table(report)
+    assert "Hb-mp: budget" in text and "40 expanded states per search" in text
+    assert "(1.2e+03 x GTN's, on the 1 both solved)" in text
+    assert "Hb-mp failed: validation problem 1: no plan (search 1)" in text
+    task = {"task": "task1", "cell": CELL.name, "status": "ok", "report": report, "seconds": 1.0,
+            "paper": summary.paper_figures(CELL.name)}
+    summary.save(summary.combine([task], {"baselines": [HB_MP]}), tmp_path)
+    lines = summary.markdown_table(summary.load([tmp_path / "report.json"]))
+    assert "Hb-mp 50 % of 2 (GTN 100 %)" in lines
+    assert "budget 40 expanded states per search, 30 skills simulated per search" in lines
