@@ -151,7 +151,12 @@ class MotionPlan:
 
 
 class NoMotionPlan(SkillcellError):
-    """The search ended without reaching the goal (budget used up, or nothing left to expand)."""
+    """The search ended without reaching the goal (budget used up, or nothing left to expand)
+    after expanding ``expanded`` states and simulating ``simulated`` skills."""
+
+    def __init__(self, message: str, expanded: int, simulated: int) -> None:
+        super().__init__(message)
+        self.expanded, self.simulated = expanded, simulated
 
 
 class NotDone(Exception):
@@ -226,7 +231,7 @@ class HbMp:
             seen.add(key)
             if expanded >= budget:
                 raise NoMotionPlan(f"no plan within the budget of {budget} expanded states "
-                                   f"({simulated} skills simulated)")
+                                   f"({simulated} skills simulated)", expanded, simulated)
             expanded += 1
             for name, free in self._candidates(node.state, goal, rng):
                 self.driver.restore(node.token)
@@ -243,7 +248,8 @@ class HbMp:
                                                next(order), step.state, self.driver.save(), steps,
                                                unmet))
         raise NoMotionPlan(f"no plan: every state reached was expanded ({expanded}, "
-                           f"{simulated} skills simulated) without reaching the goal")
+                           f"{simulated} skills simulated) without reaching the goal", expanded,
+                           simulated)
 
     def _unmet(self, state: CellState, goal: Mapping[str, np.ndarray]) -> list[str]:
         return goal_reached(self.cell, state, dict(goal), self.home_ee)
@@ -478,7 +484,8 @@ def solve_with_hb_mp(cell: Cell, planner: HbMp, motion: MotionPath, problem: Pro
             plan = planner.solve(state, problem.goal, seed=seed + 1000 * problem.index + k)
         except NoMotionPlan as e:
             episode.planning_s += time.perf_counter() - t
-            record.update(no_plan=e.message, t_ms=1e3 * (time.perf_counter() - t))
+            record.update(no_plan=e.message, t_ms=1e3 * (time.perf_counter() - t),
+                          expanded=e.expanded, simulated=e.simulated)
             episode.reason = f"no plan (search {k + 1}): {e.message}"
             break
         episode.planning_s += plan.seconds
