@@ -54,7 +54,8 @@ def test_a_reference_through_a_fixture_is_refused_before_anything_moves(tmp_path
         before = driver.state()
         ee = motion.kinematics.fk(np.asarray(cell.robot.home, float))
         down = np.linspace(ee[:3], [0.45, 0.0, 0.03], 20)   # ends 2 cm deep in the platform
-        reference = CartesianReference(0.1 * np.arange(1, 21), np.c_[down, np.tile(ee[3:], (20, 1))],
+        reference = CartesianReference(0.1 * np.arange(1, 21),
+                                       np.c_[down, np.tile(ee[3:], (20, 1))],
                                        np.full(20, cell.robot.gripper_max))
         with pytest.raises(Collides, match="would collide: panda_.* hits platform") as refused:
             motion.run(reference)

@@ -3,7 +3,8 @@ against the fixtures, and the GTN's online loop on the same validation problems 
 off and on: per decision, the GTN's decision time and the time the motion path spent in the
 collision tests of its references (those looked ahead too), and what the check refused.
 
-    python tools/bench_collision.py runs/scrabble-task1/gtn.json cells/scrabble-task1.yaml --problems 5
+    python tools/bench_collision.py runs/scrabble-task1/gtn.json cells/scrabble-task1.yaml \
+        --problems 5
 """
 
 from __future__ import annotations

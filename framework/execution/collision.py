@@ -154,7 +154,8 @@ class CollisionModel:
         if not pin.computeCollisions(self.model, self.data, self.geometry, self.geometry_data, q,
                                      True):
             return None
-        active, results = self.geometry_data.activeCollisionPairs, self.geometry_data.collisionResults
+        data = self.geometry_data
+        active, results = data.activeCollisionPairs, data.collisionResults
         k = next(k for k, r in enumerate(results) if active[k] and r.isCollision())   # the first
         pair = self.geometry.collisionPairs[k]
         link = self._names.get(pair.first) or f"held {self._held[pair.first]}"

@@ -3,11 +3,12 @@ its model, "distance to goal" its heuristic; no learned skill model at all.
 
 A skill is made from what the cell config says of it: its script's keyframes (a grasp of an
 object from the config's grasps, a lift, a carry to a put-down pose or a re-orientation given by
-the stances, regions and free values, a retreat, the way home) and finger commands. Each move to a
-keyframe is a joint path planned by RRT-Connect (OMPL) from the arm's joints to the keyframe's IK
-solution, within the joint limits, collision-free against the fixtures and the other objects, the
-held object moving with the hand (:mod:`~skillcell.execution.collision`; the skill's own objects
-are what its fingers touch and are not tested against the arm). The skill is run on a copy of
+the stances, regions and free values, a retreat, the way home) and finger commands. Each move to
+a keyframe is a joint path from the arm's joints to the keyframe's IK solution: the straight
+segment where it is free, else RRT-Connect's (OMPL), within the joint limits and collision-free
+against the fixtures and the other objects, the held object moving with the hand
+(:mod:`~skillcell.execution.collision`; the skill's own objects are what its fingers touch and
+are not tested against the arm). The skill is run on a copy of
 the cell (a driver with :class:`~skillcell.execution.driver.Snapshots`: every search node is a
 saved simulator state), and its outcome is whatever the copy observes.
 
@@ -312,7 +313,7 @@ class HbMp:
         return [dict(zip(names, combo, strict=True))
                 for combo in itertools.product(*options.values())]
 
-    # -- a skill made by the motion planner ---------------------------------------------------------
+    # -- a skill made by the motion planner -----------------------------------------------------
     def run(self, name: str, free: Mapping[str, np.ndarray], state: CellState) -> MotionStep:
         """Make skill ``name`` with ``free`` from the copy's ``state`` and run it on the copy, a
         move of its script at a time (each planned from what the copy observes after the one
@@ -373,7 +374,8 @@ class HbMp:
         for turn in range(k):
             g = se3_to_pose(base * pin.SE3(pin.utils.rotate("z", 2 * math.pi * turn / k),
                                            np.zeros(3)))
-            g[:3] += np.asarray(move.get("offset", [0, 0, 0])) - move.get("back", 0.0) * _approach(g)
+            g[:3] += (np.asarray(move.get("offset", [0, 0, 0]))
+                      - move.get("back", 0.0) * _approach(g))
             poses.append(g)
         return sorted(poses, key=lambda g: _angle(g, cursor))
 
@@ -426,16 +428,11 @@ def _timed(path: np.ndarray, gap: float, target_gap: float, duration: float,
     for a, b in itertools.pairwise(path):
         n = max(1, int(np.ceil(np.abs(b - a).max() / DENSE)))
         dense += [a + s * (b - a) for s in np.linspace(0, 1, n + 1)[1:]]
-    q = np.array(dense[1:]) if len(dense) > 1 else np.array(dense)
-    steps = np.abs(np.diff(np.r_[[path[0]], q], axis=0)) / (SPEED_SHARE * max_velocity)
-    cost = steps.max(axis=1)
+    q = np.array(dense[1:])
+    cost = (np.abs(np.diff(dense, axis=0)) / (SPEED_SHARE * max_velocity)).max(axis=1)   # s
     total = max(duration, float(cost.sum()))
     share = np.cumsum(cost) / cost.sum() if cost.sum() > 0 else np.linspace(0, 1, len(q) + 1)[1:]
-    n = len(q)
-    t = np.maximum(share * total, np.arange(1, n + 1) * 1e-3)
-    t = np.maximum.accumulate(t + np.arange(n) * 1e-9)
-    gaps = gap + (target_gap - gap) * share
-    return JointReference(t, q, gaps)
+    return JointReference(share * total, q, gap + (target_gap - gap) * share)
 
 
 def _held(state: CellState) -> str | None:
@@ -501,7 +498,8 @@ def solve_with_hb_mp(cell: Cell, planner: HbMp, motion: MotionPath, problem: Pro
             record["executed"].append(step.skill)
             off = departure(cell, step.state, state)
             if off is not None:
-                record["left_plan"] = episode.reason = f"{step.skill} departed from the copy: {off}"
+                episode.reason = f"{step.skill} departed from the copy: {off}"
+                record["left_plan"] = episode.reason
                 break
     missing = goal_reached(cell, state, problem.goal, home)
     episode.success = not missing
