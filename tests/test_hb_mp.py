@@ -141,7 +141,9 @@ def test_a_budget_too_small_fails_with_its_reason(hb_mp):
         small.close()
     assert not episode.success
     assert "no plan (search 1): no plan within the budget of 1 expanded states" in episode.reason
-    assert episode.skills == [] and episode.decisions[0]["no_plan"]
+    search = episode.decisions[0]
+    assert episode.skills == [] and search["no_plan"] and search["plan"] is None
+    assert search["expanded"] == 1 and search["simulated"] > 0 and search["t_ms"] > 0
 
 
 def test_the_report_table_and_summary_carry_hb_mp_beside_the_gtn(tmp_path):

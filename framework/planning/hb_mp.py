@@ -152,12 +152,12 @@ class MotionPlan:
 
 
 class NoMotionPlan(SkillcellError):
-    """The search ended without reaching the goal (budget used up, or nothing left to expand)
-    after expanding ``expanded`` states and simulating ``simulated`` skills."""
+    """The search ended without reaching the goal (budget used up, or nothing left to expand);
+    ``effort`` is the plan it did not find, with no steps: what the search spent."""
 
-    def __init__(self, message: str, expanded: int, simulated: int) -> None:
+    def __init__(self, message: str, effort: MotionPlan) -> None:
         super().__init__(message)
-        self.expanded, self.simulated = expanded, simulated
+        self.effort = effort
 
 
 class NotDone(Exception):
@@ -232,7 +232,7 @@ class HbMp:
             seen.add(key)
             if expanded >= budget:
                 raise NoMotionPlan(f"no plan within the budget of {budget} expanded states "
-                                   f"({simulated} skills simulated)", expanded, simulated)
+                                   f"({simulated} skills simulated)", done(()))
             expanded += 1
             for name, free in self._candidates(node.state, goal, rng):
                 self.driver.restore(node.token)
@@ -249,8 +249,7 @@ class HbMp:
                                                next(order), step.state, self.driver.save(), steps,
                                                unmet))
         raise NoMotionPlan(f"no plan: every state reached was expanded ({expanded}, "
-                           f"{simulated} skills simulated) without reaching the goal", expanded,
-                           simulated)
+                           f"{simulated} skills simulated) without reaching the goal", done(()))
 
     def _unmet(self, state: CellState, goal: Mapping[str, np.ndarray]) -> list[str]:
         return goal_reached(self.cell, state, dict(goal), self.home_ee)
@@ -476,20 +475,23 @@ def solve_with_hb_mp(cell: Cell, planner: HbMp, motion: MotionPath, problem: Pro
                                   "t_ms": 0.0, "plan": None, "expanded": None, "no_plan": None,
                                   "executed": [], "left_plan": None}
         episode.decisions.append(record)
-        t = time.perf_counter()
         try:
             plan = planner.solve(state, problem.goal, seed=seed + 1000 * problem.index + k)
         except NoMotionPlan as e:
-            episode.planning_s += time.perf_counter() - t
-            record.update(no_plan=e.message, t_ms=1e3 * (time.perf_counter() - t),
-                          expanded=e.expanded, simulated=e.simulated)
+            effort = e.effort
+            record.update(no_plan=e.message)
             episode.reason = f"no plan (search {k + 1}): {e.message}"
+        else:
+            effort = plan
+            record["plan"] = [{"skill": s.skill,
+                               "free": {n: v.tolist() for n, v in s.free.items()}}
+                              for s in plan.steps]
+        episode.planning_s += effort.seconds
+        record.update(t_ms=1e3 * effort.seconds, expanded=effort.expanded,
+                      simulated=effort.simulated, joint_paths=effort.planned,
+                      rrt_connect=effort.searched)
+        if record["no_plan"] is not None:
             break
-        episode.planning_s += plan.seconds
-        record.update(t_ms=1e3 * plan.seconds, expanded=plan.expanded, simulated=plan.simulated,
-                      joint_paths=plan.planned, rrt_connect=plan.searched,
-                      plan=[{"skill": s.skill, "free": {n: v.tolist() for n, v in s.free.items()}}
-                            for s in plan.steps])
         for step in plan.steps:
             for reference in step.references:
                 motion.execute(reference)
