@@ -6,7 +6,9 @@ letter over is beyond it."""
 
 from __future__ import annotations
 
+import copy
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -133,4 +135,25 @@ def test_one_state_within_the_goal_tolerances():
     assert not same_state(CELL, a, far)
     holding = CellState(1.0, np.ones(7), a.ee, 0.02, 0.0, True, {"letter": pose})
     assert not same_state(CELL, a, holding)
+
+
+
+def test_a_goal_met_where_no_end_edge_scores_is_reached_all_the_same(rig):
+    """The goal already holds at the start and a GTN whose threshold no option passes cannot
+    go on: the goal test ends the pursuit with success, nothing moved; where the goal does not
+    hold, the same GTN fails as unrecoverable."""
+    gtn, bundles, motion, _ = rig
+    strict = copy.copy(gtn)
+    strict.threshold = 2.0   # above every score (scores are in [0, 1])
+    problem = draw_problem(CELL, "validation", 0, 7, motion.driver)
+    there = replace(problem, goal=dict(problem.initial))
+    motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, there.initial)
+    settle(motion)
+    episode = pursue(CELL, strict, bundles, motion, there)
+    assert episode.success and episode.reason is None and not episode.skills
+    assert episode.decisions[-1]["chosen"] is None
+    assert episode.decisions[-1]["goal_met"] == online.GOAL_MET
+    episode = pursue(CELL, strict, bundles, motion, problem)
+    assert not episode.success and episode.reason.startswith("unrecoverable after <start>")
+    assert "goal_met" not in episode.decisions[-1]
 

@@ -112,6 +112,8 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
                 out.append(f"    execution: {d['unreachable']}; nothing moved, deciding again without it")
             if d.get("no_change"):
                 out.append("    it left the cell as it found it: not chosen again from here")
+            if "goal_met" in d:
+                out.append(f"    {d['goal_met']}")
             if "goal_not_met" in d:
                 out.append(f"    the goal is not met ({d['goal_not_met']}): deciding again without this end")
     return "\n".join(out)

@@ -1,7 +1,8 @@
 """The online loop (paper Alg. 2 with physical execution): the GTN decides the next skill and its
 parameters from the observed state, the skill's reference is retrieved from its bundle and
 executed on the arm, the new observed state comes back, until the GTN reaches its end node or
-finds the state unrecoverable. Success is judged physically, by the benchmark's goal test.
+finds the state unrecoverable. Success is judged physically, by the benchmark's goal test: a
+state the GTN cannot go on from where the test passes is the goal reached.
 Before a skill moves, its references are checked against what the skill is for and what the GTN
 would do next (:func:`reference_checks`); what cannot be done at a state, or did nothing, is
 passed over there and the GTN decides again. The same :func:`pursue` runs a simulator in
@@ -46,6 +47,8 @@ AT_OBJECT = 0.06       # m from an object's frame: the fingers there may touch i
 AGAIN = 1        # times a skill is done again from a state it led back to (after the same skill)
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
+
+GOAL_MET = "the goal test passes: the goal is reached, though no end edge scores the threshold"
 
 Follow = Callable[[str, CellState, int], tuple[str, dict[str, np.ndarray]] | None]
 """What the planner would do after ``skill`` at a predicted ``state``, ``k`` skills after the one
@@ -122,6 +125,10 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         if decision.recovery is not None:
             hooks.call("recovery", cell=name, recovery=decision.recovery)
         if decision.chosen is None:
+            if not goal_reached(cell, state, problem.goal, home):   # there, though no end scores
+                episode.success, episode.reason = True, None
+                record["goal_met"] = GOAL_MET
+                break
             episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}" + (
                 f" (last: {episode.reason})" if passed_over else "")
             break
@@ -177,7 +184,11 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             been += [(node, state, (tried[0], skill, m)) for m in range(gtn.modes(tried[0], skill))]
         node, state = skill, outcome.observed
     else:
-        episode.reason = f"no end after {max_steps} skills"
+        if goal_reached(cell, state, problem.goal, home):
+            episode.reason = f"no end after {max_steps} skills"
+        else:
+            episode.success = True
+            episode.decisions[-1]["goal_met"] = GOAL_MET
     episode.total_s = time.perf_counter() - t0
     return episode
 
