@@ -236,8 +236,8 @@ def test_stop_halts_the_arm_within_one_control_cycle(rig):
 
 
 def test_a_killed_driver_is_detected(rig):
-    mark = rig.mark()
-    gid = rig.client.send_goal(problem_goal(rig.cell, SECOND))
+    mark = rig.mark()   # the letter is at SECOND's goal: a goal it is not at makes the arm move
+    gid = rig.client.send_goal(problem_goal(rig.cell, SAME_STANCE))
     rig.wait_event("skill_started", 60, since=mark, goal=gid)
     rig.driver.send_signal(signal.SIGKILL)
     lost = rig.wait_event("driver_lost", 15, since=mark)

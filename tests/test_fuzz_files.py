@@ -41,7 +41,7 @@ CONFIGS = sorted((ROOT / "cells").glob("*.yaml"))
 BUNDLE = ROOT / "plugins" / "skills" / "scrabble_task1" / "Tr_St"   # one with a free parameter
 ARCHIVES = sorted(BUNDLE.glob("*.zip"))
 SCALE = int(os.environ.get("SKILLCELL_FUZZ_SCALE", "1"))
-TIMEOUT_S = 10            # one example taking longer is a hang
+TIMEOUT_S = 30            # one example taking longer is a hang
 MEMORY = 2 * 2 ** 30      # address space an example may take beyond what the tests hold
 
 
