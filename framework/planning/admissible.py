@@ -45,6 +45,14 @@ def crowded_target(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
     return None
 
 
+def held_object(state: CellState) -> str | None:
+    """The object the hand holds at ``state`` (the one nearest the hand), or None."""
+    if not state.grasped:
+        return None
+    return min(state.objects, key=lambda o: float(np.linalg.norm(state.objects[o][:3]
+                                                                 - state.ee[:3])), default=None)
+
+
 def wrong_hand(skill: Skill, state: CellState) -> str | None:
     """Why the hand at ``state`` cannot start scripted ``skill``: it holds an object where the
     script starts empty-handed, or not the one the script carries (the held object is the one
@@ -52,9 +60,7 @@ def wrong_hand(skill: Skill, state: CellState) -> str | None:
     if skill.demo is None:
         return None
     needs = held_at_start(skill)
-    holds = (min(state.objects, key=lambda o: float(np.linalg.norm(state.objects[o][:3]
-                                                                   - state.ee[:3])))
-             if state.grasped and state.objects else None)
+    holds = held_object(state)
     if needs is None and holds is not None:
         return f"the hand holds {holds}; {skill.name} starts with an empty hand"
     if needs is not None and holds != needs:
@@ -95,10 +101,8 @@ def movable(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray],
     out.update(t for t, u in resting_on(cell, state.objects).items() if u in involved)
     for o in off:
         out.update(in_the_way(cell, o, goal[o], state.objects))
-    if state.grasped and state.objects:
-        out.add(min(state.objects,
-                    key=lambda o: float(np.linalg.norm(state.objects[o][:3] - state.ee[:3]))))
-    return out
+    held = held_object(state)
+    return out | {held} if held else out
 
 
 def needless(moved: tuple[str, ...], worth: set[str]) -> str | None:

@@ -44,7 +44,7 @@ from skillcell.execution.kinematics import ArmKinematics, Unreachable, pose_to_s
 from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.trial import settle
 from skillcell.placement import region_to_world, rest_pose, stance_of, surface_below
-from skillcell.planning.admissible import refusal
+from skillcell.planning.admissible import held_object, refusal
 from skillcell.planning.baselines import HB_MP, departure
 from skillcell.planning.online import Episode, unchanged
 from skillcell.planning.problems import Problem, goal_reached
@@ -341,7 +341,7 @@ class HbMp:
               gap: float) -> np.ndarray:
         """A joint path (K, 7) from the arm's joints to the first of the end-effector poses
         ``goals`` (7,) that IK reaches and that a collision-free path leads to."""
-        held = _held(now) if now.grasped else None
+        held = held_object(now)
         self.collision.place(now.objects, ignore=skill.objects, held=held, joints=now.joints,
                              gripper=gap)
         for pose in goals:
@@ -434,9 +434,6 @@ def _timed(path: np.ndarray, gap: float, target_gap: float, duration: float,
     return JointReference(share * total, q, gap + (target_gap - gap) * share)
 
 
-def _held(state: CellState) -> str | None:
-    return min(state.objects, key=lambda o: float(np.linalg.norm(state.objects[o][:3]
-                                                                 - state.ee[:3])), default=None)
 
 
 def _approach(pose: np.ndarray) -> np.ndarray:
