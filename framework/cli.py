@@ -392,8 +392,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--validation", type=int, default=100, help="validation problems (default 100)")
     bench.add_argument("--seed", type=int, default=0)
     bench.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
-    bench.add_argument("--time-limit", type=float, default=5.0,
-                       help="s of hybrid search per training problem (default 5)")
+    bench.add_argument("--expansions", type=int, default=2000, metavar="N",
+                       help="the hybrid search's budget per training problem: states expanded "
+                            "(default 2000; the same dataset on any machine)")
+    bench.add_argument("--time-limit", type=float, metavar="S",
+                       help="also stop each training search after S s (default no time limit: "
+                            "a time limit makes the dataset depend on the machine's load)")
     bench.add_argument("--out", type=Path,
                        help="directory for the dataset, GTN and episodes (default runs/<cell>; "
                             "for all runs/bench-all, each task in a folder named by its cell)")
@@ -656,7 +660,8 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
         bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
     t_skills = time.perf_counter() - t0
     return benchmark.run(cell, bundles, out, train=train, validation=args.validation,
-                         seed=args.seed, jobs=args.jobs, time_limit=args.time_limit,
+                         seed=args.seed, jobs=args.jobs, expansions=args.expansions,
+                         time_limit=args.time_limit,
                          progress=not args.quiet, baselines=args.baselines,
                          completion=args.completion, hb_mp_expansions=args.hb_mp_expansions,
                          extra={"skills_from": args.skills, "t_skills_s": t_skills})
@@ -675,7 +680,8 @@ def _bench_all(args: argparse.Namespace) -> int:
         print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
     options = {"train": "the paper's" if args.train is None else args.train,
                "validation": args.validation, "seed": args.seed, "jobs": args.jobs,
-               "time_limit": args.time_limit, "skills": args.skills,
+               "expansions": args.expansions, "time_limit": args.time_limit,
+               "skills": args.skills,
                **({"baselines": list(args.baselines)} if args.baselines else {}),
                **({"completion_s": args.completion} if args.completion is not None else {})}
 

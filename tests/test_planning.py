@@ -61,6 +61,25 @@ def test_search_stops_at_its_time_limit(bundles, dataset):
         search.solve(initial_state(CELL, problem.initial, search.kinematics), problem.goal)
 
 
+def test_an_expansion_budget_is_exact_and_the_plan_repeats(bundles, dataset):
+    problem, plan = max(dataset.plans, key=lambda pp: pp[1].expanded)
+    search = HybridSearch(CELL, bundles, expansions=plan.expanded)
+    start = initial_state(CELL, problem.initial, search.kinematics)
+    again = search.solve(start, problem.goal, seed=problem.index)
+    assert again.skills == plan.skills and again.expanded == plan.expanded
+    with pytest.raises(NoPlan, match=f"budget of {plan.expanded - 1} expanded states"):
+        search.solve(start, problem.goal, seed=problem.index, expansions=plan.expanded - 1)
+    with pytest.raises(SkillcellError, match="needs a budget"):
+        HybridSearch(CELL, bundles, expansions=None, time_limit=None)
+
+
+def test_the_cli_default_budget_is_the_search_default():
+    from skillcell.cli import build_parser
+    from skillcell.planning.search import EXPANSIONS
+    args = build_parser().parse_args(["bench", "task1"])
+    assert args.expansions == EXPANSIONS and args.time_limit is None
+
+
 def test_dataset_round_trip_and_refusals(dataset, tmp_path):
     path = dataset.save(tmp_path / "plans.json")
     again = load_dataset(path, CELL)

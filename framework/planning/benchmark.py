@@ -32,6 +32,7 @@ from skillcell.planning.gtn import GTN
 from skillcell.planning.hb_mp import EXPANSIONS, solve_with_hb_mp
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems
+from skillcell.planning.search import EXPANSIONS as SEARCH_EXPANSIONS
 from skillcell.plugins import PLANNERS, load, load_driver, load_planner
 from skillcell.skills.bundle import SkillBundle
 
@@ -122,7 +123,8 @@ def _solve_policy(job: tuple[int, int]) -> Episode:
 
 
 def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
-        seed: int = 0, jobs: int = 2, time_limit: float = 5.0, progress: bool = True,
+        seed: int = 0, jobs: int = 2, expansions: int | None = SEARCH_EXPANSIONS,
+        time_limit: float | None = None, progress: bool = True,
         extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = (),
         completion: float | None = None, hb_mp_expansions: int = EXPANSIONS) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``).
@@ -131,7 +133,9 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     the planner plugin of its name, trained on the GTN's plans with ``seed``. With
     ``completion`` (s), the search takes over where the GTN stops, for at most that long per
     problem (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own.
-    Hb-mp searches with a budget of ``hb_mp_expansions`` expanded states per search."""
+    Hb-mp searches with a budget of ``hb_mp_expansions`` expanded states per search. The
+    training search's budget per problem is ``expansions`` expanded states and ``time_limit`` s
+    (either None for none): with the time limit off the dataset does not depend on the load."""
     unknown = [b for b in baselines if b not in baseline_planners.BASELINES]
     if unknown:
         raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
@@ -144,7 +148,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     finally:
         driver.close()
     dataset, t_d = generate(cell, bundles, problems, seed=seed, jobs=jobs, progress=progress,
-                            time_limit=time_limit)
+                            expansions=expansions, time_limit=time_limit)
     dataset.save(out / "plans.json")
     plans = dataset.plans
     planner = load_planner(cell, "online", bundles)
@@ -225,6 +229,13 @@ def _run_jobs(init: Any, args: tuple, solve: Any, count: int, seed: int, jobs: i
     return episodes
 
 
+def _budget(t_d: Mapping[str, Any]) -> str:
+    """The training search's budget as the table has it."""
+    parts = [f"{t_d['expansions']} states" if t_d.get("expansions") is not None else "",
+             f"{t_d['time_limit']:g} s" if t_d.get("time_limit") is not None else ""]
+    return "budget " + " and ".join(p for p in parts if p)
+
+
 def _stats(x: list[float]) -> dict[str, float]:
     a = np.asarray(x, float) if x else np.zeros(1)
     return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
@@ -241,6 +252,7 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
         "train": len(dataset.solved), "validation": len(episodes),
         "t_D_s": {"total": t_d, "per_problem": _stats(per_problem), "each": per_problem,
                   "time_limit": dataset.provenance["search"].get("time_limit"),
+                  "expansions": dataset.provenance["search"].get("expansions"),
                   "expanded": {**_stats(expanded), "each": expanded},
                   "unsolved": [{"problem": s.problem.index, "reason": s.reason}
                                for s in dataset.solved if s.plan is None]},
@@ -409,7 +421,7 @@ def table(report: dict[str, Any]) -> str:
         effort = report["t_D_s"]["expanded"]
         after = next(i for i, r in enumerate(rows) if r[0].startswith("t_D")) + 1
         rows.insert(after, ("search effort: states expanded", f"{effort['median']:.0f} median, "
-                        f"{effort['max']:.0f} max (limit {report['t_D_s']['time_limit']} s)", ""))
+                        f"{effort['max']:.0f} max ({_budget(report['t_D_s'])})", ""))
     dropped = report.get("goals_out_of_reach", {})
     if any(dropped.values()):
         rows.append(("goals drawn out of reach, redrawn", f"{dropped['training']} training, "

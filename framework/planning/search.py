@@ -46,6 +46,7 @@ MIN_CONFIDENCE = 1e-300
 PINNED = 0.01                             # m: a precondition this narrow in x or y names a place
 DRAW_TRIES = 20                           # uniform draws of a position before one is clear
 ASIDE = 3                                 # skills to move an object out of the way, at least
+EXPANSIONS = 2000                         # expanded states per problem, by default
 
 
 @dataclass(frozen=True)
@@ -77,7 +78,17 @@ class Plan:
 
 
 class NoPlan(SkillcellError):
-    """The search ended without reaching the goal (time limit or nothing left to expand)."""
+    """The search ended without reaching the goal (budget spent or nothing left to expand)."""
+
+
+@dataclass(frozen=True)
+class _Budget:
+    """What one :meth:`HybridSearch.solve` may spend: from ``t0`` (``time.perf_counter``),
+    ``seconds`` and ``expansions`` expanded states (either may be infinite)."""
+
+    t0: float
+    seconds: float
+    expansions: float
 
 
 @dataclass(order=True)
@@ -101,13 +112,16 @@ class HybridSearch:
     """The exhaustive planner over ``bundles`` (skill name -> bundle) of ``cell``."""
 
     def __init__(self, cell: Cell, bundles: Mapping[str, SkillBundle], *, precondition: float = 0.01,
-                 samples: int = 1, heuristic: float = 1.0, time_limit: float = 5.0, seed: int = 0) -> None:
+                 samples: int = 1, heuristic: float = 1.0, expansions: int | None = EXPANSIONS,
+                 time_limit: float | None = None, seed: int = 0) -> None:
         missing = [s for s in cell.skills if s not in bundles]
         if missing:
             raise SkillcellError(f"no skill bundle for {', '.join(missing)} of cell {cell.name}")
         self.cell, self.bundles = cell, dict(bundles)
         self.precondition, self.samples, self.heuristic = precondition, samples, heuristic
-        self.time_limit, self.seed = time_limit, seed
+        if expansions is None and time_limit is None:
+            raise SkillcellError("the hybrid search needs a budget: expansions or a time limit")
+        self.expansions, self.time_limit, self.seed = expansions, time_limit, seed
         self.kinematics = ArmKinematics(cell.robot)
         self.home_ee = self.kinematics.fk(np.asarray(cell.robot.home, float))
         self.base = np.asarray(cell.robot.base, float)
@@ -144,21 +158,25 @@ class HybridSearch:
 
     # -- the search -----------------------------------------------------------------------------
     def solve(self, state: CellState, goal: Mapping[str, np.ndarray], *, seed: int | None = None,
-              time_limit: float | None = None) -> Plan:
+              time_limit: float | None = None, expansions: int | None = None) -> Plan:
         """A plan from ``state`` to ``goal`` (object -> (7,) pose), the arm home at the end;
         raises :class:`NoPlan`. The goal is pursued in stages (:func:`goal_stages`), each a
         search from where the one before ended: first with the informed candidates only, then,
         each time it runs out of states, again with one more uniform draw per free parameter (up
-        to ``samples``); all within ``time_limit`` (s; default the search's)."""
+        to ``samples``). The budget covers all of it: ``expansions`` expanded states and
+        ``time_limit`` s, either None for none; given neither, the search's own. Only an
+        expansion budget gives the same plan on a busy machine as on an idle one."""
         rng = np.random.default_rng(self.seed if seed is None else seed)
-        limit = self.time_limit if time_limit is None else time_limit
-        t0 = time.perf_counter()
+        if time_limit is None and expansions is None:
+            time_limit, expansions = self.time_limit, self.expansions
+        budget = _Budget(time.perf_counter(), math.inf if time_limit is None else time_limit,
+                         math.inf if expansions is None else expansions)
         steps: list[Step] = []
         cost, expanded, now = 0.0, 0, state
         for stage in goal_stages(self.cell, state, goal):
             for draws in range(self.samples + 1):
                 try:
-                    plan, n = self._search(now, stage, rng, draws, t0, limit)
+                    plan, n = self._search(now, stage, rng, draws, budget, expanded)
                 except NoPlan as e:
                     raise NoPlan(f"{e.message}, reaching {_names(stage)}") from None
                 expanded += n
@@ -171,12 +189,13 @@ class HybridSearch:
             steps += plan.steps
             cost += plan.cost
             now = plan.steps[-1].state if plan.steps else now
-        return Plan(state, steps, cost, expanded, time.perf_counter() - t0)
+        return Plan(state, steps, cost, expanded, time.perf_counter() - budget.t0)
 
     def _search(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
-                draws: int, t0: float, limit: float) -> tuple[Plan | None, int]:
-        """One best-first search with ``draws`` uniform draws per free parameter, until ``limit``
-        s after ``t0``: the plan (None if the frontier empties) and the states expanded."""
+                draws: int, budget: _Budget, spent: int) -> tuple[Plan | None, int]:
+        """One best-first search with ``draws`` uniform draws per free parameter, within
+        ``budget`` of which ``spent`` states are already expanded: the plan (None if the
+        frontier empties) and the states expanded."""
         order = itertools.count()
         unmet = goal_reached(self.cell, state, dict(goal), self.home_ee)
         frontier = [_Node(self.heuristic * self._togo(state, goal, unmet), next(order), 0.0, state,
@@ -191,9 +210,12 @@ class HybridSearch:
             if key in seen:
                 continue
             seen.add(key)
-            if time.perf_counter() - t0 > limit:
-                raise NoPlan(f"no plan within the time limit of {limit:.3g} s "
-                             f"({expanded} states expanded with {draws} uniform draws)")
+            if spent + expanded >= budget.expansions:
+                raise NoPlan(f"no plan within the budget of {budget.expansions} expanded states "
+                             f"({draws} uniform draws)")
+            if time.perf_counter() - budget.t0 > budget.seconds:
+                raise NoPlan(f"no plan within the time limit of {budget.seconds:.3g} s "
+                             f"({spent + expanded} states expanded with {draws} uniform draws)")
             expanded += 1
             for step in self.successors(node.state, goal, rng, draws):
                 cost = node.cost + 1.0 - math.log(max(step.confidence, MIN_CONFIDENCE))
