@@ -9,7 +9,15 @@ import numpy as np
 
 from skillcell.config import load_cell
 from skillcell.placement import home_placements, rest_pose, surface_height
-from skillcell.planning.admissible import movable, moved_objects, needless, refusal
+from skillcell.planning.admissible import (
+    clear_target,
+    movable,
+    moved_objects,
+    needless,
+    refusal,
+    target_refusal,
+)
+from skillcell.planning.online import current_stage, worth_moving
 from skillcell.state import CellState
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,14 +69,70 @@ def test_a_full_hand_picks_nothing_and_carries_only_what_it_holds():
 
 
 
-def test_moving_an_object_where_the_goal_wants_it_and_in_no_way_is_needless():
+def test_moving_an_object_where_the_goal_wants_it_and_in_no_way_waits():
     poses = home_placements(TASK3)
     moves = {n: moved_objects(TASK3.skill(n)) for n in TASK3.skills}
     goal = dict(poses)
     goal["letter_C"] = rest_pose(TASK3.objects["letter_C"], np.r_[0.48, 0.13, 0.05], "standing", 0.5)
     worth = movable(TASK3, _state(poses), goal, moves)
-    assert needless(moves["Pi_Fl_C"], worth) is None
-    assert needless(moves["Reset"], worth) is None
-    assert needless(moves["Pi_Fl_L"], worth) == \
-        "letter_L is where the goal wants it and in no goal's way"
+    state = _state(poses)
+    assert needless(moves["Pi_Fl_C"], worth, goal, state) is None
+    assert needless(moves["Reset"], worth, goal, state) is None
+    assert needless(moves["Pi_Fl_L"], worth, goal, state) == \
+        "letter_L is not to be moved now (next: letter_C)"
     assert "letter_L" in movable(TASK3, _state(poses, "letter_L"), goal, moves)   # held: put down
+
+
+def _lying(name: str, x: float, y: float, yaw: float = 0.0) -> np.ndarray:
+    return rest_pose(TASK3.objects[name], np.r_[x, y, 0.05], "lying", yaw)
+
+
+def test_a_put_down_where_another_object_is_to_go_is_moved_to_the_nearest_clear_point():
+    poses = home_placements(TASK3)
+    goal = {**poses, "letter_C": _lying("letter_C", 0.48, 0.15)}
+    holding = _state(poses, "letter_L")
+    there = {"target": np.r_[0.48, 0.16, 0.05]}
+    skill = TASK3.skill("Tr_Fl_L")
+    assert refusal(TASK3, skill, there, holding) is None   # nothing stands there yet
+    assert target_refusal(TASK3, skill, there, holding, goal) == \
+        "Tr_Fl_L would put letter_L down where letter_C is to go (at [0.48, 0.16, 0.05])"
+    moved = clear_target(TASK3, skill, there, holding, goal, np.random.default_rng(0))
+    assert moved is not None and target_refusal(TASK3, skill, moved, holding, goal) is None
+    draws = [clear_target(TASK3, skill, there, holding, goal, np.random.default_rng(k))
+             for k in range(5)]   # the nearest of 200 draws: never far from the learned target
+    assert max(float(np.linalg.norm(d["target"] - there["target"])) for d in draws) < 0.12
+    assert target_refusal(TASK3, skill, there, holding, poses) is None   # C's goal is where it is
+    assert clear_target(TASK3, TASK3.skill("Pi_Fl_L"), {}, holding, goal,
+                        np.random.default_rng(0)) is None   # no free position to move
+
+
+def test_the_online_loop_moves_what_stands_in_the_next_goal_first():
+    poses = home_placements(TASK3)
+    moves = {n: moved_objects(TASK3.skill(n)) for n in TASK3.skills}
+    poses["letter_C"] = _lying("letter_C", 0.48, 0.15)   # where L is to go
+    goal = {**poses, "letter_L": _lying("letter_L", 0.48, 0.15, 1.0),
+            "letter_C": _lying("letter_C", 0.42, 0.10)}
+    state = _state(poses)
+    stage = current_stage(TASK3, state, goal)
+    assert "letter_C" in stage and "letter_L" not in stage   # C first: it blocks L's goal
+    assert worth_moving(TASK3, state, stage, moves) == {"letter_C"}
+    goal["letter_C"] = _lying("letter_C", 0.48, 0.15)
+    goal["letter_L"] = poses["letter_L"] = _lying("letter_L", 0.48, 0.15)   # both placed
+    assert current_stage(TASK3, _state(poses), goal) == goal
+
+
+def test_in_a_circle_the_blocker_is_moved_aside_and_the_blocked_waits_unless_held():
+    poses = home_placements(TASK3)
+    moves = {n: moved_objects(TASK3.skill(n)) for n in TASK3.skills}
+    poses["letter_L"], poses["letter_C"] = _lying("letter_L", 0.40, 0.15), \
+        _lying("letter_C", 0.52, 0.15)
+    goal = {**poses, "letter_L": _lying("letter_L", 0.52, 0.15, 1.0),
+            "letter_C": _lying("letter_C", 0.40, 0.15, 1.0)}   # each where the other is
+    state = _state(poses)
+    stage = current_stage(TASK3, state, goal)
+    first = next(o for o in ("letter_L", "letter_C") if o in stage)
+    other = "letter_C" if first == "letter_L" else "letter_L"
+    assert worth_moving(TASK3, state, stage, moves) == {other}
+    assert first in worth_moving(TASK3, _state(poses, first), stage, moves)
+    assert needless(moves[f"Pi_Fl_{first[-1]}"], {other}, stage, state) == \
+        f"{first} is not to be moved now (next: {other})"

@@ -7,7 +7,11 @@ involve, so neither could foresee the harm).
 - putting the carried object down where it would overlap another object that is not under the
   point (:func:`~skillcell.placement.crowding`);
 - a scripted skill that starts with the hand empty while it holds an object, or one that starts
-  carrying an object the hand does not hold (:func:`~skillcell.config.held_at_start`).
+  carrying an object the hand does not hold (:func:`~skillcell.config.held_at_start`);
+- putting an object down where another object is still to go (:func:`reserved`); online, such a
+  target is moved to the nearest clear admissible point instead (:func:`clear_target`);
+- moving an object that is not worth moving towards the goal's current stage (:func:`movable`,
+  :func:`needless`).
 """
 
 from __future__ import annotations
@@ -19,8 +23,10 @@ import numpy as np
 from skillcell.config import Cell, Skill, held_at_start
 from skillcell.placement import crowding, in_the_way, resting_on
 from skillcell.planning.problems import unmet
-from skillcell.skills.parameters import carried_object
+from skillcell.skills.parameters import carried_object, draw_free
 from skillcell.state import CellState
+
+CLEAR_DRAWS = 200   # admissible targets drawn when a put-down's own target is not clear
 
 
 def moves_a_load(skill: Skill, on: Mapping[str, str]) -> str | None:
@@ -43,6 +49,49 @@ def crowded_target(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
                 return (f"{skill.name} would put {carried} down into {', '.join(others)} "
                         f"(at {np.round(free[p.name], 3).tolist()})")
     return None
+
+
+def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
+             goal: Mapping[str, np.ndarray]) -> list[str]:
+    """The objects off their ``goal`` (object -> pose (7,)) whose goal object ``name`` put down
+    at surface point ``point`` (3,) would stand in."""
+    return [o for o, pose in goal.items() if o != name and unmet(cell, state.objects, {o: pose})
+            and crowding(cell, name, point, {name: state.objects[name], o: pose})]
+
+
+def target_refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState,
+                   goal: Mapping[str, np.ndarray]) -> str | None:
+    """Why ``skill``'s free position may not be used: it crowds another object
+    (:func:`crowded_target`) or stands where an object is still to go (:func:`reserved`)."""
+    why = crowded_target(cell, skill, free, state)
+    if why is not None or not skill.free:
+        return why
+    carried = carried_object(skill)
+    for p in skill.free:
+        if p.kind == "position" and p.name in free:
+            point = np.asarray(free[p.name], float)
+            if taken := reserved(cell, carried, point, state, goal):
+                return (f"{skill.name} would put {carried} down where {', '.join(taken)} "
+                        f"{'is' if len(taken) == 1 else 'are'} to go (at "
+                        f"{np.round(point, 3).tolist()})")
+    return None
+
+
+def clear_target(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState,
+                 goal: Mapping[str, np.ndarray], rng: np.random.Generator
+                 ) -> dict[str, np.ndarray] | None:
+    """``free`` with its positions moved to the nearest of ``CLEAR_DRAWS`` admissible points
+    (:func:`~skillcell.skills.parameters.draw_free`) that :func:`target_refusal` allows, or None
+    if none is (or ``skill`` has no free position)."""
+    names = [p.name for p in skill.free if p.kind == "position" and p.name in free]
+    if not names:
+        return None
+    draws = [{**free, **{n: v for n, v in draw_free(cell, skill, rng, state).items() if n in names}}
+             for _ in range(CLEAR_DRAWS)]
+    clear = [d for d in draws if target_refusal(cell, skill, d, state, goal) is None]
+    if not clear:
+        return None
+    return min(clear, key=lambda d: sum(float(np.linalg.norm(d[n] - free[n])) for n in names))
 
 
 def held_object(state: CellState) -> str | None:
@@ -68,10 +117,12 @@ def wrong_hand(skill: Skill, state: CellState) -> str | None:
     return None
 
 
-def refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState) -> str | None:
-    """Why ``skill`` with ``free`` may not run at ``state`` (see the module), or None."""
+def refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState, *,
+            target: bool = True) -> str | None:
+    """Why ``skill`` with ``free`` may not run at ``state`` (see the module), or None; with
+    ``target`` False, whatever its free position (:func:`crowded_target` left out)."""
     return (wrong_hand(skill, state) or moves_a_load(skill, resting_on(cell, state.objects))
-            or crowded_target(cell, skill, free, state))
+            or (crowded_target(cell, skill, free, state) if target else None))
 
 
 def moved_objects(skill: Skill) -> tuple[str, ...]:
@@ -105,10 +156,21 @@ def movable(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray],
     return out | {held} if held else out
 
 
-def needless(moved: tuple[str, ...], worth: set[str]) -> str | None:
-    """Why a skill moving ``moved`` is not worth it when only ``worth`` are (:func:`movable`)."""
+def blocked(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]) -> set[str]:
+    """The objects off their ``goal`` (object -> pose (7,)) that another object stands in the way
+    of there (:func:`~skillcell.placement.in_the_way`): carried there now, they could not be put
+    down."""
+    return {o for o, pose in goal.items() if unmet(cell, state.objects, {o: pose})
+            and in_the_way(cell, o, pose, state.objects)}
+
+
+def needless(moved: tuple[str, ...], worth: set[str], stage: Mapping[str, np.ndarray],
+             state: CellState) -> str | None:
+    """Why a skill moving ``moved`` waits at ``state`` when only ``worth`` are worth moving
+    towards ``stage`` (object -> pose (7,); :func:`movable`), or None."""
     idle = sorted(set(moved) - worth)
-    if idle:
-        return f"{', '.join(idle)} {'is' if len(idle) == 1 else 'are'} where the goal wants it " \
-               "and in no goal's way"
-    return None
+    if not idle:
+        return None
+    wanted = sorted(o for o in worth if o in stage and o != held_object(state)) or sorted(worth)
+    return (f"{', '.join(idle)} {'is' if len(idle) == 1 else 'are'} not to be moved now "
+            f"(next: {', '.join(wanted) or 'nothing'})")

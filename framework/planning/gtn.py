@@ -23,7 +23,9 @@ mode is a distinct discrete plan as the edge sees it, its skills that involve th
 without objects (a reset to the end) sees the whole plan. With one object that is the whole plan;
 with several, an object's part of the plan is one mode whatever the others' parts. Component ``m``
 of every TP-GMM of an edge is the same mode; its covariance has a floor (``PRIOR_*``) under the
-scatter of the predicted states the plans hold, which is narrower than a physical cell's. Online
+scatter of the predicted states the plans hold, which is narrower than a physical cell's, and a
+judged entity's positions are broadened by their scatter over all the edge's modes, weighted as
+``POOLED`` samples (a mode of one or two plans would otherwise find every other place atypical). Online
 (:meth:`GTN.decide`), for each outgoing edge and mode the free parameters are the component's mean
 in the current and goal frames (eq. 6);
 each judged entity gets
@@ -82,6 +84,7 @@ OPEN = 1e6                    # an open gate's covariance, in priors: it never o
 THRESHOLD = 1e-4
 # covariance prior (squared units): 2 cm, about 10 degrees, 1 cm of gap
 PRIOR_POSITION, PRIOR_QUATERNION, PRIOR_GAP = 4e-4, 8e-3, 1e-4
+POOLED = 1.0   # pseudo-samples of the edge's position scatter over all its modes in each mode
 
 
 
@@ -421,6 +424,8 @@ def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeT
     mode has: 17 of 40 validation problems solved against 24.)"""
     layout = _layout(len(value(rows[0])))
     weights, means, covs, of_mode = [], [], [], []
+    pooled = _position_scatter(np.array([[_frame(ref, r, layout, base).to_local(value(r))
+                                          for ref in spec] for r in rows]), layout)
     for i, m in enumerate(modes):
         mine = [r for r in rows if r[0] == m]
         Z = np.array([[_frame(ref, r, layout, base).to_local(value(r)) for ref in spec] for r in mine])
@@ -430,7 +435,8 @@ def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeT
         fit = fit_tpgmm(Z, 1, layout, init="kmeans", reg_covar=reg).model
         weights.append(len(mine))
         means.append(fit.means[0])
-        covs.append(fit.covariances[0] if floor else _shrunk(fit.covariances[0], len(mine), reg, layout))
+        covs.append(fit.covariances[0] + POOLED / (len(mine) + POOLED) * pooled if floor
+                    else _shrunk(fit.covariances[0], len(mine), reg, layout))
         of_mode.append(i)
     w = np.array(weights, float)
     return EdgeTPGMM(tuple(spec), TPGMM(w / w.sum(), np.array(means), np.array(covs), layout), tuple(of_mode))
@@ -468,6 +474,20 @@ def _mode(cell: Cell, skills: Sequence[str], source: str, target: str) -> tuple[
     kept = [s for i, s in enumerate(skills) if objects(s) & about
             or (not objects(s) and i > 0 and objects(skills[i - 1]) & about)]
     return tuple(kept)
+
+
+def _position_scatter(Z: np.ndarray, layout: Layout) -> np.ndarray:
+    """The scatter (P, D, D) of samples ``Z`` (N, P, D) over their position blocks only (zero
+    elsewhere): positive semi-definite, so adding it to a covariance keeps that positive
+    definite."""
+    out = np.zeros((Z.shape[1], layout.dim, layout.dim))
+    if len(Z) < 2:
+        return out
+    for s in layout.pose_starts:
+        b = slice(s, s + 3)
+        for p in range(Z.shape[1]):
+            out[p, b, b] = np.cov(Z[:, p, b], rowvar=False)
+    return out
 
 
 def _shrunk(covariances: np.ndarray, n: int, reg: np.ndarray, layout: Layout) -> np.ndarray:

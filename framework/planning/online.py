@@ -4,8 +4,11 @@ executed on the arm, the new observed state comes back, until the GTN reaches it
 finds the state unrecoverable. Success is judged physically, by the benchmark's goal test: a
 state the GTN cannot go on from where the test passes is the goal reached.
 Before a skill moves, its references are checked against what the skill is for and what the GTN
-would do next (:func:`reference_checks`); what cannot be done at a state, or did nothing, is
-passed over there and the GTN decides again. The same :func:`pursue` runs a simulator in
+would do next (:func:`reference_checks`), and against the geometry: only the objects worth
+moving towards the goal's current stage (the search's stages, from the observed state:
+:func:`current_stage`) may move, unless none of those will do at a state, and a put-down target where an object is still to go is moved
+to the nearest clear one (:mod:`~skillcell.planning.admissible`). What cannot be done at a state,
+or did nothing, is passed over there and the GTN decides again. The same :func:`pursue` runs a simulator in
 lock-step (the benchmark) and a cell in real time over the bus (the kernel): only the driver
 behind the motion path differs.
 """
@@ -28,9 +31,19 @@ from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
 from skillcell.execution.trial import pose_error, run_learned, settle
 from skillcell.models.frames import normalize_quaternion
-from skillcell.planning.admissible import movable, moved_objects, needless, refusal
+from skillcell.planning.admissible import (
+    blocked,
+    clear_target,
+    held_object,
+    movable,
+    moved_objects,
+    needless,
+    refusal,
+    target_refusal,
+)
 from skillcell.planning.gtn import END, GTN, START
 from skillcell.planning.problems import POSITION_TOL, Problem, goal_reached, unmet
+from skillcell.planning.search import goal_stages
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
@@ -105,6 +118,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     episode = Episode(problem, False, None)
     node = START
     passed_over: list[tuple[str, str, int]] = []   # tried at this state: unreachable, a false end, no change
+    waited: list[tuple[str, str, int]] = []   # of those, refused only as off the current stage
+    staged = True   # at this state, only what the current stage moves may move
     been: list[tuple[str, CellState, tuple[str, str, int]]] = []   # node, state, a skill done there
     moves = {n: moved_objects(cell.skill(n)) for n in cell.skills}
     if max_steps is None:
@@ -129,6 +144,11 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
                 episode.success, episode.reason = True, None
                 record["goal_met"] = GOAL_MET
                 break
+            if waited:   # nothing the stage moves will do: whatever the whole goal moves may
+                record["stage_relaxed"] = [list(t) for t in waited]
+                passed_over = [t for t in passed_over if t not in waited]
+                staged, waited = False, []
+                continue
             episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}" + (
                 f" (last: {episode.reason})" if passed_over else "")
             break
@@ -143,8 +163,22 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             passed_over += [(tried[0], END, m) for m in range(gtn.modes(tried[0], END))]
             continue
         skill = decision.skill
-        why = (refusal(cell, cell.skill(skill), decision.chosen.free, state)
-               or needless(moves[skill], movable(cell, state, problem.goal, moves)))
+        stage = current_stage(cell, state, problem.goal)
+        worth = (worth_moving(cell, state, stage, moves) if staged
+                 else movable(cell, state, problem.goal, moves))
+        why = refusal(cell, cell.skill(skill), decision.chosen.free, state, target=False)
+        if why is None and (why := needless(moves[skill], worth, stage, state)) and staged:
+            waited.append(tried)
+        if why is None and (off := target_refusal(cell, cell.skill(skill), decision.chosen.free,
+                                                  state, stage)) is not None:
+            rng = np.random.default_rng([problem.seed, problem.index, len(episode.decisions)])
+            moved = clear_target(cell, cell.skill(skill), decision.chosen.free, state, stage, rng)
+            if moved is None:
+                why = off
+            else:   # the learned target, moved to the nearest clear one
+                record["target_moved"] = {"reason": off, "from": _lists(decision.chosen.free),
+                                          "to": _lists(moved)}
+                decision.chosen.free = moved
         if why is not None:   # the geometry forbids it: decide again without this option
             episode.decisions[-1]["refused"] = why
             episode.reason = why
@@ -180,7 +214,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.decisions[-1]["no_change"] = True
             passed_over.append(tried)
         else:
-            passed_over = []
+            passed_over, waited, staged = [], [], True
             been += [(node, state, (tried[0], skill, m)) for m in range(gtn.modes(tried[0], skill))]
         node, state = skill, outcome.observed
     else:
@@ -191,6 +225,27 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.decisions[-1]["goal_met"] = GOAL_MET
     episode.total_s = time.perf_counter() - t0
     return episode
+
+
+def current_stage(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
+                  ) -> dict[str, np.ndarray]:
+    """The part of ``goal`` to reach next from ``state``: the first of the search's stages
+    (:func:`~skillcell.planning.search.goal_stages`, from ``state``) that it has not reached."""
+    return next((stage for stage in goal_stages(cell, state, goal)
+                 if unmet(cell, state.objects, stage)), dict(goal))
+
+
+def worth_moving(cell: Cell, state: CellState, stage: Mapping[str, np.ndarray],
+                 moves: Mapping[str, tuple[str, ...]]) -> set[str]:
+    """The objects a skill may move at ``state``: those worth moving towards ``stage`` (the
+    current stage of the goal, :func:`current_stage`;
+    :func:`~skillcell.planning.admissible.movable`; ``moves`` skill -> the objects it moves), but
+    not one whose goal there another object still stands in, unless the hand already holds it."""
+    return movable(cell, state, stage, moves) - (blocked(cell, state, stage) - {held_object(state)})
+
+
+def _lists(free: Mapping[str, np.ndarray]) -> dict[str, list[float]]:
+    return {k: np.asarray(v, float).tolist() for k, v in free.items()}
 
 
 def gtn_follow(gtn: GTN, goal: Mapping[str, np.ndarray]) -> Follow:

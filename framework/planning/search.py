@@ -33,7 +33,7 @@ from skillcell.config import Cell, Skill, held_at_end
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.models.frames import Frame, Layout
-from skillcell.placement import crowding, in_the_way, resting_on, stance_of, surface_below
+from skillcell.placement import in_the_way, resting_on, stance_of, surface_below
 from skillcell.planning import admissible
 from skillcell.planning.problems import POSITION_TOL, goal_reached, unmet
 from skillcell.skills.bundle import SkillBundle
@@ -225,13 +225,6 @@ class HybridSearch:
                                                step.state, (*node.steps, step), unmet))
         return None, expanded
 
-    def _reserved(self, name: str, point: np.ndarray, state: CellState,
-                  goal: Mapping[str, np.ndarray]) -> bool:
-        """Whether object ``name`` put down at ``point`` (3,) would stand where another object
-        not yet at its goal is to go."""
-        return any(crowding(self.cell, name, point, {name: state.objects[name], o: pose})
-                   for o, pose in goal.items() if o != name and unmet_for(self.cell, state, o, pose))
-
     def _togo(self, state: CellState, goal: Mapping[str, np.ndarray], unmet: list[str]) -> int:
         """The heuristic's count: the unmet goal conditions and, for each object not yet at its
         goal, ``ASIDE`` for each object that stands where its goal is."""
@@ -303,7 +296,7 @@ class HybridSearch:
                     v = draw_free(self.cell, skill, rng, state)[p.name]
                     if p.kind != "position" or not (
                             admissible.crowded_target(self.cell, skill, {p.name: v}, state)
-                            or self._reserved(carried, v, state, goal)):
+                            or admissible.reserved(self.cell, carried, v, state, goal)):
                         values.append(v)
                         break
             options[p.name] = _distinct(values, p.kind)
