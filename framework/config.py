@@ -27,6 +27,7 @@ from skillcell.parsing import MAX_NODES, SMALL_BYTES, check_tree, parse_yaml, re
 from skillcell.schema import validate
 
 UNIT_TOLERANCE = 1e-3  # |q| may differ from 1 by this much; the quaternion is then normalised
+WORKSPACE_HEIGHT = 1.0  # m the default teleop workspace reaches above the lowest fixture top
 
 
 @dataclass(frozen=True)
@@ -232,6 +233,18 @@ class DriverConfig:
 
 
 @dataclass(frozen=True)
+class TeleopConfig:
+    """What a teleoperation device may do (``cmd/teleop``): end-effector speeds ``max_linear``
+    m/s and ``max_angular`` rad/s, the dead-man ``timeout`` s, and ``workspace`` (3, 2), the
+    box [low, high] per world axis (m) the end effector is kept in."""
+
+    max_linear: float
+    max_angular: float
+    timeout: float
+    workspace: np.ndarray
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """The planner plugins: ``search`` makes training plans, ``online`` is learned from them."""
 
@@ -285,6 +298,7 @@ class Cell:
     objects: dict[str, ObjectSpec]
     regions: dict[str, Region]
     skills: dict[str, Skill]
+    teleop: TeleopConfig
     problems: ProblemSpace | None = None
     planner: PlannerConfig = PlannerConfig()
 
@@ -419,7 +433,24 @@ class _Builder:
                                 int(d.get("solver_iterations", 50))),
             bus=self.bus(bus),
             fixtures=fixtures, objects=objects, regions=regions, skills=skills,
-            problems=self.problems(objects, regions), planner=PlannerConfig(**raw.get("planner", {})))
+            problems=self.problems(objects, regions),
+            planner=PlannerConfig(**raw.get("planner", {})),
+            teleop=self.teleop(raw.get("teleop", {}), fixtures))
+
+    def teleop(self, t: dict[str, Any], fixtures: dict[str, Fixture]) -> TeleopConfig:
+        """The teleop section; the default workspace spans the fixtures' footprint, from the
+        lowest fixture top up ``WORKSPACE_HEIGHT`` m."""
+        if "workspace" in t:
+            box = np.array([self.range(t["workspace"][a], f"/teleop/workspace/{a}")
+                            for a in "xyz"])
+        else:
+            xy = np.concatenate([Rotation.from_quat(f.pose[3:]).apply(f.points())[:, :2]
+                                 + f.pose[:2] for f in fixtures.values()])
+            floor = min(f.top() for f in fixtures.values())
+            box = np.array([[xy[:, 0].min(), xy[:, 0].max()], [xy[:, 1].min(), xy[:, 1].max()],
+                            [floor, floor + WORKSPACE_HEIGHT]])
+        return TeleopConfig(float(t.get("max_linear", 0.25)), float(t.get("max_angular", 1.0)),
+                            float(t.get("timeout", 0.2)), box)
 
     def bus(self, bus: dict[str, Any]) -> BusConfig:
         extra = None
