@@ -85,8 +85,8 @@ class ArmKinematics:
         """Least distance (rad) of joint angles (..., 7) from a limit; negative past one."""
         return float(min(np.min(joints - self.lower), np.min(self.upper - joints)))
 
-    def _step(self, q: np.ndarray, jac: np.ndarray, error: np.ndarray, eye: np.ndarray, clamp: bool
-              ) -> np.ndarray:
+    def _step(self, q: np.ndarray, jac: np.ndarray, error: np.ndarray, eye: np.ndarray,
+              clamp: bool, gain: float = POSTURE_GAIN) -> np.ndarray:
         """One damped-least-squares step from ``q`` towards ``error`` (6,) with the task Jacobian
         ``jac`` (6, 7), and the posture in its null space. A joint the step takes past its limit is
         clipped there; with ``clamp`` it is held at the limit instead while the others solve what
@@ -97,8 +97,9 @@ class ArmKinematics:
         while True:
             J, left = (jac, error) if free.all() else (jac[:, free], error - jac[:, ~free] @ step[~free])
             step[free] = J.T @ np.linalg.solve(J @ J.T + eye, left)
-            null = np.eye(int(free.sum())) - np.linalg.pinv(J) @ J   # exact: the posture never disturbs
-            posture[free] = null @ (POSTURE_GAIN * (self.posture - q)[free])
+            if gain:
+                null = np.eye(int(free.sum())) - np.linalg.pinv(J) @ J   # exact: never disturbs
+                posture[free] = null @ (gain * (self.posture - q)[free])
             new = q + step + posture
             past = free & ((new < self.lower) | (new > self.upper))
             if not clamp or not past.any() or past.sum() == free.sum():
@@ -108,10 +109,14 @@ class ArmKinematics:
             free &= ~past
 
     def ik(self, pose: np.ndarray, start: np.ndarray, max_iter: int = 200, *,
-           clamp: bool = False) -> IKResult:
+           clamp: bool = False, posture: float = POSTURE_GAIN,
+           tolerance: tuple[float, float] = (POSITION_TOL, ROTATION_TOL)) -> IKResult:
         """Joint angles reaching ``pose`` (world), started from ``start``; raises :class:`Unreachable`.
         ``clamp``: joints at a limit are held there and the others solve the pose (see :meth:`_step`);
-        it may reach poses that clipping does not, by reconfiguring the arm."""
+        it may reach poses that clipping does not, by reconfiguring the arm. ``posture``: the
+        pull towards the posture per iteration (0: none, for small steps at the control rate);
+        ``tolerance``: m and rad of a converged solution (a small one makes even a tiny step
+        iterate, so that the joints follow it smoothly)."""
         goal = self.world_from_base.actInv(pose_to_se3(pose))   # target in the base frame
         q = np.clip(np.array(start, dtype=float), self.lower, self.upper)
         eye = np.eye(6) * DAMPING**2
@@ -120,10 +125,10 @@ class ArmKinematics:
             current = self.data.oMf[self.ee]
             error = pin.log6(current.actInv(goal)).vector          # in the end-effector frame
             dp, dr = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
-            if dp < POSITION_TOL and dr < ROTATION_TOL:
+            if dp < tolerance[0] and dr < tolerance[1]:
                 return IKResult(q, dp, dr, it)
             jac = pin.computeFrameJacobian(self.model, self.data, q, self.ee, pin.LOCAL)
-            q = self._step(q, pin.Jlog6(current.actInv(goal)) @ jac, error, eye, clamp)
+            q = self._step(q, pin.Jlog6(current.actInv(goal)) @ jac, error, eye, clamp, posture)
         pin.framesForwardKinematics(self.model, self.data, q)   # the error of the joints returned
         error = pin.log6(self.data.oMf[self.ee].actInv(goal)).vector
         dp, dr = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
