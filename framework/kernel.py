@@ -150,8 +150,8 @@ class Kernel:
     def _on_command(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         name = self.keys.relative(key).removeprefix("cmd/")
-        if name == "joints":
-            return   # the driver's
+        if name in ("joints", "teleop", "demo"):
+            return   # the driver's, and the demonstration recorder's
         who: dict[str, str] = {}
         try:
             schema = self.keys.schema_of(key)

@@ -12,6 +12,14 @@ is when a joint lags its command by more than ``TRACKING_LIMIT`` or moves faster
 Each hold and release is an event (``events/driver_held``, ``events/driver_released``);
 malformed or refused messages and limited references are ``events/driver_error`` and
 ``events/driver_limited``, at most one a second per key and kind, with the count.
+
+Teleoperation (``cmd/teleop``, ``schemas/bus-teleop.schema.json``): the newest twist moves the
+arm through the motion path's :class:`~skillcell.execution.motion.Jog` (clamped to the cell's
+``teleop`` speeds and workspace, refused past the joint limits) and then the same safety layer,
+until the dead-man timeout (``teleop.timeout``) after the command last taken: from that cycle
+the arm is brought to rest and held (``events/teleop_held``). A twist is refused while the arm
+is stopped or the kernel streams joint references; the kernel's references are ignored while
+the arm is teleoperated.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ from skillcell.bus.reports import Throttled
 from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
 from skillcell.execution.driver import Driver
+from skillcell.execution.motion import Jog, MotionPath
 from skillcell.execution.safety import SafetyLayer, robot_limits
 from skillcell.state import CellState
 
@@ -37,6 +46,8 @@ TRACKING_LIMIT = 0.2  # rad a joint may lag its command before the driver stops 
 OVERSPEED = 1.2       # times its velocity limit a joint may move before the driver stops the arm
 CATCH_UP_S = 0.05     # s behind schedule the loop still catches up on (cycles back to back)
 ROUND_TRIPS = 4096    # states remembered for timing the references that answer them
+KERNEL_BUSY_S = 0.1   # s after the kernel's last joint reference that a twist is refused
+AT_REST = 1e-6        # rad/s (m/s): an axis commanded slower is at rest
 
 
 class DriverNode:
@@ -65,6 +76,13 @@ class DriverNode:
         self._measured: np.ndarray | None = None  # the joints measured in the cycle before
         self._max_speed = np.asarray(cell.robot.limits.velocity, float)
         self._last_reference = -1
+        self._reference_seq: int | None = None    # the cycle the newest reference arrived in
+        self._teleop: tuple[dict[str, Any], int] | None = None   # newest twist, cycle it came in
+        self._jog: Jog | None = None              # the arm is teleoperated
+        self._jog_held = False                    # ... and being brought to rest
+        self._motion = MotionPath.for_cell(cell, driver)
+        self._timeout_cycles = round(cell.teleop.timeout / driver.control_period)
+        self.teleop_commands = 0                  # twists taken
         state = driver.state()
         self.safety = SafetyLayer(robot_limits(cell.robot), driver.control_period,
                                   np.r_[state.joints, state.gripper_command])
@@ -76,6 +94,7 @@ class DriverNode:
             session.declare_subscriber(self.keys.cmd("joints"), self._on_joints),
             session.declare_subscriber(self.keys.cmd("stop"), self._on_stop),
             session.declare_subscriber(self.keys.cmd("resume"), self._on_resume),
+            session.declare_subscriber(self.keys.cmd("teleop"), self._on_teleop),
             session.liveliness().declare_subscriber(self.keys.alive_kernel, self._on_kernel,
                                                     history=True),
         ]
@@ -96,8 +115,13 @@ class DriverNode:
         if m is None:
             return
         now = time.perf_counter()
+        if self._jog is not None:
+            self.errors(str(sample.key_expr), "teleoperated",
+                        "joint reference ignored: the arm is teleoperated")
+            return
         with self._lock:
             self._reference, self._fresh = np.r_[m["joints"], m["gripper"]], True
+            self._reference_seq = self.seq
             self.references += 1
             if m["seq"] > self._last_reference + 1 and self._last_reference >= 0:
                 self.references_lost += m["seq"] - self._last_reference - 1
@@ -132,6 +156,31 @@ class DriverNode:
                 refused, self._resume = False, True
         if refused:
             self.errors(key, "no kernel", "resume refused: no kernel is alive")
+
+    def _on_teleop(self, sample: zenoh.Sample) -> None:
+        m = self._decoded(sample, "bus-teleop")
+        if m is None:
+            return
+        key, allowed, operator = str(sample.key_expr), self.cell.bus.operators, m.get("operator")
+        if allowed and operator not in allowed:
+            why = (f"operator {operator!r} may not command this cell "
+                   f"(allowed: {', '.join(allowed)})")
+        elif self._stopped:
+            why = "the arm is held by a stop: send resume first"
+        elif self._jog is None and self._reference_seq is not None and \
+                self.seq - self._reference_seq < KERNEL_BUSY_S * self.rate:
+            why = "the kernel is moving the arm"
+        else:
+            with self._lock:
+                self._teleop = (m, self.seq)
+                self.teleop_commands += 1
+            return
+        self.errors(key, "teleop refused", f"teleop refused: {why}")
+
+    @property
+    def rate(self) -> float:
+        """Control cycles per second."""
+        return 1.0 / self.driver.control_period
 
     def _on_kernel(self, sample: zenoh.Sample) -> None:
         alive = sample.kind != zenoh.SampleKind.DELETE
@@ -169,8 +218,13 @@ class DriverNode:
             self._stopped = False
             self._event("driver_released", details={"at_seq": self.seq})
         if self._stopped:
+            self._jog = None
+            with self._lock:
+                self._teleop = None
             self._command(self.safety.hold())
-        elif reference is not None:
+        elif self._jog is not None or self._teleop is not None:
+            reference, fresh = self._teleoperated(), True
+        if not self._stopped and reference is not None:
             limited = self.safety.apply(reference, fresh)
             if limited.reason is not None:
                 self.limited += 1
@@ -183,6 +237,40 @@ class DriverNode:
         self.published[self.seq % ROUND_TRIPS] = time.perf_counter()
         self._state_pub.put(message)
         self.seq += 1
+
+    def _teleoperated(self) -> np.ndarray | None:
+        """This cycle's reference from the newest twist, or from none after the dead-man timeout
+        (then, once the arm is at rest, teleoperation ends: ``None``)."""
+        with self._lock:
+            m, taken = self._teleop
+        safety = self.safety
+        if self._jog is None:
+            self._jog = Jog(self._motion, self.cell.teleop, self.driver.control_period,
+                            safety.position)
+            self._jog_held = False
+            with self._lock:
+                self._reference = None   # the kernel's last reference is not gone back to
+            self._event("teleop_started", details={"at_seq": self.seq})
+        silent = self.seq - taken >= self._timeout_cycles
+        if silent and not self._jog_held:
+            self._jog_held = True
+            self._event("teleop_held", reason="dead-man timeout", details={
+                "last_seq": m["seq"], "taken_at_seq": taken, "held_at_seq": self.seq,
+                "silent_s": (self.seq - taken) * self.driver.control_period})
+        elif not silent:
+            self._jog_held = False
+        twist = None if silent else self._jog.world_twist(
+            np.asarray(m["linear"], float), np.asarray(m["angular"], float), m["frame"])
+        step = self._jog.step(twist, m.get("gripper", self._jog.gripper))
+        if step.limited is not None:
+            self.limited += 1
+            self._limits(self.keys.cmd("teleop"), *step.limited)
+        if silent and step.at_rest and np.abs(safety.velocity).max() < AT_REST:
+            self._jog = None
+            with self._lock:
+                if self._teleop is not None and self._teleop[1] == taken:
+                    self._teleop = None
+        return step.reference
 
     def _watch_tracking(self, state: CellState) -> None:
         """A protective stop where the arm is, held until a resume, when a joint lags its command

@@ -9,6 +9,8 @@ cmd/goal           a goal: object poses to reach              operator          
 cmd/stop           halt the arm now, drop the goal            operator               bus-command
 cmd/pause          finish the skill under way, then wait      operator               bus-command
 cmd/resume         go on after a pause                        operator               bus-command
+cmd/teleop         end-effector twist and finger gap          teleop device          bus-teleop
+cmd/demo           demonstration start, stop, discard marks   operator               bus-demo
 events/<kind>      lifecycle events, refusals, errors         kernel, driver         bus-event
 explain            each decision with alternatives, scores    kernel                 bus-explain
 plan (query)       what the GTN would do next from now        kernel                 bus-plan
@@ -22,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-COMMANDS = ("goal", "stop", "pause", "resume", "joints")
+COMMANDS = ("goal", "stop", "pause", "resume", "joints", "teleop", "demo")
 ROOT = "skillcell"
 
 
@@ -103,6 +105,8 @@ class Keys:
             return "bus-goal"
         if rel in ("cmd/stop", "cmd/pause", "cmd/resume"):
             return "bus-command"
+        if rel in ("cmd/teleop", "cmd/demo"):
+            return f"bus-{rel.removeprefix('cmd/')}"
         if rel.startswith("events/") and rel.count("/") == 1:
             return "bus-event"
         if rel == "explain":

@@ -23,6 +23,7 @@ ROLES = ("kernel", "driver", "client", "recorder")
 MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
             "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
 MAX_SOURCES = 4096   # sessions whose certificate is remembered
+DEMO_EVENTS = ("started", "recorded", "discarded", "error")   # a demonstration recorder's
 LIVELINESS = {"declare_liveliness_subscriber": ["alive/**"], "liveliness_query": ["alive/**"]}
 RIGHTS: dict[str, dict[str, list[str]]] = {   # role -> message -> keys under the cell's prefix
     "kernel": {"put": ["cmd/joints", "events/**", "explain"], "declare_subscriber": ["**"],
@@ -30,10 +31,12 @@ RIGHTS: dict[str, dict[str, list[str]]] = {   # role -> message -> keys under th
                "liveliness_token": ["alive/kernel"], **LIVELINESS},
     "driver": {"put": ["state/observed", "events/**"], "declare_subscriber": ["cmd/**"],
                "reply": ["alive/**"], "liveliness_token": ["alive/driver/*/*"], **LIVELINESS},
-    "client": {"put": ["cmd/goal", "cmd/stop", "cmd/pause", "cmd/resume"],
+    "client": {"put": ["cmd/goal", "cmd/stop", "cmd/pause", "cmd/resume", "cmd/teleop",
+                       "cmd/demo"],
                "query": ["status", "plan"],
                "declare_subscriber": ["events/**", "explain", "state/observed"], **LIVELINESS},
-    "recorder": {"declare_subscriber": ["**"], **LIVELINESS},
+    "recorder": {"declare_subscriber": ["**"],
+                 "put": [f"events/demo_{kind}" for kind in DEMO_EVENTS], **LIVELINESS},
 }
 
 
