@@ -16,6 +16,10 @@ the same bytes. On close the metadata record ``skillcell`` is written with the k
 ``format_version``, ``skillcell_version``, ``cell``, ``json`` (the writer's ``meta`` as JSON
 text) and ``discarded`` (JSON text: skill -> reason -> number of discarded demonstrations).
 
+:class:`Recorder` makes demonstrations from observed states, whoever moves the arm: the
+scripted teleoperator (``tools/teleop.py``, in lock-step) and ``skillcell demos record`` (from
+the bus, :mod:`skillcell.bus.demo_recorder`) both record through it.
+
 :func:`read_demonstrations` validates every message against its schema and refuses, with a
 :class:`~skillcell.errors.SkillcellError` naming the file and field, a file that is not MCAP,
 of another format or version, truncated or corrupt (saying how many complete demonstrations
@@ -31,6 +35,7 @@ import math
 import os
 import secrets
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -46,6 +51,7 @@ from skillcell import __version__
 from skillcell.errors import SkillcellError
 from skillcell.mcapfiles import REPAIRED, McapStream, Recovery
 from skillcell.schema import schema, validate
+from skillcell.state import CellState
 
 FORMAT = "skillcell-demonstrations"
 FORMAT_VERSION = 2   # 2: the commanded finger gap of every sample
@@ -90,6 +96,64 @@ class Demonstration:
     joints: np.ndarray
     poses: dict[str, np.ndarray]
     seed: int
+
+
+@dataclass(frozen=True)
+class Take:
+    """What a demonstration starts from: the skill, its objects, task-parameter frames at the
+    start (name -> (7,) pose), the names among them of free parameters, the seed."""
+
+    skill: str
+    objects: tuple[str, ...]
+    frames: dict[str, np.ndarray]
+    free: tuple[str, ...]
+    seed: int
+
+
+class Recorder:
+    """Records one demonstration at a time: the state at the start, then one sample every
+    ``every`` control cycles, at ``rate_hz`` samples per second."""
+
+    def __init__(self, every: int, rate_hz: float) -> None:
+        self.every, self.rate_hz = every, rate_hz
+        self._take: Take | None = None
+        self._samples: list[CellState] = []
+        self._cycles = 0
+
+    @property
+    def recording(self) -> bool:
+        return self._take is not None
+
+    def start(self, take: Take, state: CellState) -> None:
+        """Begin ``take`` at ``state`` (sample 0)."""
+        self._take, self._samples, self._cycles = take, [state], 0
+
+    def cycle(self, observe: Callable[[], CellState], cycles: int = 1) -> None:
+        """``cycles`` control cycles have passed (1 by default); ``observe()`` gives the state
+        now, called only when a sample is due."""
+        if self._take is None:
+            return
+        before, self._cycles = self._cycles, self._cycles + cycles
+        if self._cycles // self.every > before // self.every:
+            self._samples.append(observe())
+
+    def finish(self, index: int) -> Demonstration:
+        """The demonstration recorded since :meth:`start`, numbered ``index`` in its file."""
+        take, s = self._take, self._samples
+        assert take is not None, "finish() without start()"
+        self._take, self._samples = None, []
+        return Demonstration(
+            skill=take.skill, index=index, objects=take.objects, frames=take.frames,
+            free=take.free, t=np.arange(len(s)) / self.rate_hz, ee=np.array([x.ee for x in s]),
+            gripper=np.array([x.gripper for x in s]),
+            gripper_command=np.array([x.gripper_command for x in s]),
+            grasped=np.array([x.grasped for x in s]), joints=np.array([x.joints for x in s]),
+            poses={name: np.array([x.objects[name] for x in s]) for name in s[0].objects},
+            seed=take.seed)
+
+    def discard(self) -> None:
+        """Drop the demonstration under way."""
+        self._take, self._samples = None, []
 
 
 class DemonstrationWriter:

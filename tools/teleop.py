@@ -16,7 +16,7 @@ import pinocchio as pin
 from scipy.spatial.transform import Rotation, Slerp
 
 from skillcell.config import Cell, Skill
-from skillcell.demonstrations import Demonstration
+from skillcell.demonstrations import Demonstration, Recorder, Take
 from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver
 from skillcell.execution.kinematics import Unreachable, pose_to_se3, se3_to_pose
@@ -55,20 +55,16 @@ class DemonstrationFailed(Exception):
 
 @dataclass
 class _Run:
-    """One skill being performed: the free targets and, if recorded, the samples on a 10 Hz clock."""
+    """One skill being performed: the free targets and, if recorded, its recorder (10 Hz)."""
 
     skill: Skill
-    record: bool
+    recorder: Recorder | None
     start: CellState
     free: dict[str, np.ndarray]          # free parameter -> point (3,) or yaw (1,)
-    samples: list[CellState]
-    every: int                           # control cycles between two samples
-    cycles: int = 0
 
     def cycle(self, driver: Driver) -> None:
-        self.cycles += 1
-        if self.record and self.cycles % self.every == 0:
-            self.samples.append(driver.state())
+        if self.recorder is not None:
+            self.recorder.cycle(driver.state)
 
 
 @dataclass
@@ -98,8 +94,11 @@ class Teleoperator:
         """One recorded demonstration of ``skill_name`` from a random start (``seed``); raises
         :class:`DemonstrationFailed` if it fails physically."""
         trial = self.setup(skill_name, seed, index)
-        run = self._perform(trial.skill, trial.rng, record=True, free=trial.free)
-        return self._demonstration(run, seed, index)
+        skill = trial.skill
+        free = tuple(p.name for p in skill.free)
+        take = Take(skill.name, skill.objects, trial.frames, free, seed)
+        run = self._perform(skill, trial.rng, take, free=trial.free)
+        return run.recorder.finish(index)
 
     def setup(self, skill_name: str, seed: int, index: int | None = None) -> Trial:
         """A random start for ``skill_name`` (``seed``) from the script's setup ``index`` (or one
@@ -122,7 +121,7 @@ class Teleoperator:
                 raise DemonstrationFailed("unstable start", f"{name} moved {moved * 100:.1f} cm when placed")
         for before in setup.after:
             try:
-                self._perform(self.cell.skill(before), rng, record=False)
+                self._perform(self.cell.skill(before), rng, None)
             except DemonstrationFailed as e:
                 raise DemonstrationFailed(f"setup {before} failed", str(e)) from None
         state = self.driver.state()
@@ -136,16 +135,21 @@ class Teleoperator:
     def judge(self, trial: Trial) -> None:
         """Let the cell settle and judge the outcome as a demonstration's; raises
         :class:`DemonstrationFailed`."""
-        run = _Run(trial.skill, False, trial.start, trial.free, [], 1)
+        run = _Run(trial.skill, None, trial.start, trial.free)
         self.driver.step(round(SETTLE_S / self.driver.control_period))
         self._check(run)
 
     # -- performing a skill -------------------------------------------------------------------
-    def _perform(self, skill: Skill, rng: np.random.Generator, record: bool,
+    def _perform(self, skill: Skill, rng: np.random.Generator, take: Take | None,
                  free: dict[str, np.ndarray] | None = None) -> _Run:
+        """Perform ``skill``, recorded as ``take`` if given."""
         state = self.driver.state()
         free = draw_free(self.cell, skill, rng, state) if free is None else free
-        run = _Run(skill, record, state, free, [state], round(1 / (RATE_HZ * self.driver.control_period)))
+        recorder = None
+        if take is not None:
+            recorder = Recorder(round(1 / (RATE_HZ * self.driver.control_period)), RATE_HZ)
+            recorder.start(take, state)
+        run = _Run(skill, recorder, state, free)
         gripper = state.gripper if not state.grasped else 0.0
         cursor = state.ee
         for step in skill.demo["steps"]:
@@ -282,18 +286,6 @@ class Teleoperator:
             miss = float(np.linalg.norm(state.ee[:3] - self.home_pose[:3]))
             if miss > POSITION_TOL:
                 raise DemonstrationFailed("arm not home", f"{miss * 100:.1f} cm off")
-
-    def _demonstration(self, run: _Run, seed: int, index: int) -> Demonstration:
-        start = run.start
-        frames = task_frames(self.cell, run.skill, start, run.free)
-        s = run.samples
-        return Demonstration(
-            skill=run.skill.name, index=index, objects=run.skill.objects, frames=frames,
-            free=tuple(p.name for p in run.skill.free), t=np.arange(len(s)) / RATE_HZ,
-            ee=np.array([x.ee for x in s]), gripper=np.array([x.gripper for x in s]),
-            gripper_command=np.array([x.gripper_command for x in s]),
-            grasped=np.array([x.grasped for x in s]), joints=np.array([x.joints for x in s]),
-            poses={name: np.array([x.objects[name] for x in s]) for name in start.objects}, seed=seed)
 
 
 def _approach(pose: np.ndarray) -> np.ndarray:
