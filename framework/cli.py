@@ -345,6 +345,15 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("path", type=Path, metavar="FILE", help="the recording (MCAP)")
     show.add_argument("--json", action="store_true", help="print the summary as JSON")
     show.set_defaults(run=_demos_show)
+    rec = demos_sub.add_parser("record", help="record demonstrations of a skill from the bus "
+                               "while an operator teleoperates, between start/stop/discard marks")
+    rec.add_argument("cell", metavar="CELL", help="the cell config, or a shipped cell's name")
+    rec.add_argument("--skill", required=True, help="the skill demonstrated")
+    rec.add_argument("--out", type=Path, required=True, help="the recording to write (MCAP)")
+    rec.add_argument("--count", type=_positive_int, help="end after this many demonstrations")
+    rec.add_argument("--seed", type=int, default=0,
+                     help="draws the free parameters a start mark does not give")
+    rec.set_defaults(run=_demos_record)
 
     skill = sub.add_parser("skill", help="learned skills (bundles)")
     skill_sub = skill.add_subparsers(dest="action", required=True)
@@ -470,6 +479,15 @@ def build_parser() -> argparse.ArgumentParser:
                      "in a secured cell, the certificate used)")
     rem.set_defaults(run=_remote)
 
+    tele = sub.add_parser("teleop", help="drive the cell's arm from the keyboard over the bus "
+                          "(cmd/teleop twists; the driver holds the arm when keys stop)")
+    tele.add_argument("cell", help=cell_help)
+    tele.add_argument("--operator", help="command as this operator (default: the cell's first)")
+    tele.add_argument("--hub", action="store_true",
+                      help="stand where the kernel listens: when neither a kernel nor "
+                           "skillcell demos record runs")
+    tele.set_defaults(run=_teleop)
+
     web = sub.add_parser("web", help="the operator's web page of a cell: its state in 3D, "
                          "decisions, GTN and controls, fed live from the bus")
     web.add_argument("cell", help=cell_help)
@@ -567,6 +585,18 @@ def _remote(args: argparse.Namespace) -> int:
                           wait=not args.no_wait, timeout=args.timeout, reason=args.reason,
                           duration=args.duration, as_json=args.json, explain=args.explain,
                           operator=args.operator)
+
+
+def _teleop(args: argparse.Namespace) -> int:
+    from skillcell import operate
+    return operate.teleop_keyboard(_load(args.cell), operator=args.operator, hub=args.hub)
+
+
+def _demos_record(args: argparse.Namespace) -> int:
+    from skillcell import operate
+    cell = _load(args.cell)
+    cell.skill(args.skill)   # a clear error before the bus
+    return operate.record_demos(cell, args.skill, args.out, count=args.count, seed=args.seed)
 
 
 def _web(args: argparse.Namespace) -> int:

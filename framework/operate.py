@@ -1,6 +1,7 @@
 """Operating a cell from the command line: ``skillcell run`` (kernel and driver in one go),
-``skillcell kernel``, ``skillcell driver``, ``skillcell remote`` (the operator's client) and
-``skillcell replay`` (an execution log back onto the bus, or printed)."""
+``skillcell kernel``, ``skillcell driver``, ``skillcell remote`` (the operator's client),
+``skillcell replay`` (an execution log back onto the bus, or printed), ``skillcell teleop``
+(the arm from the keyboard) and ``skillcell demos record`` (demonstrations from the bus)."""
 
 from __future__ import annotations
 
@@ -313,4 +314,72 @@ def replay_log(path: Path, cell: Cell | None, *, speed: float, keys: str | None,
     if recovery.damage is not None:
         print(f"{path}: {recovery.describe()} (`skillcell log repair {path}` rewrites it whole)",
               file=sys.stderr)
+    return 0
+
+
+def teleop_keyboard(cell: Cell, *, operator: str | None = None, hub: bool = False) -> int:
+    """``skillcell teleop``: drive the cell's arm from this terminal's keys (its own session;
+    ``hub``: standing where the kernel listens, when neither a kernel nor a recorder runs)."""
+    import termios
+    import tty
+
+    from skillcell.bus.teleop_client import HELP, Keyboard, TeleopClient
+    if not sys.stdin.isatty():
+        raise SkillcellError("skillcell teleop reads keys: run it in a terminal")
+    session = open_session(cell, "kernel" if hub else "client", operator)
+    client = TeleopClient(cell, session, operator)
+    keyboard = Keyboard(client, cell.teleop.max_linear, cell.teleop.max_angular,
+                        cell.robot.gripper_max)
+    loop = threading.Thread(target=keyboard.run, daemon=True)
+    loop.start()
+    print(f"teleoperating {cell.name} on {client.keys.cmd('teleop')}\n{HELP}", flush=True)
+    saved = termios.tcgetattr(sys.stdin)
+    try:
+        tty.setcbreak(sys.stdin)
+        while not keyboard.closed.is_set():
+            said = keyboard.press(sys.stdin.read(1))
+            if said:
+                print(said, flush=True)
+    finally:
+        termios.tcsetattr(sys.stdin, termios.TCSADRAIN, saved)
+        keyboard.closed.set()
+        loop.join(timeout=1)
+        client.close()
+        session.close()
+    return 0
+
+
+def record_demos(cell: Cell, skill: str, out: Path, *, count: int | None = None, seed: int = 0,
+                 stop: threading.Event | None = None) -> int:
+    """``skillcell demos record``: demonstrations of ``skill`` from the bus into ``out`` between
+    the operator's marks, until ``count`` are written, ``stop`` is set or SIGINT/SIGTERM. It
+    stands where the kernel listens (recording needs no kernel), so run it while none runs."""
+    import hashlib
+
+    from skillcell.bus.demo_recorder import DemoRecorder
+    from skillcell.demonstrations import DemonstrationWriter
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        until_signalled(stop)
+    meta = {"seed": seed, "tool": "skillcell demos record", "rate_hz": 10, "skill": skill,
+            "config_sha256": hashlib.sha256(cell.path.read_bytes()).hexdigest()}
+    session = open_session(cell, "kernel")
+    remote = Remote(cell, session)
+    try:
+        with DemonstrationWriter(out, cell=cell.name, meta=meta) as writer:
+            recorder = DemoRecorder(cell, session, skill, writer, seed)
+            print(f"recording {skill} of {cell.name} into {out}: marks on "
+                  f"{recorder.keys.cmd('demo')} (start, stop, discard; keys 1 2 3 in skillcell "
+                  "teleop); Ctrl-C ends", flush=True)
+            try:
+                for event in remote.events(until=lambda: stop.is_set() or (
+                        count is not None and recorder.written >= count)):
+                    _print_event(event)
+            finally:
+                recorder.close()
+    finally:
+        remote.close()
+        session.close()
+    print(f"{recorder.written} demonstrations written to {out}, {recorder.discarded} discarded",
+          flush=True)
     return 0
