@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/cell.schema.json
 # The industrial assembly of the GTN paper (Sec. VI-B): a cap, a peg, an assembly station and a pallet.
 # Units m, rad, s; poses [x, y, z, qx, qy, qz, qw] in the world frame (robot base at the origin).
 format: skillcell-cell

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/cell.schema.json
 # Task-2 of the GTN paper (Sec. VI-A): one letter and a levitation box; re-orientation on the box top only.
 # Units m, rad, s; poses [x, y, z, qx, qy, qz, qw] in the world frame (robot base at the origin).
 format: skillcell-cell

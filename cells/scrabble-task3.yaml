@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/cell.schema.json
 # Task-3 of the GTN paper (Sec. VI-A): three letters and a levitation box; goals include stacks.
 # Units m, rad, s; poses [x, y, z, qx, qy, qz, qw] in the world frame (robot base at the origin).
 format: skillcell-cell

@@ -138,6 +138,21 @@ def _cell_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cell_new(args: argparse.Namespace) -> int:
+    from skillcell.config import build_cell
+    from skillcell.parsing import parse_yaml
+    from skillcell.shipped import cell_path, new_cell
+    out = args.out or Path(f"{args.name}.yaml")
+    if out.exists():
+        raise SkillcellError("will not overwrite an existing file", path=out)
+    text = new_cell(args.name, cell_path(args.source) if args.source else None)
+    build_cell(parse_yaml(text, out), out)   # the name and the rest, as cell check checks it
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"{out}: new cell {args.name}; check it with `skillcell cell check {out}`")
+    return 0
+
+
 def _cell_check(args: argparse.Namespace) -> int:
     from skillcell.placement import home_placements
 
@@ -336,6 +351,14 @@ def build_parser() -> argparse.ArgumentParser:
     check = cell_sub.add_parser("check", help="validate a cell config and summarise it")
     check.add_argument("path", metavar="CELL", help="the cell config (YAML), or a shipped cell's name")
     check.set_defaults(run=_cell_check)
+    new = cell_sub.add_parser("new", help="a new cell config from the template or an existing "
+                              "cell, checked as cell check does")
+    new.add_argument("name", metavar="NAME", help="the new cell's name (a letter, then letters, "
+                     "digits, _ or -)")
+    new.add_argument("--from", dest="source", metavar="CELL",
+                     help="copy this cell config (a path or a shipped cell's name) instead")
+    new.add_argument("--out", type=Path, help="where to write it (default ./NAME.yaml)")
+    new.set_defaults(run=_cell_new)
     listing = cell_sub.add_parser("list", help="the shipped cells, by name")
     listing.set_defaults(run=_cell_list)
 

@@ -4,6 +4,7 @@ from any directory: ``scrabble-task1`` or its short name ``task1``."""
 
 from __future__ import annotations
 
+import re
 from importlib import resources
 from pathlib import Path
 
@@ -38,3 +39,27 @@ def cell_path(text: str) -> Path:
 def recording_of(config: Path, cell: str) -> Path:
     """The demonstration recording of ``cell`` beside its config ``config``."""
     return config.parent / "demos" / f"{cell}.mcap"
+
+
+TEMPLATE = "templates/workstation.yaml"   # of the shipped cells' folder: what `cell new` starts from
+SCHEMA_LINE = "# yaml-language-server: $schema="   # the first line YAML editors read
+
+
+def schema_line(schema: str) -> str:
+    """The first line of a cell config naming its JSON Schema (a path or URL) for editors."""
+    return f"{SCHEMA_LINE}{schema}\n"
+
+
+def new_cell(name: str, source: Path | None = None) -> str:
+    """The text of a new cell config named ``name``: a copy of the config ``source`` (default:
+    the shipped template) with its name replaced, naming the installed cell schema on its
+    first line (an absolute path, so that it holds wherever the file goes)."""
+    path = source or cells_folder() / TEMPLATE
+    text = path.read_text()
+    if text.startswith(SCHEMA_LINE):
+        text = text.split("\n", 1)[1]
+    text, found = re.subn(r"^name: .*$", f"name: {name}", text, count=1, flags=re.MULTILINE)
+    if not found:
+        raise SkillcellError("no top-level 'name:' line to replace", path=path, field="/name")
+    schema = Path(str(resources.files("skillcell.schemas").joinpath("cell.schema.json")))
+    return schema_line(str(schema.resolve())) + text

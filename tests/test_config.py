@@ -353,13 +353,13 @@ def test_a_cycle_through_a_long_ladder_names_the_entry_that_closes_it(tmp_path):
 
 
 @pytest.mark.parametrize("text, expected", [
-    ("xx: " + "9" * 5000, "line 186, column 5: expected an integer of at most 32 digits"),
+    ("xx: " + "9" * 5000, "line 187, column 5: expected an integer of at most 32 digits"),
     ("xx: " + "[" * 5000 + "]" * 5000, "nested more than 64 deep"),
     ("a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n" + "".join(   # a billion laughs
         f"{c}: &{c} [{', '.join(['*' + p] * 10)}]\n"
         for p, c in zip("abcdefgh", "bcdefghi", strict=True)), "more than 1000000 values"),
     ("xx: {1: 2}", "field /xx: expected a string key (got 1)"),
-    ("xx: 2024-02-30", "line 186, column 5: day is out of range for month"),
+    ("xx: 2024-02-30", "line 187, column 5: day is out of range for month"),
     ("xx: [0.5, -.inf]", "field /xx/1: expected a finite number (got -inf)"),
     ("xx: \x1f", "unacceptable character #x001f"),   # found by the fuzzer: a message of 2 lines
 ])

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../../schemas/cell.schema.json
 # Task-1 of the GTN paper (Sec. VI-A): one letter on a platform with an edge.
 # Task-1's cell secured (README, "A secured cell"): mutual TLS for every peer, zenoh access
 # control by certificate; the same as cells/scrabble-task1.yaml but for the bus section.
