@@ -192,10 +192,9 @@ def _skill_learn(args: argparse.Namespace) -> int:
 
     symmetry = args.ee_symmetry
     if args.cell is not None:
-        from skillcell.config import load_cell
         from skillcell.demonstrations import read_meta
 
-        cell = load_cell(args.cell)
+        cell = _load(str(args.cell))
         symmetry = symmetry or cell.robot.ee_symmetry
         for r in args.recordings:
             recorded = read_meta(r)["cell"]
@@ -384,8 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("recordings", nargs="+", type=Path, metavar="RECORDING", help="MCAP recordings")
     learn.add_argument("--out", type=Path, required=True, help="directory for the bundles (DIR/<skill>/)")
     learn.add_argument("--skills", nargs="+", help="only these skills")
-    learn.add_argument("--cell", type=Path, metavar="CELL",
-                       help="the cell config the recordings were made in (gives --ee-symmetry)")
+    learn.add_argument("--cell", metavar="CELL",
+                       help="the cell config the recordings were made in, or a shipped cell's "
+                            "name (gives --ee-symmetry)")
     learn.add_argument("--ee-symmetry", type=_positive_int,
                        help="the end effector grasps the same turned by 2 pi / N about its approach axis "
                             "(2 for a parallel gripper); default: the cell's, else 1")
