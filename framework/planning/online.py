@@ -6,9 +6,10 @@ state the GTN cannot go on from where the test passes is the goal reached.
 Before a skill moves, its references are checked against what the skill is for and what the GTN
 would do next (:func:`reference_checks`), and against the geometry: only the objects worth
 moving towards the goal's current stage (the search's stages, from the observed state:
-:func:`current_stage`) may move, unless none of those will do at a state, and a put-down target where an object is still to go is moved
-to the nearest clear one (:mod:`~skillcell.planning.admissible`). What cannot be done at a state,
-or did nothing, is passed over there and the GTN decides again. The same :func:`pursue` runs a simulator in
+:func:`current_stage`) may move, unless none of those will do at a state, and a put-down target
+where an object is still to go is moved to the nearest clear one
+(:mod:`~skillcell.planning.admissible`). What cannot be done at a state, or did nothing, is
+passed over there and the GTN decides again. The same :func:`pursue` runs a simulator in
 lock-step (the benchmark) and a cell in real time over the bus (the kernel): only the driver
 behind the motion path differs.
 """
