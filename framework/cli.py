@@ -423,7 +423,18 @@ def build_parser() -> argparse.ArgumentParser:
                             "assembly 80; 100 for another cell)")
     bench.add_argument("--validation", type=int, default=100, help="validation problems (default 100)")
     bench.add_argument("--seed", type=int, default=0)
-    bench.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
+    bench.add_argument("--jobs", type=_positive_int,
+                       help="workers (default 2 processes; with Ray, the cluster's CPUs)")
+    bench.add_argument("--executor", choices=["processes", "ray"], default="processes",
+                       help="where the training plans, validation episodes and baselines run: "
+                            "local processes (default) or Ray (the ray extra)")
+    bench.add_argument("--ray-address", metavar="HOST:PORT",
+                       help="with --executor ray, the head node of an existing cluster (or "
+                            "auto); default a local Ray instance, started and stopped here")
+    bench.add_argument("--resume", action="store_true",
+                       help="go on with an interrupted run in the same --out from its shards "
+                            "(DIR/*.shards/), keeping the problems finished; refused if they "
+                            "were made with other options")
     bench.add_argument("--expansions", type=int, default=2000, metavar="N",
                        help="the hybrid search's budget per training problem: states expanded "
                             "(default 2000; the same dataset on any machine)")
@@ -678,13 +689,34 @@ def _bench(args: argparse.Namespace) -> int:
         raise SkillcellError(f"--baselines: no baseline {', '.join(unknown)} (built: "
                              f"{', '.join(BASELINES)})")
     require(args.baselines)
-    if args.task == "all":
-        return _bench_all(args)
-    from skillcell.planning import benchmark
-    report = _bench_task(args.task, args, args.out)
-    _write_json(args.json, report)
-    print(benchmark.table(report))
+    with _executor(args) as args.executor_used:
+        if args.task == "all":
+            return _bench_all(args)
+        from skillcell.planning import benchmark
+        report = _bench_task(args.task, args, args.out)
+        _write_json(args.json, report)
+        print(benchmark.table(report))
+        _say_nodes(args.executor_used)
     return 0
+
+
+def _executor(args: argparse.Namespace):
+    """The executor ``--executor``, ``--jobs`` and ``--ray-address`` ask for."""
+    from skillcell.planning.executors import ProcessExecutor, RayExecutor
+    if args.executor == "ray":
+        return RayExecutor(args.ray_address, args.jobs)
+    if args.ray_address is not None:
+        raise SkillcellError("--ray-address is for --executor ray", field="--ray-address",
+                             value=args.ray_address)
+    return ProcessExecutor(args.jobs or 2)
+
+
+def _say_nodes(executor) -> None:
+    """With Ray, how many problems each node solved."""
+    nodes = getattr(executor, "nodes", None)
+    if nodes:
+        print(f"Ray: {executor.workers} workers; problems solved per node: "
+              + ", ".join(f"{node[:8]} {n}" for node, n in nodes.most_common()))
 
 
 def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
@@ -713,7 +745,8 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
         bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
     t_skills = time.perf_counter() - t0
     return benchmark.run(cell, bundles, out, train=train, validation=args.validation,
-                         seed=args.seed, jobs=args.jobs, expansions=args.expansions,
+                         seed=args.seed, executor=args.executor_used, resume=args.resume,
+                         expansions=args.expansions,
                          time_limit=args.time_limit,
                          progress=not args.quiet, baselines=args.baselines,
                          completion=args.completion, hb_mp_expansions=args.hb_mp_expansions,
@@ -732,7 +765,8 @@ def _bench_all(args: argparse.Namespace) -> int:
     if not summary.can_plot():
         print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
     options = {"train": "the paper's" if args.train is None else args.train,
-               "validation": args.validation, "seed": args.seed, "jobs": args.jobs,
+               "validation": args.validation, "seed": args.seed,
+               "jobs": args.executor_used.workers, "executor": args.executor,
                "expansions": args.expansions, "time_limit": args.time_limit,
                "skills": args.skills,
                **({"baselines": list(args.baselines)} if args.baselines else {}),
@@ -746,6 +780,7 @@ def _bench_all(args: argparse.Namespace) -> int:
     result = summary.run_tasks(tasks, one, out, options, say=lambda line: print(line, flush=True))
     _write_json(args.json, result)
     _bench_outputs(result, out)
+    _say_nodes(args.executor_used)
     failed = [e["task"] for e in result["tasks"] if e["status"] != "ok"]
     print(f"{len(tasks) - len(failed)} of {len(tasks)} tasks ran to their report"
           + (f" ({', '.join(failed)} failed)" if failed else "")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from skillcell.config import load_cell
 from skillcell.planning import benchmark
+from skillcell.planning.executors import ProcessExecutor
 from skillcell.skills.bundle import load_bundle
 
 
@@ -34,8 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     cell = load_cell(args.cell)
     bundles = {p.name: load_bundle(p) for p in sorted((args.run / "skills").iterdir())
                if p.is_dir()}
+    fan = benchmark.Fan(ProcessExecutor(args.jobs), None)
     episodes = benchmark._run_validation(cell, args.run / "gtn.json", bundles, args.validation,
-                                         args.seed, args.jobs, True, args.completion)
+                                         args.seed, fan, args.completion)
     alone = sum(e.success and e.completion is None for e in episodes)
     print(f"the GTN alone: {alone} of {len(episodes)}; with the search completing it: "
           f"{sum(e.success for e in episodes)} of {len(episodes)}")

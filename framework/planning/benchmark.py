@@ -6,20 +6,22 @@ Everything it makes goes to ``out/``: ``plans.json`` (the dataset Xi), ``gtn.jso
 ``episodes.json`` (each validation problem's decisions, for ``skillcell explain``),
 ``<baseline>-episodes.json`` for each baseline asked for (:mod:`skillcell.planning.baselines`,
 run on the same validation problems after the GTN), ``<policy>.zip`` for each learned policy
-(:mod:`skillcell.planning.policy`, trained on the same plans) and ``report.json``.
+(:mod:`skillcell.planning.policy`, trained on the same plans) and ``report.json``. Each of the
+fanned-out parts (plans, validation, each baseline) runs over one executor and keeps its results
+as they arrive in ``<file>.shards/`` beside its file, from which ``resume`` goes on.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-import multiprocessing
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from skillcell import __version__
 from skillcell.config import Cell, load_cell
@@ -28,11 +30,13 @@ from skillcell.execution.motion import MotionPath
 from skillcell.planning import baselines as baseline_planners
 from skillcell.planning.completion import solve_completed
 from skillcell.planning.dataset import Dataset, generate
+from skillcell.planning.executors import Executor, ProcessExecutor, Work
 from skillcell.planning.gtn import GTN
 from skillcell.planning.hb_mp import EXPANSIONS, solve_with_hb_mp
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.planning.search import EXPANSIONS as SEARCH_EXPANSIONS
+from skillcell.planning.shards import Records, Shards, fan_out
 from skillcell.plugins import PLANNERS, load, load_driver, load_planner
 from skillcell.skills.bundle import SkillBundle
 
@@ -126,7 +130,8 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         seed: int = 0, jobs: int = 2, expansions: int | None = SEARCH_EXPANSIONS,
         time_limit: float | None = None, progress: bool = True,
         extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = (),
-        completion: float | None = None, hb_mp_expansions: int = EXPANSIONS) -> dict[str, Any]:
+        completion: float | None = None, hb_mp_expansions: int = EXPANSIONS,
+        executor: Executor | None = None, resume: bool = False) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``).
     ``baselines`` (names in :data:`~skillcell.planning.baselines.BASELINES`) are run after the
     GTN on the same validation problems and reported under ``baselines``; a learned policy is
@@ -135,7 +140,9 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     problem (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own.
     Hb-mp searches with a budget of ``hb_mp_expansions`` expanded states per search. The
     training search's budget per problem is ``expansions`` expanded states and ``time_limit`` s
-    (either None for none): with the time limit off the dataset does not depend on the load."""
+    (either None for none): with the time limit off the dataset does not depend on the load.
+    The training plans, validation episodes and baseline runs go over ``executor`` (default
+    ``jobs`` local processes); with ``resume`` a run interrupted goes on from its shards."""
     unknown = [b for b in baselines if b not in baseline_planners.BASELINES]
     if unknown:
         raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
@@ -147,7 +154,9 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         problems = generate_problems(cell, "training", train, seed, driver)
     finally:
         driver.close()
-    dataset, t_d = generate(cell, bundles, problems, seed=seed, jobs=jobs, progress=progress,
+    fan = Fan(executor or ProcessExecutor(jobs), out, resume, progress)
+    dataset, t_d = generate(cell, bundles, problems, seed=seed, executor=fan.executor,
+                            progress=progress, shards=out / "plans.shards", resume=resume,
                             expansions=expansions, time_limit=time_limit)
     dataset.save(out / "plans.json")
     plans = dataset.plans
@@ -156,8 +165,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     gtn = planner.learn(plans, {"dataset": "plans.json", "seed": seed})
     t_l = time.perf_counter() - t0
     gtn.save(out / "gtn.json")
-    episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, jobs, progress,
-                               completion)
+    episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, fan, completion)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
     report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed)}
     if completion is not None:
@@ -165,12 +173,14 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     for baseline in baselines:
         if baseline == baseline_planners.HB_LFD:
             limit = baseline_planners.time_limit(_solution_times(episodes))
-            runs = _run_jobs(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed),
-                             _solve_hb_lfd, validation, seed, jobs, progress, baseline)
+            work = Work(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed),
+                        _solve_hb_lfd, _close_worker)
+            runs = _run_jobs(cell, fan, baseline, work, validation, seed, {"time_limit": limit})
             entry = _hb_lfd_report(runs, limit, episodes, _episodes_file(out, baseline, runs))
         elif baseline == baseline_planners.HB_MP:
-            runs = _run_jobs(_defer_hb_mp, (str(cell.path), hb_mp_expansions), _solve_hb_mp,
-                             validation, seed, jobs, progress, baseline, fresh=True)
+            work = Work(_defer_hb_mp, (str(cell.path), hb_mp_expansions), _solve_hb_mp, fresh=True)
+            runs = _run_jobs(cell, fan, baseline, work, validation, seed,
+                             {"expansions": hb_mp_expansions})
             entry = _hb_mp_report(runs, hb_mp_expansions, episodes,
                                   _episodes_file(out, baseline, runs))
         else:
@@ -179,8 +189,10 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
             policy = learner.learn(plans, {"dataset": "plans.json", "seed": seed})
             t_policy = time.perf_counter() - t0
             model = policy.save(out / f"{baseline}.zip")
-            runs = _run_jobs(_init_policy, (str(cell.path), str(model), baseline, dict(bundles)),
-                             _solve_policy, validation, seed, jobs, progress, baseline)
+            work = Work(_init_policy, (str(cell.path), str(model), baseline, dict(bundles)),
+                        _solve_policy, _close_worker)
+            runs = _run_jobs(cell, fan, baseline, work, validation, seed,
+                             {"model_sha256": _sha256(model)})
             entry = _policy_report(baseline, policy.training, t_policy, model.name, runs, episodes,
                                    _episodes_file(out, baseline, runs))
         report.setdefault("baselines", {})[baseline] = entry
@@ -195,38 +207,60 @@ def _episodes_file(out: Path, baseline: str, runs: list[Episode]) -> str:
     return name
 
 
+@dataclass(frozen=True)
+class Fan:
+    """Where a benchmark's fanned-out parts run (``executor``) and are kept: each part's
+    results in ``out/<name>.shards/`` as they arrive (``out`` None: nowhere), gone on from with
+    ``resume``; ``progress`` for the progress bars."""
+
+    executor: Executor
+    out: Path | None
+    resume: bool = False
+    progress: bool = True
+
+
 def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle], count: int,
-                    seed: int, jobs: int, progress: bool,
-                    completion: float | None = None) -> list[Episode]:
+                    seed: int, fan: Fan, completion: float | None = None) -> list[Episode]:
     """Validation problems ``0 .. count - 1`` of ``seed`` solved with the GTN file ``model``
     (and the search after it, with ``completion`` s), in problem order."""
-    return _run_jobs(_init_validation, (str(cell.path), str(model), dict(bundles), completion,
-                                        seed), _validate, count, seed, jobs, progress, "validation")
+    work = Work(_init_validation, (str(cell.path), str(model), dict(bundles), completion, seed),
+                _validate, _close_worker)
+    return _run_jobs(cell, fan, "validation", work, count, seed,
+                     {"gtn_sha256": _sha256(model), "completion": completion})
 
 
-def _run_jobs(init: Any, args: tuple, solve: Any, count: int, seed: int, jobs: int, progress: bool,
-              desc: str, fresh: bool = False) -> list[Episode]:
-    """Validation problems ``0 .. count - 1`` of ``seed``, each ``solve((index, seed))`` in
-    ``jobs`` processes set up by ``init(*args)``, with ``fresh`` each in a new process (whatever
-    ``jobs``); the episodes in problem order."""
-    jobs_list = [(k, seed) for k in range(count)]
-    bar = tqdm(total=count, desc=desc, unit="problem", disable=not progress, leave=False)
-    episodes = []
-    if jobs > 1 or fresh:
-        with multiprocessing.get_context("spawn").Pool(jobs, init, args,
-                                                       maxtasksperchild=1 if fresh else None
-                                                       ) as pool:
-            for e in pool.imap(solve, jobs_list):
-                episodes.append(e)
-                bar.update()
-    else:
-        init(*args)
-        for j in jobs_list:
-            episodes.append(solve(j))
-            bar.update()
-        _WORKER["motion"].driver.close()
-    bar.close()
-    return episodes
+def _run_jobs(cell: Cell, fan: Fan, name: str, work: Work, count: int, seed: int,
+              options: Mapping[str, Any]) -> list[Episode]:
+    """Validation problems ``0 .. count - 1`` of ``seed``, each ``work.solve((index, seed))``
+    over ``fan``, part ``name`` (its shards ``episodes.shards`` for validation, else
+    ``<name>-episodes.shards``, made by ``options``); the episodes in problem order."""
+    run = {"kind": name, "cell": cell.name, "seed": seed, "count": count,
+           "skillcell_version": __version__, **options}
+    file = "episodes" if name == "validation" else f"{name}-episodes"
+    shards = (Shards(fan.out / f"{file}.shards", run, resume=fan.resume)
+              if fan.out is not None else None)
+    records = Records(Episode.to_dict, lambda job, why: _crashed(cell, job, why).to_dict(),
+                      lambda r: r["success"])
+    done = fan_out(fan.executor, work, records, [(k, (k, seed)) for k in range(count)], shards,
+                   desc=name, progress=fan.progress)
+    return [Episode.from_dict(r) for r in done]
+
+
+def _crashed(cell: Cell, job: tuple[int, int], reason: str) -> Episode:
+    """The failed episode of validation problem ``job`` (index, seed), whose worker died."""
+    driver = load_driver(cell)
+    try:
+        return Episode(draw_problem(cell, "validation", *job, driver), False, reason)
+    finally:
+        driver.close()
+
+
+def _close_worker() -> None:
+    _WORKER["motion"].driver.close()
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _budget(t_d: Mapping[str, Any]) -> str:

@@ -7,12 +7,14 @@ plan ``s0 (a0, TP0) s1 ... sG`` (states as end-effector pose, gap and object pos
 with its free values, their frames and the start's confidence) with the search's effort, or why
 no plan was found. Written atomically; :func:`load_dataset` refuses a damaged file by field.
 
-:func:`generate` solves problems in parallel over local processes, with a progress bar.
+:func:`generate` solves problems over an executor (:mod:`~skillcell.planning.executors`), each
+plan written to a shard as it arrives (:mod:`~skillcell.planning.shards`), with a progress bar.
 """
 
 from __future__ import annotations
 
-import multiprocessing
+import hashlib
+import json
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -20,15 +22,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from skillcell import __version__
 from skillcell.config import Cell, load_cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.jsonfile import expect_name, read_checked, write_checked
+from skillcell.planning.executors import Executor, ProcessExecutor, Work
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import NoPlan, Plan, Step, initial_state
+from skillcell.planning.shards import Records, Shards, fan_out
 from skillcell.skills.bundle import SkillBundle
 from skillcell.state import CellState
 
@@ -109,12 +112,15 @@ def load_dataset(path: str | Path, cell: Cell) -> Dataset:
         raise SkillcellError(f"the dataset is for cell {data['cell']}, not {cell.name}", path=path,
                              field="/cell", value=data["cell"])
     joints = np.asarray(cell.robot.home, float)
-    solved = []
     for i, s in enumerate(data["problems"]):
         _check_names(s, cell, path, f"/problems/{i}")
-        plan = _plan_from_dict(s["plan"], joints) if "plan" in s else None
-        solved.append(Solved(Problem.from_dict(s["problem"]), plan, s.get("reason")))
+    solved = [_solved_from_dict(s, joints) for s in data["problems"]]
     return Dataset(data["cell"], data["seed"], solved, data["provenance"])
+
+
+def _solved_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> Solved:
+    plan = _plan_from_dict(d["plan"], joints) if "plan" in d else None
+    return Solved(Problem.from_dict(d["problem"]), plan, d.get("reason"))
 
 
 def _check_names(solved: Mapping[str, Any], cell: Cell, path: Path, field: str) -> None:
@@ -167,26 +173,27 @@ def _solve(problem: Problem) -> Solved:
 
 
 def generate(cell: Cell, bundles: Mapping[str, SkillBundle], problems: Sequence[Problem], *, seed: int,
-             jobs: int = 2, progress: bool = True, **options: Any) -> tuple[Dataset, float]:
+             jobs: int = 2, progress: bool = True, executor: Executor | None = None,
+             shards: Path | None = None, resume: bool = False,
+             **options: Any) -> tuple[Dataset, float]:
     """Solve ``problems`` with the cell's search planner (``options`` for it, for example the
-    :class:`~skillcell.planning.search.HybridSearch` time limit) over ``jobs`` processes; the
-    dataset and the wall time (s)."""
+    :class:`~skillcell.planning.search.HybridSearch` budget) over ``executor`` (default ``jobs``
+    local processes); the dataset and the wall time (s). With ``shards`` (a directory) each plan
+    is written there as it arrives, and with ``resume`` the problems already there are not
+    solved again (:class:`~skillcell.planning.shards.Shards`). A problem that killed its worker
+    twice is in the dataset without a plan, the reason saying so."""
     t0 = time.perf_counter()
-    init = (str(cell.path), dict(bundles), options)
-    bar = tqdm(total=len(problems), desc="hybrid search", unit="problem", disable=not progress, leave=False)
-    if jobs > 1:
-        with multiprocessing.get_context("spawn").Pool(jobs, _init_worker, init) as pool:
-            solved = []
-            for s in pool.imap(_solve, problems):
-                solved.append(s)
-                bar.update()
-    else:
-        _init_worker(*init)
-        solved = []
-        for p in problems:
-            solved.append(_solve(p))
-            bar.update()
-    bar.close()
     provenance = {"skillcell_version": __version__, "search": {"plugin": cell.planner.search, **options},
                   "skills": {n: b.provenance.get("recordings", []) for n, b in bundles.items()}}
+    listed = json.dumps([p.to_dict() for p in problems], allow_nan=False).encode()
+    run = {"kind": "plans", "cell": cell.name, "seed": seed, "count": len(problems),
+           "provenance": provenance, "problems_sha256": hashlib.sha256(listed).hexdigest()}
+    store = Shards(shards, run, resume=resume) if shards is not None else None
+    work = Work(_init_worker, (str(cell.path), dict(bundles), options), _solve)
+    records = Records(_solved_dict, lambda p, reason: _solved_dict(Solved(p, None, reason)),
+                      lambda r: "plan" in r)
+    done = fan_out(executor or ProcessExecutor(jobs), work, records, list(enumerate(problems)),
+                   store, desc="hybrid search", progress=progress)
+    joints = np.asarray(cell.robot.home, float)
+    solved = [_solved_from_dict(r, joints) for r in done]
     return Dataset(cell.name, seed, solved, provenance), time.perf_counter() - t0

@@ -88,6 +88,11 @@ class Episode:
                 "decisions": self.decisions,
                 **({"completion": self.completion} if self.completion else {})}
 
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Episode:
+        return cls(Problem.from_dict(d["problem"]), d["success"], d["reason"], d["decisions"],
+                   d["skills"], d["planning_s"], d["total_s"], d.get("completion"))
+
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
                  problem: Problem, *, max_steps: int | None = None,
