@@ -249,12 +249,13 @@ class RayExecutor:
         try:
             import ray
         except ImportError:
-            raise SkillcellError("--executor ray needs Ray: pip install 'skillcell[ray]'") from None
+            raise SkillcellError("--executor ray needs Ray: pip install 'skillcell[ray]'",
+                                 field="--executor", value="ray") from None
         if self.address is not None and self.address != "auto":
             _reachable(self.address)
         if self.address is None:
-            ray.init(num_cpus=self.workers or os.cpu_count(), include_dashboard=False,
-                     log_to_driver=False)
+            ray.init(address="local", num_cpus=self.workers or os.cpu_count(),   # not one found
+                     include_dashboard=False, log_to_driver=False)             # running here
         else:
             ray.init(address=self.address, log_to_driver=False)
         self.workers = self.workers or int(ray.cluster_resources().get("CPU", 1))
@@ -320,7 +321,8 @@ class RayExecutor:
             self.in_flight = 0
             closing = [a.close.remote() for a, _ in idle]
             ray.wait(closing, num_returns=len(closing), timeout=30)
-            for a in [*(a for a, _ in idle), *starting.values(), *(s[0] for s in solving.values())]:
+            held = [a for a, _ in idle] + list(starting.values())
+            for a in held + [a for a, _, _ in solving.values()]:
                 ray.kill(a)
 
 
