@@ -133,7 +133,7 @@ def test_a_ray_worker_killed_mid_problem_costs_only_that_problem(bundles, proble
     assert _timeless(result["data"]) == expected   # every problem, solved as by one worker
 
 
-def test_an_interrupted_bench_resumes_without_redoing_finished_problems(tmp_path):
+def test_an_interrupted_bench_resumes_on_ray_without_redoing_finished_problems(tmp_path):
     out = tmp_path / "run"
     command = [sys.executable, "-m", "skillcell", "bench", "task1", "--skills", "plugins",
                "--train", "16", "--validation", "1", "--seed", str(SEED), "--out", str(out),
@@ -146,11 +146,14 @@ def test_an_interrupted_bench_resumes_without_redoing_finished_problems(tmp_path
     assert first.wait(30) != 0, "the run ended before it was interrupted"
     kept = {p.name: p.stat().st_mtime_ns for p in shards.glob("0*.json")}
     assert 4 <= len(kept) < 16, sorted(kept)
-    done = subprocess.run(command + ["--resume"], capture_output=True, text=True, timeout=300)
+    done = subprocess.run(command + ["--resume", "--executor", "ray", "--jobs", "2"],
+                          capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     after = {p.name: p.stat().st_mtime_ns for p in shards.glob("0*.json")}
     assert len(after) == 16 and all(after[n] == t for n, t in kept.items())
-    assert [s.problem.index for s in load_dataset(out / "plans.json", CELL).solved] == list(range(16))
+    solved = load_dataset(out / "plans.json", CELL).solved
+    assert [s.problem.index for s in solved] == list(range(16))
+    assert "Ray: 2 workers" in done.stdout and (out / "episodes.shards" / "0000.json").exists()
 
 
 def test_resume_refuses_shards_of_another_seed_naming_it(bundles, problems, tmp_path):
