@@ -12,6 +12,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import crashing
@@ -85,10 +87,14 @@ def test_ray_and_the_process_pool_give_the_same_dataset(bundles, problems, expec
     assert len(list((tmp_path / "ray").glob("0*.json"))) == len(problems)
 
 
+def _pids() -> list[int]:
+    return [int(p) for p in os.listdir("/proc") if p.isdigit()]
+
+
 def _solving_actors() -> list[int]:
     """The pids of this process's Ray workers now solving a problem."""
     mine = []
-    for pid in (int(p) for p in os.listdir("/proc") if p.isdigit()):
+    for pid in _pids():
         try:
             title = Path(f"/proc/{pid}/cmdline").read_bytes()
         except OSError:
@@ -180,34 +186,64 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
-def test_a_dataset_generated_across_two_ray_nodes(bundles, tmp_path):
-    problems = generate_problems(CELL, "training", 40, seed=SEED)   # enough for both to get some
+@contextmanager
+def _two_nodes() -> Iterator[tuple[str, list[subprocess.Popen]]]:
+    """A Ray head and a second node on this machine, one CPU each, each started by ``ray start``
+    as a process of its own; their address and processes, stopped at the end."""
     port = _free_port()
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")   # short: Ray's sockets live in it
     start = [sys.executable, "-m", "ray.scripts.scripts", "start", "--num-cpus", "1",
              "--object-store-memory", str(100 * 2**20), "--block"]
-    head = subprocess.Popen(start + ["--head", "--port", str(port), "--temp-dir", temp,
-                                     "--include-dashboard", "false"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    nodes = [head]
+    nodes = [subprocess.Popen(start + ["--head", "--port", str(port), "--temp-dir", temp,
+                                       "--include-dashboard", "false"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
         _wait_for_cpus(port, 1, nodes)
         nodes.append(subprocess.Popen(start + ["--address", f"127.0.0.1:{port}"],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         _wait_for_cpus(port, 2, nodes)
-        with RayExecutor(f"127.0.0.1:{port}") as executor:
-            assert executor.workers == 2
-            data, _ = generate(CELL, bundles, problems, seed=SEED, executor=executor,
-                               progress=False, shards=tmp_path / "shards")
-        assert len(executor.nodes) == 2, executor.nodes   # each node solved some problems
-        assert sum(executor.nodes.values()) == len(problems)
-        alone, _ = generate(CELL, bundles, problems, seed=SEED, jobs=1, progress=False)
-        assert _timeless(data) == _timeless(alone)
+        yield f"127.0.0.1:{port}", nodes
     finally:
         for node in reversed(nodes):
             node.send_signal(signal.SIGTERM)
             node.wait(60)
+
+
+@pytest.mark.slow
+def test_a_dataset_generated_across_two_ray_nodes(bundles, tmp_path):
+    problems = generate_problems(CELL, "training", 40, seed=SEED)   # enough for both to get some
+    with _two_nodes() as (address, _), RayExecutor(address) as executor:
+        assert executor.workers == 2
+        data, _ = generate(CELL, bundles, problems, seed=SEED, executor=executor,
+                           progress=False, shards=tmp_path / "shards")
+    assert len(executor.nodes) == 2, executor.nodes   # each node solved some problems
+    assert sum(executor.nodes.values()) == len(problems)
+    alone, _ = generate(CELL, bundles, problems, seed=SEED, jobs=1, progress=False)
+    assert _timeless(data) == _timeless(alone)
+
+
+@pytest.mark.slow
+def test_a_lost_node_costs_only_the_problem_it_was_solving(bundles, tmp_path):
+    problems = generate_problems(CELL, "training", 40, seed=SEED)
+    shards, result = tmp_path / "shards", {}
+    with _two_nodes() as (address, nodes), RayExecutor(address) as executor:
+        def solve():
+            result["data"], _ = generate(CELL, bundles, problems, seed=SEED, executor=executor,
+                                         progress=False, shards=shards)
+
+        runner = threading.Thread(target=solve)
+        runner.start()
+        while len(list(shards.glob("0*.json"))) < 10 and runner.is_alive():
+            time.sleep(0.01)
+        assert runner.is_alive(), "the run ended before the node was lost"
+        second = nodes[1].pid   # the node is lost: its ray start and all it started, at once
+        for pid in [p for p in _pids() if _descends(p, second)] + [second]:
+            os.kill(pid, signal.SIGKILL)
+        runner.join(180)
+    assert not runner.is_alive()
+    assert len(executor.nodes) == 2 and sum(executor.nodes.values()) == len(problems)
+    alone, _ = generate(CELL, bundles, problems, seed=SEED, jobs=1, progress=False)
+    assert _timeless(result["data"]) == _timeless(alone)
 
 
 def _wait_for_cpus(port: int, cpus: int, nodes: list[subprocess.Popen]) -> None:
