@@ -1,9 +1,11 @@
 """The fast validator (fastjsonschema) and the one that words the errors (jsonschema) agree on what
-the shipped schemas accept, so no bad input slips through the fast path."""
+the shipped schemas accept, so no bad input slips through the fast path; and the schemas keep to
+ajv's strict mode, which CI (without Node) cannot run."""
 
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import fastjsonschema
@@ -58,3 +60,41 @@ def test_a_refusal_names_the_field_and_the_value():
     with pytest.raises(SkillcellError) as info:
         validate(config, "cell", path="cell.yaml")
     assert info.value.field == "/driver/control_rate_hz" and info.value.value == 5
+
+
+SCHEMAS = sorted((ROOT / "schemas").glob("*.schema.json"))
+# the keywords of JSON Schema 2020-12 whose values are subschemas, lists or maps of them
+SUBSCHEMA = ("additionalProperties", "propertyNames", "items", "contains", "unevaluatedItems",
+             "unevaluatedProperties", "not", "if", "then", "else")
+SUBSCHEMA_LISTS = ("allOf", "anyOf", "oneOf", "prefixItems")
+SUBSCHEMA_MAPS = ("properties", "patternProperties", "dependentSchemas", "$defs")
+
+
+def subschemas(node, where="#"):
+    """Every (JSON pointer, subschema) of a schema, itself first; values of ``const``, ``enum``,
+    ``default`` and the like are data and are not entered."""
+    if not isinstance(node, dict):
+        return
+    yield where, node
+    for key in SUBSCHEMA:
+        if key in node:
+            yield from subschemas(node[key], f"{where}/{key}")
+    for key in SUBSCHEMA_LISTS:
+        for i, sub in enumerate(node.get(key, [])):
+            yield from subschemas(sub, f"{where}/{key}/{i}")
+    for key in SUBSCHEMA_MAPS:
+        for name, sub in node.get(key, {}).items():
+            yield from subschemas(sub, f"{where}/{key}/{name}")
+
+
+@pytest.mark.parametrize("path", SCHEMAS, ids=lambda p: p.name)
+def test_every_required_property_is_declared_beside_it(path):
+    """ajv's strict mode (strictRequired) refuses a schema whose ``required`` names a property that
+    is not declared: in the same subschema's ``properties``, or in one ajv has compiled before it
+    for the same instance (an earlier ``allOf`` branch, say; never the parent of an ``allOf``,
+    ``oneOf`` or ``then``). The order is ajv's own, so this asks for the simple rule: declared in
+    the subschema's own ``properties``, as ``true`` where the parent already gives the type."""
+    tree = json.loads(path.read_text())
+    undeclared = [f"{where}: {name}" for where, sub in subschemas(tree)
+                  for name in sub.get("required", []) if name not in sub.get("properties", {})]
+    assert not undeclared, f"required but not in its properties: {', '.join(undeclared)}"
