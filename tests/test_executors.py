@@ -114,10 +114,14 @@ def test_a_ray_worker_killed_mid_problem_costs_only_that_problem(bundles, proble
     assert timeless(result["data"]) == expected   # every problem, solved as by one worker
 
 
+TRAIN = 60   # training problems of the interrupted bench: a second of searches at least, so
+             # the interrupt lands among them even on a loaded machine
+
+
 def test_an_interrupted_bench_resumes_on_ray_without_redoing_finished_problems(tmp_path):
     out = tmp_path / "run"
     command = [sys.executable, "-m", "skillcell", "bench", "task1", "--skills", "plugins",
-               "--train", "16", "--validation", "1", "--seed", str(SEED), "--out", str(out),
+               "--train", str(TRAIN), "--validation", "1", "--seed", str(SEED), "--out", str(out),
                "--quiet"]
     first = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     shards = out / "plans.shards"
@@ -126,14 +130,14 @@ def test_an_interrupted_bench_resumes_on_ray_without_redoing_finished_problems(t
     first.send_signal(signal.SIGINT)
     assert first.wait(30) != 0, "the run ended before it was interrupted"
     kept = {p.name: p.stat().st_mtime_ns for p in shards.glob("0*.json")}
-    assert 4 <= len(kept) < 16, sorted(kept)
+    assert 4 <= len(kept) < TRAIN, sorted(kept)
     done = subprocess.run(command + ["--resume", "--executor", "ray", "--jobs", "2"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     after = {p.name: p.stat().st_mtime_ns for p in shards.glob("0*.json")}
-    assert len(after) == 16 and all(after[n] == t for n, t in kept.items())
+    assert len(after) == TRAIN and all(after[n] == t for n, t in kept.items())
     solved = load_dataset(out / "plans.json", CELL).solved
-    assert [s.problem.index for s in solved] == list(range(16))
+    assert [s.problem.index for s in solved] == list(range(TRAIN))
     assert "Ray: 2 workers" in done.stdout and (out / "episodes.shards" / "0000.json").exists()
 
 
