@@ -123,7 +123,13 @@ def test_an_interrupted_bench_resumes_on_ray_without_redoing_finished_problems(t
     command = [sys.executable, "-m", "skillcell", "bench", "task1", "--skills", "plugins",
                "--train", str(TRAIN), "--validation", "1", "--seed", str(SEED), "--out", str(out),
                "--quiet"]
-    first = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # a shell's background job ignores SIGINT, and a child inherits that: handled here, the child
+    # starts with the default and Python turns SIGINT into KeyboardInterrupt as on a terminal
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        first = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     shards = out / "plans.shards"
     while len(list(shards.glob("0*.json"))) < 4 and first.poll() is None:
         time.sleep(0.01)
