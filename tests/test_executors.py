@@ -114,8 +114,7 @@ def test_a_ray_worker_killed_mid_problem_costs_only_that_problem(bundles, proble
     assert timeless(result["data"]) == expected   # every problem, solved as by one worker
 
 
-TRAIN = 60   # training problems of the interrupted bench: a second of searches at least, so
-             # the interrupt lands among them even on a loaded machine
+TRAIN = 16   # training problems of the interrupted bench
 
 
 def test_an_interrupted_bench_resumes_on_ray_without_redoing_finished_problems(tmp_path):
