@@ -1,11 +1,12 @@
-"""Cells for tests on their own loopback port: a free port, Task-1's config listening on one, and
-its processes ended."""
+"""Cells for tests on their own loopback port: a free port, Task-1's config listening on one, its
+processes ended, and waiting for what they do."""
 
 from __future__ import annotations
 
 import signal
 import socket
 import subprocess
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,3 +39,14 @@ def end(process: subprocess.Popen, timeout: float = 15.0) -> None:
     except subprocess.TimeoutExpired:
         process.kill()
         process.wait()
+
+
+def wait_for(ok, timeout: float, what: str, poll: float = 0.01):
+    """``ok()``'s first true value within ``timeout`` s (polled every ``poll`` s); else an
+    AssertionError naming ``what``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if (value := ok()):
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"no {what} within {timeout} s")

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pinocchio as pin
 import pytest
-from loopback import task1_on_free_port
+from loopback import task1_on_free_port, wait_for
 
 from skillcell.bus.codec import decode
 from skillcell.bus.driver_node import DriverNode
@@ -58,13 +58,7 @@ class Operator:
         self.state = json.loads(sample.payload.to_bytes())
 
     def wait(self, ok, what: str, timeout: float = 15.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            found = ok()
-            if found:
-                return found
-            time.sleep(0.01)
-        raise AssertionError(f"no {what} within {timeout} s")
+        return wait_for(ok, timeout, what)
 
     def event(self, kind: str, since: int) -> dict:
         return self.wait(lambda: next((e for e in self.events[since:] if e["kind"] == kind),

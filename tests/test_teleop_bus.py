@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from loopback import task1_on_free_port
+from loopback import task1_on_free_port, wait_for
 
 from skillcell.bus.codec import decode, encode
 from skillcell.bus.driver_node import DriverNode
@@ -61,13 +61,7 @@ class Rig:
         self.wait(lambda: self.states, "a state")
 
     def wait(self, ok, what: str, timeout: float = 10.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            found = ok()
-            if found:
-                return found
-            time.sleep(0.01)
-        raise AssertionError(f"no {what} within {timeout} s")
+        return wait_for(ok, timeout, what)
 
     def event(self, name: str, since: int, **details) -> dict:
         def found():

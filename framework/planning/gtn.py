@@ -424,8 +424,9 @@ def _fit_modes(rows, modes, spec, value, base: np.ndarray, floor: bool) -> EdgeT
     mode has: 17 of 40 validation problems solved against 24.)"""
     layout = _layout(len(value(rows[0])))
     weights, means, covs, of_mode = [], [], [], []
-    pooled = _position_scatter(np.array([[_frame(ref, r, layout, base).to_local(value(r))
-                                          for ref in spec] for r in rows]), layout)
+    pooled = (_position_scatter(np.array([[_frame(ref, r, layout, base).to_local(value(r))
+                                           for ref in spec] for r in rows]), layout)
+              if floor else None)
     for i, m in enumerate(modes):
         mine = [r for r in rows if r[0] == m]
         Z = np.array([[_frame(ref, r, layout, base).to_local(value(r)) for ref in spec] for r in mine])
