@@ -13,6 +13,7 @@ robot:
   ee_link: panda_grasptarget  # between the fingertips; z = approach, y = finger axis
   hand_link: panda_hand
   ee_symmetry: 2             # a parallel gripper: the same turned a half-turn
+  collision_check: true      # fixtures and the objects a skill does not handle
   limits:                     # Franka Panda datasheet
     velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
     acceleration: [15, 7.5, 10, 12.5, 15, 20, 20]
@@ -221,7 +222,8 @@ skills:
       start: {letter_L: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_L]
       steps:
-        - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter_L, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
+        - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_L, position: target, height: 0.004}}, duration: 0.8}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
@@ -236,7 +238,8 @@ skills:
       start: {letter_L: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_L]
       steps:
-        - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter_L, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
+        - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_L, position: target, height: 0.004}}, duration: 0.8}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
@@ -347,7 +350,8 @@ skills:
       start: {letter_C: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_C]
       steps:
-        - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter_C, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
+        - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_C, position: target, height: 0.004}}, duration: 0.8}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
@@ -362,7 +366,8 @@ skills:
       start: {letter_C: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_C]
       steps:
-        - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter_C, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
+        - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_C, position: target, height: 0.004}}, duration: 0.8}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
@@ -473,7 +478,8 @@ skills:
       start: {letter_J: {region: [platform, box_middle], stance: standing}}
       after: [Pi_St_J]
       steps:
-        - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter_J, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
+        - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_J, position: target, height: 0.004}}, duration: 0.8}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
@@ -488,7 +494,8 @@ skills:
       start: {letter_J: {region: [platform, box_middle], stance: lying}}
       after: [Pi_Fl_J]
       steps:
-        - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: letter_J, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
+        - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_J, position: target, height: 0.004}}, duration: 0.8}
         - {gripper: open, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}

@@ -126,18 +126,36 @@ def rest_pose(obj: ObjectSpec, point: np.ndarray, stance: str, yaw: float, heigh
     return np.r_[point[0], point[1], point[2] + obj.rest_height(q) + height, q]
 
 
+def _bounds(cell: Cell, poses: dict[str, np.ndarray], exclude: str = ""
+            ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """(name, lowest corner (3,), highest corner (3,)) of the world-aligned box around each
+    fixture and each object at ``poses`` but ``exclude``, m."""
+    bodies = [(n, f, f.pose) for n, f in cell.fixtures.items()]
+    bodies += [(n, cell.objects[n], p) for n, p in poses.items() if n != exclude]
+    out = []
+    for name, body, pose in bodies:
+        hull = body.points() @ rotation_matrix(normalize_quaternion(pose[3:])).T + pose[:3]
+        out.append((name, hull.min(axis=0), hull.max(axis=0)))
+    return out
+
+
 def surface_below(cell: Cell, point: np.ndarray, poses: dict[str, np.ndarray], exclude: str = "") -> float:
     """Height (m) of the highest fixture or object top under the world point's x, y (0 if none),
     ignoring object ``exclude`` (for example the one being carried)."""
     best = 0.0
-    bodies = [(f, f.pose) for f in cell.fixtures.values()]
-    bodies += [(cell.objects[n], p) for n, p in poses.items() if n != exclude]
-    for body, pose in bodies:
-        hull = body.points() @ rotation_matrix(normalize_quaternion(pose[3:])).T + pose[:3]
-        lo, hi = hull.min(axis=0), hull.max(axis=0)
+    for _, lo, hi in _bounds(cell, poses, exclude):
         if lo[0] <= point[0] <= hi[0] and lo[1] <= point[1] <= hi[1] and hi[2] <= point[2] + 1e-6:
             best = max(best, float(hi[2]))
     return best
+
+
+def bodies_under(cell: Cell, point: np.ndarray, poses: dict[str, np.ndarray],
+                 exclude: str = "") -> set[str]:
+    """The fixtures and objects (at ``poses``, but ``exclude``) whose top is at most the world
+    point's height and whose extent covers its x, y: what something put down there rests on."""
+    return {name for name, lo, hi in _bounds(cell, poses, exclude)
+            if lo[0] <= point[0] <= hi[0] and lo[1] <= point[1] <= hi[1]
+            and hi[2] <= point[2] + SUPPORT_GAP}
 
 
 def resting_on(cell: Cell, poses: dict[str, np.ndarray]) -> dict[str, str]:

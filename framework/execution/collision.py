@@ -18,8 +18,10 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from skillcell.config import Body, Cell
+from skillcell.config import Body, Cell, Skill
 from skillcell.execution.kinematics import Unreachable
+from skillcell.placement import bodies_under, resting_on
+from skillcell.state import CellState
 
 TOLERANCE = 0.003   # m: a contact at most this deep is no collision
 MAX_STEP = 0.02     # rad: the most a joint turns between two configurations tested on a path
@@ -110,12 +112,13 @@ class CollisionModel:
 
     def place(self, objects: Mapping[str, np.ndarray], *, ignore: Iterable[str] = (),
               held: str | None = None, joints: np.ndarray | None = None,
-              gripper: float = 0.0) -> None:
+              gripper: float = 0.0, support: Iterable[str] = ()) -> None:
         """Test against the objects at ``objects`` (name -> (7,) pose, world) from now on, but
         not those in ``ignore`` (what the fingers are meant to touch); ``held``, at its pose in
         ``objects``, moves with the hand from the arm at ``joints`` (7,) rad and finger gap
-        ``gripper`` (m) on, and is tested against the fixtures and the other objects placed."""
-        ignore = set(ignore)
+        ``gripper`` (m) on, and is tested against the fixtures and the other objects placed but
+        those in ``support`` (fixtures or objects it is lifted from or put down on)."""
+        ignore, support = set(ignore), set(support)
         for i, name in self._bodies.items():
             if name in objects:
                 self.geometry.geometryObjects[i].placement = (
@@ -130,7 +133,7 @@ class CollisionModel:
         active = {"arm", held}
         live = self.fixtures | {o for o in objects if o not in ignore and o != held}
         for (mover, body), pairs in self._pairs.items():
-            on = mover in active and body in live
+            on = mover in active and body in live and not (mover == held and body in support)
             for k in pairs:
                 self.geometry_data.activateCollisionPair(k) if on else (
                     self.geometry_data.deactivateCollisionPair(k))
@@ -181,3 +184,29 @@ class CollisionModel:
                     return i, contact
         return None
 
+
+
+def keep_clear(collision: CollisionModel, cell: Cell, skill: Skill, state: CellState,
+               free: Mapping[str, np.ndarray]) -> None:
+    """Place ``state``'s objects in ``collision`` for a run of ``skill`` with free values
+    ``free`` (name -> (3,) point or (1,) yaw): the arm is tested against every object but the
+    skill's own, what they rest on and what rests on them (the fingers are meant to touch
+    those); the object the hand holds (the skill's nearest the hand, if it grasps) moves with
+    it and is tested against those objects too, but not against the fixtures or what it stands
+    on or is put down on (under a position target)."""
+    objects = state.objects
+    touched = set(skill.objects)
+    for name in skill.objects:
+        touched |= bodies_under(cell, objects[name][:3], objects, exclude=name)
+    touched |= {o for o, under in resting_on(cell, objects).items() if under in skill.objects}
+    held = None
+    if state.grasped and skill.objects:
+        held = min(skill.objects, key=lambda o: float(np.linalg.norm(objects[o][:3] - state.ee[:3])))
+    support = set(cell.fixtures)
+    if held is not None:
+        support |= bodies_under(cell, objects[held][:3], objects, exclude=held)
+    for value in free.values():
+        if held is not None and np.size(value) == 3:
+            support |= bodies_under(cell, np.asarray(value, float), objects, exclude=held)
+    collision.place(objects, ignore=touched, held=held, joints=state.joints,
+                    gripper=state.gripper, support=support | touched)

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from skillcell.config import Cell
+from skillcell.execution.collision import keep_clear
 from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, run_skill
@@ -64,11 +65,16 @@ def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mappi
     confidence = bundle.confidence(state, cell.robot.base)
     predicted = bundle.predict_effect(state, cell.robot.base, free_frames)
     unreachable = None
+    if motion.collision is not None:
+        keep_clear(motion.collision, cell, skill, state, free)
     try:
         run_skill(bundle.trajectory, motion, frames, on_cycle=on_cycle, valid=valid, room=room,
                   enough=enough)
     except (Unreachable, NoReference) as e:
         unreachable = str(e)
+    finally:
+        if motion.collision is not None:
+            motion.collision.place({})   # the fixtures only, as for teleoperation
     return SkillOutcome(bundle.name, dict(free), confidence, predicted, settle(motion), unreachable)
 
 
