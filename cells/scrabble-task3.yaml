@@ -13,7 +13,6 @@ robot:
   ee_link: panda_grasptarget  # between the fingertips; z = approach, y = finger axis
   hand_link: panda_hand
   ee_symmetry: 2             # a parallel gripper: the same turned a half-turn
-  collision_check: true      # fixtures and the objects a skill does not handle
   limits:                     # Franka Panda datasheet
     velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
     acceleration: [15, 7.5, 10, 12.5, 15, 20, 20]

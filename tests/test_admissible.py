@@ -106,6 +106,22 @@ def test_a_put_down_where_another_object_is_to_go_is_moved_to_the_nearest_clear_
                         np.random.default_rng(0)) is None   # no free position to move
 
 
+def test_a_put_down_outside_the_skills_regions_is_moved_into_the_nearest():
+    poses = home_placements(TASK3)
+    holding = _state(poses, "letter_C")
+    skill = TASK3.skill("Tr_Fl_C")   # the workspace, the box's middle, on L, on J
+    off = {"target": np.r_[0.422, -0.218, 0.0]}   # on the table, beside the platform
+    assert target_refusal(TASK3, skill, off, holding, poses) == (
+        "Tr_Fl_C's target [0.422, -0.218, 0.0] is outside its regions "
+        "(workspace, box_middle, on_L, on_J)")
+    moved = clear_target(TASK3, skill, off, holding, poses, np.random.default_rng(0))
+    assert moved is not None and target_refusal(TASK3, skill, moved, holding, poses) is None
+    box = poses["box"]
+    assert np.linalg.norm(moved["target"][:2] - box[:2]) < 0.01   # the box's middle, nearest
+    near_edge = {"target": np.r_[0.604, 0.20, 0.05]}   # 4 mm past the workspace: numeric slack
+    assert target_refusal(TASK3, skill, near_edge, holding, poses) is None
+
+
 def test_the_online_loop_moves_what_stands_in_the_next_goal_first():
     poses = home_placements(TASK3)
     moves = {n: moved_objects(TASK3.skill(n)) for n in TASK3.skills}

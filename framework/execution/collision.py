@@ -5,8 +5,9 @@ kinematics of the full URDF, fingers included; fixtures and objects are their pa
 cylinders) from the cell config. The tests are coal's (the collision library that comes with
 Pinocchio): geometry only, no simulator, so a planner may use it on predicted states. Contacts
 shallower than ``TOLERANCE`` do not count (a settled object sinks a little into what it rests on,
-and fingertips brush the surface under what they grasp). The arm's fixed base link is not
-tested: it stands on what carries it.
+and fingertips brush the surface under what they grasp); a held object must pass the other
+objects at ``CLEARANCE`` or more (it may sit in the hand a little off where it was grasped). The
+arm's fixed base link is not tested: it stands on what carries it.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from skillcell.placement import bodies_under, resting_on
 from skillcell.state import CellState
 
 TOLERANCE = 0.003   # m: a contact at most this deep is no collision
+CLEARANCE = 0.005   # m: the least gap a held object keeps from the objects it passes
 MAX_STEP = 0.02     # rad: the most a joint turns between two configurations tested on a path
 
 
@@ -59,7 +61,8 @@ class CollisionModel:
     """The arm of ``cell`` against its fixtures (always) and its objects (those :meth:`place`
     puts, none until then), an object held in the hand moving with it."""
 
-    def __init__(self, cell: Cell, *, tolerance: float = TOLERANCE) -> None:
+    def __init__(self, cell: Cell, *, tolerance: float = TOLERANCE,
+                 clearance: float = CLEARANCE) -> None:
         urdf = str(cell.robot.model)
         self.model = pin.buildModelFromUrdf(urdf)
         self.geometry = pin.buildGeomFromUrdf(self.model, urdf, pin.COLLISION,
@@ -96,8 +99,11 @@ class CollisionModel:
                 self._pairs.setdefault(key, []).append(len(self.geometry.collisionPairs) - 1)
         self.data = self.model.createData()
         self.geometry_data = pin.GeometryData(self.geometry)
-        for request in self.geometry_data.collisionRequests:
-            request.security_margin = -tolerance
+        objects = set(cell.objects)
+        for k, pair in enumerate(self.geometry.collisionPairs):
+            passing = pair.first in self._held and self._bodies[pair.second] in objects
+            self.geometry_data.collisionRequests[k].security_margin = (
+                clearance if passing else -tolerance)
         self.fixtures = frozenset(cell.fixtures)
         self.objects = frozenset(cell.objects)
         self.place({})
@@ -137,6 +143,12 @@ class CollisionModel:
             for k in pairs:
                 self.geometry_data.activateCollisionPair(k) if on else (
                     self.geometry_data.deactivateCollisionPair(k))
+
+    def tested(self) -> set[tuple[str, str]]:
+        """The (mover, body) pairs tested now: mover ``"arm"`` or a held object's name, body a
+        fixture's or an object's."""
+        active = self.geometry_data.activeCollisionPairs
+        return {key for key, pairs in self._pairs.items() if any(active[k] for k in pairs)}
 
     def _in_base(self, pose: np.ndarray) -> pin.SE3:
         """A world pose (7,) in the robot base's frame, the model's."""

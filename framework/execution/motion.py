@@ -3,8 +3,9 @@
 Cartesian reference (end-effector pose and finger gap over time)
 -> inverse kinematics for every waypoint, warm-started (all solved before anything moves, so an
    unreachable pose is reported, never sent), and, where the cell asks for it
-   (``robot.collision_check``), the joint path tested against the cell's fixtures: one that
-   would hit a fixture is refused as unreachable too
+   (``robot.collision_check``), the joint path tested against the cell's fixtures and the
+   objects placed for it (a learned skill's: :func:`~skillcell.execution.collision.keep_clear`):
+   one that would hit something is refused as unreachable too
 -> Ruckig: a jerk-limited trajectory through the joint waypoints within the robot's limits,
    one segment per waypoint, at the driver's control rate
 -> joint position commands to the driver, one per control cycle.
@@ -72,8 +73,7 @@ class Execution:
 
 class MotionPath:
     """IK, smoothing and execution of references for ``robot`` on ``driver``; with
-    ``collision``, joint paths that would hit a fixture are refused (objects are not tested: the
-    fingers are meant to touch them)."""
+    ``collision``, joint paths that would hit a fixture or an object placed in it are refused."""
 
     def __init__(self, robot: Robot, driver: Driver, kinematics: ArmKinematics | None = None,
                  collision: CollisionModel | None = None) -> None:
@@ -87,7 +87,7 @@ class MotionPath:
     @classmethod
     def for_cell(cls, cell: Cell, driver: Driver) -> MotionPath:
         """The motion path of ``cell``'s arm on ``driver``, testing for collisions with the cell's
-        fixtures if its config asks for it (``robot.collision_check``)."""
+        fixtures and objects if its config asks for it (``robot.collision_check``)."""
         collision = CollisionModel(cell) if cell.robot.collision_check else None
         return cls(cell.robot, driver, collision=collision)
 
@@ -98,7 +98,8 @@ class MotionPath:
         joint faster than ``JUMP_SHARE`` of its velocity limit since the waypoint before, is
         unreachable too: the IK switched the arm's configuration instead of following the path.
         With a collision model, a path from ``start`` through the waypoints that would hit a
-        fixture raises :class:`~skillcell.execution.collision.Collides` (an ``Unreachable``)."""
+        fixture or a placed object raises :class:`~skillcell.execution.collision.Collides` (an
+        ``Unreachable``)."""
         t0 = time.perf_counter()
         joints = np.empty((len(reference.t), 7))
         q, t = start, 0.0

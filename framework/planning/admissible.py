@@ -8,8 +8,9 @@ involve, so neither could foresee the harm).
   point (:func:`~skillcell.placement.crowding`);
 - a scripted skill that starts with the hand empty while it holds an object, or one that starts
   carrying an object the hand does not hold (:func:`~skillcell.config.held_at_start`);
-- putting an object down where another object is still to go (:func:`reserved`); online, such a
-  target is moved to the nearest clear admissible point instead (:func:`clear_target`);
+- putting an object down outside the free parameter's regions (:func:`outside_range`), or where
+  another object is still to go (:func:`reserved`); online, such a target is moved to the nearest
+  clear admissible point instead (:func:`clear_target`);
 - moving an object that is not worth moving towards the goal's current stage (:func:`movable`,
   :func:`needless`).
 """
@@ -21,12 +22,13 @@ from collections.abc import Mapping
 import numpy as np
 
 from skillcell.config import Cell, Skill, held_at_start
-from skillcell.placement import crowding, in_the_way, resting_on
+from skillcell.placement import crowding, in_region, in_the_way, resting_on
 from skillcell.planning.problems import unmet
 from skillcell.skills.parameters import carried_object, draw_free
 from skillcell.state import CellState
 
-CLEAR_DRAWS = 200   # admissible targets drawn when a put-down's own target is not clear
+CLEAR_DRAWS = 200     # admissible targets drawn when a put-down's own target is not clear
+RANGE_MARGIN = 0.005  # m a free position may lie outside its regions (numeric slack)
 
 
 def moves_a_load(skill: Skill, on: Mapping[str, str]) -> str | None:
@@ -59,11 +61,26 @@ def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
             and crowding(cell, name, point, {name: state.objects[name], o: pose})]
 
 
+def outside_range(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
+                  state: CellState) -> str | None:
+    """Why a free position of ``skill`` (a surface point (3,), m) lies outside its admissible
+    set, every region the config gives it, by more than ``RANGE_MARGIN``; or None."""
+    for p in skill.free:
+        if p.kind == "position" and p.name in free:
+            point = np.asarray(free[p.name], float)
+            if not any(in_region(cell, cell.regions[r], point, state.objects, RANGE_MARGIN)
+                       for r in p.regions):
+                return (f"{skill.name}'s {p.name} {np.round(point, 3).tolist()} is outside "
+                        f"its regions ({', '.join(p.regions)})")
+    return None
+
+
 def target_refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState,
                    goal: Mapping[str, np.ndarray]) -> str | None:
-    """Why ``skill``'s free position may not be used: it crowds another object
-    (:func:`crowded_target`) or stands where an object is still to go (:func:`reserved`)."""
-    why = crowded_target(cell, skill, free, state)
+    """Why ``skill``'s free position may not be used: it lies outside the admissible set
+    (:func:`outside_range`), crowds another object (:func:`crowded_target`) or stands where an
+    object is still to go (:func:`reserved`)."""
+    why = outside_range(cell, skill, free, state) or crowded_target(cell, skill, free, state)
     if why is not None or not skill.free:
         return why
     carried = carried_object(skill)
