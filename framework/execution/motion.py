@@ -64,6 +64,7 @@ class Execution:
     """What one execution did."""
 
     cycles: int = 0
+    reference_s: float = 0.0    # duration of the joint reference executed
     ruckig_seconds: list[float] = field(default_factory=list)   # wall time of each Ruckig update
     states: list[CellState] = field(default_factory=list)       # observed at each waypoint
     peak_velocity: np.ndarray | None = None      # (8,) max |velocity| commanded: joints, gripper
@@ -143,7 +144,7 @@ class MotionPath:
         inp.max_velocity = self.max_velocity.tolist()
         inp.max_acceleration = self.max_acceleration.tolist()
         inp.max_jerk = self.max_jerk.tolist()
-        run = Execution()
+        run = Execution(reference_s=float(reference.t[-1]))
         peak_v, peak_a, peak_j = np.zeros(8), np.zeros(8), np.zeros(8)
         for i, (target, velocity) in enumerate(zip(targets, velocities, strict=True)):
             inp.target_position = target.tolist()

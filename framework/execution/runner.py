@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterator, Mapping
 import numpy as np
 
 from skillcell.execution.kinematics import Unreachable
+from skillcell.execution.latency import Latency
 from skillcell.execution.motion import CartesianReference, Execution, JointReference, MotionPath
 from skillcell.skills.trajectory import TrajectoryModel
 
@@ -33,7 +34,8 @@ class NoReference(Exception):
 
 def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarray, joints: np.ndarray,
                      frame_poses: Mapping[str, np.ndarray], *, holding: bool, valid: Valid | None = None,
-                     room: Room | None = None, enough: float = 0.0) -> tuple[JointReference, float]:
+                     room: Room | None = None, enough: float = 0.0,
+                     clock: Latency | None = None) -> tuple[JointReference, float]:
     """The joint reference to execute from end-effector state ``x_now`` (8,) and joint angles
     ``joints`` (7,), and the ``room`` it leaves (``inf`` without ``room``), among the skill's
     references that are ``valid`` (in the order :meth:`TrajectoryModel.references` gives them):
@@ -42,11 +44,18 @@ def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarr
     limits, or else (a second pass over those it did not reach) with joints held at their limits
     (``clamp``: the arm reconfigures rather than stops short, as for a wrist a degree past its
     limit). Raises the first reference's :class:`~skillcell.execution.kinematics.Unreachable` if
-    it reaches none, and :class:`NoReference` if none is valid."""
+    it reaches none, and :class:`NoReference` if none is valid. ``clock`` times the retrieval
+    and the IK."""
+    clock = clock or Latency()
     made: list[np.ndarray] = []
 
     def made_as_asked() -> Iterator[np.ndarray]:   # the valid references, made lazily, and kept
-        for x in model.references(x_now, frame_poses, holding=holding):
+        references = model.references(x_now, frame_poses, holding=holding)
+        while True:
+            with clock.part("retrieval"):
+                x = next(references, None)
+            if x is None:
+                return
             if valid is None or valid(x):
                 made.append(x)
                 yield x
@@ -59,7 +68,9 @@ def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarr
             if i in reached:
                 continue
             try:
-                solved = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), joints, clamp=clamp)
+                with clock.part("ik"):
+                    solved = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), joints,
+                                          clamp=clamp)
             except Unreachable as e:
                 first = first or e
                 continue
@@ -78,11 +89,16 @@ def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarr
 
 def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray], *,
               on_cycle: Callable[[], None] | None = None, valid: Valid | None = None,
-              room: Room | None = None, enough: float = 0.0) -> Execution:
+              room: Room | None = None, enough: float = 0.0,
+              clock: Latency | None = None) -> Execution:
     """Retrieve the skill's references from the arm's current state and execute the one
     :func:`choose_reference` chooses; raises
-    :class:`~skillcell.execution.kinematics.Unreachable` or :class:`NoReference` (before moving)."""
+    :class:`~skillcell.execution.kinematics.Unreachable` or :class:`NoReference` (before moving).
+    ``clock`` times the retrieval and the IK, and is stopped as the motion starts."""
+    clock = clock or Latency()
     state = motion.driver.state()
     joints, _ = choose_reference(model, motion, np.r_[state.ee, state.gripper_command], state.joints,
-                                 frame_poses, holding=state.grasped, valid=valid, room=room, enough=enough)
+                                 frame_poses, holding=state.grasped, valid=valid, room=room,
+                                 enough=enough, clock=clock)
+    clock.stop()
     return motion.execute(joints, on_cycle=on_cycle)

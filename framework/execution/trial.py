@@ -15,7 +15,8 @@ from scipy.spatial.transform import Rotation
 from skillcell.config import Cell
 from skillcell.execution.collision import keep_clear
 from skillcell.execution.kinematics import Unreachable
-from skillcell.execution.motion import MotionPath
+from skillcell.execution.latency import Latency
+from skillcell.execution.motion import Execution, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, run_skill
 from skillcell.placement import sample_placements, stance_of
 from skillcell.skills.bundle import SkillBundle
@@ -35,6 +36,9 @@ class SkillOutcome:
     predicted: CellState
     observed: CellState
     unreachable: str | None = None
+    motion_s: float = 0.0      # duration of the joint reference executed (0: none)
+    executed_s: float = 0.0    # of the cell's time, its motion as executed
+    settle_s: float = 0.0      # and the settle after it
 
     def effect_errors(self, objects: tuple[str, ...]) -> dict[str, tuple[float, float]]:
         """Object -> (cm, degrees) between its predicted and observed pose."""
@@ -54,28 +58,38 @@ def settle(motion: MotionPath) -> CellState:
 
 def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mapping[str, np.ndarray], *,
                 on_cycle: Callable[[], None] | None = None, valid: Valid | None = None,
-                room: Room | None = None, enough: float = 0.0) -> SkillOutcome:
+                room: Room | None = None, enough: float = 0.0,
+                clock: Latency | None = None) -> SkillOutcome:
     """Run ``bundle`` from the arm's current state with these free parameter values;
     ``on_cycle()`` after every control cycle of its motion; ``valid``, ``room`` and ``enough`` as for
-    :func:`~skillcell.execution.runner.choose_reference`."""
+    :func:`~skillcell.execution.runner.choose_reference`. ``clock`` is stopped as the motion
+    starts and started again as it ends (:func:`~skillcell.execution.runner.run_skill`); it
+    times the retrieval, the IK and the settle after."""
+    clock = clock or Latency()
     skill = cell.skill(bundle.name)
     state = motion.driver.state()
     frames = task_frames(cell, skill, state, free)
     free_frames = {p.name: frames[p.name] for p in skill.free}
     confidence = bundle.confidence(state, cell.robot.base)
     predicted = bundle.predict_effect(state, cell.robot.base, free_frames)
-    unreachable = None
+    unreachable, run = None, Execution()
     if motion.collision is not None:
         keep_clear(motion.collision, cell, skill, state, free)
     try:
-        run_skill(bundle.trajectory, motion, frames, on_cycle=on_cycle, valid=valid, room=room,
-                  enough=enough)
+        run = run_skill(bundle.trajectory, motion, frames, on_cycle=on_cycle, valid=valid,
+                        room=room, enough=enough, clock=clock)
+        clock.start()
     except (Unreachable, NoReference) as e:
         unreachable = str(e)
     finally:
         if motion.collision is not None:
             motion.collision.place({})   # the fixtures only, as for teleoperation
-    return SkillOutcome(bundle.name, dict(free), confidence, predicted, settle(motion), unreachable)
+    with clock.part("settle"):
+        settling = motion.driver.state().t
+        observed = settle(motion)
+    return SkillOutcome(bundle.name, dict(free), confidence, predicted, observed, unreachable,
+                        run.reference_s, run.cycles * motion.driver.control_period,
+                        observed.t - settling)
 
 
 def try_skill(cell: Cell, name: str, motion: MotionPath, load: Callable[[str], SkillBundle], *,

@@ -26,6 +26,7 @@ import numpy as np
 from skillcell import __version__
 from skillcell.config import Cell, load_cell
 from skillcell.errors import SkillcellError
+from skillcell.execution.latency import PARTS
 from skillcell.execution.motion import MotionPath
 from skillcell.planning import baselines as baseline_planners
 from skillcell.planning.completion import solve_completed
@@ -272,7 +273,33 @@ def _budget(t_d: Mapping[str, Any]) -> str:
 
 def _stats(x: list[float]) -> dict[str, float]:
     a = np.asarray(x, float) if x else np.zeros(1)
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    return {"median": float(np.median(a)), "p90": float(np.percentile(a, 90)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def _latency(episodes: list[Episode]) -> dict[str, Any]:
+    """The decisions' latency (:mod:`~skillcell.execution.latency`) over the decisions that
+    started a skill: the total, of it the deciding (all but the settle), each part's median (ms)
+    and calls, and the median cell time of the settles in it (s)."""
+    laps = [d for e in episodes for d in e.decisions if "latency_ms" in d]
+    ms = [d["latency_ms"] for d in laps]
+    parts = (*PARTS, "checks")
+    return {"decisions": len(laps), "total": _stats([m["total"] for m in ms]),
+            "deciding": _stats([m["total"] - m["settle"] for m in ms]),
+            "parts": {p: _stats([m[p] for m in ms])["median"] for p in parts},
+            "calls": {p: _stats([d["latency_calls"][p] for d in laps])["median"] for p in PARTS},
+            "settle_cell_s": _stats([d["settle_s"] for d in laps])["median"]}
+
+
+def _cycle(episodes: list[Episode]) -> dict[str, Any]:
+    """Per problem that executed a skill, its cycle time (s, as a real-time cell takes it)
+    against the pure motion time of its skills: their ratio summarised, and each."""
+    moved = [e for e in episodes if e.motion_s > 0]
+    return {"ratio": _stats([e.cycle_s / e.motion_s for e in moved]),
+            "cycle_s": _stats([e.cycle_s for e in moved]),
+            "motion_s": _stats([e.motion_s for e in moved]),
+            "each": [{"problem": e.problem.index, "cycle_s": e.cycle_s, "motion_s": e.motion_s}
+                     for e in moved]}
 
 
 def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, episodes: list[Episode],
@@ -294,6 +321,8 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
                 "plans": [list(p) for p in gtn.plans]},
         "t_L_s": t_l,
         "t_E_ms": _stats(t_e),
+        "latency_ms": _latency(episodes),
+        "cycle": _cycle(episodes),
         "t_V_s": {"planning": _stats([e.planning_s for e in episodes]),
                   "with_execution": _stats([e.total_s for e in episodes]),
                   "each": [{"problem": e.problem.index, "planning": e.planning_s, "with_execution": e.total_s}
@@ -456,6 +485,9 @@ def table(report: dict[str, Any]) -> str:
         after = next(i for i, r in enumerate(rows) if r[0].startswith("t_D")) + 1
         rows.insert(after, ("search effort: states expanded", f"{effort['median']:.0f} median, "
                         f"{effort['max']:.0f} max ({_budget(report['t_D_s'])})", ""))
+    if "latency_ms" in report:   # reports before it was kept lack it
+        after = next(i for i, r in enumerate(rows) if r[0].startswith("t_E")) + 1
+        rows[after:after] = latency_rows(report)
     dropped = report.get("goals_out_of_reach", {})
     if any(dropped.values()):
         rows.append(("goals drawn out of reach, redrawn", f"{dropped['training']} training, "
@@ -517,6 +549,24 @@ def table(report: dict[str, Any]) -> str:
         lines.append(f"  no training plan: problem {f['problem']}: {f['reason']}")
     return "\n".join(lines)
 
+
+
+def latency_rows(report: Mapping[str, Any]) -> list[tuple[str, str, str]]:
+    """The table's rows for the decisions' latency and the cycle time, which t_E is not."""
+    lat, cycle = report["latency_ms"], report["cycle"]
+    total, deciding, parts, calls = lat["total"], lat["deciding"], lat["parts"], lat["calls"]
+    return [
+        ("latency: motion end to next start", f"{total['median']:.1f} ms median, "
+         f"{total['p90']:.1f} p90, {total['p99']:.1f} p99 (t_E is one GTN query in it)", ""),
+        ("latency less the settle: deciding", f"{deciding['median']:.1f} ms median, "
+         f"{deciding['p90']:.1f} p90, {deciding['p99']:.1f} p99", ""),
+        ("latency parts (medians)", ", ".join(f"{p} {parts[p]:.1f}" for p in parts) + " ms; "
+         f"{calls['gtn']:.0f} GTN queries, {calls['ik']:.0f} IK solves", ""),
+        ("settle after a skill (cell time)", f"{1e3 * lat['settle_cell_s']:.0f} ms median", ""),
+        ("cycle time / pure motion time", f"{cycle['ratio']['median']:.2f} median, "
+         f"{cycle['ratio']['max']:.2f} max ({cycle['cycle_s']['median']:.1f} s against "
+         f"{cycle['motion_s']['median']:.1f} s median)", ""),
+    ]
 
 
 def _policy_rows(name: str, entry: Mapping[str, Any] | None) -> list[tuple[str, str, str]]:

@@ -28,6 +28,7 @@ from skillcell.bus.codec import state_message
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import Unreachable
+from skillcell.execution.latency import Latency
 from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
 from skillcell.execution.trial import pose_error, run_learned, settle
@@ -71,7 +72,9 @@ checked (1 the next): the skill and its free values, or None (nothing follows, o
 
 @dataclass
 class Episode:
-    """One problem solved online: the outcome, every decision (as explanation records) and times."""
+    """One problem solved online: the outcome, every decision (as explanation records) and times:
+    ``motion_s`` the executed skills' joint references, ``cycle_s`` what a real-time cell takes
+    (the cell's time, motions and settles, and the computation between them)."""
 
     problem: Problem
     success: bool
@@ -81,17 +84,20 @@ class Episode:
     planning_s: float = 0.0
     total_s: float = 0.0
     completion: dict[str, Any] | None = None   # where a search took over from the GTN, and why
+    motion_s: float = 0.0
+    cycle_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {"problem": self.problem.to_dict(), "success": self.success, "reason": self.reason,
                 "skills": self.skills, "planning_s": self.planning_s, "total_s": self.total_s,
-                "decisions": self.decisions,
+                "motion_s": self.motion_s, "cycle_s": self.cycle_s, "decisions": self.decisions,
                 **({"completion": self.completion} if self.completion else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Episode:
         return cls(Problem.from_dict(d["problem"]), d["success"], d["reason"], d["decisions"],
-                   d["skills"], d["planning_s"], d["total_s"], d.get("completion"))
+                   d["skills"], d["planning_s"], d["total_s"], d.get("completion"),
+                   d.get("motion_s", 0.0), d.get("cycle_s", 0.0))
 
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
@@ -115,8 +121,11 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     control cycle (faults injected in tests, an operator's stop), ``before_decision()`` before
     every decision (a pause), and ``hooks`` get the lifecycle (:mod:`skillcell.hookspecs`).
     What these raise ends the pursuit and passes on to the caller. After ``max_steps`` skills
-    (default ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) it gives up."""
+    (default ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) it gives up.
+    Each decision that starts a skill records its latency (:mod:`~skillcell.execution.latency`;
+    ``latency_ms``, ``latency_calls``) and the cell's time its settles took (``settle_s``)."""
     t0 = time.perf_counter()
+    clock, computed_ms, settled_s, cell_s = Latency(), 0.0, 0.0, 0.0
     hooks = hooks or Hooks()
     name = cell.name
     state = motion.driver.state()
@@ -136,7 +145,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         hooks.call("state_received", cell=name, state=state_message(state, -1, False))
         seen = [t for n, s, t in been if n == node and same_state(cell, s, state)]
         done_here = sorted({t for t in seen if seen.count(t) > AGAIN})
-        decision = gtn.decide(node, state, problem.goal, exclude=passed_over + done_here)
+        with clock.part("gtn"):
+            decision = gtn.decide(node, state, problem.goal, exclude=passed_over + done_here)
         episode.planning_s += decision.seconds
         record = decision.to_dict()
         if done_here:
@@ -196,10 +206,11 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         hooks.call("skill_started", cell=name, skill=skill,
                    free={k: v.tolist() for k, v in decision.chosen.free.items()})
         try:
-            valid, room = reference_checks(cell, gtn_follow(gtn, problem.goal), bundles, motion,
-                                           skill, state, decision.chosen.free, LOOKAHEAD)
+            valid, room = reference_checks(cell, gtn_follow(gtn, problem.goal, clock), bundles,
+                                           motion, skill, state, decision.chosen.free, LOOKAHEAD,
+                                           clock=clock)
             outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook,
-                                  valid=valid, room=room, enough=LOOKAHEAD_ROOM)
+                                  valid=valid, room=room, enough=LOOKAHEAD_ROOM, clock=clock)
         except SkillcellError as e:   # its task parameters cannot be set in this state
             episode.decisions[-1]["not_started"] = e.message
             episode.reason = f"{skill} could not start: {e.message}"
@@ -208,13 +219,19 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         except BaseException as e:    # stopped, or the driver lost: said, then passed on
             hooks.call("skill_failed", cell=name, skill=skill, reason=f"{type(e).__name__}: {e}")
             raise
+        cell_s += outcome.executed_s + outcome.settle_s
         if outcome.unreachable:   # nothing moved: decide again without this option
+            settled_s += outcome.settle_s
             episode.decisions[-1]["unreachable"] = outcome.unreachable
             episode.reason = f"{skill} unreachable: {outcome.unreachable}"
             hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
             passed_over.append(tried)
             episode.skills.pop()
             continue
+        record.update(latency_ms=clock.lap, latency_calls=clock.calls, settle_s=settled_s)
+        computed_ms += clock.lap["total"] - clock.lap["settle"]
+        settled_s = outcome.settle_s
+        episode.motion_s += outcome.motion_s
         hooks.call("skill_finished", cell=name, skill=skill, state=state_message(outcome.observed, -1, False))
         if unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
             episode.decisions[-1]["no_change"] = True
@@ -229,6 +246,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         else:
             episode.success = True
             episode.decisions[-1]["goal_met"] = GOAL_MET
+    tail = clock.stop()
+    episode.cycle_s = cell_s + 1e-3 * (computed_ms + tail["total"] - tail["settle"])
     episode.total_s = time.perf_counter() - t0
     return episode
 
@@ -254,10 +273,14 @@ def _lists(free: Mapping[str, np.ndarray]) -> dict[str, list[float]]:
     return {k: np.asarray(v, float).tolist() for k, v in free.items()}
 
 
-def gtn_follow(gtn: GTN, goal: Mapping[str, np.ndarray]) -> Follow:
-    """What ``gtn`` would choose next towards ``goal`` (:data:`Follow`)."""
+def gtn_follow(gtn: GTN, goal: Mapping[str, np.ndarray], clock: Latency | None = None) -> Follow:
+    """What ``gtn`` would choose next towards ``goal`` (:data:`Follow`), its queries timed by
+    ``clock``."""
+    clock = clock or Latency()
+
     def follow(skill: str, state: CellState, k: int) -> tuple[str, dict[str, np.ndarray]] | None:
-        decision = gtn.decide(skill, state, goal)
+        with clock.part("gtn"):
+            decision = gtn.decide(skill, state, goal)
         if decision.chosen is None or decision.skill == END:
             return None
         return decision.skill, decision.chosen.free
@@ -266,8 +289,8 @@ def gtn_follow(gtn: GTN, goal: Mapping[str, np.ndarray]) -> Follow:
 
 def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBundle],
                      motion: MotionPath, skill: str, state: CellState,
-                     free: Mapping[str, np.ndarray], depth: int,
-                     ahead: int = 1) -> tuple[Valid, Room | None]:
+                     free: Mapping[str, np.ndarray], depth: int, ahead: int = 1, *,
+                     clock: Latency | None = None) -> tuple[Valid, Room | None]:
     """For the references of ``skill`` from ``state`` with ``free``: whether one does what the
     skill is for (``valid``), and the room it leaves the next ``depth`` skills (``room``; ``None``
     for ``depth`` 0), as ``follow`` chooses them (``ahead`` the index it gets for the next): the
@@ -285,7 +308,8 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
     then chooses, and its references solved from there
     (:func:`~skillcell.execution.runner.choose_reference`, taking one with ``LOOKAHEAD_ROOM``, or
     else the roomiest), and so on. Among references the arm reaches alike, a pick so keeps the
-    wrist's room for the turn and the put-down that follow."""
+    wrist's room for the turn and the put-down that follow. ``clock`` times their retrieval and
+    IK."""
     spec = cell.skill(skill)
     frames = task_frames(cell, spec, state, free)
     predicted = bundles[skill].predict_effect(state, cell.robot.base,
@@ -317,7 +341,7 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
         except SkillcellError:   # the next skill's parameters cannot be set there: not the arm's matter
             return np.inf
         valid_next, room_next = reference_checks(cell, follow, bundles, motion, following, end,
-                                                 after, depth - 1, ahead + 1)
+                                                 after, depth - 1, ahead + 1, clock=clock)
 
         def room_along(joints_next: JointReference, x_next: np.ndarray) -> float:
             own = motion.kinematics.room(joints_next.joints)
@@ -325,7 +349,7 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
         try:
             _, left = choose_reference(bundles[following].trajectory, motion, np.r_[end.ee, gap],
                                        end.joints, frames_next, holding=end.grasped, valid=valid_next,
-                                       room=room_along, enough=LOOKAHEAD_ROOM)
+                                       room=room_along, enough=LOOKAHEAD_ROOM, clock=clock)
         except (Unreachable, NoReference):
             return -np.inf
         return left

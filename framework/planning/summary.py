@@ -216,6 +216,12 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
                      for f in e["report"]["t_D_s"]["unsolved"]]
     if failures:
         lines += ["", "Failures:", "", *failures]
+    latency = [f"- {_name(e)}: {_latency(e['report'])}" for e in summary["tasks"]
+               if e["status"] == "ok" and "latency_ms" in e["report"]]
+    if latency:
+        lines += ["", "Decision latency, from the end of one skill's motion to the start of the "
+                  "next (t_E is one GTN query in it), and cycle time against pure motion time:",
+                  "", *latency]
     lines += _baselines(summary)
     redrawn = []
     for e in summary["tasks"]:
@@ -225,6 +231,16 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
     if redrawn:
         lines += ["", "Goals drawn out of the scripts' reach, redrawn:", "", *redrawn]
     return "\n".join(lines)
+
+
+def _latency(report: Mapping[str, Any]) -> str:
+    """One task's decision latency and cycle time, as the summary's line has them."""
+    lat, ratio = report["latency_ms"], report["cycle"]["ratio"]
+    total, deciding = lat["total"], lat["deciding"]
+    return (f"{total['median']:.3g} ms median, {total['p90']:.3g} ms p90, {total['p99']:.3g} ms "
+            f"p99 (deciding {deciding['median']:.3g} ms median, the settle "
+            f"{1e3 * lat['settle_cell_s']:.0f} ms of the cell's time); cycle time "
+            f"{ratio['median']:.2f} x motion time median")
 
 
 def _baselines(summary: Mapping[str, Any]) -> list[str]:
