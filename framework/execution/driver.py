@@ -7,6 +7,7 @@ likes; a real-time runner calls it at the control rate. Both use the same code.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -32,6 +33,32 @@ class Driver(Protocol):
 
     def close(self) -> None:
         """Release the device."""
+
+
+@dataclass(frozen=True)
+class CellVelocities:
+    """How fast a cell moves at one observation: the arm's joints (7,) rad/s, the finger gap's
+    rate m/s, and each object's (name -> (6,)): linear (m/s) then angular (rad/s), world frame."""
+
+    joints: np.ndarray
+    gripper: float
+    objects: dict[str, np.ndarray]
+
+    def finite(self) -> bool:
+        """Whether it is a reading at all: every rate finite and of its shape."""
+        arrays = [np.asarray(self.joints, float), np.asarray([self.gripper], float),
+                  *(np.asarray(v, float) for v in self.objects.values())]
+        shapes = [(7,), (1,), *((6,) for _ in self.objects)]
+        return all(a.shape == shape and np.isfinite(a).all()
+                   for a, shape in zip(arrays, shapes, strict=True))
+
+
+@runtime_checkable
+class Velocities(Protocol):
+    """A driver that measures how fast the arm and the objects move (encoders, a tracker)."""
+
+    def velocities(self) -> CellVelocities:
+        """The velocities now."""
 
 
 @runtime_checkable

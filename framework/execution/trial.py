@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from skillcell.config import Cell
 from skillcell.execution.collision import keep_clear
+from skillcell.execution.driver import CellVelocities, Velocities
 from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.latency import Latency
 from skillcell.execution.motion import Execution, MotionPath
@@ -23,7 +24,13 @@ from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import draw_free, free_value, task_frames
 from skillcell.state import CellState
 
-SETTLE_S = 0.3   # s of physics after placing the objects and after each skill
+SETTLE_S = 0.3          # s of physics at most after placing the objects and after each skill
+SETTLE_CHUNK_S = 0.01   # s of physics between two looks at whether the cell is still
+STILL_LOOKS = 2         # looks in a row that find the cell still: it has settled
+STILL_JOINT = 0.01      # rad/s: an arm joint slower than this is still
+STILL_GAP = 0.005       # m/s: a finger gap changing slower than this is still
+STILL_LINEAR = 0.005    # m/s: an object slower than this (and turning slower than
+STILL_ANGULAR = 0.05    # rad/s) is still
 
 
 @dataclass
@@ -52,8 +59,32 @@ def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 
 
 def settle(motion: MotionPath) -> CellState:
-    motion.driver.step(round(SETTLE_S / motion.driver.control_period))
-    return motion.driver.state()
+    """Step the cell until it is still (:func:`still` at ``STILL_LOOKS`` looks in a row,
+    ``SETTLE_CHUNK_S`` apart), for at most ``SETTLE_S``; the state then. A driver that measures
+    no velocities (:class:`~skillcell.execution.driver.Velocities`) is stepped ``SETTLE_S``."""
+    driver = motion.driver
+    cycles = round(SETTLE_S / driver.control_period)
+    if not isinstance(driver, Velocities):
+        driver.step(cycles)
+        return driver.state()
+    chunk, looks = round(SETTLE_CHUNK_S / driver.control_period), 0
+    for done in range(0, cycles, chunk):
+        driver.step(min(chunk, cycles - done))
+        looks = looks + 1 if still(driver.velocities()) else 0
+        if looks == STILL_LOOKS:
+            break
+    return driver.state()
+
+
+def still(v: CellVelocities) -> bool:
+    """Whether every joint, the finger gap and every object move slower than the ``STILL_*``
+    rates; a reading that is not finite is not still."""
+    if not v.finite():
+        return False
+    rates = [np.abs(v.joints).max() < STILL_JOINT, abs(v.gripper) < STILL_GAP]
+    rates += [np.linalg.norm(o[:3]) < STILL_LINEAR and np.linalg.norm(o[3:]) < STILL_ANGULAR
+              for o in v.objects.values()]
+    return all(rates)
 
 
 def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mapping[str, np.ndarray], *,

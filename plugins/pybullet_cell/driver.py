@@ -13,6 +13,7 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
 from skillcell.config import Body, Cell
+from skillcell.execution.driver import CellVelocities
 from skillcell.state import CellState, canonical_pose
 
 GRAVITY = -9.81            # m/s^2
@@ -143,6 +144,15 @@ class PyBulletCell:
                          gripper=float(fingers[0][0] + fingers[1][0]), gripper_command=self._gripper_ref,
                          grasped=self.held is not None,
                          objects=objects)
+
+    def velocities(self) -> CellVelocities:
+        """The joints' and the finger gap's rates, and each object's centre-of-mass velocity
+        (:class:`~skillcell.execution.driver.Velocities`)."""
+        joints = np.array([s[1] for s in self.sim.getJointStates(self.robot, self.arm)])
+        gap = sum(s[1] for s in self.sim.getJointStates(self.robot, self.fingers))
+        objects = {name: np.r_[tuple(self.sim.getBaseVelocity(body))]
+                   for name, body in self.objects.items()}
+        return CellVelocities(joints, float(gap), objects)
 
     def command(self, joints: np.ndarray, gripper: float) -> None:
         self.sim.setJointMotorControlArray(self.robot, self.arm, pybullet.POSITION_CONTROL,
