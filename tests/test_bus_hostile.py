@@ -20,7 +20,10 @@ from skillcell.bus.keys import Keys
 from skillcell.bus.remote_driver import BusDriver
 from skillcell.bus.session import open_session
 from skillcell.config import load_cell
+from skillcell.execution.driver import CellVelocities, Velocities
+from skillcell.execution.motion import MotionPath
 from skillcell.execution.safety import robot_limits
+from skillcell.execution.trial import SETTLE_S, settle, still
 from skillcell.placement import home_placements
 from skillcell.plugins import load_driver
 
@@ -209,6 +212,32 @@ def test_an_implausible_state_from_the_driver_is_refused(bus):
         bus.wait(lambda: view.refused - before >= len(bad))
         assert view.seq < 10**12
         assert not np.allclose(view.state().joints, jumped)
+    finally:
+        view.close()
+
+
+def test_the_drivers_velocities_settle_the_kernel_and_implausible_ones_are_refused(bus):
+    """The kernel's view takes the velocities each state carries, and its settle ends as soon
+    as they are still; a state whose velocities have a joint faster than the arm, or objects
+    not the cell's, is refused."""
+    reports = []
+    view = BusDriver(bus.cell, bus.kernel, report=lambda *r: reports.append(r))
+    driver_session = bus.nodes[0][2]
+    try:
+        bus.wait(lambda: view.received > 20)
+        assert isinstance(view, Velocities) and still(view.velocities())
+        t0 = view.state().t
+        assert settle(MotionPath(bus.cell.robot, view)).t - t0 < SETTLE_S / 2
+        state, rates = bus.node.driver.state(), bus.node.driver.velocities()
+        fast = CellVelocities(rates.joints + 10.0, rates.gripper, rates.objects)
+        foreign = CellVelocities(rates.joints, rates.gripper, {"ghost": np.zeros(6)})
+        for bad, why in ((fast, "faster than the arm"), (foreign, "objects are not the cell's")):
+            reports.clear()
+            ahead = view.seq + 500   # after the newest state, not too far ahead of it
+            driver_session.put(bus.keys.state, encode(state_message(state, ahead, False, bad)))
+            bus.wait(lambda: reports)
+            assert why in reports[0][2]
+            time.sleep(1.0)   # the reports of one kind are throttled to one a second
     finally:
         view.close()
 

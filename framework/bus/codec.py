@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from skillcell.errors import SkillcellError
+from skillcell.execution.driver import CellVelocities
 from skillcell.schema import validate
 from skillcell.state import CellState
 
@@ -78,12 +79,29 @@ def decode(payload: bytes, schema: str, key: str) -> dict[str, Any]:
     return message
 
 
-def state_message(state: CellState, seq: int, stopped: bool) -> dict[str, Any]:
-    """The ``state/observed`` message of an observation (number ``seq`` of the driver)."""
-    return {"seq": seq, "t": state.t, "joints": state.joints.tolist(), "ee": state.ee.tolist(),
-            "gripper": state.gripper, "gripper_command": state.gripper_command,
-            "grasped": state.grasped, "objects": {k: v.tolist() for k, v in state.objects.items()},
-            "stopped": stopped}
+def state_message(state: CellState, seq: int, stopped: bool,
+                  velocities: CellVelocities | None = None) -> dict[str, Any]:
+    """The ``state/observed`` message of an observation (number ``seq`` of the driver), with
+    the velocities measured with it if given."""
+    m = {"seq": seq, "t": state.t, "joints": state.joints.tolist(), "ee": state.ee.tolist(),
+         "gripper": state.gripper, "gripper_command": state.gripper_command,
+         "grasped": state.grasped, "objects": {k: v.tolist() for k, v in state.objects.items()},
+         "stopped": stopped}
+    if velocities is not None:
+        m["velocities"] = {"joints": np.asarray(velocities.joints, float).tolist(),
+                           "gripper": float(velocities.gripper),
+                           "objects": {k: np.asarray(v, float).tolist()
+                                       for k, v in velocities.objects.items()}}
+    return m
+
+
+def velocities_from_message(m: dict[str, Any]) -> CellVelocities | None:
+    """The velocities a ``state/observed`` message carries, or ``None``."""
+    v = m.get("velocities")
+    if v is None:
+        return None
+    return CellVelocities(np.asarray(v["joints"], float), v["gripper"],
+                          {k: np.asarray(x, float) for k, x in v["objects"].items()})
 
 
 def state_from_message(m: dict[str, Any]) -> CellState:

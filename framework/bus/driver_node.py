@@ -36,7 +36,7 @@ from skillcell.bus.keys import Keys
 from skillcell.bus.reports import Throttled
 from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
-from skillcell.execution.driver import Driver
+from skillcell.execution.driver import Driver, Velocities
 from skillcell.execution.motion import Jog, MotionPath
 from skillcell.execution.safety import SafetyLayer, robot_limits
 from skillcell.state import CellState
@@ -81,6 +81,7 @@ class DriverNode:
         self._jog: Jog | None = None              # the arm is teleoperated
         self._jog_held = False                    # ... and being brought to rest
         self._motion = MotionPath.for_cell(cell, driver)
+        self._measures = isinstance(driver, Velocities)   # its states carry velocities
         self._timeout_cycles = round(cell.teleop.timeout / driver.control_period)
         self.teleop_commands = 0                  # twists taken
         state = driver.state()
@@ -233,7 +234,8 @@ class DriverNode:
         self.driver.step(1)
         state = self.driver.state()
         self._watch_tracking(state)
-        message = encode(state_message(state, self.seq, self._stopped))
+        rates = self.driver.velocities() if self._measures else None
+        message = encode(state_message(state, self.seq, self._stopped, rates))
         self.published[self.seq % ROUND_TRIPS] = time.perf_counter()
         self._state_pub.put(message)
         self.seq += 1

@@ -7,8 +7,9 @@ A state is taken only from the zenoh session of the driver found by liveliness (
 first driver token seen; a second driver while it lives is refused and reported; the session id
 is in each sample's timestamp), numbered after the state before
 and not further ahead than the time since allows, and plausible: no joint moved faster than
-``JUMP_SHARE`` times its velocity limit since the state before, unit quaternions. Anything
-else is refused and reported, never planned on.
+``JUMP_SHARE`` times its velocity limit since the state before, unit quaternions, and the
+velocities measured with it (if any) no joint faster than that either and one per object of the
+cell. Anything else is refused and reported, never planned on.
 """
 
 from __future__ import annotations
@@ -20,12 +21,19 @@ from collections.abc import Callable
 import numpy as np
 import zenoh
 
-from skillcell.bus.codec import BusMessageError, decode, encode, state_from_message
+from skillcell.bus.codec import (
+    BusMessageError,
+    decode,
+    encode,
+    state_from_message,
+    velocities_from_message,
+)
 from skillcell.bus.keys import Keys
 from skillcell.bus.reports import ReportFn, Throttled
 from skillcell.bus.session import realtime_gil
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
+from skillcell.execution.driver import CellVelocities
 from skillcell.state import CellState
 
 DriverChange = Callable[[str, str, str, str], None]   # (found|lost|refused, name, session, why)
@@ -54,6 +62,7 @@ class BusDriver:
         self.timeout = timeout_cycles * self.control_period
         self._cond = threading.Condition()
         self._state: CellState | None = None
+        self._velocities: CellVelocities | None = None   # measured with the newest state
         self._seq = -1
         self.commands = 0
         self.refused = 0        # state messages refused (malformed, foreign, implausible)
@@ -100,9 +109,9 @@ class BusDriver:
         except BusMessageError as e:
             self._refuse(key, "malformed", str(e))
             return
-        state = state_from_message(m)
+        state, rates = state_from_message(m), velocities_from_message(m)
         with self._cond:
-            why = self._implausible(m["seq"], state)
+            why = self._implausible(m["seq"], state) or self._implausible_rates(rates)
             if why is not None:
                 self.refused += 1
         if why is not None:
@@ -113,6 +122,7 @@ class BusDriver:
             if self._seq >= 0 and m["seq"] > self._seq + 1:
                 self.lost_states += m["seq"] - self._seq - 1
             self._state, self._seq, self.last_received = state, m["seq"], time.monotonic()
+            self._velocities = rates
             self._cond.notify_all()
 
     def _refuse(self, key: str, kind: str, reason: str) -> None:
@@ -139,10 +149,21 @@ class BusDriver:
             return "a joint moved faster than the arm can"
         return None
 
+    def _implausible_rates(self, rates: CellVelocities | None) -> str | None:
+        """Why the velocities that came with a state cannot be the arm's, or ``None``."""
+        if rates is None:
+            return None
+        if set(rates.objects) != set(self.cell.objects):
+            return "its velocities' objects are not the cell's"
+        if np.any(np.abs(rates.joints) > self._max_speed):
+            return "a joint's velocity is faster than the arm can move"
+        return None
+
     def take_from(self, source: str | None) -> None:
         """Take states from the zenoh session ``source`` only (``None``: from none), anew."""
         with self._cond:
             self.source, self._state, self._seq = source, None, -1
+            self._velocities = None
 
     @property
     def seq(self) -> int:
@@ -161,6 +182,12 @@ class BusDriver:
         if self._state is None:
             self._wait(0)
         return self._state
+
+    def velocities(self) -> CellVelocities | None:
+        """The velocities measured with the newest state (``None``: its driver measures none;
+        :class:`~skillcell.execution.driver.Velocities`)."""
+        self.state()
+        return self._velocities
 
     def command(self, joints: np.ndarray, gripper: float) -> None:
         self._pub.put(encode({"seq": self.commands, "state_seq": self._seq,

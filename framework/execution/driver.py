@@ -57,8 +57,8 @@ class CellVelocities:
 class Velocities(Protocol):
     """A driver that measures how fast the arm and the objects move (encoders, a tracker)."""
 
-    def velocities(self) -> CellVelocities:
-        """The velocities now."""
+    def velocities(self) -> CellVelocities | None:
+        """The velocities now (``None``: none measured with the newest state)."""
 
 
 @runtime_checkable

@@ -76,10 +76,10 @@ def settle(motion: MotionPath) -> CellState:
     return driver.state()
 
 
-def still(v: CellVelocities) -> bool:
+def still(v: CellVelocities | None) -> bool:
     """Whether every joint, the finger gap and every object move slower than the ``STILL_*``
-    rates; a reading that is not finite is not still."""
-    if not v.finite():
+    rates; no reading, or one that is not finite, is not still."""
+    if v is None or not v.finite():
         return False
     rates = [np.abs(v.joints).max() < STILL_JOINT, abs(v.gripper) < STILL_GAP]
     rates += [np.linalg.norm(o[:3]) < STILL_LINEAR and np.linalg.norm(o[3:]) < STILL_ANGULAR
