@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from skillcell.config import load_cell
 from skillcell.placement import home_placements, rest_pose, surface_height
@@ -14,6 +15,7 @@ from skillcell.planning.admissible import (
     movable,
     moved_objects,
     needless,
+    onto_surface,
     refusal,
     target_refusal,
 )
@@ -120,6 +122,22 @@ def test_a_put_down_outside_the_skills_regions_is_moved_into_the_nearest():
     assert np.linalg.norm(moved["target"][:2] - box[:2]) < 0.01   # the box's middle, nearest
     near_edge = {"target": np.r_[0.604, 0.20, 0.05]}   # 4 mm past the workspace: numeric slack
     assert target_refusal(TASK3, skill, near_edge, holding, poses) is None
+
+
+def test_a_put_down_goes_onto_the_surface_under_it_and_only_one_of_its_regions():
+    poses = {**home_placements(TASK3), "letter_J": _lying("letter_J", 0.47, 0.17)}
+    holding = _state(poses, "letter_L")
+    skill = TASK3.skill("Tr_St_L")   # standing: the workspace, the box's edge or middle
+    air = onto_surface(TASK3, skill, {"target": np.r_[0.40, 0.12, 0.075]}, holding)
+    assert air["target"].tolist() == [0.40, 0.12, 0.05]   # the platform's top, not in the air
+    assert target_refusal(TASK3, skill, air, holding, poses) is None
+    on_j = onto_surface(TASK3, skill, {"target": np.r_[0.47, 0.17, 0.06]}, holding)
+    top = float(poses["letter_J"][2] + TASK3.objects["letter_J"].extent_z(poses["letter_J"][3:])[1])
+    assert on_j["target"][2] == pytest.approx(top)   # on the lying J
+    assert target_refusal(TASK3, skill, on_j, holding, poses) == (
+        f"Tr_St_L's target {np.round(on_j['target'], 3).tolist()} is outside its regions "
+        "(workspace, box_edge_L, box_middle)")
+    assert target_refusal(TASK3, TASK3.skill("Tr_Fl_L"), on_j, holding, poses) is None   # on_J
 
 
 def test_the_online_loop_moves_what_stands_in_the_next_goal_first():

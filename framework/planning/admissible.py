@@ -22,7 +22,14 @@ from collections.abc import Mapping
 import numpy as np
 
 from skillcell.config import Cell, Skill, held_at_start
-from skillcell.placement import crowding, in_region, in_the_way, resting_on
+from skillcell.placement import (
+    crowding,
+    in_region,
+    in_the_way,
+    resting_on,
+    surface_below,
+    surface_height,
+)
 from skillcell.planning.problems import unmet
 from skillcell.skills.parameters import carried_object, draw_free
 from skillcell.state import CellState
@@ -61,15 +68,32 @@ def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
             and crowding(cell, name, point, {name: state.objects[name], o: pose})]
 
 
+def onto_surface(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
+                 state: CellState) -> dict[str, np.ndarray]:
+    """``free`` with each free position (a point (3,), m) lowered or raised onto the highest
+    surface under its x, y (a fixture's or an object's top, not the carried object's): where the
+    object is put down, whatever height a model proposed."""
+    carried = carried_object(skill)
+    out = dict(free)
+    for p in skill.free:
+        if p.kind == "position" and p.name in free:
+            x, y = np.asarray(free[p.name], float)[:2]
+            out[p.name] = np.r_[x, y, surface_below(cell, np.r_[x, y, np.inf], state.objects,
+                                                    exclude=carried or "")]
+    return out
+
+
 def outside_range(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
                   state: CellState) -> str | None:
     """Why a free position of ``skill`` (a surface point (3,), m) lies outside its admissible
-    set, every region the config gives it, by more than ``RANGE_MARGIN``; or None."""
+    set, every region the config gives it, by more than ``RANGE_MARGIN`` (beside the region or
+    above or below its surface); or None."""
     for p in skill.free:
         if p.kind == "position" and p.name in free:
             point = np.asarray(free[p.name], float)
             if not any(in_region(cell, cell.regions[r], point, state.objects, RANGE_MARGIN)
-                       for r in p.regions):
+                       and abs(point[2] - surface_height(cell, cell.regions[r], state.objects))
+                       <= RANGE_MARGIN for r in p.regions):
                 return (f"{skill.name}'s {p.name} {np.round(point, 3).tolist()} is outside "
                         f"its regions ({', '.join(p.regions)})")
     return None

@@ -40,6 +40,7 @@ from skillcell.planning.admissible import (
     movable,
     moved_objects,
     needless,
+    onto_surface,
     refusal,
     target_refusal,
 )
@@ -179,6 +180,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             passed_over += [(tried[0], END, m) for m in range(gtn.modes(tried[0], END))]
             continue
         skill = decision.skill
+        decision.chosen.free = onto_surface(cell, cell.skill(skill), decision.chosen.free, state)
+        record["chosen"]["free"] = _lists(decision.chosen.free)
         stage = current_stage(cell, state, problem.goal)
         worth = (worth_moving(cell, state, stage, moves) if staged
                  else movable(cell, state, problem.goal, moves))
@@ -283,7 +286,8 @@ def gtn_follow(gtn: GTN, goal: Mapping[str, np.ndarray], clock: Latency | None =
             decision = gtn.decide(skill, state, goal)
         if decision.chosen is None or decision.skill == END:
             return None
-        return decision.skill, decision.chosen.free
+        return decision.skill, onto_surface(gtn.cell, gtn.cell.skill(decision.skill),
+                                            decision.chosen.free, state)
     return follow
 
 
