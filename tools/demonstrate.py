@@ -10,7 +10,8 @@ and counted in the recording's metadata. Skills run in parallel over ``--jobs`` 
 file is the same whatever the number of jobs. With ``--reuse FILE``, the skills not named by
 ``--skills`` keep their demonstrations (and discard counts) from ``FILE``: since every skill's
 demonstrations come from their own seeds, the file is the one a full run would write as long as
-their scripts are unchanged.
+their scripts are unchanged; a skill whose setups perform a re-demonstrated skill first is
+demonstrated anew too (its starts come from that skill's script).
 """
 
 from __future__ import annotations
@@ -78,6 +79,18 @@ def record_skill(cell_path: str, skill: str, count: int | None,
     return skill, demos, discarded, time.perf_counter() - t0
 
 
+def with_dependents(cell, skills: list[str]) -> list[str]:
+    """``skills`` and every skill whose demonstration setups perform one of them first (and so
+    on): their recorded starts came from the old scripts, so they are demonstrated anew too."""
+    anew = set(skills)
+    while True:
+        more = {name for name, s in cell.skills.items() if name not in anew and s.demo is not None
+                and any(set(setup.after) & anew for setup in s.setups)}
+        if not more:
+            return [name for name in cell.skills if name in anew]
+        anew |= more
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -102,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.reuse is not None:
             if not args.skills:
                 raise SkillcellError("--reuse needs --skills: the skills to demonstrate anew")
+            skills = with_dependents(cell, skills)
             discarded = read_meta(args.reuse)["discarded"]
             for name in cell.skills:
                 if name not in skills and cell.skill(name).demo is not None:
