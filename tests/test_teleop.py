@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from demonstrate import attempt_seed
+from demonstrate import attempt_seed, with_dependents
 from teleop import DemonstrationFailed, Teleoperator
 
 from skillcell.config import load_cell
@@ -97,3 +97,12 @@ def test_a_shipped_demonstration_is_rebuilt_exactly_from_its_seed():
     assert np.allclose(again.ee, shipped.ee, atol=1e-6)
     assert np.allclose(again.joints, shipped.joints, atol=1e-6)
     assert all(np.allclose(again.poses[n], shipped.poses[n], atol=1e-6) for n in shipped.poses)
+
+
+def test_reusing_a_recording_redemonstrates_the_skills_that_start_after_a_new_one():
+    task3 = load_cell(ROOT / "cells" / "scrabble-task3.yaml")
+    assert with_dependents(task3, ["Tr_Fl_L"]) == ["Tr_Fl_L", "Reset"]   # Reset starts after it
+    assert with_dependents(task3, ["Reset"]) == ["Reset"]
+    anew = with_dependents(task3, ["Pi_Fl_L"])   # and those after those, in the config's order
+    assert {"Pi_Fl_L", "Tr_Fl_L", "Ro_Fl_L", "Reset"} <= set(anew)
+    assert anew == [s for s in task3.skills if s in anew]
