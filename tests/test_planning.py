@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +14,19 @@ from scipy.special import chdtrc
 
 from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
-from skillcell.models.frames import Frame, Layout
+from skillcell.models.frames import Frame, Layout, canonical_quaternion
 from skillcell.placement import crowding, stance_of
 from skillcell.planning.dataset import generate, load_dataset
 from skillcell.planning.explain import explain_episodes
-from skillcell.planning.gtn import EE, END, START, distinct_plans, learn_gtn, load_gtn
+from skillcell.planning.gtn import (
+    EE,
+    END,
+    START,
+    distinct_plans,
+    free_value,
+    learn_gtn,
+    load_gtn,
+)
 from skillcell.planning.problems import generate_problems, goal_reached
 from skillcell.planning.search import HybridSearch, NoPlan, initial_state
 from skillcell.plugins import load_driver, load_skill
@@ -180,13 +189,107 @@ def _mahalanobis(local: np.ndarray, model, c: int, p: int) -> float:
     return float(d @ np.linalg.solve(cov, d))
 
 
+def test_a_gtn_decision_is_a_plain_reference_decisions(dataset, task1_gtn_file):
+    """On the shipped Task-1 GTN, at the states of plans it has not seen (at the node each was
+    reached by, a letter tipped off the platform for recovery, the first choice excluded), the
+    decision is what scoring each edge and mode one TP-GMM at a time gives: the chosen skill,
+    mode, score, density and free values, and the alternatives (the best of each edge)."""
+    gtn = load_gtn(task1_gtn_file, CELL)
+    cases = []
+    for problem, plan in dataset.plans[:6]:
+        states = [plan.initial] + [s.state for s in plan.steps]
+        cases += [(n, s, problem.goal, ()) for n, s in zip([START, *plan.skills], states, strict=True)]
+    problem, plan = dataset.plans[0]
+    tipped = {**plan.steps[0].state.objects, "letter": np.r_[0.3, 0.6, 0.3, 0.3826834, 0, 0, 0.9238795]}
+    cases.append((plan.skills[0], replace(plan.steps[0].state, objects=tipped), problem.goal, ()))
+    first = gtn.decide(START, plan.initial, problem.goal).chosen
+    cases.append((START, plan.initial, problem.goal, ((first.source, first.skill, first.mode),)))
+    recovered = 0
+    for node, state, goal, exclude in cases:
+        decision = gtn.decide(node, state, goal, exclude=exclude)
+        chosen, options = _reference_decision(gtn, node, state, goal, exclude)
+        recovered += decision.recovery is not None
+        assert (decision.chosen is None) == (chosen is None), node
+        if chosen is not None:
+            got = decision.chosen
+            assert (got.source, got.skill, got.mode) == chosen[:3], node
+            assert got.score == pytest.approx(chosen[3], rel=1e-9)
+            assert got.density == pytest.approx(chosen[4], rel=1e-9)
+            for name, frame in chosen[5].items():
+                want = free_value(CELL, got.skill, name, frame, state)
+                np.testing.assert_allclose(got.free[name], want, atol=1e-9)
+        best_per_edge = {}
+        for o in sorted(options, key=lambda o: -o[3]):
+            best_per_edge.setdefault(o[:2], o)
+        alternatives = [(a.source, a.skill, a.mode) for a in decision.alternatives]
+        assert alternatives == [o[:3] for o in best_per_edge.values()], node
+        np.testing.assert_allclose([a.score for a in decision.alternatives],
+                                   [o[3] for o in best_per_edge.values()], rtol=1e-9, atol=1e-300)
+    assert len(cases) > 20 and recovered >= 1
+
+
+def _reference_decision(gtn, node, state, goal, exclude):
+    """Alg. 2 one option at a time: the chosen (source, skill, mode, score, density, frames) or
+    None, and every option scored where the choice was made."""
+    def choose(options):
+        passing = [o for o in options if o[3] >= gtn.threshold and o[:3] not in exclude]
+        return max(passing, key=lambda o: o[4], default=None)
+    options = [o for e in gtn.edges if e.source == node for o in _reference_options(gtn, e, state, goal)]
+    chosen = choose(options)
+    if chosen is None:
+        options = [o for e in gtn.edges for o in _reference_options(gtn, e, state, goal)]
+        chosen = choose(options)
+    return chosen, options
+
+
+def _reference_options(gtn, edge, state, goal):
+    """Every mode of ``edge`` scored from its TP-GMMs' own figures (see the test above)."""
+    refs = {("robot", ""): np.asarray(CELL.robot.base, float),
+            **{("now", o): p for o, p in state.objects.items()},
+            **{("goal", o): np.asarray(p, float) for o, p in goal.items()}}
+    models = [*edge.params.values(), *edge.entities.values(), *edge.gates.values()]
+    if any(r not in refs for t in models for r in t.frames if r[0] != "free"):
+        return []
+    judged = [*edge.entities.items(), *((f"{g} (in place)", t) for g, t in edge.gates.items())]
+    out = []
+    for m in range(len(edge.modes)):
+        frames = {}
+        for name, t in edge.params.items():
+            mean = t.model.in_frames([Frame.from_pose(refs[r], t.model.layout) for r in t.frames]).means[m]
+            frames[name] = np.r_[mean[:3], canonical_quaternion(mean[3:7] / np.linalg.norm(mean[3:7]))]
+        mine_refs = {**refs, **{("free", n): f for n, f in frames.items()}}
+        confidences, densities = [], []
+        for entity, t in judged:
+            name = entity.removesuffix(" (in place)")
+            x = np.r_[state.ee, state.gripper] if name == EE else state.objects[name]
+            xs = variants(x, CELL.robot.ee_symmetry if name == EE else CELL.objects[name].symmetry)
+            fs = [Frame.from_pose(mine_refs[r], t.model.layout) for r in t.frames]
+            mine = [c for c, mode in enumerate(t.modes) if mode == m]
+            worst = min(max(_mahalanobis(f.to_local(v), t.model, c, p) for p, f in enumerate(fs))
+                        for c in mine for v in xs)
+            confidences.append(chdtrc(t.model.dim, worst))
+            if entity in edge.entities:
+                gmm = t.model.in_frames(fs)
+                log_pdf = (gmm.component_log_pdf(xs).max(axis=0) + np.log(gmm.weights))[mine].max()
+                densities.append(np.exp(log_pdf / t.model.dim))
+        out.append((edge.source, edge.target, m, _harmonic(confidences), _harmonic(densities), frames))
+    return out
+
+
+def _harmonic(values) -> float:
+    """The harmonic mean, 0 if a value is under 1e-300 (as the compiled query takes it)."""
+    values = np.asarray(values, float)
+    if values.min() < 1e-300:
+        return 0.0
+    return float(len(values) / np.sum(1.0 / values))
+
+
 def test_gtn_detects_a_state_it_has_not_learned_and_reports_it_unrecoverable(dataset):
     gtn = learn_gtn(CELL, dataset.plans)
     problem, plan = dataset.plans[0]
     state = plan.steps[0].state                 # just after the pick: held up high
     tilted = dict(state.objects)
     tilted["letter"] = np.r_[0.3, 0.6, 0.3, 0.3826834, 0, 0, 0.9238795]   # off the platform, tipped 45 deg
-    from dataclasses import replace
     decision = gtn.decide(plan.skills[0], replace(state, objects=tilted), problem.goal)
     assert decision.skill is None and decision.recovery and not decision.recovery["recovered"]
     assert decision.recovery["edges_scored"] == len(gtn.edges)
