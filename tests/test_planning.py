@@ -218,6 +218,10 @@ def test_a_gtn_decision_is_a_plain_reference_decisions(dataset, task1_gtn_file):
             for name, frame in chosen[5].items():
                 want = free_value(CELL, got.skill, name, frame, state)
                 np.testing.assert_allclose(got.free[name], want, atol=1e-9)
+                pulls = {(f, block): w for f, ws in got.pulls[name].items()
+                         for block, w in ws.items()}
+                want = _reference_pulls(gtn, got, name, state, goal)
+                assert pulls == pytest.approx(want, abs=1e-3)
         best_per_edge = {}
         for o in sorted(options, key=lambda o: -o[3]):
             best_per_edge.setdefault(o[:2], o)
@@ -274,6 +278,23 @@ def _reference_options(gtn, edge, state, goal):
                 densities.append(np.exp(log_pdf / t.model.dim))
         out.append((edge.source, edge.target, m, _harmonic(confidences), _harmonic(densities), frames))
     return out
+
+
+def _reference_pulls(gtn, option, name, state, goal) -> dict[tuple[str, str], float]:
+    """Each frame's share of the trace of the free parameter's precision in the world, over the
+    position and over the orientation."""
+    edge = next(e for e in gtn.edges if (e.source, e.target) == (option.source, option.skill))
+    t = edge.params[name]
+    poses = {("robot", ""): CELL.robot.base, **{("now", o): p for o, p in state.objects.items()},
+             **{("goal", o): p for o, p in goal.items()}}
+    shares = []
+    for ref, local in zip(t.frames, t.model.local_precisions[option.mode], strict=True):
+        A = Frame.from_pose(np.asarray(poses[ref], float), t.model.layout).A
+        world = A @ local @ A.T
+        shares.append([np.trace(world[:3, :3]), np.trace(world[3:7, 3:7])])
+    shares = np.array(shares) / np.sum(shares, axis=0)
+    return {(":".join(x for x in r if x), block): w for r, ws in zip(t.frames, shares, strict=True)
+            for block, w in zip(("position", "orientation"), ws, strict=True)}
 
 
 def _harmonic(values) -> float:

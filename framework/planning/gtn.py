@@ -62,12 +62,12 @@ from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import expect_name, read_checked, write_checked
-from skillcell.models.frames import POSE_DIM, Frame, Layout, pose_frames
+from skillcell.models.frames import POSE_DIM, Frame, Layout
 from skillcell.models.gaussians import oas_shrunk
 from skillcell.models.tpgmm import TPGMM, fit_tpgmm
 from skillcell.placement import stance_of, surface_below
 from skillcell.planning.problems import Problem, unmet
-from skillcell.planning.scoring import GATE, CompiledEdges, FrameRef, gate_names
+from skillcell.planning.scoring import GATE, CompiledEdges, FrameRef, Scored
 from skillcell.planning.search import Plan
 from skillcell.skills.parameters import carried_object
 from skillcell.skills.symmetry import variants
@@ -210,43 +210,48 @@ class GTN:
         t0 = time.perf_counter()
         refs = self._frame_poses(state, goal)
         variants: dict[str, np.ndarray] = {}
-        options = self._options(node, refs, state, variants)
-        best = self._best(options, exclude)
+        compiled, scored = self._scored(node, refs, state, variants)
+        best = _best(compiled, scored, self.threshold, exclude)
         recovery = None
         if best is None:
-            everywhere = self._options(None, refs, state, variants)
-            found = self._best(everywhere, exclude)
-            highest = max(options, key=lambda o: o.score, default=None)
+            everywhere = self._scored(None, refs, state, variants)
+            found = _best(*everywhere, self.threshold, exclude)
+            highest = _highest(scored)
             if highest is None:
                 reason = f"{node} has no outgoing edge"
-            elif highest.score >= self.threshold:
+            elif scored.scores[highest] >= self.threshold:
                 reason = f"every option out of {node} that scores {self.threshold:g} was tried here"
             else:
-                reason = f"no edge out of {node} scores {self.threshold:g} (best {highest.score:.3g})"
+                reason = (f"no edge out of {node} scores {self.threshold:g} "
+                          f"(best {scored.scores[highest]:.3g})")
+            shown = found if found is not None else _highest(everywhere[1])
             recovery = {"reason": reason,
                         "edges_scored": len(self.edges),
-                        "best": (found or max(everywhere, key=lambda o: o.score, default=None) or Option(
-                            node, "", 0, (), 0.0, {})).to_dict(),
+                        "best": (Option(node, "", 0, (), 0.0, {}) if shown is None
+                                 else _option(*everywhere, shown)).to_dict(),
                         "recovered": found is not None}
-            options, best = everywhere, found
-        if best is not None:
-            self._complete(best, state, refs)
-        per_skill: dict[str, Option] = {}
-        for o in sorted(options, key=lambda o: -o.score):
-            per_skill.setdefault(f"{o.source}->{o.skill}", o)
-        return Decision(node, best, list(per_skill.values()), self.threshold, recovery,
+            (compiled, scored), best = everywhere, found
+        chosen = None if best is None else _option(compiled, scored, best)
+        if chosen is not None:
+            pulls = {n: scored.pulls[f] for n, f in compiled.free_of_option[best].items()}
+            self._complete(chosen, pulls, state)
+        alternatives = [chosen if o == best else _option(compiled, scored, o)
+                        for o in _best_per_edge(compiled, scored)]
+        return Decision(node, chosen, alternatives, self.threshold, recovery,
                         time.perf_counter() - t0, tuple(exclude))
 
     def options(self, node: str | None, state: CellState, goal: Mapping[str, np.ndarray]) -> list[Option]:
         """Every mode of every edge out of ``node`` (``None``: of every edge) scored at ``state``
         towards ``goal``, as :meth:`decide` weighs them (the chosen one's free values are made by
         :meth:`decide` only)."""
-        return self._options(node, self._frame_poses(state, goal), state, {})
+        compiled, scored = self._scored(node, self._frame_poses(state, goal), state, {})
+        return [_option(compiled, scored, o) for o in np.flatnonzero(scored.valid)]
 
-    def _options(self, node: str | None, refs: Mapping[FrameRef, np.ndarray], state: CellState,
-                 variants: dict[str, np.ndarray]) -> list[Option]:
+    def _scored(self, node: str | None, refs: Mapping[FrameRef, np.ndarray], state: CellState,
+                variants: dict[str, np.ndarray]) -> tuple[CompiledEdges, Scored]:
         """Every mode of every edge out of ``node`` (``None``: of every edge) scored, with its
-        density and free parameters' frames (:class:`~skillcell.planning.scoring.CompiledEdges`)."""
+        density and free parameters' frames (:class:`~skillcell.planning.scoring.CompiledEdges`);
+        ``variants`` keeps the judged entities' states between calls."""
         if node not in self._compiled:
             self._compiled[node] = CompiledEdges(self.edges if node is None else self.out.get(node, []))
         compiled = self._compiled[node]
@@ -256,39 +261,17 @@ class GTN:
                 variants[entity] = self._variants(entity, self._entity_state(entity, state))
             return variants[entity]
 
-        scored = compiled.score(refs, entity_states)
-        scores, densities = scored.scores.tolist(), scored.densities.tolist()
-        confidences = scored.confidences.tolist()
-        options = []
-        for o in scored.valid:
-            i, m = compiled.options[o]
-            e = compiled.edges[i]
-            slots = compiled.slots_of_option[o]
-            names = [*e.entities, *gate_names(e)]
-            entities = {n: confidences[s] for n, s in zip(names, slots, strict=True)}
-            frames = {n: scored.free[f] for n, f in compiled.free_of_option[o].items()}
-            options.append(Option(e.source, e.target, m, e.modes[m], scores[o], entities, densities[o],
-                                  frames=frames))
-        return options
+        return compiled, compiled.score(refs, entity_states)
 
-    def _complete(self, option: Option, state: CellState, refs: Mapping[FrameRef, np.ndarray]) -> None:
-        """The chosen option's free values (for execution) and how each frame pulled them."""
+    def _complete(self, option: Option, pulls: Mapping[str, np.ndarray], state: CellState) -> None:
+        """The chosen option's free values (for execution) and how each frame pulled them
+        (``pulls``: per free parameter, each frame's shares (P, 2), as in :class:`Scored`)."""
         if option.skill == END:
             return
         edge = self._edge[(option.source, option.skill)]
         for name, t in edge.params.items():
-            A, _ = pose_frames(np.array([refs[r] for r in t.frames]), t.model.layout)
-            precisions = A @ t.model.local_precisions[option.mode] @ np.swapaxes(A, -1, -2)   # in the world
-            option.pulls[name] = _pulls(precisions, t.frames, t.model.layout)
+            option.pulls[name] = _pulls(pulls[name][:len(t.frames)], t.frames)
             option.free[name] = free_value(self.cell, option.skill, name, option.frames[name], state)
-
-    def _best(self, options: Sequence[Option], exclude: Collection[tuple[str, str, int]] = ()
-              ) -> Option | None:
-        """Eq. (8) among the options that pass eq. (9) and are not excluded: the likeliest
-        (density per dimension)."""
-        passing = [o for o in options
-                   if o.score >= self.threshold and (o.source, o.skill, o.mode) not in exclude]
-        return max(passing, key=lambda o: o.density, default=None)
 
     def _frame_poses(self, state: CellState, goal: Mapping[str, np.ndarray]) -> dict[FrameRef, np.ndarray]:
         refs: dict[FrameRef, np.ndarray] = {("robot", ""): self.base}
@@ -307,7 +290,7 @@ class GTN:
     @staticmethod
     def _entity_state(entity: str, state: CellState) -> np.ndarray:
         if entity == EE:
-            return np.r_[state.ee, state.gripper]
+            return np.append(state.ee, state.gripper)
         return state.objects[entity.removesuffix(f" {GATE}")]
 
     # -- files ----------------------------------------------------------------------------------
@@ -331,15 +314,50 @@ class GTN:
         return write_checked(path, self.to_dict(), "gtn", "GTN file")
 
 
-def _pulls(prec: np.ndarray, spec: Sequence[FrameRef], layout: Layout) -> dict[str, dict[str, float]]:
-    """How much each frame pulls a product mean: its share of the precision (trace) over the
-    position and over the orientation block; ``prec`` (P, D, D) the frames' precisions in the world."""
+def _option(compiled: CompiledEdges, scored: Scored, o: int) -> Option:
+    """Option ``o`` of ``compiled`` as ``scored`` finds it (its free values not made yet)."""
+    i, m = compiled.options[o]
+    e = compiled.edges[i]
+    confidences = scored.confidences[compiled.slots_of_option[o]].tolist()
+    frames = {n: scored.free[f] for n, f in compiled.free_of_option[o].items()}
+    return Option(e.source, e.target, m, e.modes[m], float(scored.scores[o]),
+                  dict(zip(compiled.names_of_option[o], confidences, strict=True)),
+                  float(scored.densities[o]), frames=frames)
+
+
+def _best(compiled: CompiledEdges, scored: Scored, threshold: float,
+          exclude: Collection[tuple[str, str, int]] = ()) -> int | None:
+    """Eq. (8) among the valid options that pass eq. (9) and are not excluded: the likeliest
+    (density per dimension), the first of equals."""
+    passing = scored.valid & (scored.scores >= threshold)
+    passing[[compiled.index[k] for k in exclude if k in compiled.index]] = False
+    if not passing.any():
+        return None
+    return int(np.argmax(np.where(passing, scored.densities, -np.inf)))
+
+
+def _highest(scored: Scored) -> int | None:
+    """The valid option that scores highest, the first of equals."""
+    if not scored.valid.any():
+        return None
+    return int(np.argmax(np.where(scored.valid, scored.scores, -np.inf)))
+
+
+def _best_per_edge(compiled: CompiledEdges, scored: Scored) -> list[int]:
+    """The valid option of each edge that scores highest (the first of equals), highest first."""
+    valid = np.flatnonzero(scored.valid)
+    order = valid[np.argsort(-scored.scores[valid], kind="stable")]
+    _, first = np.unique(compiled.option_edge[order], return_index=True)
+    return order[np.sort(first)].tolist()
+
+
+def _pulls(shares: np.ndarray, spec: Sequence[FrameRef]) -> dict[str, dict[str, float]]:
+    """How much each frame of ``spec`` pulls a product mean: its share (P, 2) of the precision's
+    trace over the position and over the orientation block."""
     out = {}
-    for block, s in (("position", layout.position_slices[0]), ("orientation", layout.quaternion_slices[0])):
-        share = np.array([np.trace(p[s, s]) for p in prec])
-        share /= share.sum()
-        for r, w in zip(spec, share, strict=True):
-            out.setdefault(":".join(x for x in r if x), {})[block] = round(float(w), 3)
+    for r, (position, orientation) in zip(spec, shares.tolist(), strict=True):
+        out[":".join(x for x in r if x)] = {"position": round(position, 3),
+                                            "orientation": round(orientation, 3)}
     return out
 
 
