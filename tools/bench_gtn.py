@@ -1,6 +1,7 @@
 """Time GTN queries alone: learn the GTN from a plan dataset and query it on the states of its
 plans, as the online loop would after each skill; prints t_L and the t_E median, p99 and max,
-and how often the query gives the plan's own choice.
+and how often the query gives the plan's own choice; and the median CPU time of the process per
+query, which other work on a shared machine inflates less than the wall-clock time.
 
 ``--physics N`` runs N control cycles of the emulated cell (PyBullet DIRECT, the arm held at
 home) before each query, as a skill's execution does in the benchmark's lock-step loop: the
@@ -51,16 +52,17 @@ def main(argv: list[str] | None = None) -> int:
     if args.physics:
         driver = load_driver(cell)
         driver.reset(cell.robot.home, cell.robot.gripper_max, home_placements(cell))
-    times, agree = [], 0
+    times, cpu, agree = [], [], 0
     for _ in range(args.repeats):
         for node, state, goal, want in queries:
             if driver is not None:
                 for _ in range(args.physics):
                     driver.command(np.asarray(cell.robot.home, float), cell.robot.gripper_max)
                     driver.step(1)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             decision = gtn.decide(node, state, goal)
             times.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
             agree += decision.skill == want
     ms = 1e3 * np.array(times)
     print(f"GTN of {cell.name} from {len(plans)} plans: {len(gtn.nodes)} nodes, {len(gtn.edges)} edges, "
@@ -71,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"t_E over {len(times)} queries{between}: median {np.median(ms):.2f} ms, "
           f"p99 {np.percentile(ms, 99):.2f} ms, max {ms.max():.2f} ms; "
           f"the plan's own choice {100 * agree / len(times):.1f} %")
+    print(f"CPU time per query: median {1e3 * np.median(cpu):.3f} ms")
     return 0
 
 
