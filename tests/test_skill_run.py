@@ -90,7 +90,8 @@ def test_shipped_bundles_run_with_their_learned_prerequisites(skill, free, seed)
 
 def test_a_skill_takes_the_first_valid_reference_the_arm_reaches_with_room_enough(rig):
     """choose_reference: references ``valid`` rejects are never taken (none left: NoReference);
-    among those the arm reaches, the first whose ``room`` is ``enough``, else the roomiest."""
+    among those the arm reaches, the first whose ``room`` is ``enough``, else the roomiest (of
+    those solved within ``solves``, when bounded)."""
     driver, motion, _ = rig
     model = learn_trajectory(read_demonstrations(RECORDING, skill="Pi_St"), ee_symmetry=2, seed=0)
     rng = np.random.default_rng(1004)
@@ -117,6 +118,9 @@ def test_a_skill_takes_the_first_valid_reference_the_arm_reaches_with_room_enoug
     roomiest, room = choose(room=lambda joints, x: seen.append(x) or [0.1, 0.3, 0.2][min(len(seen), 3) - 1],
                             enough=1.0)
     assert room == 0.3 and np.array_equal(roomiest.joints, solved[1].joints)
+    seen.clear()
+    bounded, room = choose(room=lambda joints, x: seen.append(x) or 0.1, enough=1.0, solves=1)
+    assert len(seen) == 1 and room == 0.1 and np.array_equal(bounded.joints, solved[0].joints)
     other, room = choose(valid=lambda x: not np.array_equal(x, refs[0]))
     assert room == np.inf and np.array_equal(other.joints, solved[1].joints)
     with pytest.raises(NoReference, match="no reference of Pi_St"):

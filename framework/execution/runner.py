@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterator, Mapping
 
 import numpy as np
 
+from skillcell.execution.collision import Collides
 from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.latency import Latency
 from skillcell.execution.motion import CartesianReference, Execution, JointReference, MotionPath
@@ -34,52 +35,55 @@ class NoReference(Exception):
 
 def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarray, joints: np.ndarray,
                      frame_poses: Mapping[str, np.ndarray], *, holding: bool, valid: Valid | None = None,
-                     room: Room | None = None, enough: float = 0.0,
+                     room: Room | None = None, enough: float = 0.0, solves: int | None = None,
                      clock: Latency | None = None) -> tuple[JointReference, float]:
     """The joint reference to execute from end-effector state ``x_now`` (8,) and joint angles
     ``joints`` (7,), and the ``room`` it leaves (``inf`` without ``room``), among the skill's
     references that are ``valid`` (in the order :meth:`TrajectoryModel.references` gives them):
     the first the arm reaches whose room is at least ``enough``, or else the one reached with the
     most room (the first of equals). The arm reaches a reference with joints clipped at their
-    limits, or else (a second pass over those it did not reach) with joints held at their limits
-    (``clamp``: the arm reconfigures rather than stops short, as for a wrist a degree past its
-    limit). Raises the first reference's :class:`~skillcell.execution.kinematics.Unreachable` if
-    it reaches none, and :class:`NoReference` if none is valid. ``clock`` times the retrieval
-    and the IK."""
+    limits, or else (a second pass over those it did not reach, the farthest reached along its
+    waypoints first) with joints held at their limits (``clamp``: the arm reconfigures rather
+    than stops short, as for a wrist a degree past its limit). With ``solves``, after that many
+    path solves (both passes) the best reached so far is taken. Raises the first reference's
+    :class:`~skillcell.execution.kinematics.Unreachable` if it reaches none, and
+    :class:`NoReference` if none is valid. ``clock`` times the retrieval and the IK."""
     clock = clock or Latency()
     made: list[np.ndarray] = []
+    along: dict[int, float] = {}   # how far along its waypoints the first pass got, unreached
 
-    def made_as_asked() -> Iterator[np.ndarray]:   # the valid references, made lazily, and kept
+    def attempts() -> Iterator[tuple[bool, int, np.ndarray]]:   # clamp, index, reference
         references = model.references(x_now, frame_poses, holding=holding)
         while True:
             with clock.part("retrieval"):
                 x = next(references, None)
             if x is None:
-                return
+                break
             if valid is None or valid(x):
                 made.append(x)
-                yield x
+                yield False, len(made) - 1, x
+        for i in sorted(along, key=lambda i: -along[i]):
+            yield True, i, made[i]
 
     first: Unreachable | None = None
     best: tuple[JointReference, float] | None = None
-    reached: set[int] = set()
-    for clamp, references in ((False, made_as_asked()), (True, made)):
-        for i, x in enumerate(references):
-            if i in reached:
-                continue
-            try:
-                with clock.part("ik"):
-                    solved = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), joints,
-                                          clamp=clamp)
-            except Unreachable as e:
-                first = first or e
-                continue
-            reached.add(i)
-            left = np.inf if room is None else room(solved, x)
-            if left >= enough:
-                return solved, left
-            if best is None or left > best[1]:
-                best = (solved, left)
+    for n, (clamp, i, x) in enumerate(attempts()):
+        if solves is not None and n >= solves:
+            break
+        try:
+            with clock.part("ik"):
+                solved = motion.solve(cartesian(x, model.dt, motion.robot.gripper_max), joints,
+                                      clamp=clamp)
+        except Unreachable as e:
+            first = first or e
+            if not clamp:   # a path that collides is not freed by reconfiguring: tried last
+                along[i] = -1.0 if isinstance(e, Collides) else e.index / len(x)
+            continue
+        left = np.inf if room is None else room(solved, x)
+        if left >= enough:
+            return solved, left
+        if best is None or left > best[1]:
+            best = (solved, left)
     if best is not None:
         return best
     if first is None:

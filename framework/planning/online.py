@@ -57,6 +57,8 @@ STUCK = 2        # times the GTN's longest plan: skills before the loop is calle
 LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
 LOOKAHEAD_ROOM = 0.15   # rad from every joint limit that is enough for a skill looked ahead (it starts
                         # from a prediction)
+LOOKAHEAD_SOLVES = 4    # path solves (IK along a reference) a skill looked ahead gets; its room is
+                        # the most its likeliest references reached in them leave
 FINGER_TURN = 20.0     # degrees the hand may turn while its fingers move
 FINGER_SPEED = 0.01    # m/s of commanded gap: the fingers move
 AT_OBJECT = 0.06       # m from an object's frame: the fingers there may touch it
@@ -311,9 +313,9 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
     joints, pose and gap; holding if the fingers are closed past half-way), the skill the planner
     then chooses, and its references solved from there
     (:func:`~skillcell.execution.runner.choose_reference`, taking one with ``LOOKAHEAD_ROOM``, or
-    else the roomiest), and so on. Among references the arm reaches alike, a pick so keeps the
-    wrist's room for the turn and the put-down that follow. ``clock`` times their retrieval and
-    IK."""
+    else the roomiest of those reached in ``LOOKAHEAD_SOLVES`` path solves), and so on. Among
+    references the arm reaches alike, a pick so keeps the wrist's room for the turn and the
+    put-down that follow. ``clock`` times their retrieval and IK."""
     spec = cell.skill(skill)
     frames = task_frames(cell, spec, state, free)
     predicted = bundles[skill].predict_effect(state, cell.robot.base,
@@ -353,7 +355,8 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
         try:
             _, left = choose_reference(bundles[following].trajectory, motion, np.r_[end.ee, gap],
                                        end.joints, frames_next, holding=end.grasped, valid=valid_next,
-                                       room=room_along, enough=LOOKAHEAD_ROOM, clock=clock)
+                                       room=room_along, enough=LOOKAHEAD_ROOM,
+                                       solves=LOOKAHEAD_SOLVES, clock=clock)
         except (Unreachable, NoReference):
             return -np.inf
         return left
