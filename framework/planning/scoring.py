@@ -128,6 +128,7 @@ class CompiledEdges:
             self.slot_dims[self.entity_rows.slots] = self.entity_rows.dims
         self._quaternion = np.zeros(self.dim, bool)
         self._quaternion[QUATERNION] = True
+        self._table = _frame_table(len(self.refs) + self.n_free, self.dim)
         self._signs = np.ones((2, self.dim))                                     # q and -q
         self._signs[1, QUATERNION] = -1.0
 
@@ -162,7 +163,7 @@ class CompiledEdges:
             return Scored(valid, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 7)),
                           np.zeros((0, 0, 2)))
         poses = np.array([refs.get(r, IDENTITY) for r in self.refs], float).reshape(-1, 7)
-        A, b = _frame_table(len(poses) + self.n_free, self.dim)                 # (N, D, D), (N, D)
+        A, b = self._table[0].copy(), self._table[1].copy()                    # (N, D, D), (N, D)
         _put_frames(A, b, 0, poses)
         free = IDENTITY * np.ones((self.n_free, 1))
         pulls = np.zeros((self.n_free, 0, 2))
@@ -203,7 +204,7 @@ class CompiledEdges:
         quaternion on the side of its row's sign frame (so the product does not mix q and -q)."""
         A, b = A[g.frames], b[g.frames]
         mu = (A @ g.means)[..., 0] + b
-        lam = A @ g.precisions @ np.swapaxes(A, -1, -2)
+        lam = A @ g.precisions @ np.swapaxes(A, -1, -2).copy()   # contiguous: matmul's fast path
         rows, frames = g.sign_frames
         reference = mu[rows, frames, QUATERNION]                                 # (R, 4)
         flip = (mu[..., QUATERNION] * reference[:, None]).sum(axis=2) < 0           # (R, P)
