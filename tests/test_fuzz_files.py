@@ -48,8 +48,11 @@ MEMORY = 2 * 2 ** 30      # address space an example may take beyond what the te
 def fuzz(examples: int):
     """Hypothesis settings for ``examples`` inputs (times the scale), without per-example
     deadlines: ``TIMEOUT_S`` bounds each, whatever the machine's load; no example database (an
-    example stored before the seed files changed replays as flaky data generation)."""
+    example stored before the seed files changed replays as flaky data generation); the same
+    examples every run (random ones made CI fail now and then on Hypothesis's own "inconsistent
+    data generation" in the GTN test, not on a reader)."""
     return settings(max_examples=examples * SCALE, deadline=None, database=None,
+                    derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
                                            HealthCheck.function_scoped_fixture])
 

@@ -98,7 +98,8 @@ def test_a_lost_node_costs_only_the_problem_it_was_solving(bundles, problems, al
 
         runner = threading.Thread(target=solve)
         runner.start()
-        while len(list(shards.glob("0*.json"))) < 10 and runner.is_alive():
+        while ((len(list(shards.glob("0*.json"))) < 10 or len(executor.nodes) < 2)
+               and runner.is_alive()):   # both nodes at work (the second may start late)
             time.sleep(0.01)
         assert runner.is_alive(), "the run ended before the node was lost"
         second = nodes[1].pid   # the node is lost: its ray start and all it started, at once
