@@ -6,6 +6,7 @@ Planners and skills see only this, never the simulator. Poses are ``(7,)`` array
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,3 +41,11 @@ def canonical_pose(pose: np.ndarray) -> np.ndarray:
     pose = np.array(pose, dtype=float)
     pose[3:] = canonical_quaternion(normalize_quaternion(pose[3:]))
     return pose
+
+
+def held_among(state: CellState, objects: Sequence[str]) -> str | None:
+    """The object among ``objects`` the gripper holds at ``state`` (the nearest to the hand), or
+    None if it holds nothing or ``objects`` is empty."""
+    if not state.grasped or not objects:
+        return None
+    return min(objects, key=lambda o: float(np.linalg.norm(state.objects[o][:3] - state.ee[:3])))

@@ -22,7 +22,7 @@ import pinocchio as pin
 from skillcell.config import Body, Cell, Skill
 from skillcell.execution.kinematics import Unreachable
 from skillcell.placement import bodies_under, resting_on
-from skillcell.state import CellState
+from skillcell.state import CellState, held_among
 
 TOLERANCE = 0.003   # m: a contact at most this deep is no collision
 CLEARANCE = 0.005   # m: the least gap a held object keeps from the objects it passes
@@ -211,9 +211,7 @@ def keep_clear(collision: CollisionModel, cell: Cell, skill: Skill, state: CellS
     for name in skill.objects:
         touched |= bodies_under(cell, objects[name][:3], objects, exclude=name)
     touched |= {o for o, under in resting_on(cell, objects).items() if under in skill.objects}
-    held = None
-    if state.grasped and skill.objects:
-        held = min(skill.objects, key=lambda o: float(np.linalg.norm(objects[o][:3] - state.ee[:3])))
+    held = held_among(state, skill.objects)
     support = set(cell.fixtures)
     if held is not None:
         support |= bodies_under(cell, objects[held][:3], objects, exclude=held)

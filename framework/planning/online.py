@@ -17,7 +17,7 @@ behind the motion path differs.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -50,7 +50,7 @@ from skillcell.planning.search import goal_stages
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
-from skillcell.state import CellState
+from skillcell.state import CellState, held_among
 
 MAX_STEPS = 30   # skills per problem before the loop is called stuck, at least
 STUCK = 2        # times the GTN's longest plan: skills before the loop is called stuck
@@ -320,7 +320,7 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
     frames = task_frames(cell, spec, state, free)
     predicted = bundles[skill].predict_effect(state, cell.robot.base,
                                               {p.name: frames[p.name] for p in spec.free})
-    held = _held(state, spec.objects)
+    held = held_among(state, spec.objects)
     at = np.array([p[:3] for p in state.objects.values()]).reshape(-1, 3)
 
     def valid(x: np.ndarray) -> bool:
@@ -396,13 +396,6 @@ def unchanged(before: CellState, after: CellState) -> bool:
         return False
     pairs = [(before.ee, after.ee), *((p, after.objects[o]) for o, p in before.objects.items())]
     return all(cm <= UNCHANGED[0] and deg <= UNCHANGED[1] for cm, deg in (pose_error(a, b) for a, b in pairs))
-
-
-def _held(state: CellState, objects: Sequence[str]) -> str | None:
-    """The object among ``objects`` the gripper holds at ``state`` (the nearest to the hand)."""
-    if not state.grasped or not objects:
-        return None
-    return min(objects, key=lambda o: float(np.linalg.norm(state.objects[o][:3] - state.ee[:3])))
 
 
 def carried(ee_start: np.ndarray, ee_end: np.ndarray, obj: np.ndarray) -> np.ndarray:
