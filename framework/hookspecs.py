@@ -41,8 +41,11 @@ def skillcell_skill_started(cell: str, skill: str, free: dict[str, list[float]])
 
 
 @hookspec
-def skillcell_skill_finished(cell: str, skill: str, state: dict[str, Any]) -> None:
-    """``skill`` ran to its end; ``state`` is what was observed after it."""
+def skillcell_skill_finished(cell: str, skill: str, state: dict[str, Any],
+                             latency_ms: dict[str, float]) -> None:
+    """``skill`` ran to its end; ``state`` is what was observed after it. ``latency_ms``: the
+    computation from the end of the motion before to this skill's first command, ms, in total
+    and by part (:mod:`skillcell.execution.latency`)."""
 
 
 @hookspec

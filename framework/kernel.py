@@ -72,9 +72,11 @@ class BusEvents:
         self.kernel.event("skill_started", skill=skill, free=free)
 
     @hookimpl
-    def skillcell_skill_finished(self, skill: str, state: dict[str, Any]) -> None:
+    def skillcell_skill_finished(self, skill: str, state: dict[str, Any],
+                                 latency_ms: dict[str, float]) -> None:
         self.kernel.node, self.kernel.skill = skill, None
-        self.kernel.event("skill_finished", skill=skill, details={"objects": state["objects"]})
+        self.kernel.event("skill_finished", skill=skill, latency_ms=latency_ms,
+                          details={"objects": state["objects"]})
 
     @hookimpl
     def skillcell_skill_failed(self, skill: str, reason: str) -> None:

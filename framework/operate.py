@@ -24,6 +24,7 @@ from skillcell.bus.remote import Remote
 from skillcell.bus.session import kernel_listen, open_session, pin_to
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
+from skillcell.execution.latency import describe
 from skillcell.placement import home_placements
 from skillcell.planning.problems import draw_problem
 from skillcell.plugins import load_driver, load_hooks, load_planner, load_skill
@@ -105,6 +106,8 @@ def _print_event(event: dict[str, Any]) -> None:
     if event["kind"] == "goal_finished":
         bits.append("reached" if event.get("reached") else "NOT reached")
         bits.append(" ".join(event.get("skills", [])))
+    if event.get("latency_ms"):
+        bits.append(describe(event["latency_ms"]))
     with _PRINT:
         print(time.strftime("%H:%M:%S", time.localtime(event["time"])), " ".join(bits), flush=True)
 

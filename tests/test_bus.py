@@ -179,6 +179,11 @@ def test_a_goal_from_the_client_is_executed_and_its_result_comes_back(rig):
     kinds = [e["kind"] for e in seen if e.get("goal") == gid]
     assert kinds[:2] == ["goal_accepted", "goal_started"]
     assert kinds.count("skill_started") == len(result["skills"])
+    finished = [e for e in seen if e["kind"] == "skill_finished" and e.get("goal") == gid]
+    assert [e["skill"] for e in finished] == result["skills"]
+    for lap in (e["latency_ms"] for e in finished):   # what the operator waited before each skill
+        assert lap["total"] > 0 and sum(v for k, v in lap.items() if k != "total") <= lap["total"] + 1e-6
+        assert {"gtn", "retrieval", "ik", "settle", "checks"} <= set(lap)
     status = rig.client.status()
     assert status["goals"]["reached"] == 1 and status["last_result"]["goal"] == gid
     # the third party's hooks were called by the kernel, found through their entry points alone

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from skillcell.config import load_cell
-from skillcell.execution.latency import PARTS, Latency
+from skillcell.execution.latency import PARTS, Latency, describe
 from skillcell.execution.motion import MotionPath
 from skillcell.planning import benchmark
 from skillcell.planning.dataset import generate
@@ -93,3 +93,10 @@ def test_the_report_and_its_tables_carry_the_latency_beside_t_e(episodes):
     entry = {"task": "task1", "cell": CELL.name, "status": "ok", "report": report, "paper": None}
     table = markdown_table({"skillcell_version": "0", "options": {}, "tasks": [entry]})
     assert "- task1 (scrabble-task1): " in table and "x motion time median" in table
+
+
+def test_a_latency_is_described_in_one_line_by_part():
+    lap = {"total": 37.04, "gtn": 2.7, "retrieval": 12.2, "ik": 15.0, "settle": 2.2, "checks": 4.94}
+    assert describe(lap) == ("latency 37.0 ms (gtn 2.7, retrieval 12.2, ik 15.0, settle 2.2, "
+                             "checks 4.9)")
+    assert describe({"total": 5.0}) == "latency 5.0 ms"   # a peer's lap without parts

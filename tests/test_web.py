@@ -300,6 +300,9 @@ def test_a_goal_from_the_page_is_reached_with_the_highlight_following_the_skills
     chosen = page.eval_on_selector_all("#gtn .edge.chosen", "es => es.map((e) => e.dataset.to)")
     assert chosen == ["<end>"]
     assert f"{result['skills'][-1]} -> <end>" in page.locator("#explain").inner_text()
+    events = page.eval_on_selector_all('#events li[data-kind="skill_finished"]',
+                                       "ls => ls.map((l) => l.textContent)")
+    assert events and all(" latency " in e for e in events)   # what each skill waited for
     assert not page.errors, page.errors
 
 

@@ -4,7 +4,7 @@ the start of the next one's (a decision's latency), by part."""
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 
 PARTS = ("gtn", "retrieval", "ik", "settle")   # timed parts; the rest of a latency is "checks"
@@ -53,3 +53,9 @@ class Latency:
         self.lap = {"total": total, **parts, "checks": max(total - sum(parts.values()), 0.0)}
         self.calls = dict(self._calls)
         return self.lap
+
+
+def describe(lap: Mapping[str, float]) -> str:
+    """One line for a latency (a :attr:`Latency.lap`): its total and its parts, ms."""
+    parts = ", ".join(f"{k} {lap[k]:.1f}" for k in (*PARTS, "checks") if k in lap)
+    return f"latency {lap['total']:.1f} ms" + (f" ({parts})" if parts else "")

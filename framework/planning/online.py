@@ -237,7 +237,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         computed_ms += clock.lap["total"] - clock.lap["settle"]
         settled_s = outcome.settle_s
         episode.motion_s += outcome.motion_s
-        hooks.call("skill_finished", cell=name, skill=skill, state=state_message(outcome.observed, -1, False))
+        hooks.call("skill_finished", cell=name, skill=skill,
+                   state=state_message(outcome.observed, -1, False), latency_ms=clock.lap)
         if unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
             episode.decisions[-1]["no_change"] = True
             passed_over.append(tried)

@@ -297,6 +297,7 @@ function showEvent(e, live = true) {
   for (const k of ['goal', 'skill', 'reason']) if (e[k]) bits.push(String(e[k]));
   if (e.operator) bits.push(`(by ${e.operator})`);
   if (e.kind === 'goal_finished') bits.push(e.reached ? 'reached' : 'NOT reached');
+  if (e.latency_ms) bits.push(`latency ${e.latency_ms.total.toFixed(1)} ms`);
   const li = el('li', bits.join(' '));
   li.dataset.kind = e.kind;
   $('events').prepend(li);
