@@ -723,7 +723,7 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
     """One task's benchmark (``out`` default runs/<cell>); returns its report."""
     from skillcell.config import load_cell
     from skillcell.planning import benchmark
-    from skillcell.plugins import load_skill
+    from skillcell.plugins import load_skills
     from skillcell.shipped import cell_path, recording_of
     path = cell_path(task)
     cell = load_cell(path)
@@ -742,7 +742,7 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
         if missing:
             raise SkillcellError(f"{recording} has no demonstrations of {', '.join(missing)}")
     else:
-        bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+        bundles = load_skills(cell)
     t_skills = time.perf_counter() - t0
     return benchmark.run(cell, bundles, out, train=train, validation=args.validation,
                          seed=args.seed, executor=args.executor_used, resume=args.resume,

@@ -27,7 +27,7 @@ from skillcell.errors import SkillcellError
 from skillcell.execution.latency import describe
 from skillcell.placement import home_placements
 from skillcell.planning.problems import draw_problem
-from skillcell.plugins import load_driver, load_hooks, load_planner, load_skill
+from skillcell.plugins import load_driver, load_hooks, load_planner, load_skills
 
 PROBLEM_SEED = 0   # --problem K: validation problem K under this seed, as `skillcell bench` draws them
 PARENT_WATCH_S = 0.2   # s between two checks that a driver's parent kernel is still there
@@ -126,7 +126,7 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
     if not gtn_path.is_file():
         raise SkillcellError(f"no GTN at {gtn_path}: learn one with `skillcell bench` (it writes "
                              f"{default_gtn(cell)}) or name one with --gtn")
-    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    bundles = load_skills(cell)
     model = load_planner(cell, "online", bundles).load(gtn_path)
     hooks = load_hooks()
     for failed in hooks.failed:

@@ -182,6 +182,11 @@ def load_skill(name: str | Path, *, cell: str | None = None) -> SkillBundle:
                          "directory (a path), a SkillBundle or a callable giving one")
 
 
+def load_skills(cell: Cell) -> dict[str, SkillBundle]:
+    """skill name -> bundle, for every skill of ``cell``, from the installed skill plugins."""
+    return {s: load_skill(s, cell=cell.name) for s in cell.skills}
+
+
 def load_planner(cell: Cell, role: str, bundles: Mapping[str, SkillBundle], **options: Any) -> Any:
     """The planner ``cell.planner.<role>`` (``"search"`` or ``"online"``) made for ``cell``."""
     name = getattr(cell.planner, role)

@@ -16,9 +16,9 @@ def task1_gtn_file(tmp_path_factory) -> Path:
     from skillcell.planning.dataset import generate
     from skillcell.planning.gtn import learn_gtn
     from skillcell.planning.problems import generate_problems
-    from skillcell.plugins import load_skill
+    from skillcell.plugins import load_skills
     cell = load_cell(Path(__file__).resolve().parents[1] / "cells" / "scrabble-task1.yaml")
-    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    bundles = load_skills(cell)
     data, _ = generate(cell, bundles, generate_problems(cell, "training", 60, seed=11), seed=11, jobs=2,
                        progress=False)
     return learn_gtn(cell, data.plans).save(tmp_path_factory.mktemp("gtn") / "gtn.json")

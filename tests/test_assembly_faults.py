@@ -22,7 +22,7 @@ from skillcell.planning.explain import explain_decision
 from skillcell.planning.gtn import THRESHOLD, learn_gtn
 from skillcell.planning.online import solve_online
 from skillcell.planning.problems import Problem, draw_problem, generate_problems, unmet
-from skillcell.plugins import load_driver, load_skill
+from skillcell.plugins import load_driver, load_skills
 
 ROOT = Path(__file__).resolve().parents[1]
 CELL = load_cell(ROOT / "cells" / "assembly.yaml")
@@ -47,7 +47,7 @@ EDGE = _from_the_edge(CELL)
 @pytest.fixture(scope="module")
 def rig():
     """A GTN from 18 training plans (seed 11): 12 of the cell's problems, 6 from the edge."""
-    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    bundles = load_skills(CELL)
     driver = load_driver(CELL)
     problems = (generate_problems(CELL, "training", 12, seed=11, driver=driver)
                 + generate_problems(EDGE, "training", 6, seed=11, driver=driver))

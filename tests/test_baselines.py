@@ -18,7 +18,7 @@ from skillcell.placement import rest_pose
 from skillcell.planning import baselines, benchmark, summary
 from skillcell.planning.explain import explain_search
 from skillcell.planning.problems import draw_problem, goal_reached
-from skillcell.plugins import load_driver, load_planner, load_skill
+from skillcell.plugins import load_driver, load_planner, load_skills
 from skillcell.schema import validate
 from skillcell.state import CellState
 
@@ -29,7 +29,7 @@ LETTER = CELL.objects["letter"]
 
 @pytest.fixture(scope="module")
 def rig():
-    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    bundles = load_skills(CELL)
     driver = load_driver(CELL)
     yield bundles, MotionPath(CELL.robot, driver)
     driver.close()

@@ -25,7 +25,7 @@ from skillcell.planning.explain import explain_episodes
 from skillcell.planning.gtn import learn_gtn
 from skillcell.planning.online import pursue, same_state, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems, goal_reached
-from skillcell.plugins import load_driver, load_planner, load_skill
+from skillcell.plugins import load_driver, load_planner, load_skills
 from skillcell.schema import validate
 from skillcell.state import CellState
 
@@ -41,7 +41,7 @@ def _turns(problem) -> bool:
 
 @pytest.fixture(scope="module")
 def rig():
-    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    bundles = load_skills(CELL)
     problems = [p for p in generate_problems(CELL, "training", 16, seed=3) if not _turns(p)]
     data, _ = generate(CELL, bundles, problems[:6], seed=3, jobs=1, progress=False)
     gtn = learn_gtn(CELL, data.plans)

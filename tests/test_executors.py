@@ -22,7 +22,7 @@ from skillcell.errors import SkillcellError
 from skillcell.planning.dataset import generate, load_dataset
 from skillcell.planning.executors import Crashed, ProcessExecutor, RayExecutor, Work
 from skillcell.planning.problems import generate_problems
-from skillcell.plugins import load_skill
+from skillcell.plugins import load_skills
 
 ray = pytest.importorskip("ray")
 
@@ -33,7 +33,7 @@ SEED = 3
 
 @pytest.fixture(scope="module")
 def bundles():
-    return {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    return load_skills(CELL)
 
 
 @pytest.fixture(scope="module")

@@ -33,7 +33,7 @@ from skillcell.models.storage import load_model
 from skillcell.planning.dataset import generate, load_dataset
 from skillcell.planning.gtn import START, learn_gtn, load_gtn
 from skillcell.planning.problems import generate_problems
-from skillcell.plugins import load_skill
+from skillcell.plugins import load_skills
 from skillcell.skills.bundle import MANIFEST, load_bundle
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -340,7 +340,7 @@ def planned():
     """Task 1's cell, a plan dataset of four problems from its shipped bundles, and the seeds
     of the dataset and of the GTN learned from it."""
     cell = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
-    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    bundles = load_skills(cell)
     problems = generate_problems(cell, "training", 4, seed=3)
     dataset, _ = generate(cell, bundles, problems, seed=3, jobs=1, progress=False, time_limit=10.0)
     gtn = learn_gtn(cell, dataset.plans)

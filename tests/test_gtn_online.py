@@ -21,7 +21,7 @@ from skillcell.planning.explain import explain_decision
 from skillcell.planning.gtn import learn_gtn
 from skillcell.planning.online import carried, gtn_follow, reference_checks, solve_online
 from skillcell.planning.problems import Problem, draw_problem, generate_problems
-from skillcell.plugins import load_driver, load_skill
+from skillcell.plugins import load_driver, load_skills
 from skillcell.skills.parameters import task_frames
 from skillcell.skills.symmetry import turn_state
 
@@ -32,7 +32,7 @@ LETTER = CELL.objects["letter"]
 
 @pytest.fixture(scope="module")
 def rig():
-    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    bundles = load_skills(CELL)
     data, _ = generate(CELL, bundles, generate_problems(CELL, "training", 60, seed=11), seed=11, jobs=2,
                        progress=False)
     gtn = learn_gtn(CELL, data.plans)

@@ -17,7 +17,7 @@ from skillcell.planning.gtn import learn_gtn
 from skillcell.planning.online import solve_online
 from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.planning.summary import markdown_table
-from skillcell.plugins import load_driver, load_skill
+from skillcell.plugins import load_driver, load_skills
 from skillcell.schema import validate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +41,7 @@ def test_a_part_inside_another_counts_for_itself_only_and_the_rest_is_checks():
 
 @pytest.fixture(scope="module")
 def episodes():
-    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    bundles = load_skills(CELL)
     data, _ = generate(CELL, bundles, generate_problems(CELL, "training", 30, seed=11), seed=11,
                        jobs=1, progress=False)
     gtn = learn_gtn(CELL, data.plans)

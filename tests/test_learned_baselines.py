@@ -28,7 +28,7 @@ from skillcell.planning.dataset import generate
 from skillcell.planning.explain import explain_episodes, explain_policy
 from skillcell.planning.gtn import END, START
 from skillcell.planning.problems import draw_problem, generate_problems
-from skillcell.plugins import PLANNERS, load, load_driver, load_skill
+from skillcell.plugins import PLANNERS, load, load_driver, load_skills
 from skillcell.schema import validate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +38,7 @@ KINDS = (baselines.MLP, baselines.NPI)
 
 @pytest.fixture(scope="module")
 def bundles():
-    return {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    return load_skills(CELL)
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,7 @@ from skillcell.planning.gtn import (
 )
 from skillcell.planning.problems import generate_problems, goal_reached
 from skillcell.planning.search import HybridSearch, NoPlan, initial_state
-from skillcell.plugins import load_driver, load_skill
+from skillcell.plugins import load_driver, load_skills
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.symmetry import variants
 
@@ -39,7 +39,7 @@ CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
 
 @pytest.fixture(scope="module")
 def bundles() -> dict[str, SkillBundle]:
-    return {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    return load_skills(CELL)
 
 
 @pytest.fixture(scope="module")
@@ -498,7 +498,7 @@ def test_search_candidates_follow_what_a_precondition_pins_in_another_objects_fr
     """Task-2's Pi_Si wants the letter standing on the box's edge, turned to the box: held over the
     platform, the letter is offered a yaw and a put-down there, wherever the box stands."""
     cell = load_cell(ROOT / "cells" / "scrabble-task2.yaml")
-    task2 = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    task2 = load_skills(cell)
     search = HybridSearch(cell, task2)
     problem = next(p for p in generate_problems(cell, "training", 10, seed=0)
                    if stance_of(cell.objects["letter"], p.initial["letter"]).name == "standing")
@@ -539,7 +539,7 @@ def _stacked_goal() -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
 def test_a_stack_is_searched_from_the_bottom_after_what_is_already_in_place():
     from skillcell.planning.search import goal_stages
     initial, goal = _stacked_goal()
-    kinematics = HybridSearch(CELL, {s: load_skill(s, cell=CELL.name) for s in CELL.skills}).kinematics
+    kinematics = HybridSearch(CELL, load_skills(CELL)).kinematics
     state = initial_state(TASK3, initial, kinematics)
     stages = goal_stages(TASK3, state, {k: goal[k] for k in ("letter_J", "letter_C", "letter_L", "box")})
     assert [list(s) for s in stages] == [["box"], ["box", "letter_L"], ["box", "letter_L", "letter_C"],
@@ -548,7 +548,7 @@ def test_a_stack_is_searched_from_the_bottom_after_what_is_already_in_place():
 def test_an_object_with_another_on_it_is_not_moved_and_nothing_is_put_down_into_another():
     """With C lying on L, no skill that moves L is expanded (it would carry C off or tip it, which
     no effect model predicts); a letter held over the platform is offered no put-down into C."""
-    task3 = {s: load_skill(s, cell=TASK3.name) for s in TASK3.skills}
+    task3 = load_skills(TASK3)
     search = HybridSearch(TASK3, task3)
     initial, goal = _stacked_goal()
     stack = {**initial, "letter_L": goal["letter_L"], "letter_C": goal["letter_C"]}
@@ -576,7 +576,7 @@ def test_a_stage_moves_only_what_is_off_its_goal_in_its_way_or_on_its_support():
     only the held object is carried next."""
     from skillcell.placement import rest_pose
     from skillcell.planning.admissible import movable, moved_objects
-    task3 = {s: load_skill(s, cell=TASK3.name) for s in TASK3.skills}
+    task3 = load_skills(TASK3)
     search = HybridSearch(TASK3, task3)
     assert moved_objects(TASK3.skill("Pi_Si_L")) == ("letter_L",)
     assert moved_objects(TASK3.skill("Tr_Fl_C")) == ("letter_C",)
@@ -607,7 +607,7 @@ def test_what_a_stage_skills_need_is_moved_though_the_stage_does_not_place_it():
     from skillcell.planning.admissible import moved_objects
     cell = load_cell(ROOT / "cells" / "assembly.yaml")
     assert moved_objects(cell.skill("In_Pg")) == ("peg",)   # picked and carried in one script
-    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    bundles = load_skills(cell)
     search = HybridSearch(cell, bundles)
     driver = load_driver(cell)   # the goals settled, as the benchmark draws them
     try:

@@ -23,7 +23,7 @@ from skillcell.config import load_cell
 from skillcell.planning.dataset import generate
 from skillcell.planning.executors import RayExecutor
 from skillcell.planning.problems import generate_problems
-from skillcell.plugins import load_skill
+from skillcell.plugins import load_skills
 
 pytest.importorskip("ray")
 
@@ -34,7 +34,7 @@ SEED = 3
 
 @pytest.fixture(scope="module")
 def bundles():
-    return {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    return load_skills(CELL)
 
 
 @pytest.fixture(scope="module")

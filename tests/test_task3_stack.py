@@ -18,7 +18,7 @@ from skillcell.placement import rest_pose, resting_on, surface_height
 from skillcell.planning.admissible import refusal
 from skillcell.planning.baselines import solve_with_search
 from skillcell.planning.problems import Problem, generate_problems, goal_reached
-from skillcell.plugins import load_driver, load_planner, load_skill
+from skillcell.plugins import load_driver, load_planner, load_skills
 
 ROOT = Path(__file__).resolve().parents[1]
 CELL = load_cell(ROOT / "cells" / "scrabble-task3.yaml")
@@ -40,7 +40,7 @@ def _stack_problem(driver) -> Problem:
 
 @pytest.mark.slow
 def test_a_stack_of_three_is_reached_and_a_letter_pulled_from_under_another_is_seen():
-    bundles = {s: load_skill(s, cell=CELL.name) for s in CELL.skills}
+    bundles = load_skills(CELL)
     driver = load_driver(CELL)
     try:
         motion = MotionPath(CELL.robot, driver)

@@ -20,7 +20,7 @@ from skillcell.execution.collision import CollisionModel
 from skillcell.execution.motion import MotionPath
 from skillcell.planning.online import solve_online
 from skillcell.planning.problems import draw_problem
-from skillcell.plugins import load_driver, load_planner, load_skill
+from skillcell.plugins import load_driver, load_planner, load_skills
 
 
 class Timed(CollisionModel):
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(2000):
         model.hit(home, cell.robot.gripper_max)
     print(f"one configuration: {(time.perf_counter() - t0) / 2000 * 1e6:.1f} us")
-    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    bundles = load_skills(cell)
     gtn = load_planner(cell, "online", bundles).load(args.gtn)
     driver = load_driver(cell)
     try:

@@ -25,7 +25,7 @@ from skillcell.config import load_cell
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.executors import Executor, ProcessExecutor, RayExecutor
 from skillcell.planning.problems import generate_problems
-from skillcell.plugins import load_driver, load_skill
+from skillcell.plugins import load_driver, load_skills
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ray-address", help="an existing cluster instead of a local instance")
     args = ap.parse_args(argv)
     cell = load_cell(args.cell)
-    bundles = {s: load_skill(s, cell=cell.name) for s in cell.skills}
+    bundles = load_skills(cell)
     driver = load_driver(cell)
     try:
         problems = generate_problems(cell, "training", args.problems, args.seed, driver)
