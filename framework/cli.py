@@ -190,19 +190,19 @@ def _skill_learn(args: argparse.Namespace) -> int:
         print(f"  {bundle.name}: {bundle.provenance['demonstrations']} demonstrations, learned in "
               f"{ms:.1f} ms -> {path}", flush=True)
 
-    symmetry = args.ee_symmetry
+    symmetry, components = args.ee_symmetry, None
     if args.cell is not None:
         from skillcell.demonstrations import read_meta
 
         cell = _load(str(args.cell))
-        symmetry = symmetry or cell.robot.ee_symmetry
+        symmetry, components = symmetry or cell.robot.ee_symmetry, cell.precondition_components()
         for r in args.recordings:
             recorded = read_meta(r)["cell"]
             if recorded != cell.name:
                 raise SkillcellError(f"recorded in cell {recorded!r}, not {cell.name!r} of {args.cell}",
                                      path=r)
     written = learn_recordings(args.recordings, args.out, skills=args.skills, ee_symmetry=symmetry or 1,
-                               seed=args.seed, progress=progress)
+                               seed=args.seed, precondition_components=components, progress=progress)
     print(f"{len(written)} skill bundles in {args.out} ({time.perf_counter() - t0:.1f} s)")
     return 0
 
@@ -736,7 +736,8 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
         from skillcell.skills.bundle import load_bundle
         from skillcell.skills.library import learn_recordings
         recording = args.recording or recording_of(path, cell.name)
-        learned = learn_recordings([recording], out / "skills", ee_symmetry=cell.robot.ee_symmetry)
+        learned = learn_recordings([recording], out / "skills", ee_symmetry=cell.robot.ee_symmetry,
+                                   precondition_components=cell.precondition_components())
         bundles = {b.name: load_bundle(b) for b in learned}
         missing = [s for s in cell.skills if s not in bundles]
         if missing:

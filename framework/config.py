@@ -191,6 +191,7 @@ class Skill:
     description: str = ""
     demo: dict[str, Any] | None = None   # the teleoperator's script, as validated; never learned from
     setups: tuple[DemoSetup, ...] = (DemoSetup(),)   # the script's random starts, used in turn
+    precondition_components: int | None = None   # None: as many as the BIC prefers
 
     def setup(self, k: int) -> DemoSetup:
         """The setup of demonstration ``k`` (the setups in turn)."""
@@ -301,6 +302,11 @@ class Cell:
     teleop: TeleopConfig
     problems: ProblemSpace | None = None
     planner: PlannerConfig = PlannerConfig()
+
+    def precondition_components(self) -> dict[str, int]:
+        """skill -> the components its config gives its precondition model (where it gives any)."""
+        return {n: s.precondition_components for n, s in self.skills.items()
+                if s.precondition_components is not None}
 
     def skill(self, name: str) -> Skill:
         try:
@@ -544,7 +550,7 @@ class _Builder:
                 setups = tuple(self.setup(raw, objects, regions, names, s["name"], g)
                                for raw, g in self.setup_fields(s["demo"], f"{f}/demo"))
             skill = Skill(s["name"], tuple(s["objects"]), tuple(free), s.get("description", ""),
-                          s.get("demo"), setups)
+                          s.get("demo"), setups, s.get("precondition", {}).get("components"))
             if skill.demo is not None:
                 self.demo(skill, objects, regions, names, f"{f}/demo")
             skills[skill.name] = skill

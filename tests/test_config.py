@@ -169,6 +169,8 @@ BROKEN = [
      ["expected a name no other fixture or object has"]),
     ("object-named-like-a-fixture", _duplicate_object("platform"), "/objects/1/name", "platform",
      ["expected a name no other fixture or object has"]),
+    ("no-precondition-components", _in_skill("Reset", "/precondition", {"components": 0}),
+     "/skills/{Reset}/precondition/components", 0, ["expected a number >= 1", "Gaussian components"]),
     ("duplicate-skill-name", _set("/skills/1/name", "Pi_St"), "/skills/1/name", "Pi_St",
      ["expected a skill name used once"]),
     ("region-range-reversed", _set("/regions/platform/x", [0.64, 0.36]), "/regions/platform/x", [0.64, 0.36],

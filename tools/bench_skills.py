@@ -63,7 +63,8 @@ def bench_skill(cell_path: str, recording: str, name: str, trials: int, verbose:
     """Learn one skill's bundle and run it on ``trials`` new starts; its row of the table."""
     cell, driver, motion, operator = _rig(cell_path)
     demos = read_demonstrations(recording, skill=name)
-    bundle = learn_skill(demos, ee_symmetry=cell.robot.ee_symmetry, seed=0)
+    bundle = learn_skill(demos, ee_symmetry=cell.robot.ee_symmetry, seed=0,
+                         precondition_components=cell.skill(name).precondition_components)
     discarded = read_meta(recording)["discarded"].get(name, {})
     failed = sum(n for reason, n in discarded.items() if not reason.startswith(NOT_THE_SKILL))
     ok, failures, errors, tried, log = 0, {}, [], 0, []

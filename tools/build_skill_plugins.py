@@ -56,7 +56,8 @@ def build(cell_path: Path) -> list[str]:
         ms = 1e3 * sum(bundle.provenance["learning_s"].values())
         print(f"  {bundle.name:12s} learned in {ms:5.1f} ms -> {path.relative_to(ROOT)}", flush=True)
 
-    learn_recordings([recording], package, ee_symmetry=cell.robot.ee_symmetry, seed=SEED, progress=progress)
+    learn_recordings([recording], package, ee_symmetry=cell.robot.ee_symmetry, seed=SEED,
+                     precondition_components=cell.precondition_components(), progress=progress)
     print(f"{cell.name}: {len(cell.skills)} bundles in {time.perf_counter() - t0:.1f} s")
     module = f"skillcell_plugins.skills.{package_name(cell.name)}"
     return [f'"{cell.name}.{s}" = "{module}:{s}"' for s in cell.skills]

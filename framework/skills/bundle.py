@@ -195,15 +195,18 @@ def _free_ranges(demos: Sequence[Demonstration]) -> tuple[FreeRange, ...]:
 
 
 def learn_skill(demos: Sequence[Demonstration], *, recordings: Sequence[Mapping[str, Any]] = (),
-                ee_symmetry: int = 1, n_components: int = DEFAULT_COMPONENTS, seed: int = 0) -> SkillBundle:
+                ee_symmetry: int = 1, n_components: int = DEFAULT_COMPONENTS,
+                precondition_components: int | None = None, seed: int = 0) -> SkillBundle:
     """Learn the bundle of one skill from its demonstrations (at least three); ``recordings``
-    (file name, sha256, ...) go into the provenance."""
+    (file name, sha256, ...) go into the provenance. ``precondition_components``: see
+    :func:`~skillcell.skills.conditions.learn_precondition`."""
     if ee_symmetry < 1:
         raise SkillcellError(f"the end effector's symmetry must be at least 1, got {ee_symmetry}")
     t0 = time.perf_counter()   # learn_trajectory refuses too few demonstrations, naming the skill
     trajectory = learn_trajectory(demos, n_components=n_components, ee_symmetry=ee_symmetry, seed=seed)
     t1 = time.perf_counter()
-    precondition = learn_precondition(demos, ee_symmetry=ee_symmetry, seed=seed)
+    precondition = learn_precondition(demos, n_components=precondition_components,
+                                      ee_symmetry=ee_symmetry, seed=seed)
     t2 = time.perf_counter()
     effect = learn_effect(demos, ee_symmetry=ee_symmetry, seed=seed)
     t3 = time.perf_counter()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 from skillcell.demonstrations import read_demonstrations, read_meta
@@ -20,9 +20,12 @@ def recording_provenance(path: Path) -> dict:
 
 def learn_recordings(recordings: Sequence[str | Path], out: str | Path, *,
                      skills: Sequence[str] | None = None, ee_symmetry: int = 1, seed: int = 0,
+                     precondition_components: Mapping[str, int] | None = None,
                      progress: Callable[[SkillBundle, Path], None] | None = None) -> list[Path]:
     """Learn a bundle for every skill demonstrated in ``recordings`` (all of one cell), or only
-    ``skills``, and write each to ``out/<skill>/``; ``progress(bundle, path)`` after each."""
+    ``skills``, and write each to ``out/<skill>/``; ``progress(bundle, path)`` after each.
+    ``precondition_components``: skill -> its precondition's components, where the cell config
+    gives them (:meth:`~skillcell.config.Cell.precondition_components`)."""
     paths = [Path(p) for p in recordings]
     if not paths:
         raise SkillcellError("no recordings given")
@@ -41,7 +44,8 @@ def learn_recordings(recordings: Sequence[str | Path], out: str | Path, *,
     written = []
     for name in wanted:
         bundle = learn_skill([d for d in demos if d.skill == name], recordings=provenance,
-                             ee_symmetry=ee_symmetry, seed=seed)
+                             ee_symmetry=ee_symmetry, seed=seed,
+                             precondition_components=(precondition_components or {}).get(name))
         path = bundle.save(Path(out) / name)
         written.append(path)
         if progress is not None:
