@@ -123,7 +123,7 @@ skills:
       count: 24
       start: {letter_L: {region: [platform, box_middle], stance: standing}}
       steps:
-        - {move: {grasp: [letter_L, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
+        - {move: {grasp: [letter_L, top], offset: [0, 0, 0.10]}, gripper: 0.05, duration: 1.6}
         - {move: {grasp: [letter_L, top]}, duration: 1.0}
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.12}, duration: 1.0}
@@ -151,7 +151,7 @@ skills:
       count: 24
       start: {letter_L: {region: [platform, box_middle], stance: lying}}
       steps:
-        - {move: {grasp: [letter_L, flat], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
+        - {move: {grasp: [letter_L, flat], offset: [0, 0, 0.10]}, gripper: 0.05, duration: 1.6}
         - {move: {grasp: [letter_L, flat]}, duration: 1.0}
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.12}, duration: 1.0}
@@ -224,7 +224,7 @@ skills:
         - {move: {carry: {object: letter_L, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
         - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_L, position: target, height: 0.004}}, duration: 0.8}
-        - {gripper: open, duration: 0.6}
+        - {gripper: 0.05, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
       expect: {letter_L: {held: false, stance: standing, position: target}}
 
@@ -240,7 +240,7 @@ skills:
         - {move: {carry: {object: letter_L, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
         - {move: {carry: {object: letter_L, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_L, position: target, height: 0.004}}, duration: 0.8}
-        - {gripper: open, duration: 0.6}
+        - {gripper: 0.05, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
       expect: {letter_L: {held: false, stance: lying, position: target}}
 
@@ -251,7 +251,7 @@ skills:
       count: 24
       start: {letter_C: {region: [platform, box_middle], stance: standing}}
       steps:
-        - {move: {grasp: [letter_C, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
+        - {move: {grasp: [letter_C, top], offset: [0, 0, 0.10]}, gripper: 0.05, duration: 1.6}
         - {move: {grasp: [letter_C, top]}, duration: 1.0}
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.12}, duration: 1.0}
@@ -352,7 +352,7 @@ skills:
         - {move: {carry: {object: letter_C, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
         - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_C, position: target, height: 0.004}}, duration: 0.8}
-        - {gripper: open, duration: 0.6}
+        - {gripper: 0.05, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
       expect: {letter_C: {held: false, stance: standing, position: target}}
 
@@ -368,7 +368,7 @@ skills:
         - {move: {carry: {object: letter_C, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
         - {move: {carry: {object: letter_C, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_C, position: target, height: 0.004}}, duration: 0.8}
-        - {gripper: open, duration: 0.6}
+        - {gripper: 0.05, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
       expect: {letter_C: {held: false, stance: lying, position: target}}
 
@@ -379,7 +379,7 @@ skills:
       count: 24
       start: {letter_J: {region: [platform, box_middle], stance: standing}}
       steps:
-        - {move: {grasp: [letter_J, top], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
+        - {move: {grasp: [letter_J, top], offset: [0, 0, 0.10]}, gripper: 0.05, duration: 1.6}
         - {move: {grasp: [letter_J, top]}, duration: 1.0}
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.12}, duration: 1.0}
@@ -407,7 +407,7 @@ skills:
       count: 24
       start: {letter_J: {region: [platform, box_middle], stance: lying}}
       steps:
-        - {move: {grasp: [letter_J, flat], offset: [0, 0, 0.10]}, gripper: open, duration: 1.6}
+        - {move: {grasp: [letter_J, flat], offset: [0, 0, 0.10]}, gripper: 0.05, duration: 1.6}
         - {move: {grasp: [letter_J, flat]}, duration: 1.0}
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.12}, duration: 1.0}
@@ -480,7 +480,7 @@ skills:
         - {move: {carry: {object: letter_J, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
         - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_J, position: target, height: 0.004}}, duration: 0.8}
-        - {gripper: open, duration: 0.6}
+        - {gripper: 0.05, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
       expect: {letter_J: {held: false, stance: standing, position: target}}
 
@@ -496,7 +496,7 @@ skills:
         - {move: {carry: {object: letter_J, position: target, height: 0.12}}, duration: 1.8}   # above standing letters
         - {move: {carry: {object: letter_J, position: target, height: 0.04}}, duration: 0.8}
         - {move: {carry: {object: letter_J, position: target, height: 0.004}}, duration: 0.8}
-        - {gripper: open, duration: 0.6}
+        - {gripper: 0.05, duration: 0.6}
         - {move: {retreat: 0.10}, duration: 1.0}
       expect: {letter_J: {held: false, stance: lying, position: target}}
 
@@ -531,8 +531,9 @@ skills:
   - name: Reset
     description: send the arm home
     objects: []
+    precondition: {components: 3}   # its starts, after 13 skills, would be split too thin
     demo:
-      count: 90
+      count: 180
       setups: preceding   # from wherever each skill that can precede it leaves the arm
       steps:   # up first: beside a letter just stood up on the box, going home straight sweeps it off
         - {move: {lift: 0.10}, gripper: open, duration: 0.8}

@@ -178,7 +178,8 @@ def test_every_skill_of_every_shipped_cell_is_an_installed_plugin():
 def test_the_shipped_bundles_are_what_the_recordings_rebuild(cell_name, tmp_path):
     cell = load_cell(ROOT / "cells" / f"{cell_name}.yaml")
     recording = ROOT / "cells" / "demos" / f"{cell.name}.mcap"
-    learn_recordings([recording], tmp_path, ee_symmetry=cell.robot.ee_symmetry, seed=0)
+    learn_recordings([recording], tmp_path, ee_symmetry=cell.robot.ee_symmetry, seed=0,
+                     precondition_components=cell.precondition_components())
     for skill in cell.skills:
         shipped = load_skill(skill, cell=cell.name)
         rebuilt = load_bundle(tmp_path / skill)
