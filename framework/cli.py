@@ -454,6 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "separated: hb-lfd (the hybrid search online), hb-mp (the search "
                             "over RRT-Connect skills in a simulated copy), mlp, npi (learned "
                             "policies); hb-mp, mlp and npi need the baselines extra; default none")
+    bench.add_argument("--hb-lfd-expansions", type=_positive_int, default=200, metavar="N",
+                       help="Hb-lfd's budget: states expanded per problem, shared by its "
+                            "searches (default 200; no time limit, so a run repeats)")
     bench.add_argument("--hb-mp-expansions", type=int, default=40, metavar="N",
                        help="Hb-mp's budget: states expanded per search (default 40)")
     bench.add_argument("--completion", type=float, metavar="S",
@@ -751,6 +754,7 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
                          time_limit=args.time_limit,
                          progress=not args.quiet, baselines=args.baselines,
                          completion=args.completion, hb_mp_expansions=args.hb_mp_expansions,
+                         hb_lfd_expansions=args.hb_lfd_expansions,
                          extra={"skills_from": args.skills, "t_skills_s": t_skills})
 
 

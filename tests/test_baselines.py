@@ -1,7 +1,8 @@
 """The baselines beside the GTN (issue 17) on Task-1's shipped skill bundles and the emulated arm
 (PyBullet DIRECT): Hb-lfd online solves validation problems physically, planning again from the
-observed state, and reports its planning time; a time limit too small fails with its reason; the
-benchmark's report, its table and the bench summary carry it, and the schemas accept it."""
+observed state, and reports its planning time; under a budget of expanded states it repeats
+exactly; a budget too small fails with its reason; the benchmark's report, its table and the
+bench summary carry it, and the schemas accept it."""
 
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from skillcell.state import CellState
 ROOT = Path(__file__).resolve().parents[1]
 CELL = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
 LETTER = CELL.objects["letter"]
+BUDGET = baselines.Budget(expansions=baselines.EXPANSIONS)
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +42,7 @@ def test_hb_lfd_solves_a_validation_problem_physically_and_times_its_planning(ri
     bundles, motion = rig
     search = load_planner(CELL, "search", bundles, seed=0)   # the cell's hybrid search plugin
     problem = draw_problem(CELL, "validation", index, 7, motion.driver)
-    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, 5.0)
+    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, BUDGET)
     assert episode.success, episode.reason
     home = motion.kinematics.fk(np.asarray(CELL.robot.home, float))
     assert not goal_reached(CELL, motion.driver.state(), problem.goal, home)   # physically there
@@ -66,7 +68,7 @@ def test_a_letter_knocked_over_is_seen_and_solved_by_planning_again(rig):
             motion.driver.move_object("letter", rest_pose(LETTER, where, "lying", 0.5))
             knocked.append(cycle)
 
-    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, 5.0,
+    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, BUDGET,
                                           on_cycle=fault)
     assert knocked, "the fault was not injected"
     assert episode.success, (episode.reason, episode.skills)
@@ -77,21 +79,38 @@ def test_a_letter_knocked_over_is_seen_and_solved_by_planning_again(rig):
     assert "left the plan: Reset departed" in "\n".join(explain_search(first))
 
 
-def test_a_time_limit_too_small_is_a_failure_with_its_reason(rig):
+def test_a_budget_too_small_is_a_failure_with_its_reason(rig):
     bundles, motion = rig
     search = load_planner(CELL, "search", bundles, seed=0)
     problem = draw_problem(CELL, "validation", 0, 7, motion.driver)
-    episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, 1e-4)
-    assert not episode.success and not episode.skills
-    assert "time limit of 0.0001 s" in episode.reason and "<start>" in episode.reason
-    assert episode.decisions[0]["plan"] is None
-    assert "no plan" in explain_search(episode.decisions[0])[0]
+    for budget, why in [(baselines.Budget(expansions=1), "budget of 1 expanded states"),
+                        (baselines.Budget(seconds=1e-4), "time limit of 0.0001 s")]:
+        episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, budget)
+        assert not episode.success and not episode.skills
+        assert why in episode.reason and "<start>" in episode.reason
+        assert episode.decisions[0]["plan"] is None
+        assert "no plan" in explain_search(episode.decisions[0])[0]
 
 
-def test_the_time_limit_is_a_hundred_gtn_planning_times_at_least_the_floor():
-    assert baselines.time_limit([0.02, 0.03, 0.025]) == pytest.approx(2.5)
-    assert baselines.time_limit([0.001]) == baselines.FLOOR_S
-    assert baselines.time_limit([]) == baselines.FLOOR_S
+def test_hb_lfd_under_a_budget_of_states_repeats_exactly(rig):
+    bundles, motion = rig
+    runs = []
+    for _ in range(2):   # a search of its own each time, as each worker has
+        search = load_planner(CELL, "search", bundles, seed=0)
+        problem = draw_problem(CELL, "validation", 3, 7, motion.driver)
+        episode = baselines.solve_with_search(CELL, search, bundles, motion, problem, BUDGET,
+                                              seed=3)
+        runs.append((episode, motion.driver.state().objects["letter"]))
+    (first, letter), (again, letter_again) = runs
+    assert first.success, first.reason
+    assert first.skills == again.skills
+    keep = ("node", "budget_expansions", "budget_s", "plan", "expanded", "executed", "left_plan")
+    assert [{k: d[k] for k in keep} for d in first.decisions] == \
+        [{k: d[k] for k in keep} for d in again.decisions]
+    assert first.decisions[0]["budget_expansions"] == baselines.EXPANSIONS
+    assert first.decisions[0]["budget_s"] is None
+    np.testing.assert_array_equal(letter, letter_again)
+    assert "budget left 200 states" in explain_search(first.decisions[0])[0]
 
 
 def test_a_departure_from_the_prediction_names_the_object():
@@ -107,7 +126,8 @@ def test_a_departure_from_the_prediction_names_the_object():
 def _report() -> dict:
     """A task report with an Hb-lfd section, of the shapes ``benchmark.run`` writes."""
     stats = {"median": 0.02, "p99": 0.03, "max": 0.03}
-    hb = {"planner": "hybrid search online", "time_limit_s": 2.0, "time_limit_rule": "100 x",
+    hb = {"planner": "hybrid search online", "budget_expansions": 200,
+          "budget_rule": "200 expanded states per problem", "budget_in_gtn_planning_times": 90.0,
           "validation": 2, "success_rate": 0.5, "planning_ratio_to_gtn": 15.0, "solved_by_both": 1,
           "t_V_s": {"planning": {"median": 0.3, "p99": 0.4, "max": 0.4},
                     "with_execution": {"median": 20.0, "p99": 21.0, "max": 21.0}},
@@ -128,7 +148,7 @@ def test_the_report_and_table_carry_hb_lfd_beside_the_gtn():
     text = benchmark.table(report)
     assert "Hb-lfd online: success" in text and "50 % of 2" in text
     assert "300.0 ms median (15 x GTN's, on the 1 both solved)" in text
-    assert "2.00 s per problem" in text
+    assert "200 expanded states per problem (about 90 x GTN's planning time)" in text
     assert "Hb-lfd failed: validation problem 1: no plan" in text
     bad = copy.deepcopy(report)
     bad["baselines"]["hb-lfd"]["success_rate"] = 2.0

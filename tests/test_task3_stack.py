@@ -16,7 +16,7 @@ from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import settle
 from skillcell.placement import rest_pose, resting_on, surface_height
 from skillcell.planning.admissible import refusal
-from skillcell.planning.baselines import solve_with_search
+from skillcell.planning.baselines import Budget, solve_with_search
 from skillcell.planning.problems import Problem, generate_problems, goal_reached
 from skillcell.plugins import load_driver, load_planner, load_skills
 
@@ -46,7 +46,8 @@ def test_a_stack_of_three_is_reached_and_a_letter_pulled_from_under_another_is_s
         motion = MotionPath(CELL.robot, driver)
         problem = _stack_problem(driver)
         search = load_planner(CELL, "search", bundles, seed=0)
-        episode = solve_with_search(CELL, search, bundles, motion, problem, 120.0)
+        episode = solve_with_search(CELL, search, bundles, motion, problem,
+                                    Budget(seconds=120.0))
         assert episode.success, (episode.reason, episode.skills)
         planned = [s["skill"] for d in episode.decisions for s in (d["plan"] or [])]
         last_put = {o: max(i for i, s in enumerate(planned) if s.startswith("Tr_") and

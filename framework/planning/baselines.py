@@ -6,8 +6,9 @@ and its plan is executed skill by skill on the arm the way the GTN's loop execut
 the plan's next skills looked ahead, the learned skill run); it plans again from the observed
 state when a skill cannot be done (refused, unreachable, not startable), when a skill's outcome
 departs from its prediction (an object off the predicted pose by the goal test's tolerances),
-or when the plan ends short of the goal. All searches of one problem share one time limit:
-``RATIO`` times the GTN's median planning time per problem in the same run, at least ``FLOOR_S``.
+or when the plan ends short of the goal. All searches of one problem share one budget of
+``EXPANSIONS`` expanded states (:class:`Budget`), so that the same seed gives the same episodes
+on a busy machine as on an idle one.
 
 **MLP and NPI** (learned policies, :mod:`skillcell.planning.policy`, which needs PyTorch): at each
 step the policy picks the next skill and its free values from the observed state (and, the NPI,
@@ -53,8 +54,7 @@ NO_OMPL = ("the Hb-mp baseline needs OMPL: pip install 'skillcell[baselines]' (i
            "pip install -e '.[baselines]')")
 NO_TORCH = ("the MLP and NPI baselines need PyTorch: pip install 'skillcell[baselines]' (in a "
             "checkout: pip install -e '.[baselines]')")
-RATIO = 100.0     # the time limit per problem, in GTN planning times (BENCHMARK.md)
-FLOOR_S = 1.0     # s: the least time limit per problem, whatever the GTN takes
+EXPANSIONS = 200  # Hb-lfd's expanded states per problem by default (README, "Baselines")
 SEARCHES = 5      # searches per problem at most: the first and four re-plans
 ALTERNATIVES = 3  # a policy's runners-up kept in its decision record
 
@@ -69,44 +69,67 @@ def require(baselines: Sequence[str]) -> None:
         raise SkillcellError(f"{HB_MP}: {NO_OMPL}")
 
 
-def time_limit(gtn_planning_s: Sequence[float]) -> float:
-    """The time limit (s) per problem for Hb-lfd: ``RATIO`` times the median of the GTN's
-    planning times per problem ``gtn_planning_s`` (s), at least ``FLOOR_S``."""
-    median = float(np.median(gtn_planning_s)) if len(gtn_planning_s) else 0.0
-    return max(FLOOR_S, RATIO * median)
+@dataclass(frozen=True)
+class Budget:
+    """What the searches of one problem may spend together: ``expansions`` expanded states and
+    ``seconds`` of planning, either None for no bound of that kind (not both)."""
+
+    expansions: int | None = None
+    seconds: float | None = None
+
+    def __post_init__(self) -> None:
+        assert self.expansions is not None or self.seconds is not None, "a budget bounds something"
+
+    def left(self, expanded: int, seconds: float) -> dict[str, Any]:
+        """What is left after ``expanded`` states and ``seconds`` s, as the search's keyword
+        arguments ``expansions`` and ``time_limit`` (only the bounds there are)."""
+        return {**({"expansions": self.expansions - expanded}
+                   if self.expansions is not None else {}),
+                **({"time_limit": self.seconds - seconds} if self.seconds is not None else {})}
+
+    def spent(self, left: Mapping[str, Any]) -> str | None:
+        """Why nothing is ``left``, if it is so: which bound is used up."""
+        if left.get("expansions", 1) <= 0:
+            return f"the budget of {self.expansions} expanded states is used up"
+        if left.get("time_limit", 1) <= 0:
+            return f"the time limit of {self.seconds:.3g} s is used up"
+        return None
 
 
 def solve_with_search(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle],
-                      motion: MotionPath, problem: Problem, limit: float, *, seed: int = 0,
+                      motion: MotionPath, problem: Problem, budget: Budget, *, seed: int = 0,
                       searches: int = SEARCHES, max_steps: int = online.MAX_STEPS,
                       on_cycle: Callable[[str, int], None] | None = None) -> Episode:
     """Put the cell in ``problem``'s initial state and solve it with ``search`` (an object with
-    ``solve(state, goal, seed=, time_limit=) -> Plan``, raising ``NoPlan``), planning again from
-    the observed state as the module says, at most ``searches`` times and ``max_steps`` skills,
-    all searches within ``limit`` s; ``on_cycle(skill, cycle)`` after every control cycle (as
-    for :func:`~skillcell.planning.online.pursue`). ``planning_s`` is the searches' time; each
-    search is one decision record (``planner`` ``hb-lfd``: where it started, its budget, the
-    plan and its effort or why there was none, the skills executed and why the plan was left)."""
+    ``solve(state, goal, seed=, expansions=, time_limit=) -> Plan``, raising ``NoPlan``),
+    planning again from the observed state as the module says, at most ``searches`` times and
+    ``max_steps`` skills, all searches within ``budget``; ``on_cycle(skill, cycle)`` after every
+    control cycle (as for :func:`~skillcell.planning.online.pursue`). ``planning_s`` is the
+    searches' time; each search is one decision record (``planner`` ``hb-lfd``: where it
+    started, what was left of the budget, the plan and its effort or why there was none, the
+    skills executed and why the plan was left)."""
     t0 = time.perf_counter()
     motion.driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
     settle(motion)
     episode = Episode(problem, False, None)
-    search_on(cell, search, bundles, motion, episode, START, limit, seed=seed, searches=searches,
-              max_steps=max_steps, on_cycle=on_cycle)
+    search_on(cell, search, bundles, motion, episode, START, budget, seed=seed,
+              searches=searches, max_steps=max_steps, on_cycle=on_cycle)
     episode.total_s = time.perf_counter() - t0
     return episode
 
 
 def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-              episode: Episode, node: str, limit: float, *, seed: int = 0,
+              episode: Episode, node: str, budget: Budget, *, seed: int = 0,
               searches: int = SEARCHES, max_steps: int = online.MAX_STEPS,
               on_cycle: Callable[[str, int], None] | None = None) -> None:
     """Go on with ``episode`` from the arm's current state (after skill ``node``) by searching and
-    executing as :func:`solve_with_search` does, until ``episode.planning_s`` reaches ``limit``
-    s or ``episode.skills`` ``max_steps``; sets its outcome, appends its decision records."""
+    executing as :func:`solve_with_search` does, until the searches from here have spent
+    ``budget`` or ``episode.skills`` reaches ``max_steps``; sets its outcome, appends its
+    decision records."""
     problem = episode.problem
     state = motion.driver.state()
     home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
+    expanded, planning_before = 0, episode.planning_s
     for k in range(searches):
         missing = goal_reached(cell, state, problem.goal, home)
         if not missing:
@@ -115,23 +138,25 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
         if len(episode.skills) >= max_steps:
             episode.reason = f"no goal after {max_steps} skills ({'; '.join(missing)})"
             break
-        budget = limit - episode.planning_s
-        record: dict[str, Any] = {"planner": HB_LFD, "node": node, "budget_s": budget, "t_ms": 0.0,
-                                  "plan": None, "expanded": None, "no_plan": None, "executed": [],
+        left = budget.left(expanded, episode.planning_s - planning_before)
+        record: dict[str, Any] = {"planner": HB_LFD, "node": node,
+                                  "budget_expansions": left.get("expansions"),
+                                  "budget_s": left.get("time_limit"), "t_ms": 0.0, "plan": None,
+                                  "expanded": None, "no_plan": None, "executed": [],
                                   "left_plan": None}
         episode.decisions.append(record)
         if k:   # why the last plan was left, or that it ended short of the goal
             episode.decisions[-2]["left_plan"] = (episode.decisions[-2]["left_plan"]
                                                   or "the plan ended short of the goal: "
                                                   + "; ".join(missing))
-        if budget <= 0:
-            record["no_plan"] = f"the time limit of {limit:.3g} s is used up"
-            episode.reason = f"no plan from {node} (search {k + 1}): {record['no_plan']}"
+        spent = budget.spent(left)
+        if spent is not None:
+            record["no_plan"] = spent
+            episode.reason = f"no plan from {node} (search {k + 1}): {spent}"
             break
         t = time.perf_counter()
         try:
-            plan = search.solve(state, problem.goal, seed=seed + 1000 * problem.index + k,
-                                time_limit=budget)
+            plan = search.solve(state, problem.goal, seed=seed + 1000 * problem.index + k, **left)
         except NoPlan as e:
             seconds = time.perf_counter() - t
             episode.planning_s += seconds
@@ -139,12 +164,13 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
             episode.reason = f"no plan from {node} (search {k + 1}): {e.message}"
             break
         episode.planning_s += plan.seconds
+        expanded += plan.expanded
         record.update(t_ms=1e3 * plan.seconds, expanded=plan.expanded,
                       plan=[{"skill": s.skill, "free": {n: v.tolist() for n, v in s.free.items()}}
                             for s in plan.steps])
-        state, node, left = _execute(cell, bundles, motion, plan, state, node, episode,
-                                     max_steps, on_cycle)
-        record["left_plan"] = left
+        state, node, left_plan = _execute(cell, bundles, motion, plan, state, node, episode,
+                                          max_steps, on_cycle)
+        record["left_plan"] = left_plan
     else:
         missing = goal_reached(cell, state, problem.goal, home)
         episode.success = not missing

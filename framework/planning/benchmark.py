@@ -74,11 +74,12 @@ def _validate(job: tuple[int, int]) -> Episode:
     return solve_online(w["cell"], w["gtn"], w["bundles"], w["motion"], problem)
 
 
-def _init_hb_lfd(cell_path: str, bundles: Mapping[str, SkillBundle], limit: float,
+def _init_hb_lfd(cell_path: str, bundles: Mapping[str, SkillBundle], expansions: int,
                  seed: int) -> None:
     cell = load_cell(cell_path)
-    _WORKER.update(cell=cell, bundles=bundles, limit=limit, seed=seed,
-                   search=load_planner(cell, "search", bundles, time_limit=limit, seed=seed),
+    _WORKER.update(cell=cell, bundles=bundles, seed=seed,
+                   budget=baseline_planners.Budget(expansions=expansions),
+                   search=load_planner(cell, "search", bundles, seed=seed),
                    motion=MotionPath.for_cell(cell, load_driver(cell)))
 
 
@@ -87,7 +88,7 @@ def _solve_hb_lfd(job: tuple[int, int]) -> Episode:
     w = _WORKER
     problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
     return baseline_planners.solve_with_search(w["cell"], w["search"], w["bundles"], w["motion"],
-                                               problem, w["limit"], seed=w["seed"])
+                                               problem, w["budget"], seed=w["seed"])
 
 
 def _defer_hb_mp(cell_path: str, expansions: int) -> None:
@@ -132,6 +133,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         time_limit: float | None = None, progress: bool = True,
         extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = (),
         completion: float | None = None, hb_mp_expansions: int = EXPANSIONS,
+        hb_lfd_expansions: int = baseline_planners.EXPANSIONS,
         executor: Executor | None = None, resume: bool = False) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``).
     ``baselines`` (names in :data:`~skillcell.planning.baselines.BASELINES`) are run after the
@@ -139,6 +141,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     the planner plugin of its name, trained on the GTN's plans with ``seed``. With
     ``completion`` (s), the search takes over where the GTN stops, for at most that long per
     problem (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own.
+    Hb-lfd's searches of a problem share a budget of ``hb_lfd_expansions`` expanded states, and
     Hb-mp searches with a budget of ``hb_mp_expansions`` expanded states per search. The
     training search's budget per problem is ``expansions`` expanded states and ``time_limit`` s
     (either None for none): with the time limit off the dataset does not depend on the load.
@@ -173,11 +176,12 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         report["completion"] = _completion_report(episodes, completion)
     for baseline in baselines:
         if baseline == baseline_planners.HB_LFD:
-            limit = baseline_planners.time_limit(_solution_times(episodes))
-            work = Work(_init_hb_lfd, (str(cell.path), dict(bundles), limit, seed),
+            work = Work(_init_hb_lfd, (str(cell.path), dict(bundles), hb_lfd_expansions, seed),
                         _solve_hb_lfd, _close_worker)
-            runs = _run_jobs(cell, fan, baseline, work, validation, seed, {"time_limit": limit})
-            entry = _hb_lfd_report(runs, limit, episodes, _episodes_file(out, baseline, runs))
+            runs = _run_jobs(cell, fan, baseline, work, validation, seed,
+                             {"expansions": hb_lfd_expansions})
+            entry = _hb_lfd_report(runs, hb_lfd_expansions, dataset, episodes,
+                                   _episodes_file(out, baseline, runs))
         elif baseline == baseline_planners.HB_MP:
             work = Work(_defer_hb_mp, (str(cell.path), hb_mp_expansions), _solve_hb_mp, fresh=True)
             runs = _run_jobs(cell, fan, baseline, work, validation, seed,
@@ -360,24 +364,30 @@ def _solution_times(episodes: list[Episode]) -> list[float]:
     return [e.planning_s for e in episodes if e.success] or [e.planning_s for e in episodes]
 
 
-def _hb_lfd_report(runs: list[Episode], limit: float, gtn_episodes: list[Episode],
-                   episodes_file: str) -> dict[str, Any]:
-    """Hb-lfd online's part of the report: its time limit and rule, success, times, effort and
-    failures, and its planning time against the GTN's: the median ratio per problem, over the
-    problems both solved (``runs`` and ``gtn_episodes`` in the same problem order)."""
+def _hb_lfd_report(runs: list[Episode], expansions: int, dataset: Dataset,
+                   gtn_episodes: list[Episode], episodes_file: str) -> dict[str, Any]:
+    """Hb-lfd online's part of the report: its budget, what that is in GTN planning times in
+    this run, success, times, effort and failures, and its planning time against the GTN's: the
+    median ratio per problem, over the problems both solved (``runs`` and ``gtn_episodes`` in
+    the same problem order)."""
     searches = [e.decisions for e in runs]
     times = _solution_times(gtn_episodes)
     gtn_median = float(np.median(times)) if times else 0.0
-    both = [(b.planning_s, g.planning_s) for b, g in zip(runs, gtn_episodes, strict=True)
-            if b.success and g.success and g.planning_s > 0]
+    plans = [s.plan for s in dataset.solved if s.plan is not None]
+    state_s = (sum(p.seconds for p in plans) / sum(p.expanded for p in plans)
+               if plans and sum(p.expanded for p in plans) else None)
+    in_gtn = expansions * state_s / gtn_median if state_s and gtn_median > 0 else None
     return {
         "planner": "the hybrid search online, planning again from the observed state",
-        "time_limit_s": limit,
-        "time_limit_rule": (f"{baseline_planners.RATIO:g} x the GTN's median planning time per "
-                            f"problem it solved in this run ({1e3 * gtn_median:.1f} ms; of all "
-                            "if it solved none), at least "
-                            f"{baseline_planners.FLOOR_S:g} s; shared by a problem's searches "
-                            f"(at most {baseline_planners.SEARCHES})"),
+        "budget_expansions": expansions,
+        "budget_rule": (f"{expansions} expanded states per problem, shared by its searches (at "
+                        f"most {baseline_planners.SEARCHES}); no time limit, so the same seed "
+                        "gives the same episodes"
+                        + (f"; at the {1e3 * state_s:.1f} ms a state took in the training "
+                           f"searches, about {in_gtn:.0f} x the GTN's median planning time per "
+                           f"problem it solved ({1e3 * gtn_median:.1f} ms)"
+                           if in_gtn is not None else "")),
+        "budget_in_gtn_planning_times": in_gtn,
         "validation": len(runs),
         "success_rate": float(np.mean([e.success for e in runs])) if runs else 0.0,
         "t_V_s": {"planning": _stats([e.planning_s for e in runs]),
@@ -385,14 +395,28 @@ def _hb_lfd_report(runs: list[Episode], limit: float, gtn_episodes: list[Episode
                   "each": [{"problem": e.problem.index, "planning": e.planning_s,
                             "with_execution": e.total_s} for e in runs]},
         "searches": _stats([len(d) for d in searches]),
+        "search_ms": _stats([r["t_ms"] for d in searches for r in d]),
         "expanded": _stats([r["expanded"] for d in searches for r in d
                             if r["expanded"] is not None]),
-        "planning_ratio_to_gtn": float(np.median([b / g for b, g in both])) if both else None,
-        "solved_by_both": len(both),
+        "planning_ratio_to_gtn": _planning_ratio(runs, gtn_episodes),
+        "solved_by_both": len(_both(runs, gtn_episodes)),
         "episodes": episodes_file,
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in runs if not e.success],
     }
+
+
+def _both(runs: list[Episode], gtn_episodes: list[Episode]) -> list[tuple[float, float]]:
+    """The planning times (s) of a planner's ``runs`` and the GTN's on each problem both
+    solved (the GTN's above 0), in problem order."""
+    return [(b.planning_s, g.planning_s) for b, g in zip(runs, gtn_episodes, strict=True)
+            if b.success and g.success and g.planning_s > 0]
+
+
+def _planning_ratio(runs: list[Episode], gtn_episodes: list[Episode]) -> float | None:
+    """A planner's planning time over the GTN's, the median per problem both solved."""
+    both = _both(runs, gtn_episodes)
+    return float(np.median([b / g for b, g in both])) if both else None
 
 
 def _hb_mp_report(runs: list[Episode], expansions: int, gtn_episodes: list[Episode],
@@ -401,8 +425,6 @@ def _hb_mp_report(runs: list[Episode], expansions: int, gtn_episodes: list[Episo
     simulated, joint paths and RRT-Connect searches) and failures, and its planning time against
     the GTN's: the median ratio per problem over the problems both solved."""
     searches = [r for e in runs for r in e.decisions]
-    both = [(b.planning_s, g.planning_s) for b, g in zip(runs, gtn_episodes, strict=True)
-            if b.success and g.success and g.planning_s > 0]
 
     def effort(key: str) -> dict[str, float]:
         return _stats([r[key] for r in searches if r.get(key) is not None])
@@ -417,10 +439,11 @@ def _hb_mp_report(runs: list[Episode], expansions: int, gtn_episodes: list[Episo
                   "each": [{"problem": e.problem.index, "planning": e.planning_s,
                             "with_execution": e.total_s} for e in runs]},
         "searches": _stats([len(e.decisions) for e in runs]),
+        "search_ms": effort("t_ms"),
         "expanded": effort("expanded"), "simulated": effort("simulated"),
         "joint_paths": effort("joint_paths"), "rrt_connect": effort("rrt_connect"),
-        "planning_ratio_to_gtn": float(np.median([b / g for b, g in both])) if both else None,
-        "solved_by_both": len(both),
+        "planning_ratio_to_gtn": _planning_ratio(runs, gtn_episodes),
+        "solved_by_both": len(_both(runs, gtn_episodes)),
         "episodes": episodes_file,
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in runs if not e.success],
@@ -446,6 +469,8 @@ def _policy_report(name: str, training: Mapping[str, Any], t_l: float, model: st
         "success_rate": float(np.mean([e.success for e in runs])) if runs else 0.0,
         "t_E_ms": _stats(t_e),
         "decision_ratio_to_gtn": ratio,
+        "planning_ratio_to_gtn": _planning_ratio(runs, gtn_episodes),
+        "solved_by_both": len(_both(runs, gtn_episodes)),
         "t_V_s": {"planning": _stats([e.planning_s for e in runs]),
                   "with_execution": _stats([e.total_s for e in runs]),
                   "each": [{"problem": e.problem.index, "planning": e.planning_s,
@@ -502,8 +527,7 @@ def table(report: dict[str, Any]) -> str:
     if hb is not None:
         ratio = hb["planning_ratio_to_gtn"]
         rows += [
-            ("Hb-lfd online: time limit", f"{hb['time_limit_s']:.2f} s per problem",
-             "100 x GTN's solution time"),
+            ("Hb-lfd online: budget", hb_lfd_budget(hb), "100 x GTN's solution time"),
             ("Hb-lfd online: t_V, planning",
              f"{hb['t_V_s']['planning']['median'] * 1e3:.1f} ms median"
              + (f" ({ratio:.2g} x GTN's, on the {hb['solved_by_both']} both solved)"
@@ -549,6 +573,16 @@ def table(report: dict[str, Any]) -> str:
         lines.append(f"  no training plan: problem {f['problem']}: {f['reason']}")
     return "\n".join(lines)
 
+
+
+def hb_lfd_budget(hb: Mapping[str, Any]) -> str:
+    """Hb-lfd's budget per problem as a report gives it (before it was counted in expanded
+    states, a time limit)."""
+    if "budget_expansions" not in hb:
+        return f"{hb['time_limit_s']:.3g} s per problem"
+    ratio = hb.get("budget_in_gtn_planning_times")
+    return (f"{hb['budget_expansions']} expanded states per problem"
+            + (f" (about {ratio:.0f} x GTN's planning time)" if ratio is not None else ""))
 
 
 def latency_rows(report: Mapping[str, Any]) -> list[tuple[str, str, str]]:

@@ -19,7 +19,7 @@ from skillcell.config import Cell
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import settle
 from skillcell.planning import online
-from skillcell.planning.baselines import SEARCHES, search_on
+from skillcell.planning.baselines import SEARCHES, Budget, search_on
 from skillcell.planning.gtn import GTN, START
 from skillcell.planning.online import Episode
 from skillcell.planning.problems import Problem
@@ -45,7 +45,7 @@ def solve_completed(cell: Cell, gtn: GTN, search: Any, bundles: Mapping[str, Ski
         node = episode.skills[-1] if episode.skills else START
         episode.completion = {"after_skills": len(episode.skills), "node": node,
                               "gtn_reason": episode.reason}
-        search_on(cell, search, bundles, motion, episode, node, episode.planning_s + limit,
+        search_on(cell, search, bundles, motion, episode, node, Budget(seconds=limit),
                   seed=seed, searches=SEARCHES, max_steps=len(episode.skills) + online.MAX_STEPS,
                   on_cycle=on_cycle)
     episode.total_s = time.perf_counter() - t0

@@ -47,7 +47,10 @@ def explain_decision(d: dict[str, Any]) -> list[str]:
 def explain_search(d: dict[str, Any]) -> list[str]:
     """Lines explaining one search of a baseline
     (:func:`~skillcell.planning.baselines.solve_with_search`)."""
-    head = f"  {d['planner']} search from {d['node']} (budget {d['budget_s']:.3g} s)"
+    left = [f"{d['budget_expansions']} states" if d.get("budget_expansions") is not None else "",
+            f"{d['budget_s']:.3g} s" if d.get("budget_s") is not None else ""]
+    head = (f"  {d['planner']} search from {d['node']} (budget left "
+            f"{' and '.join(b for b in left if b)})")
     if d["plan"] is None:
         return [f"{head}: no plan: {d['no_plan']}  [{d['t_ms']:.1f} ms]"]
     plan = " ".join(s["skill"] for s in d["plan"])

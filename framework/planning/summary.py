@@ -282,8 +282,9 @@ def _hb_lfd(hb: Mapping[str, Any]) -> str:
     return (f"planning {_duration(t_v['planning']['median'])} per problem median"
             + (f" ({ratio:.2g} x the GTN's on the {hb['solved_by_both']} problems both "
                "solved)" if ratio is not None else "")
-            + f", {_duration(t_v['with_execution']['median'])} with execution; time "
-            f"limit {hb['time_limit_s']:.3g} s ({hb['time_limit_rule']})")
+            + f", {_duration(t_v['with_execution']['median'])} with execution; budget "
+            + (hb["budget_rule"] if "budget_rule" in hb else
+               f"a time limit of {hb['time_limit_s']:.3g} s ({hb['time_limit_rule']})"))
 
 
 def _policy(entry: Mapping[str, Any]) -> str:

@@ -1,8 +1,9 @@
 """The built-in planners (entry point group ``skillcell.planners``).
 
 A planner plugin is a callable ``factory(cell, bundles, **options)``. A search planner's factory
-gives an object with ``solve(state, goal, seed=, time_limit=) -> Plan`` (raising ``NoPlan``;
-the time limit in s, default the planner's); an online planner's gives an object with
+gives an object with ``solve(state, goal, seed=, expansions=, time_limit=) -> Plan`` (raising
+``NoPlan``; a budget of expanded states and a time limit in s, given neither the planner's own;
+Hb-lfd online passes only ``expansions``); an online planner's gives an object with
 ``learn(plans) -> model``, where the model has ``decide(node, state, goal) -> Decision``,
 ``save(path)`` and ``load(path)``; a learned policy's (the MLP and NPI baselines,
 :mod:`skillcell_plugins.planners.policies`) the same, its model's decision
