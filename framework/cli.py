@@ -449,11 +449,14 @@ def build_parser() -> argparse.ArgumentParser:
                             "the installed skill plugins")
     bench.add_argument("--recording", type=Path,
                        help="recording to learn from (default cells/demos/<cell>.mcap beside the config)")
-    bench.add_argument("--baselines", default="", metavar="NAMES",
-                       help="baselines run after the GTN on the same validation problems, comma "
-                            "separated: hb-lfd (the hybrid search online), hb-mp (the search "
-                            "over RRT-Connect skills in a simulated copy), mlp, npi (learned "
-                            "policies); hb-mp, mlp and npi need the baselines extra; default none")
+    bench.add_argument("--planners", metavar="NAMES",
+                       help="the planners run on the same validation problems and printed side "
+                            "by side, comma separated: gtn (always), hb-lfd (the hybrid search "
+                            "online), hb-mp (the search over RRT-Connect skills in a simulated "
+                            "copy), mlp, npi (learned policies); hb-mp, mlp and npi need the "
+                            "baselines extra; default every one installed")
+    bench.add_argument("--baselines", metavar="NAMES",
+                       help="deprecated: the same as --planners gtn,NAMES")
     bench.add_argument("--hb-lfd-expansions", type=_positive_int, default=200, metavar="N",
                        help="Hb-lfd's budget: states expanded per problem, shared by its "
                             "searches (default 200; no time limit, so a run repeats)")
@@ -685,13 +688,7 @@ def _bench(args: argparse.Namespace) -> int:
         given = " ".join(map(str, args.paths))
         raise SkillcellError(f"bench {args.task} takes no more arguments (given {given}); only "
                              "bench report DIR [REPORT ...] does")
-    from skillcell.planning.baselines import BASELINES, require
-    args.baselines = tuple(b.strip() for b in args.baselines.split(",") if b.strip())
-    unknown = [b for b in args.baselines if b not in BASELINES]
-    if unknown:
-        raise SkillcellError(f"--baselines: no baseline {', '.join(unknown)} (built: "
-                             f"{', '.join(BASELINES)})")
-    require(args.baselines)
+    _choose_planners(args)
     with _executor(args) as args.executor_used:
         if args.task == "all":
             return _bench_all(args)
@@ -701,6 +698,22 @@ def _bench(args: argparse.Namespace) -> int:
         print(benchmark.table(report))
         _say_nodes(args.executor_used)
     return 0
+
+
+def _choose_planners(args: argparse.Namespace) -> None:
+    """``args.planners`` from ``--planners`` or ``--baselines`` (said to be deprecated), and
+    ``args.baselines`` the planners but the GTN; says which ones a default leaves out."""
+    from skillcell.planning import comparison
+    if args.baselines is not None:
+        print("skillcell: warning: --baselines is deprecated: use --planners gtn,NAMES",
+              file=sys.stderr)
+    given = args.planners
+    args.planners = comparison.chosen(args.planners, args.baselines)
+    args.baselines = args.planners[1:]
+    left = [p for p in comparison.PLANNERS if p not in args.planners]
+    if given is None and left:
+        print(f"planners: {', '.join(args.planners)} (not installed: {', '.join(left)}; they "
+              "need the baselines extra)", flush=True)
 
 
 def _executor(args: argparse.Namespace):
@@ -726,12 +739,13 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
     """One task's benchmark (``out`` default runs/<cell>); returns its report."""
     from skillcell.config import load_cell
     from skillcell.planning import benchmark
+    from skillcell.planning.paper import PAPER
     from skillcell.plugins import load_skills
     from skillcell.shipped import cell_path, recording_of
     path = cell_path(task)
     cell = load_cell(path)
     out = out or Path("runs") / cell.name
-    train = args.train if args.train is not None else benchmark.PAPER.get(cell.name, (100,))[0]
+    train = args.train if args.train is not None else PAPER.get(cell.name, (100,))[0]
     print(f"{cell.name}: {train} training and {args.validation} validation problems "
           f"(seed {args.seed}); files in {out}/", flush=True)
     t0 = time.perf_counter()
@@ -774,7 +788,7 @@ def _bench_all(args: argparse.Namespace) -> int:
                "jobs": args.executor_used.workers, "executor": args.executor,
                "expansions": args.expansions, "time_limit": args.time_limit,
                "skills": args.skills,
-               **({"baselines": list(args.baselines)} if args.baselines else {}),
+               "planners": list(args.planners),
                **({"completion_s": args.completion} if args.completion is not None else {})}
 
     def one(task: str) -> dict:

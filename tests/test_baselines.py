@@ -7,6 +7,7 @@ bench summary carry it, and the schemas accept it."""
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 
 import numpy as np
@@ -146,9 +147,14 @@ def test_the_report_and_table_carry_hb_lfd_beside_the_gtn():
     report = _report()
     validate(report, "bench-report")
     text = benchmark.table(report)
-    assert "Hb-lfd online: success" in text and "50 % of 2" in text
-    assert "300.0 ms median (15 x GTN's, on the 1 both solved)" in text
-    assert "200 expanded states per problem (about 90 x GTN's planning time)" in text
+    lines = text.split("The planners on the same validation problems:\n")[1].splitlines()
+    cells = [re.split(" {2,}", line.strip()) for line in lines]
+    assert cells[0] == ["GTN", "Hb-lfd", "paper (Sec. VI-C)"]
+    rows = {c[0]: c[1:] for c in cells[2:]}
+    assert rows["success"] == ["100 % of 2", "50 % of 2", "GTN 100 %"]
+    assert rows["search budget"][:2] == ["–", "200 states/problem"]
+    assert rows["planning / GTN's (n both solved)"][:2] == ["1", "15 x (1)"]
+    assert rows["failed: no plan found"] == ["–", "1"]
     assert "Hb-lfd failed: validation problem 1: no plan" in text
     bad = copy.deepcopy(report)
     bad["baselines"]["hb-lfd"]["success_rate"] = 2.0
@@ -162,8 +168,8 @@ def test_the_bench_summary_lists_hb_lfd_beside_the_gtn(tmp_path):
     result = summary.combine([entry], {"baselines": ["hb-lfd"]})
     summary.save(result, tmp_path)   # checked against both schemas
     text = summary.markdown_table(summary.load([tmp_path / "report.json"]))
-    assert "Hb-lfd online 50 % of 2 (GTN 100 %)" in text
-    assert "(15 x the GTN's on the 1 problems both solved)" in text
+    assert "| success | 100 % of 2 | 50 % of 2 | GTN 100 % |" in text
+    assert "| planning / GTN's (n both solved) | 1 | 15 x (1) | searches about 100 x |" in text
     assert "- task1 (scrabble-task1): Hb-lfd: validation problem 1: no plan" in text
 
 

@@ -168,12 +168,13 @@ def test_the_report_table_and_summary_carry_hb_mp_beside_the_gtn(tmp_path):
               "success_rate": 1.0, "failures": [], "baselines": {HB_MP: entry}}
     validate(report, "bench-report")
     text = benchmark.table(report)
-    assert "Hb-mp: budget" in text and "40 expanded states per search" in text
-    assert "(1.2e+03 x GTN's, on the 1 both solved)" in text
+    assert "40 states/search" in text and "1.2e+03 x (1)" in text
+    assert "Hb-mp about 7 s a query" in text
     assert "Hb-mp failed: validation problem 1: no plan (search 1)" in text
     task = {"task": "task1", "cell": CELL.name, "status": "ok", "report": report, "seconds": 1.0,
             "paper": summary.paper_figures(CELL.name)}
     summary.save(summary.combine([task], {"baselines": [HB_MP]}), tmp_path)
     lines = summary.markdown_table(summary.load([tmp_path / "report.json"]))
-    assert "Hb-mp 50 % of 2 (GTN 100 %)" in lines
-    assert "budget 40 expanded states per search, 30 skills simulated per search" in lines
+    assert "| success | 100 % of 2 | 50 % of 2 | GTN 100 % |" in lines
+    assert "| search budget | – | 40 states/search | Hb-mp: a time limit of 100 x GTN's time |" \
+        in lines

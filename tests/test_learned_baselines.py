@@ -25,7 +25,7 @@ from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
 from skillcell.planning import baselines, benchmark, summary
 from skillcell.planning.dataset import generate
-from skillcell.planning.explain import explain_episodes, explain_policy
+from skillcell.planning.explain import explain_policy
 from skillcell.planning.gtn import END, START
 from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.plugins import PLANNERS, load, load_driver, load_skills
@@ -273,36 +273,6 @@ def test_the_policy_loop_stops_after_its_steps(bundles, motion):
     assert episode.reason == "no end after 1 skills" and episode.skills == ["Reset"]
 
 
-@pytest.mark.slow
-def test_a_short_bench_runs_mlp_and_npi_beside_the_gtn(policy_module, tmp_path, capsys):
-    out = tmp_path / "bench"
-    assert cli.main(["bench", "task1", "--train", "10", "--validation", "2", "--jobs", "1",
-                     "--seed", "1", "--skills", "plugins", "--baselines", "mlp,npi", "--out",
-                     str(out), "--quiet"]) == 0
-    printed = capsys.readouterr().out
-    report = json.loads((out / "report.json").read_text())
-    validate(report, "bench-report")
-    for kind in KINDS:
-        entry = report["baselines"][kind]
-        assert entry["validation"] == 2 and len(entry["t_V_s"]["each"]) == 2
-        assert entry["model"] == f"{kind}.zip" and entry["training"]["samples"] > 10
-        assert entry["t_L_s"] > 0 and entry["t_E_ms"]["median"] > 0
-        episodes = json.loads((out / f"{kind}-episodes.json").read_text())
-        assert [e["problem"]["index"] for e in episodes] == [0, 1]
-        assert [e["problem"]["goal"] for e in episodes] == [
-            e["problem"]["goal"] for e in json.loads((out / "episodes.json").read_text())]
-        assert all(d["planner"] == kind for e in episodes for d in e["decisions"])
-        failed = {e["problem"]["index"] for e in episodes if not e["success"]}
-        assert {f["problem"] for f in entry["failures"]} == failed
-        assert entry["success_rate"] == 1 - len(failed) / 2
-        label = baselines.NAMES[kind]
-        assert f"{label}: success" in printed and f"{label}: t_L, learning" in printed
-        assert f"  {kind}: <start> -> " in explain_episodes(out / f"{kind}-episodes.json")
-        policy_module.load_policy(out / f"{kind}.zip", CELL, kind)
-    text = summary.markdown_table(summary.load([out / "report.json"]))
-    assert "- task1 (scrabble-task1): MLP " in text and "- task1 (scrabble-task1): NPI " in text
-
-
 def _report() -> dict:
     """A task report with MLP and NPI sections, of the shapes ``benchmark.run`` writes."""
     stats = {"median": 0.02, "p99": 0.03, "max": 0.03}
@@ -332,17 +302,17 @@ def test_the_report_table_and_summary_carry_the_policies_beside_the_gtn(tmp_path
     report = _report()
     validate(report, "bench-report")
     text = benchmark.table(report)
-    assert "MLP: t_L, learning" in text and "6.5 s, 500 epochs (500 epochs; loss 0.00013)" in text
-    assert "MLP: success" in text and "50 % of 2" in text and "NPI: success" in text
-    assert "0.10 ms median (0.1 x GTN's)" in text
+    assert "6.5 s (500 epochs)" in text and "GTN 2.8 s; MLP 53 s, NPI 182 s" in text
+    assert "0.1 ms (pass)" in text and "MLP, NPI about 0.1 s" in text
     assert "MLP failed: validation problem 1: ended with the goal not met" in text
     assert "NPI failed" not in text
     entry = {"task": "task1", "cell": CELL.name, "status": "ok", "report": report,
              "seconds": 1.0, "paper": summary.paper_figures(CELL.name)}
     summary.save(summary.combine([entry], {"baselines": list(KINDS)}), tmp_path)
     table = summary.markdown_table(summary.load([tmp_path / "report.json"]))
-    assert "- task1 (scrabble-task1): MLP 50 % of 2 (GTN 100 %), learning 6.5 s" in table
-    assert "- task1 (scrabble-task1): NPI 100 % of 2 (GTN 100 %)" in table
+    assert ("| success | 100 % of 2 | 50 % of 2 | 100 % of 2 | GTN 100 %; MLP, NPI about 30 % |"
+            in table)
+    assert "| failed: ended off the goal | – | 1 | – |  |" in table
     assert "- task1 (scrabble-task1): MLP: validation problem 1: ended with" in table
     bad = copy.deepcopy(report)
     del bad["baselines"][baselines.NPI]["training"]["stopped"]
@@ -354,7 +324,8 @@ def test_without_torch_asking_for_mlp_or_npi_names_the_extra(monkeypatch, tmp_pa
     monkeypatch.setitem(sys.modules, "torch", None)   # import torch now fails
     for name in ("skillcell.planning.policy", "skillcell_plugins.planners.policies"):
         monkeypatch.delitem(sys.modules, name, raising=False)
-    assert cli.main(["bench", "task1", "--baselines", "hb-lfd,npi", "--out", str(tmp_path)]) == 2
+    assert cli.main(["bench", "task1", "--planners", "gtn,hb-lfd,npi", "--out",
+                     str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "npi: the MLP and NPI baselines need PyTorch" in err
     assert "pip install 'skillcell[baselines]'" in err and not (tmp_path / "plans.json").exists()

@@ -29,27 +29,19 @@ from skillcell.errors import SkillcellError
 from skillcell.execution.latency import PARTS
 from skillcell.execution.motion import MotionPath
 from skillcell.planning import baselines as baseline_planners
+from skillcell.planning import comparison
 from skillcell.planning.completion import solve_completed
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.executors import Executor, ProcessExecutor, Work
 from skillcell.planning.gtn import GTN
 from skillcell.planning.hb_mp import EXPANSIONS, solve_with_hb_mp
 from skillcell.planning.online import Episode, solve_online
+from skillcell.planning.paper import PAPER
 from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.planning.search import EXPANSIONS as SEARCH_EXPANSIONS
 from skillcell.planning.shards import Records, Shards, fan_out
 from skillcell.plugins import PLANNERS, load, load_driver, load_planner
 from skillcell.skills.bundle import SkillBundle
-
-PAPER = {   # BENCHMARK.md: Xi, t_D [h], |G|, t_L [s], t_V [s], t_E [s], success
-    "scrabble-task1": (100, 7.3, (12, 20, 28), 2.8, 5.8, 0.7, 1.00),
-    "scrabble-task2": (150, 18.1, (15, 27, 32), 7.8, 8.9, 0.8, 0.96),
-    "scrabble-task3": (500, 101, (29, 53, 256), 245, 19.5, 1.5, 0.95),
-    "assembly": (80, 2.5, (12, 19, 27), 1.3, 3.8, 0.3, 1.00),
-}
-
-PAPER_LEARNING = {   # BENCHMARK.md: the policies' learning time over the paper's four tasks
-    baseline_planners.MLP: "53 to 120 s", baseline_planners.NPI: "84 to 582 s"}
 
 _WORKER: dict[str, Any] = {}
 
@@ -171,7 +163,8 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     gtn.save(out / "gtn.json")
     episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, fan, completion)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
-    report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed)}
+    report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed),
+              "planners": [comparison.GTN, *baselines]}
     if completion is not None:
         report["completion"] = _completion_report(episodes, completion)
     for baseline in baselines:
@@ -398,25 +391,25 @@ def _hb_lfd_report(runs: list[Episode], expansions: int, dataset: Dataset,
         "search_ms": _stats([r["t_ms"] for d in searches for r in d]),
         "expanded": _stats([r["expanded"] for d in searches for r in d
                             if r["expanded"] is not None]),
-        "planning_ratio_to_gtn": _planning_ratio(runs, gtn_episodes),
-        "solved_by_both": len(_both(runs, gtn_episodes)),
+        **_ratios(runs, gtn_episodes),
         "episodes": episodes_file,
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in runs if not e.success],
     }
 
 
-def _both(runs: list[Episode], gtn_episodes: list[Episode]) -> list[tuple[float, float]]:
-    """The planning times (s) of a planner's ``runs`` and the GTN's on each problem both
-    solved (the GTN's above 0), in problem order."""
-    return [(b.planning_s, g.planning_s) for b, g in zip(runs, gtn_episodes, strict=True)
+def _ratios(runs: list[Episode], gtn_episodes: list[Episode]) -> dict[str, Any]:
+    """A planner's times over the GTN's, planning and with execution, each the median ratio per
+    problem over the problems both solved (``runs`` and ``gtn_episodes`` in problem order), and
+    how many those are."""
+    both = [(b, g) for b, g in zip(runs, gtn_episodes, strict=True)
             if b.success and g.success and g.planning_s > 0]
 
-
-def _planning_ratio(runs: list[Episode], gtn_episodes: list[Episode]) -> float | None:
-    """A planner's planning time over the GTN's, the median per problem both solved."""
-    both = _both(runs, gtn_episodes)
-    return float(np.median([b / g for b, g in both])) if both else None
+    def median(ratios: list[float]) -> float | None:
+        return float(np.median(ratios)) if ratios else None
+    return {"planning_ratio_to_gtn": median([b.planning_s / g.planning_s for b, g in both]),
+            "with_execution_ratio_to_gtn": median([b.total_s / g.total_s for b, g in both]),
+            "solved_by_both": len(both)}
 
 
 def _hb_mp_report(runs: list[Episode], expansions: int, gtn_episodes: list[Episode],
@@ -442,8 +435,7 @@ def _hb_mp_report(runs: list[Episode], expansions: int, gtn_episodes: list[Episo
         "search_ms": effort("t_ms"),
         "expanded": effort("expanded"), "simulated": effort("simulated"),
         "joint_paths": effort("joint_paths"), "rrt_connect": effort("rrt_connect"),
-        "planning_ratio_to_gtn": _planning_ratio(runs, gtn_episodes),
-        "solved_by_both": len(_both(runs, gtn_episodes)),
+        **_ratios(runs, gtn_episodes),
         "episodes": episodes_file,
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in runs if not e.success],
@@ -469,8 +461,7 @@ def _policy_report(name: str, training: Mapping[str, Any], t_l: float, model: st
         "success_rate": float(np.mean([e.success for e in runs])) if runs else 0.0,
         "t_E_ms": _stats(t_e),
         "decision_ratio_to_gtn": ratio,
-        "planning_ratio_to_gtn": _planning_ratio(runs, gtn_episodes),
-        "solved_by_both": len(_both(runs, gtn_episodes)),
+        **_ratios(runs, gtn_episodes),
         "t_V_s": {"planning": _stats([e.planning_s for e in runs]),
                   "with_execution": _stats([e.total_s for e in runs]),
                   "each": [{"problem": e.problem.index, "planning": e.planning_s,
@@ -483,7 +474,8 @@ def _policy_report(name: str, training: Mapping[str, Any], t_l: float, model: st
 
 
 def table(report: dict[str, Any]) -> str:
-    """The report as a table beside the paper's row for the same task."""
+    """The report as a table beside the paper's row for the same task, then the planners side
+    by side if baselines ran (:func:`~skillcell.planning.comparison.table`)."""
     xi, t_d, g, t_l, t_v, t_e, success = PAPER.get(report["cell"], (None,) * 7)
     gtn = report["gtn"]
     rows = []
@@ -523,37 +515,6 @@ def table(report: dict[str, Any]) -> str:
                      f"{100 * done['success_rate']:.0f} % of {report['validation']} (search in "
                      f"{done['used']}, solved {done['solved_by_search']}; "
                      f"{done['search_limit_s']:g} s each)", ""))
-    hb = report.get("baselines", {}).get(baseline_planners.HB_LFD)
-    if hb is not None:
-        ratio = hb["planning_ratio_to_gtn"]
-        rows += [
-            ("Hb-lfd online: budget", hb_lfd_budget(hb), "100 x GTN's solution time"),
-            ("Hb-lfd online: t_V, planning",
-             f"{hb['t_V_s']['planning']['median'] * 1e3:.1f} ms median"
-             + (f" ({ratio:.2g} x GTN's, on the {hb['solved_by_both']} both solved)"
-                if ratio is not None else ""), "about 100 x GTN's"),
-            ("Hb-lfd online: t_V, with execution",
-             f"{hb['t_V_s']['with_execution']['median']:.1f} s median", ""),
-            ("Hb-lfd online: success",
-             f"{100 * hb['success_rate']:.0f} % of {hb['validation']}", ""),
-        ]
-    mp = report.get("baselines", {}).get(baseline_planners.HB_MP)
-    if mp is not None:
-        ratio = mp["planning_ratio_to_gtn"]
-        rows += [
-            ("Hb-mp: budget", f"{mp['budget_expansions']} expanded states per search", ""),
-            ("Hb-mp: t_V, planning", f"{mp['t_V_s']['planning']['median']:.1f} s median"
-             + (f" ({ratio:.3g} x GTN's, on the {mp['solved_by_both']} both solved)"
-                if ratio is not None else ""), "about 100 x GTN's"),
-            ("Hb-mp: effort per search", f"{mp['expanded']['median']:.0f} states, "
-             f"{mp['simulated']['median']:.0f} skills simulated, "
-             f"{mp['rrt_connect']['median']:.0f} RRT-Connect searches (median)", ""),
-            ("Hb-mp: t_V, with execution",
-             f"{mp['t_V_s']['with_execution']['median']:.1f} s median", ""),
-            ("Hb-mp: success", f"{100 * mp['success_rate']:.0f} % of {mp['validation']}", ""),
-        ]
-    for name in baseline_planners.POLICIES:
-        rows += _policy_rows(name, report.get("baselines", {}).get(name))
     w = max(len(r[0]) for r in rows)
     v = max(len(r[1]) for r in rows)
     lines = [f"{'':{w}}  {'skillcell':{v}}  paper", f"{'-' * w}  {'-' * v}  -----"]
@@ -563,26 +524,11 @@ def table(report: dict[str, Any]) -> str:
     for f in done["failures"] if done is not None else []:
         lines.append(f"  failed, completed by the search too: validation problem {f['problem']}: "
                      f"{f['reason']}")
-    for f in hb["failures"] if hb is not None else []:
-        lines.append(f"  Hb-lfd failed: validation problem {f['problem']}: {f['reason']}")
-    for name in (baseline_planners.HB_MP, *baseline_planners.POLICIES):
-        entry = report.get("baselines", {}).get(name, {"failures": []})
-        lines += [f"  {baseline_planners.NAMES[name]} failed: validation problem "
-                  f"{f['problem']}: {f['reason']}" for f in entry["failures"]]
     for f in report["t_D_s"]["unsolved"]:
         lines.append(f"  no training plan: problem {f['problem']}: {f['reason']}")
+    if report.get("baselines"):
+        lines += ["", comparison.table(report)]
     return "\n".join(lines)
-
-
-
-def hb_lfd_budget(hb: Mapping[str, Any]) -> str:
-    """Hb-lfd's budget per problem as a report gives it (before it was counted in expanded
-    states, a time limit)."""
-    if "budget_expansions" not in hb:
-        return f"{hb['time_limit_s']:.3g} s per problem"
-    ratio = hb.get("budget_in_gtn_planning_times")
-    return (f"{hb['budget_expansions']} expanded states per problem"
-            + (f" (about {ratio:.0f} x GTN's planning time)" if ratio is not None else ""))
 
 
 def latency_rows(report: Mapping[str, Any]) -> list[tuple[str, str, str]]:
@@ -600,23 +546,4 @@ def latency_rows(report: Mapping[str, Any]) -> list[tuple[str, str, str]]:
         ("cycle time / pure motion time", f"{cycle['ratio']['median']:.2f} median, "
          f"{cycle['ratio']['max']:.2f} max ({cycle['cycle_s']['median']:.1f} s against "
          f"{cycle['motion_s']['median']:.1f} s median)", ""),
-    ]
-
-
-def _policy_rows(name: str, entry: Mapping[str, Any] | None) -> list[tuple[str, str, str]]:
-    """The table's rows for learned policy ``name`` (none if it did not run)."""
-    if entry is None:
-        return []
-    label, t = baseline_planners.NAMES[name], entry["training"]
-    ratio = entry["decision_ratio_to_gtn"]
-    return [
-        (f"{label}: t_L, learning", f"{entry['t_L_s']:.1f} s, {t['epochs']} epochs "
-         f"({t['stopped']}; loss {t['loss']:.2g}) on {t['samples']} decisions",
-         PAPER_LEARNING[name]),
-        (f"{label}: t_E, one decision", f"{entry['t_E_ms']['median']:.2f} ms median"
-         + (f" ({ratio:.2g} x GTN's)" if ratio is not None else ""), "about 0.1 s"),
-        (f"{label}: t_V, with execution",
-         f"{entry['t_V_s']['with_execution']['median']:.1f} s median", ""),
-        (f"{label}: success", f"{100 * entry['success_rate']:.0f} % of {entry['validation']}",
-         "about 30 %"),
     ]

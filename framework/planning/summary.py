@@ -24,8 +24,9 @@ from skillcell import __version__
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
 from skillcell.parsing import parse_json, read_bytes
-from skillcell.planning.baselines import HB_LFD, HB_MP, NAMES, POLICIES
-from skillcell.planning.benchmark import PAPER
+from skillcell.planning import comparison
+from skillcell.planning.comparison import LABELS, duration
+from skillcell.planning.paper import PAPER
 from skillcell.schema import validate
 from skillcell.shipped import SHORT_NAMES
 
@@ -37,7 +38,7 @@ NO_PLOT = ("the PNG figures need matplotlib: pip install 'skillcell[plot]' (in a
 
 
 def paper_figures(cell: str) -> dict[str, Any] | None:
-    """The paper's figures for ``cell`` (``benchmark.PAPER``) by name; None for a cell that the
+    """The paper's figures for ``cell`` (``paper.PAPER``) by name; None for a cell that the
     paper has not."""
     if cell not in PAPER:
         return None
@@ -86,10 +87,10 @@ def run_tasks(tasks: Sequence[tuple[str, str]], run_one: Callable[[str], Mapping
                         "paper": paper_figures(cell)})
         if result["status"] == "ok":
             r = result["report"]
-            say(f"[{k}/{len(tasks)}] {task}: done in {_duration(seconds)}, success "
+            say(f"[{k}/{len(tasks)}] {task}: done in {duration(seconds)}, success "
                 f"{100 * r['success_rate']:.0f} % of {r['validation']}")
         else:
-            say(f"[{k}/{len(tasks)}] {task}: FAILED after {_duration(seconds)}: {result['error']}")
+            say(f"[{k}/{len(tasks)}] {task}: FAILED after {duration(seconds)}: {result['error']}")
             if "traceback" in result:
                 say(result["traceback"].rstrip())
         summary = combine(entries, options, cpus=os.cpu_count(), started=started,
@@ -145,17 +146,6 @@ def _check_reports(summary: Mapping[str, Any], path: Path) -> None:
                      what=f"/tasks/{i}/report ({e['task']}) is not a task's report:")
 
 
-def _duration(s: float) -> str:
-    """Seconds in the unit that reads best: ms, s, min or h."""
-    if s < 1:
-        return f"{s * 1e3:.3g} ms"
-    if s < 120:
-        return f"{s:.3g} s"
-    if s < 7200:
-        return f"{s / 60:.3g} min"
-    return f"{s / 3600:.3g} h"
-
-
 def _name(entry: Mapping[str, Any], between: str = " ") -> str:
     """A task by name, and its cell's if that differs: ``task1 (scrabble-task1)``."""
     task, cell = entry["task"], entry["cell"]
@@ -177,13 +167,13 @@ def _columns(entry: Mapping[str, Any]) -> list[str]:
         g, t_v = r["gtn"], r["t_V_s"]
         ours = [
             f"{r['train'] - len(r['t_D_s']['unsolved'])} of {r['train']}",
-            f"{_duration(r['t_D_s']['total'])} ({_duration(r['t_D_s']['per_problem']['median'])}"
+            f"{duration(r['t_D_s']['total'])} ({duration(r['t_D_s']['per_problem']['median'])}"
             "/problem)",
             f"({g['nodes']}, {g['edges']}, {g['tpgmms']}), {len(g['plans'])} "
             + ("plan" if len(g["plans"]) == 1 else "plans"),
-            _duration(r["t_L_s"]), f"{r['t_E_ms']['median']:.3g} ms",
-            f"{_duration(t_v['with_execution']['median'])} "
-            f"({_duration(t_v['planning']['median'])} planning)",
+            duration(r["t_L_s"]), f"{r['t_E_ms']['median']:.3g} ms",
+            f"{duration(t_v['with_execution']['median'])} "
+            f"({duration(t_v['planning']['median'])} planning)",
             f"{100 * r['success_rate']:.0f} % of {r['validation']}"]
     return [f"{a} / {b}" for a, b in zip(ours, paper, strict=True)]
 
@@ -198,7 +188,7 @@ def markdown_table(summary: Mapping[str, Any]) -> str:
                     for k, v in summary["options"].items()) or "no options"
     cpus, seconds = summary.get("cpus"), summary.get("seconds")
     on = f" on {cpus} CPUs" if cpus is not None else ""
-    took = f", {_duration(seconds)} in all" if seconds is not None else ""
+    took = f", {duration(seconds)} in all" if seconds is not None else ""
     lines = [f"skillcell {summary['skillcell_version']} bench ({run}){on}{took}. Each cell: "
              "skillcell / the paper's (Sec. VI, an 8-core Xeon laptop).", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -244,56 +234,20 @@ def _latency(report: Mapping[str, Any]) -> str:
 
 
 def _baselines(summary: Mapping[str, Any]) -> list[str]:
-    """Markdown lines for the baselines the tasks ran (``bench --baselines``), each beside the
-    GTN's figures of the same run, and their failures; none if no task ran one."""
-    rows, failures = [], []
+    """Markdown lines for each task that ran baselines (``bench --planners``): the planners side
+    by side (:func:`~skillcell.planning.comparison.markdown`), then the baselines' failures;
+    none if no task ran one."""
+    lines, failures = [], []
     for e in summary["tasks"]:
-        ran = e.get("report", {}).get("baselines", {})
-        gtn = f"(GTN {100 * e['report']['success_rate']:.0f} %)" if ran else ""
-        for name, entry in ran.items():
-            label = NAMES.get(name, name)
-            title = f"{label} online" if name == HB_LFD else label
-            detail = (_hb_lfd(entry) if name == HB_LFD else _hb_mp(entry) if name == HB_MP
-                      else _policy(entry) if name in POLICIES else "")
-            rows.append(f"- {_name(e)}: {title} {100 * entry['success_rate']:.0f} % of "
-                        f"{entry['validation']} {gtn}" + (f", {detail}" if detail else ""))
-            failures += [f"- {_name(e)}: {label}: validation problem {f['problem']}: "
-                         f"{f['reason']}" for f in entry["failures"]]
-    if not rows:
-        return []
-    return ["", "Baselines on the same validation problems:", "", *rows,
-            *(["", "Baseline failures:", "", *failures] if failures else [])]
-
-
-def _hb_mp(mp: Mapping[str, Any]) -> str:
-    ratio = mp.get("planning_ratio_to_gtn")
-    t_v = mp["t_V_s"]
-    return (f"planning {_duration(t_v['planning']['median'])} per problem median"
-            + (f" ({ratio:.3g} x the GTN's on the {mp['solved_by_both']} problems both "
-               "solved)" if ratio is not None else "")
-            + f", {_duration(t_v['with_execution']['median'])} with execution; budget "
-            f"{mp['budget_expansions']} expanded states per search, "
-            f"{mp['simulated']['median']:.0f} skills simulated per search (median)")
-
-
-def _hb_lfd(hb: Mapping[str, Any]) -> str:
-    ratio = hb.get("planning_ratio_to_gtn")
-    t_v = hb["t_V_s"]
-    return (f"planning {_duration(t_v['planning']['median'])} per problem median"
-            + (f" ({ratio:.2g} x the GTN's on the {hb['solved_by_both']} problems both "
-               "solved)" if ratio is not None else "")
-            + f", {_duration(t_v['with_execution']['median'])} with execution; budget "
-            + (hb["budget_rule"] if "budget_rule" in hb else
-               f"a time limit of {hb['time_limit_s']:.3g} s ({hb['time_limit_rule']})"))
-
-
-def _policy(entry: Mapping[str, Any]) -> str:
-    t, ratio = entry["training"], entry.get("decision_ratio_to_gtn")
-    return (f"learning {_duration(entry['t_L_s'])} ({t['epochs']} epochs, {t['stopped']}), "
-            f"{entry['t_E_ms']['median']:.3g} ms per decision median"
-            + (f" ({ratio:.2g} x the GTN's)" if ratio is not None else "")
-            + f", {_duration(entry['t_V_s']['with_execution']['median'])} per problem with "
-            "execution")
+        report = e.get("report", {})
+        if not report.get("baselines"):
+            continue
+        lines += ["", f"The planners on {_name(e)}'s validation problems:", "",
+                  *comparison.markdown(report)]
+        failures += [f"- {_name(e)}: {LABELS[c.name]}: validation problem {f['problem']}: "
+                     f"{f['reason']}" for c in comparison.columns(report)[1:]
+                     for f in c.failures]
+    return lines + (["", "Baseline failures:", "", *failures] if failures else [])
 
 
 def can_plot() -> bool:
@@ -358,7 +312,7 @@ def figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
             (0.0, total, "skillcell, with execution", "tab:blue"),
             (0.26, paper, "paper", "0.6")]:
         bars(ax, offset, values, np.asarray(values) > 0, label, color,
-             [_duration(v) for v in values])
+             [duration(v) for v in values])
     ax.set_yscale("log")
     drawn = [v for v in planning + total + paper if v > 0]
     low = min(drawn, default=1e-3)

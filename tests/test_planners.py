@@ -1,0 +1,139 @@
+"""``skillcell bench TASK --planners`` (issue 17): which planners run (named, or every one
+installed), ``--baselines`` as the old spelling, a failure's kind from its reason, and the planners
+side by side from a short Task-1 run: one table beside the paper's figures, a valid report."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from pathlib import Path
+
+import pytest
+from test_bench_summary import report
+
+from skillcell import cli
+from skillcell.config import load_cell
+from skillcell.errors import SkillcellError
+from skillcell.planning import benchmark, comparison, summary
+from skillcell.planning.baselines import MLP, NPI
+from skillcell.planning.explain import explain_episodes
+from skillcell.schema import validate
+
+ALL = ("gtn", "hb-lfd", "hb-mp", "mlp", "npi")
+CELL = load_cell(Path(__file__).resolve().parents[1] / "cells" / "scrabble-task1.yaml")
+
+
+def test_the_planners_named_run_in_table_order_with_the_gtn():
+    assert comparison.chosen("npi, gtn,hb-lfd") == ("gtn", "hb-lfd", "npi")
+    assert comparison.chosen(",".join(reversed(ALL))) == ALL
+    assert comparison.chosen(None, "mlp,hb-lfd") == ("gtn", "hb-lfd", "mlp")   # --baselines
+    assert comparison.chosen(None, "gtn") == ("gtn",)
+    with pytest.raises(SkillcellError, match=r"--planners: no planner rrt, xgboost \(built: gtn"):
+        comparison.chosen("gtn,xgboost,rrt")
+    with pytest.raises(SkillcellError, match="must include gtn"):
+        comparison.chosen("hb-lfd,mlp")
+    with pytest.raises(SkillcellError, match="--baselines: no planner xgboost"):
+        comparison.chosen(None, "xgboost")
+    with pytest.raises(SkillcellError, match="give one of them"):
+        comparison.chosen("gtn", "mlp")
+
+
+def test_by_default_every_installed_planner_runs(monkeypatch):
+    assert comparison.chosen(None) == comparison.installed() == ALL   # the baselines extra is here
+    monkeypatch.setitem(sys.modules, "torch", None)   # import torch now fails
+    assert comparison.installed() == ("gtn", "hb-lfd", "hb-mp")
+    with pytest.raises(SkillcellError, match=r"mlp: the MLP and NPI baselines need PyTorch"):
+        comparison.chosen("gtn,mlp")
+    monkeypatch.setitem(sys.modules, "ompl.geometric", None)
+    assert comparison.installed() == ("gtn", "hb-lfd")
+
+
+def test_baselines_is_said_to_be_deprecated_and_still_checked(tmp_path, capsys):
+    assert cli.main(["bench", "task1", "--baselines", "hb-lfd,xgboost", "--out",
+                     str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--baselines is deprecated: use --planners gtn,NAMES" in err
+    assert "--baselines: no planner xgboost" in err and not (tmp_path / "plans.json").exists()
+
+
+@pytest.mark.parametrize("reason, kind", [
+    ("unrecoverable after Pi_St: no edge scores 1e-4 (last: Tr_St unreachable: pose 3)",
+     "no option scores"),
+    ("no plan from <start> (search 1): no plan within the budget of 200 expanded states",
+     "no plan found"),
+    ("goal not reached after 5 searches (letter is 3 cm from its goal); last plan left: "
+     "Reset departed from its prediction", "searches used up"),
+    ("Re_St2Fl could not start: no grasp", "could not start"),
+    ("Tr_St unreachable: waypoint 12 out of reach", "out of reach"),
+    ("Reset refused: the hand holds letter", "refused"),
+    ("Ro_St chosen again after it left the cell as it found it", "stuck"),
+    ("no end after 30 skills", "step limit"),
+    ("ended with the goal not met: letter is 6.1 cm from its goal", "ended off the goal"),
+    ("its worker died on it 2 times, last killed by SIGKILL", "worker died"),
+    ("something new", "other"),
+])
+def test_a_failure_is_counted_by_the_kind_its_reason_says(reason, kind):
+    assert comparison.failure_kind(reason) == kind
+
+
+def cells(text: str) -> dict[str, list[str]]:
+    """The rows of the planners' table in ``text`` (printed by bench), by label; ``""`` the
+    header."""
+    lines = text.split("The planners on the same validation problems:\n")[1].splitlines()
+    rows = [re.split(" {2,}", line.strip()) for line in lines[2:] if not line.startswith("  ")]
+    header = lines[0].split()
+    return {"": header[:header.index("paper")], **{r[0]: r[1:] for r in rows}}
+
+
+@pytest.mark.slow
+def test_a_short_bench_prints_the_planners_side_by_side(tmp_path, capsys):
+    policy = pytest.importorskip("skillcell.planning.policy")
+    out = tmp_path / "bench"
+    assert cli.main(["bench", "task1", "--train", "10", "--validation", "2", "--jobs", "1",
+                     "--seed", "1", "--skills", "plugins", "--planners", "gtn,hb-lfd,mlp,npi",
+                     "--hb-lfd-expansions", "150", "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    validate(report, "bench-report")
+    assert report["planners"] == ["gtn", "hb-lfd", "mlp", "npi"]
+    assert set(report["baselines"]) == {"hb-lfd", "mlp", "npi"}
+    table = cells(printed)
+    gtn = json.loads((out / "episodes.json").read_text())
+    assert table[""] == ["GTN", "Hb-lfd", "MLP", "NPI"]
+    for label in ("learning time", "one decision (median)", "t_V: planning per problem",
+                  "t_V: with execution", "planning / GTN's (n both solved)", "success"):
+        assert len(table[label]) >= 4, label
+    hb = report["baselines"]["hb-lfd"]
+    assert hb["budget_expansions"] == 150 and "150 expanded states per problem" in hb["budget_rule"]
+    assert table["search budget"][1] == "150 states/problem"
+    for name, entry in [("gtn", report), *report["baselines"].items()]:
+        label = comparison.LABELS[name]
+        column = table[""].index(label)
+        assert table["success"][column] == f"{100 * entry['success_rate']:.0f} % of 2"
+        failed = {f["problem"] for f in entry["failures"]}
+        assert entry["success_rate"] == 1 - len(failed) / 2
+        counted = sum(int(row[column]) for key, row in table.items()
+                      if key.startswith("failed: ") and row[column] != "–")
+        assert counted == len(failed), label
+        if name != "gtn":   # on the GTN's problems, each decision its own, explained
+            episodes = json.loads((out / f"{name}-episodes.json").read_text())
+            assert [e["problem"]["index"] for e in episodes] == [0, 1]
+            assert [e["problem"]["goal"] for e in episodes] == [e["problem"]["goal"] for e in gtn]
+            assert all(d["planner"] == name for e in episodes for d in e["decisions"])
+            assert f"  {name}" in explain_episodes(out / f"{name}-episodes.json")
+    for kind in (MLP, NPI):
+        entry = report["baselines"][kind]
+        assert entry["model"] == f"{kind}.zip" and entry["training"]["samples"] > 10
+        assert entry["t_L_s"] > 0 and entry["t_E_ms"]["median"] > 0
+        policy.load_policy(out / f"{kind}.zip", CELL, kind)
+    assert table["learning time"][2].endswith("epochs)") and table["learning time"][1] == "none"
+    text = summary.markdown_table(summary.load([out / "report.json"]))
+    assert "|  | GTN | Hb-lfd | MLP | NPI | paper (Sec. VI-C) |" in text
+
+
+def test_a_report_without_baselines_prints_no_planners_table():
+    assert "The planners" not in benchmark.table(report("scrabble-task1"))
+    assert "The planners" not in summary.markdown_table(summary.combine(
+        [{"task": "task1", "cell": "scrabble-task1", "status": "ok",
+          "report": report("scrabble-task1"), "seconds": 1.0, "paper": None}], {}))
