@@ -696,6 +696,7 @@ def _bench(args: argparse.Namespace) -> int:
         report = _bench_task(args.task, args, args.out)
         _write_json(args.json, report)
         print(benchmark.table(report))
+        _bench_figures(args.out or Path("runs") / report["cell"])
         _say_nodes(args.executor_used)
     return 0
 
@@ -714,6 +715,17 @@ def _choose_planners(args: argparse.Namespace) -> None:
     if given is None and left:
         print(f"planners: {', '.join(args.planners)} (not installed: {', '.join(left)}; they "
               "need the baselines extra)", flush=True)
+
+
+def _bench_figures(out: Path) -> None:
+    """One task's figures beside its report ``out/report.json`` (:func:`summary.figures`), if
+    matplotlib is installed, else a warning naming the extra."""
+    from skillcell.planning import summary
+    if not summary.can_plot():
+        print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
+        return
+    written = summary.figures(summary.load([out / "report.json"]), out)
+    print("wrote " + ", ".join(map(str, written)))
 
 
 def _executor(args: argparse.Namespace):
@@ -782,7 +794,8 @@ def _bench_all(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / "bench-all"
     tasks = [(task, load_cell(cell_path(task)).name) for task in SHORT_NAMES]
     if not summary.can_plot():
-        print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
+        print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}, then skillcell bench "
+              f"report {out}", file=sys.stderr)
     options = {"train": "the paper's" if args.train is None else args.train,
                "validation": args.validation, "seed": args.seed,
                "jobs": args.executor_used.workers, "executor": args.executor,
@@ -826,7 +839,8 @@ def _bench_outputs(result: dict, out: Path, figures_needed: bool = False) -> int
     if summary.can_plot() or figures_needed:
         written += summary.figures(result, out)
     else:
-        print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}", file=sys.stderr)
+        print(f"skillcell: warning: no PNG figures: {summary.NO_PLOT}, then skillcell bench "
+              f"report {out}", file=sys.stderr)
     print("wrote " + ", ".join(map(str, written)))
     return 0
 

@@ -1,6 +1,7 @@
 """``skillcell bench TASK --planners`` (issue 17): which planners run (named, or every one
-installed), ``--baselines`` as the old spelling, a failure's kind from its reason, and the planners
-side by side from a short Task-1 run: one table beside the paper's figures, a valid report."""
+installed), ``--baselines`` as the old spelling, a failure's kind from its reason, the figures
+per planner and task (success, solve time, the policies' training curves), and the planners side
+by side from a short Task-1 run: one table beside the paper's figures, a valid report, PNGs."""
 
 from __future__ import annotations
 
@@ -9,8 +10,11 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
-from test_bench_summary import report
+from test_baselines import _report as with_hb_lfd
+from test_bench_summary import is_png, report
+from test_learned_baselines import _report as with_policies
 
 from skillcell import cli
 from skillcell.config import load_cell
@@ -130,6 +134,10 @@ def test_a_short_bench_prints_the_planners_side_by_side(tmp_path, capsys):
     assert table["learning time"][2].endswith("epochs)") and table["learning time"][1] == "none"
     text = summary.markdown_table(summary.load([out / "report.json"]))
     assert "|  | GTN | Hb-lfd | MLP | NPI | paper (Sec. VI-C) |" in text
+    figures = [out / name for name in (*summary.FIGURES, summary.TRAINING)]
+    assert f"wrote {', '.join(map(str, figures))}" in printed
+    for path in figures:
+        is_png(path)
 
 
 def test_a_report_without_baselines_prints_no_planners_table():
@@ -137,3 +145,46 @@ def test_a_report_without_baselines_prints_no_planners_table():
     assert "The planners" not in summary.markdown_table(summary.combine(
         [{"task": "task1", "cell": "scrabble-task1", "status": "ok",
           "report": report("scrabble-task1"), "seconds": 1.0, "paper": None}], {}))
+
+
+def with_planners(cell: str, history: bool = True) -> dict:
+    """A task report with Hb-lfd, MLP and NPI beside the GTN, of the shapes bench writes."""
+    made = with_hb_lfd()
+    made["cell"] = cell
+    made["baselines"].update(with_policies()["baselines"])
+    for k, name in enumerate((MLP, NPI)):
+        epochs = 40 * (k + 1)
+        made["baselines"][name]["training"]["history"] = {
+            "loss": list(np.geomspace(1.0, 1e-4, epochs)) if history else [],
+            "accuracy": list(np.linspace(0.3, 1.0, epochs)) if history else [],
+            "frame_mse": list(np.geomspace(0.1, 1e-5, epochs)) if history else []}
+    return made
+
+
+def task(name: str, cell: str, made: dict | None) -> dict:
+    entry = {"task": name, "cell": cell, "seconds": 1.0, "paper": summary.paper_figures(cell)}
+    return {**entry, "status": "ok", "report": made} if made else {
+        **entry, "status": "failed", "error": "no plans to learn a GTN from"}
+
+
+def test_the_figures_show_every_planner_per_task_and_the_training_curves(tmp_path):
+    tasks = [task("task1", "scrabble-task1", with_planners("scrabble-task1")),
+             task("task3", "scrabble-task3", None),
+             task("assembly", "assembly", report("assembly"))]   # the GTN alone there
+    written = summary.figures(summary.combine(tasks, {}), tmp_path)
+    assert [p.name for p in written] == ["success.png", "solve_time.png", "training.png"]
+    sizes = [is_png(p) for p in written]
+    assert sizes[1][1] > sizes[0][1] > 300 and sizes[2][0] > 1000   # two panels; three plots
+    alone = summary.figures(summary.combine(tasks[2:], {}), tmp_path / "alone")
+    assert [p.name for p in alone] == ["success.png", "solve_time.png"]
+    unrecorded = [task("task1", "scrabble-task1", with_planners("scrabble-task1", False))]
+    assert len(summary.figures(summary.combine(unrecorded, {}), tmp_path / "old")) == 2
+
+
+def test_without_matplotlib_bench_task_warns_naming_the_extra(tmp_path, monkeypatch, capsys):
+    (tmp_path / "report.json").write_text(json.dumps(with_planners("scrabble-task1")))
+    monkeypatch.setattr(summary, "can_plot", lambda: False)
+    cli._bench_figures(tmp_path)
+    err = capsys.readouterr().err
+    assert "no PNG figures" in err and "pip install 'skillcell[plot]'" in err
+    assert not list(tmp_path.glob("*.png"))

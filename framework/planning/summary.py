@@ -4,8 +4,9 @@ paper's figures into one summary, one markdown table and PNG figures.
 
 Everything goes to ``out/``: ``report.json`` (the summary, ``schemas/bench-summary.schema.json``,
 each task's report as ``benchmark.run`` returns it), ``table.md``, ``success.png`` (success rate
-per task, ours and the paper's) and ``solve_time.png`` (t_V per task, log scale). The table and
-figures are rebuilt from report files alone (:func:`load`), without running anything.
+per planner and task, ours and the paper's), ``solve_time.png`` (t_V per planner and task, log
+scale) and, if MLP or NPI ran, ``training.png`` (their training curves). The table and figures
+are rebuilt from report files alone (:func:`load`), without running anything.
 """
 
 from __future__ import annotations
@@ -24,7 +25,8 @@ from skillcell import __version__
 from skillcell.errors import SkillcellError
 from skillcell.jsonfile import read_checked, write_checked
 from skillcell.parsing import parse_json, read_bytes
-from skillcell.planning import comparison
+from skillcell.planning import comparison, paper
+from skillcell.planning.baselines import POLICIES
 from skillcell.planning.comparison import LABELS, duration
 from skillcell.planning.paper import PAPER
 from skillcell.schema import validate
@@ -33,8 +35,9 @@ from skillcell.shipped import SHORT_NAMES
 FORMAT = "skillcell-bench-summary"
 FORMAT_VERSION = 1
 FIGURES = ("success.png", "solve_time.png")
+TRAINING = "training.png"   # written if MLP or NPI ran
 NO_PLOT = ("the PNG figures need matplotlib: pip install 'skillcell[plot]' (in a checkout: "
-           "pip install -e '.[plot]'), then skillcell bench report DIR")
+           "pip install -e '.[plot]')")
 
 
 def paper_figures(cell: str) -> dict[str, Any] | None:
@@ -255,70 +258,125 @@ def can_plot() -> bool:
     return importlib.util.find_spec("matplotlib") is not None
 
 
+COLORS = {"gtn": "tab:blue", "hb-lfd": "tab:orange", "hb-mp": "tab:red", "mlp": "tab:green",
+          "npi": "tab:purple"}
+
+
+def _methods(tasks: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The planners that ran in any of ``tasks``, in the table's order (the GTN always)."""
+    ran = {p for e in tasks for p in e.get("report", {}).get("baselines", {})}
+    return [p for p in comparison.PLANNERS if p == comparison.GTN or p in ran]
+
+
+def _ours(entry: Mapping[str, Any], method: str, key: str) -> float | None:
+    """Planner ``method``'s success [%] (``key`` ``success``) or median t_V [s] (``planning``,
+    ``with_execution``) in task ``entry``; None if it did not run there."""
+    report = entry.get("report")
+    if report is not None and method != comparison.GTN:
+        report = report.get("baselines", {}).get(method)
+    if report is None:
+        return None
+    return 100 * report["success_rate"] if key == "success" else report["t_V_s"][key]["median"]
+
+
+def _papers(entry: Mapping[str, Any], method: str, key: str) -> float | None:
+    """The paper's figure for the same, where it gives one: the GTN's success and t_V per task,
+    the MLP's and NPI's success (about 30 % on every task)."""
+    given = entry["paper"]
+    if given is None:
+        return None
+    if method == comparison.GTN:
+        return {"success": 100 * given["success_rate"], "with_execution": given["t_V_s"]}.get(key)
+    return 100 * paper.POLICY_SUCCESS if method in POLICIES and key == "success" else None
+
+
 def figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
-    """Write ``out/success.png`` and ``out/solve_time.png``; returns their paths. A failed task
-    is marked ``failed`` where its bars would be."""
+    """Write ``out/success.png`` (success rate per planner and task), ``out/solve_time.png``
+    (t_V per planner and task, planning only and with execution, log scale), each with the
+    paper's figures as markers, and ``out/training.png`` if MLP or NPI ran (their training
+    curves: loss, next-skill accuracy, parameter error); returns their paths. A failed task is
+    marked ``failed`` where its bars would be."""
     if not can_plot():
         raise SkillcellError(NO_PLOT)
     from matplotlib.figure import Figure
 
     tasks = summary["tasks"]
+    methods = _methods(tasks)
     x = np.arange(len(tasks), dtype=float)
+    width = min(0.8 / len(methods), 0.3)
     labels = [_name(e, "\n") for e in tasks]
-    ok = [e["status"] == "ok" for e in tasks]
-    has_paper = [e["paper"] is not None for e in tasks]
     out.mkdir(parents=True, exist_ok=True)
     written = []
 
-    def axes(title: str, ylabel: str):
-        fig = Figure(figsize=(2.0 * len(tasks) + 2.5, 4.5), layout="constrained")
-        ax = fig.subplots()
-        ax.set(title=title, ylabel=ylabel, xticks=x, xticklabels=labels)
-        return fig, ax
+    def panel(ax, key: str, text, log: bool) -> list[float]:
+        """Bars per planner of figure ``key``, the paper's as markers; the values drawn."""
+        ax.set(xticks=x, xticklabels=labels)
+        drawn, marked = [], False
+        for j, method in enumerate(methods):
+            at = x + (j - (len(methods) - 1) / 2) * width
+            ours = [_ours(e, method, key) for e in tasks]
+            keep = [i for i, v in enumerate(ours) if v is not None and (v > 0 or not log)]
+            if keep:
+                bars = ax.bar(at[keep], [ours[i] for i in keep], width,
+                              label=comparison.LABELS[method], color=COLORS[method])
+                ax.bar_label(bars, labels=[text(ours[i]) for i in keep], fontsize=7,
+                             rotation=90 if len(methods) > 2 else 0, padding=2)
+                drawn += [ours[i] for i in keep]
+            given = [(i, _papers(e, method, key)) for i, e in enumerate(tasks)]
+            given = [(i, v) for i, v in given if v is not None]
+            if given:
+                ax.scatter([at[i] for i, _ in given], [v for _, v in given], marker="D", s=22,
+                           color="black", zorder=3, label=None if marked else "paper")
+                marked = True
+                drawn += [v for _, v in given]
+        for i, e in enumerate(tasks):
+            if e["status"] != "ok":
+                ax.text(x[i], 0.5, "failed", ha="center", va="bottom", rotation=90,
+                        color="tab:red", transform=ax.get_xaxis_transform())
+        return drawn
 
-    def bars(ax, offset, values, mask, label, color, texts):
-        values = np.asarray(values, float)
-        keep = np.flatnonzero(mask)
-        if keep.size:
-            drawn = ax.bar(x[keep] + offset, values[keep], 0.25, label=label, color=color)
-            ax.bar_label(drawn, labels=[texts[i] for i in keep], fontsize=8)
+    def figure(rows: int):
+        return Figure(figsize=(max(6.0, 0.45 * len(tasks) * len(methods) + 3.0), 1.0 + 3.6 * rows),
+                      layout="constrained")
 
-    def failed(ax, offset, y):
-        for i in np.flatnonzero(~np.asarray(ok)):
-            ax.text(x[i] + offset, y, "failed", ha="center", va="bottom", rotation=90,
-                    color="tab:red")
-
-    fig, ax = axes("success rate on the validation problems", "success [%]")
-    ours = [100 * e["report"]["success_rate"] if e["status"] == "ok" else 0.0 for e in tasks]
-    paper = [100 * e["paper"]["success_rate"] if e["paper"] else 0.0 for e in tasks]
-    bars(ax, -0.13, ours, ok, "skillcell", "tab:blue",
-         [f"{v:.0f} % of {e['report']['validation']}" if "report" in e else ""
-          for v, e in zip(ours, tasks, strict=True)])
-    bars(ax, 0.13, paper, has_paper, "paper", "0.6", [f"{v:.0f} %" for v in paper])
-    failed(ax, -0.13, 3)
-    ax.set_ylim(0, 125)
-    ax.legend(loc="upper center", ncols=2, fontsize=8)
+    fig = figure(1)
+    ax = fig.subplots()
+    panel(ax, "success", lambda v: f"{v:.0f} %", log=False)
+    ax.set(title="success rate on the validation problems (paper: markers)",
+           ylabel="success [%]", ylim=(0, 135))
+    ax.legend(loc="upper center", ncols=len(methods) + 1, fontsize=8)
     written.append(out / FIGURES[0])
     fig.savefig(written[-1], dpi=110)
 
-    fig, ax = axes("t_V: solution time per validation problem (median, log scale)", "t_V [s]")
-    planning = [e["report"]["t_V_s"]["planning"]["median"] if e["status"] == "ok" else 0.0
-                for e in tasks]
-    total = [e["report"]["t_V_s"]["with_execution"]["median"] if e["status"] == "ok" else 0.0
-             for e in tasks]
-    paper = [e["paper"]["t_V_s"] if e["paper"] else 0.0 for e in tasks]
-    for offset, values, label, color in [   # a log scale has no zero: missing times left out
-            (-0.26, planning, "skillcell, planning only", "tab:cyan"),
-            (0.0, total, "skillcell, with execution", "tab:blue"),
-            (0.26, paper, "paper", "0.6")]:
-        bars(ax, offset, values, np.asarray(values) > 0, label, color,
-             [duration(v) for v in values])
-    ax.set_yscale("log")
-    drawn = [v for v in planning + total + paper if v > 0]
-    low = min(drawn, default=1e-3)
-    ax.set_ylim(low / 3, max(drawn, default=1.0) * 30)
-    failed(ax, 0.0, low / 2)
-    ax.legend(loc="upper center", ncols=3, fontsize=8)
+    fig = figure(2)
+    for ax, key, what in zip(fig.subplots(2, 1, sharex=True), ("planning", "with_execution"),
+                             ("planning only", "with execution"), strict=True):
+        drawn = panel(ax, key, duration, log=True)
+        ax.set(title=f"t_V: solution time per validation problem, {what} (median, log scale)",
+               ylabel="t_V [s]", yscale="log")
+        ax.set_ylim(min(drawn, default=1e-3) / 3, max(drawn, default=1.0) * 300)
+        ax.legend(loc="upper center", ncols=len(methods) + 1, fontsize=8)
     written.append(out / FIGURES[1])
     fig.savefig(written[-1], dpi=110)
+
+    curves = [(f"{_name(e)} {comparison.LABELS[p]}", entry["training"]["history"])
+              for e in tasks for p, entry in e.get("report", {}).get("baselines", {}).items()
+              if p in POLICIES and entry["training"].get("history", {}).get("loss")]
+    if curves:
+        fig = Figure(figsize=(13.0, 4.2), layout="constrained")
+        axes = fig.subplots(1, 3)
+        for label, history in curves:
+            epochs = np.arange(1, len(history["loss"]) + 1)
+            axes[0].plot(epochs, history["loss"], label=label)
+            axes[1].plot(epochs, 100 * np.asarray(history["accuracy"]), label=label)
+            axes[2].plot(epochs, history["frame_mse"], label=label)
+        for ax, title, ylabel, log in [
+                (axes[0], "training loss (MSE)", "loss", True),
+                (axes[1], "next-skill accuracy", "accuracy [%]", False),
+                (axes[2], "parameter error (frames' MSE)", "MSE", True)]:
+            ax.set(title=title, xlabel="epoch", ylabel=ylabel, yscale="log" if log else "linear")
+        axes[0].legend(fontsize=8)
+        fig.suptitle("MLP and NPI on their training plans")
+        written.append(out / TRAINING)
+        fig.savefig(written[-1], dpi=110)
     return written
