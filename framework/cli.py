@@ -457,9 +457,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "baselines extra; default every one installed")
     bench.add_argument("--baselines", metavar="NAMES",
                        help="deprecated: the same as --planners gtn,NAMES")
-    bench.add_argument("--hb-lfd-expansions", type=_positive_int, default=200, metavar="N",
+    bench.add_argument("--hb-lfd-expansions", type=_positive_int, default=250, metavar="N",
                        help="Hb-lfd's budget: states expanded per problem, shared by its "
-                            "searches (default 200; no time limit, so a run repeats)")
+                            "searches (default 250; no time limit, so a run repeats)")
     bench.add_argument("--hb-mp-expansions", type=int, default=40, metavar="N",
                        help="Hb-mp's budget: states expanded per search (default 40)")
     bench.add_argument("--completion", type=float, metavar="S",

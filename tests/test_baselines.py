@@ -111,7 +111,7 @@ def test_hb_lfd_under_a_budget_of_states_repeats_exactly(rig):
     assert first.decisions[0]["budget_expansions"] == baselines.EXPANSIONS
     assert first.decisions[0]["budget_s"] is None
     np.testing.assert_array_equal(letter, letter_again)
-    assert "budget left 200 states" in explain_search(first.decisions[0])[0]
+    assert "budget left 250 states" in explain_search(first.decisions[0])[0]
 
 
 def test_a_departure_from_the_prediction_names_the_object():

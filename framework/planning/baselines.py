@@ -54,7 +54,7 @@ NO_OMPL = ("the Hb-mp baseline needs OMPL: pip install 'skillcell[baselines]' (i
            "pip install -e '.[baselines]')")
 NO_TORCH = ("the MLP and NPI baselines need PyTorch: pip install 'skillcell[baselines]' (in a "
             "checkout: pip install -e '.[baselines]')")
-EXPANSIONS = 200  # Hb-lfd's expanded states per problem by default (README, "Baselines")
+EXPANSIONS = 250  # Hb-lfd's states per problem: about 100 x the GTN's planning (README, Baselines)
 SEARCHES = 5      # searches per problem at most: the first and four re-plans
 ALTERNATIVES = 3  # a policy's runners-up kept in its decision record
 

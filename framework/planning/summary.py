@@ -336,7 +336,7 @@ def figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
         return drawn
 
     def figure(rows: int):
-        return Figure(figsize=(max(6.0, 0.45 * len(tasks) * len(methods) + 3.0), 1.0 + 3.6 * rows),
+        return Figure(figsize=(max(7.0, 0.45 * len(tasks) * len(methods) + 3.0), 1.0 + 3.6 * rows),
                       layout="constrained")
 
     fig = figure(1)
@@ -352,7 +352,7 @@ def figures(summary: Mapping[str, Any], out: Path) -> list[Path]:
     for ax, key, what in zip(fig.subplots(2, 1, sharex=True), ("planning", "with_execution"),
                              ("planning only", "with execution"), strict=True):
         drawn = panel(ax, key, duration, log=True)
-        ax.set(title=f"t_V: solution time per validation problem, {what} (median, log scale)",
+        ax.set(title=f"t_V per validation problem, {what} (median, log scale)",
                ylabel="t_V [s]", yscale="log")
         ax.set_ylim(min(drawn, default=1e-3) / 3, max(drawn, default=1.0) * 300)
         ax.legend(loc="upper center", ncols=len(methods) + 1, fontsize=8)
