@@ -367,8 +367,8 @@ def _hb_lfd_report(runs: list[Episode], expansions: int, dataset: Dataset,
     times = _solution_times(gtn_episodes)
     gtn_median = float(np.median(times)) if times else 0.0
     plans = [s.plan for s in dataset.solved if s.plan is not None]
-    state_s = (sum(p.seconds for p in plans) / sum(p.expanded for p in plans)
-               if plans and sum(p.expanded for p in plans) else None)
+    expanded = sum(p.expanded for p in plans)
+    state_s = sum(p.seconds for p in plans) / expanded if expanded else None
     in_gtn = expansions * state_s / gtn_median if state_s and gtn_median > 0 else None
     return {
         "planner": "the hybrid search online, planning again from the observed state",
