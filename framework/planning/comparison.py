@@ -119,27 +119,28 @@ def columns(report: Mapping[str, Any]) -> list[Column]:
 
 
 def _gtn(report: Mapping[str, Any]) -> Column:
-    plans = len(report["gtn"]["plans"])
-    return Column(GTN, report["t_L_s"], f"{plans} plan" + "s" * (plans != 1),
-                  report["t_E_ms"]["median"], "query", "", report["t_V_s"]["planning"]["median"],
-                  report["t_V_s"]["with_execution"]["median"], None, None, 0,
-                  report["success_rate"], report["validation"], report["failures"])
+    plans, t_v = len(report["gtn"]["plans"]), report["t_V_s"]
+    return Column(name=GTN, learning_s=report["t_L_s"],
+                  learning=f"{plans} plan" + "s" * (plans != 1),
+                  decision_ms=report["t_E_ms"]["median"], decision="query", budget="",
+                  planning_s=t_v["planning"]["median"], total_s=t_v["with_execution"]["median"],
+                  ratio=None, total_ratio=None, both=0, success_rate=report["success_rate"],
+                  validation=report["validation"], failures=report["failures"])
 
 
 def _column(name: str, entry: Mapping[str, Any]) -> Column:
-    t_v = entry["t_V_s"]
-    if name in POLICIES:
-        learning_s, learning = entry["t_L_s"], f"{entry['training']['epochs']} epochs"
-        decision_ms, decision, budget = entry["t_E_ms"]["median"], "pass", ""
-    else:
-        learning_s, learning, decision = None, "", "search"
-        decision_ms = entry["search_ms"]["median"] if "search_ms" in entry else None
-        budget = _budget(name, entry)
-    return Column(name, learning_s, learning, decision_ms, decision, budget,
-                  t_v["planning"]["median"], t_v["with_execution"]["median"],
-                  entry.get("planning_ratio_to_gtn"), entry.get("with_execution_ratio_to_gtn"),
-                  entry.get("solved_by_both", 0),
-                  entry["success_rate"], entry["validation"], entry["failures"])
+    policy, t_v = name in POLICIES, entry["t_V_s"]
+    search_ms = entry.get("search_ms", {}).get("median")   # reports before it lack it
+    return Column(name=name, learning_s=entry["t_L_s"] if policy else None,
+                  learning=f"{entry['training']['epochs']} epochs" if policy else "",
+                  decision_ms=entry["t_E_ms"]["median"] if policy else search_ms,
+                  decision="pass" if policy else "search",
+                  budget="" if policy else _budget(name, entry),
+                  planning_s=t_v["planning"]["median"], total_s=t_v["with_execution"]["median"],
+                  ratio=entry.get("planning_ratio_to_gtn"),
+                  total_ratio=entry.get("with_execution_ratio_to_gtn"),
+                  both=entry.get("solved_by_both", 0), success_rate=entry["success_rate"],
+                  validation=entry["validation"], failures=entry["failures"])
 
 
 def _budget(name: str, entry: Mapping[str, Any]) -> str:
