@@ -751,13 +751,12 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
     """One task's benchmark (``out`` default runs/<cell>); returns its report."""
     from skillcell.config import load_cell
     from skillcell.planning import benchmark
-    from skillcell.planning.paper import PAPER
     from skillcell.plugins import load_skills
     from skillcell.shipped import cell_path, recording_of
     path = cell_path(task)
     cell = load_cell(path)
     out = out or Path("runs") / cell.name
-    train = args.train if args.train is not None else PAPER.get(cell.name, (100,))[0]
+    train = args.train if args.train is not None else benchmark.PAPER.get(cell.name, (100,))[0]
     print(f"{cell.name}: {train} training and {args.validation} validation problems "
           f"(seed {args.seed}); files in {out}/", flush=True)
     t0 = time.perf_counter()
