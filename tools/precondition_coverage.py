@@ -54,13 +54,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{target.name}: {len(states)} predicted states after {', '.join(sorted(before))}; "
           f"training problems 0-{args.problems - 1} of seed {args.seed}, {args.depth} skills deep")
     print(f"{'precondition':>22}  {'under 0.01':>10}  {'min':>8}  {'p10':>8}  {'median':>6}")
-    models = [("installed", bundle.precondition)] + [
+    installed = bundle.precondition
+    models = [(f"installed, {installed.model.means.shape[0]}", installed)] + [
         (f"refit, {k} components", learn_precondition(demos, n_components=k,
                                                        ee_symmetry=cell.robot.ee_symmetry))
         for k in range(1, args.components + 1)]
     for name, model in models:
-        if name == "installed":
-            name = f"installed, {model.model.means.shape[0]}"
         c = np.array([model.confidence(bundle.state_vector(s), bundle.given_frames(s, search.base))
                       for s in states])
         print(f"{name:>22}  {np.mean(c < search.precondition):>9.1%}  {c.min():>8.1e}  "
