@@ -123,6 +123,46 @@ def test_a_state_seen_after_the_same_skill_is_not_left_by_the_same_skill_again(r
     assert len(episode.skills) < online.MAX_STEPS   # it stopped, it did not go round
 
 
+def test_a_skill_that_keeps_the_goal_no_nearer_is_not_done_a_third_time_after_a_node(rig):
+    gtn, bundles, motion, _ = rig
+    problem = next(p for k in range(20)
+                   if not _turns(p := draw_problem(CELL, "validation", k, 7, motion.driver)))
+    aside = iter(np.array([[0.04, 0.0], [-0.04, 0.0], [0.0, 0.04], [0.0, -0.04]] * 10))
+    moved = []
+
+    def elsewhere(skill: str, cycle: int) -> None:   # the letter put back, a new place each time
+        if skill == "Reset" and cycle == 200:
+            pose = problem.initial["letter"].copy()
+            pose[:2] += next(aside)
+            motion.driver.move_object("letter", pose)
+            moved.append(pose)
+
+    motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
+    settle(motion)
+    episode = pursue(CELL, gtn, bundles, motion, problem, on_cycle=elsewhere)
+    assert not episode.success and len(moved) == online.REPEATS
+    assert not any("been_here" in d for d in episode.decisions)   # never the same state twice
+    stopped = [d for d in episode.decisions if "no_progress" in d]
+    assert stopped, episode.skills
+    first = stopped[0]["node"]   # the node a cycle came back to: its skill done there twice
+    assert episode.skills.count(first) == 1 + online.REPEATS, episode.skills
+    for d in stopped:
+        assert d["chosen"] is None or d["chosen"]["skill"] not in d["no_progress"]
+    assert "unrecoverable" in episode.reason
+    assert len(episode.skills) < online.MAX_STEPS
+
+
+def test_the_training_plans_never_repeat_a_skill_the_goal_came_no_nearer_by(rig):
+    *_, dataset = rig
+    for problem, plan in dataset.plans:
+        progress, node, state = online.Progress(CELL, problem.goal), "<start>", plan.initial
+        for step in plan.steps:
+            assert step.skill not in progress.looping(node, state)
+            progress.took(node, step.skill, state)
+            node, state = step.skill, step.state
+        assert progress.looping(node, plan.steps[-1].state) == set()
+
+
 def test_one_state_within_the_goal_tolerances():
     pose = np.array([0.5, 0.0, 0.03, 0, 0, 0, 1.0])
     a = CellState(0.0, np.zeros(7), np.r_[0.3, 0, 0.5, 1.0, 0, 0, 0], 0.08, 0.08, False,

@@ -109,10 +109,15 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
             if "been_here" in d:
                 out.append("    been here before after the same skill: not repeating "
                            + ", ".join(sorted({t[1] for t in d["been_here"]})))
+            if "no_progress" in d:
+                out.append("    done here before with the goal come no nearer: not repeating "
+                           + ", ".join(d["no_progress"]))
             if "refused" in d:
                 out.append(f"    refused: {d['refused']}; deciding again without it")
             if "unreachable" in d:
                 out.append(f"    execution: {d['unreachable']}; nothing moved, deciding again without it")
+            if "not_started" in d:
+                out.append(f"    could not start: {d['not_started']}; deciding again without it")
             if d.get("no_change"):
                 out.append("    it left the cell as it found it: not chosen again from here")
             if "goal_met" in d:

@@ -196,6 +196,11 @@ class GTN:
         edge = self._edge.get((source, target))
         return len(edge.modes) if edge else 0
 
+    def options_into(self, skills: Collection[str]) -> list[tuple[str, str, int]]:
+        """Every option ``(source, skill, mode)`` of the edges into ``skills``."""
+        return [(e.source, e.target, m) for e in self.edges if e.target in skills
+                for m in range(len(e.modes))]
+
     @property
     def n_tpgmms(self) -> int:
         return sum(len(e.params) + len(e.entities) + len(e.gates) for e in self.edges)

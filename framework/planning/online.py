@@ -46,7 +46,7 @@ from skillcell.planning.admissible import (
 )
 from skillcell.planning.gtn import END, GTN, START
 from skillcell.planning.problems import POSITION_TOL, Problem, goal_reached, unmet
-from skillcell.planning.search import goal_stages
+from skillcell.planning.search import goal_distance, goal_stages
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
@@ -63,6 +63,7 @@ FINGER_TURN = 20.0     # degrees the hand may turn while its fingers move
 FINGER_SPEED = 0.01    # m/s of commanded gap: the fingers move
 AT_OBJECT = 0.06       # m from an object's frame: the fingers there may touch it
 AGAIN = 1        # times a skill is done again from a state it led back to (after the same skill)
+REPEATS = 2      # times a skill may follow a node with the goal come no nearer: not once more
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
 
@@ -139,6 +140,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     waited: list[tuple[str, str, int]] = []   # of those, refused only as off the current stage
     staged = True   # at this state, only what the current stage moves may move
     been: list[tuple[str, CellState, tuple[str, str, int]]] = []   # node, state, a skill done there
+    progress = Progress(cell, problem.goal)
     moves = {n: moved_objects(cell.skill(n)) for n in cell.skills}
     if max_steps is None:
         max_steps = max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
@@ -148,12 +150,16 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         hooks.call("state_received", cell=name, state=state_message(state, -1, False))
         seen = [t for n, s, t in been if n == node and same_state(cell, s, state)]
         done_here = sorted({t for t in seen if seen.count(t) > AGAIN})
+        looping = progress.looping(node, state)
         with clock.part("gtn"):
-            decision = gtn.decide(node, state, problem.goal, exclude=passed_over + done_here)
+            decision = gtn.decide(node, state, problem.goal,
+                                  exclude=passed_over + done_here + gtn.options_into(looping))
         episode.planning_s += decision.seconds
         record = decision.to_dict()
         if done_here:
             record["been_here"] = [list(t) for t in done_here]
+        if looping:
+            record["no_progress"] = sorted(looping)
         episode.decisions.append(record)
         hooks.call("decision_made", cell=name, decision=record)
         if decision.recovery is not None:
@@ -216,11 +222,13 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
                                            clock=clock)
             outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook,
                                   valid=valid, room=room, enough=LOOKAHEAD_ROOM, clock=clock)
-        except SkillcellError as e:   # its task parameters cannot be set in this state
+        except SkillcellError as e:   # its task parameters cannot be set here: decide again
             episode.decisions[-1]["not_started"] = e.message
             episode.reason = f"{skill} could not start: {e.message}"
             hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
-            break
+            passed_over.append(tried)
+            episode.skills.pop()
+            continue
         except BaseException as e:    # stopped, or the driver lost: said, then passed on
             hooks.call("skill_failed", cell=name, skill=skill, reason=f"{type(e).__name__}: {e}")
             raise
@@ -245,6 +253,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         else:
             passed_over, waited, staged = [], [], True
             been += [(node, state, (tried[0], skill, m)) for m in range(gtn.modes(tried[0], skill))]
+            progress.took(node, skill, state)
         node, state = skill, outcome.observed
     else:
         if goal_reached(cell, state, problem.goal, home):
@@ -256,6 +265,28 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     episode.cycle_s = cell_s + 1e-3 * (computed_ms + tail["total"] - tail["settle"])
     episode.total_s = time.perf_counter() - t0
     return episode
+
+
+class Progress:
+    """Which skills have been done after which node, and how far the goal was then
+    (:func:`~skillcell.planning.search.goal_distance`): a skill done ``REPEATS`` times after a
+    node, with the goal no nearer now than at the first of those, is looping (a letter put down
+    off its goal and picked up again, time after time) and is not done there once more. The
+    search's plans never do that."""
+
+    def __init__(self, cell: Cell, goal: Mapping[str, np.ndarray]) -> None:
+        self.cell, self.goal = cell, goal
+        self._done: dict[tuple[str, str], list[int]] = {}   # node, skill -> distances then
+
+    def took(self, node: str, skill: str, state: CellState) -> None:
+        """``skill`` was done after ``node`` from ``state``."""
+        self._done.setdefault((node, skill), []).append(goal_distance(self.cell, state, self.goal))
+
+    def looping(self, node: str, state: CellState) -> set[str]:
+        """The skills not to be done after ``node`` at ``state``."""
+        now = goal_distance(self.cell, state, self.goal)
+        return {skill for (n, skill), then in self._done.items()
+                if n == node and len(then) >= REPEATS and now >= then[-REPEATS]}
 
 
 def current_stage(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]

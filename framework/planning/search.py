@@ -226,14 +226,9 @@ class HybridSearch:
         return None, expanded
 
     def _togo(self, state: CellState, goal: Mapping[str, np.ndarray], unmet: list[str]) -> int:
-        """The heuristic's count: the unmet goal conditions and, for each object not yet at its
-        goal, ``ASIDE`` for each object that stands where its goal is."""
-        blocking = 0
-        for o, pose in goal.items():
-            if not unmet_for(self.cell, state, o, pose):
-                continue
-            blocking += len(in_the_way(self.cell, o, pose, state.objects))
-        return len(unmet) + ASIDE * blocking
+        """The heuristic's count: the unmet goal conditions (``unmet``, the arm's included) and
+        ``ASIDE`` for each object in the way (:func:`in_the_way_count`)."""
+        return len(unmet) + ASIDE * in_the_way_count(self.cell, state, goal)
 
     def successors(self, state: CellState, goal: Mapping[str, np.ndarray], rng: np.random.Generator,
                    draws: int = 0) -> Iterator[Step]:
@@ -347,6 +342,18 @@ def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
     for k in range(len(order)):
         stages.append({o: goal[o] for o in (*placed, *order[:k + 1])})
     return stages or [dict(goal)]
+
+
+def goal_distance(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]) -> int:
+    """How far ``state`` is from ``goal`` in the search's terms: the objects' unmet goal
+    conditions and ``ASIDE`` for each object in the way (:func:`in_the_way_count`)."""
+    return len(unmet(cell, state.objects, dict(goal))) + ASIDE * in_the_way_count(cell, state, goal)
+
+
+def in_the_way_count(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]) -> int:
+    """For each object not yet at its goal, the objects that stand where its goal is."""
+    return sum(len(in_the_way(cell, o, pose, state.objects)) for o, pose in goal.items()
+               if unmet_for(cell, state, o, pose))
 
 
 def unmet_for(cell: Cell, state: CellState, name: str, pose: np.ndarray) -> bool:
