@@ -56,12 +56,17 @@ def round_about_z(obj: ObjectSpec) -> bool:
 
 def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
     """The stance ``obj`` is in at ``pose`` and its yaw, or ``name=None`` if it is tilted."""
+    best = nearest_stance(obj, pose)
+    return best if best.tilt <= STANCE_TOLERANCE else Stance(None, best.yaw, best.tilt)
+
+
+def nearest_stance(obj: ObjectSpec, pose: np.ndarray) -> Stance:
+    """The stance ``obj`` at ``pose`` is least tilted from, its yaw and that tilt, however large."""
     names, turns = _stance_turns(obj.symmetry, tuple((n, tuple(q)) for n, q in obj.stances.items()))
     m = rotation_matrix(normalize_quaternion(pose[3:])) @ turns   # Rz(yaw) where the object is in that stance
     tilts = np.arccos(np.clip(m[:, 2, 2], -1.0, 1.0))
     i = int(np.argmax(tilts <= tilts.min() + TIE))   # a symmetric object's turns tie: keep the first
-    best = Stance(names[i], wrap(math.atan2(m[i, 1, 0], m[i, 0, 0])), float(tilts[i]))
-    return best if best.tilt <= STANCE_TOLERANCE else Stance(None, best.yaw, best.tilt)
+    return Stance(names[i], wrap(math.atan2(m[i, 1, 0], m[i, 0, 0])), float(tilts[i]))
 
 
 @cache

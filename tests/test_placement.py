@@ -16,6 +16,7 @@ from skillcell.placement import (
     footprint_radius,
     home_placements,
     in_region,
+    nearest_stance,
     rest_pose,
     resting_on,
     sample_placements,
@@ -42,6 +43,14 @@ def test_a_tilted_object_is_in_no_stance():
     letter = TASK3.objects["letter_L"]
     q = (Rotation.from_euler("x", 0.5) * Rotation.from_quat(letter.stances["standing"])).as_quat()
     assert stance_of(letter, np.r_[0, 0, 0, q]).name is None
+
+
+def test_a_tilted_object_is_nearest_the_stance_it_tipped_from():
+    letter = TASK3.objects["letter_L"]
+    q = (Rotation.from_euler("x", 0.4) * Rotation.from_quat(letter.orientation("lying", 0.7))).as_quat()
+    near = nearest_stance(letter, np.r_[0, 0, 0, q])
+    assert near.name == "lying" and near.tilt == pytest.approx(0.4)
+    assert stance_of(letter, np.r_[0, 0, 0, q]) == type(near)(None, near.yaw, near.tilt)
 
 
 def test_a_symmetric_object_is_lying_on_any_of_its_equivalent_sides():

@@ -1,7 +1,9 @@
 """A skill's task parameters in a cell: the frames the state gives (the robot base, each object
 involved) and the free ones, each a value a planner or an operator chooses, expressed as the pose
 it asks of the carried object (a position target: the object at rest there in its current stance
-and heading; a yaw target: the object where it is, turned to that heading).
+and heading; a yaw target: the object where it is, turned to that heading). An object the hand
+holds tilted out of every stance (a pick that tipped it in the fingers) is taken in the stance
+it is nearest, so that it can be put down and picked up again.
 """
 
 from __future__ import annotations
@@ -12,8 +14,8 @@ import numpy as np
 
 from skillcell.config import Cell, Skill
 from skillcell.errors import SkillcellError
-from skillcell.placement import region_to_world, rest_pose, stance_of
-from skillcell.state import CellState
+from skillcell.placement import nearest_stance, region_to_world, rest_pose, stance_of
+from skillcell.state import CellState, held_among
 
 
 def carried_object(skill: Skill) -> str | None:
@@ -51,6 +53,8 @@ def task_frames(cell: Cell, skill: Skill, state: CellState,
     for p in skill.free:
         obj = cell.objects[carried]
         now = stance_of(obj, state.objects[carried])
+        if now.name is None and held_among(state, skill.objects) == carried:
+            now = nearest_stance(obj, state.objects[carried])
         if now.name is None:
             raise SkillcellError(f"{carried} is tilted {np.degrees(now.tilt):.0f} deg out of every "
                                  f"stance: no target of skill {skill.name} can be set for it")
