@@ -268,11 +268,12 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
 
 
 class Progress:
-    """Which skills have been done after which node, and how far the goal was then
+    """What the hand has done with what it holds after which node, and how far the goal was then
     (:func:`~skillcell.planning.search.goal_distance`): a skill done ``REPEATS`` times after a
-    node, with the goal no nearer now than at the first of those, is looping (a letter put down
-    off its goal and picked up again, time after time) and is not done there once more. The
-    search's plans never do that."""
+    node with an object in the hand, the goal no nearer now than at the first of those, is
+    looping (a letter put down off its goal and picked up again, time after time) and is not
+    done there once more; the hand does something else with it. The search's plans never do
+    that."""
 
     def __init__(self, cell: Cell, goal: Mapping[str, np.ndarray]) -> None:
         self.cell, self.goal = cell, goal
@@ -280,10 +281,14 @@ class Progress:
 
     def took(self, node: str, skill: str, state: CellState) -> None:
         """``skill`` was done after ``node`` from ``state``."""
-        self._done.setdefault((node, skill), []).append(goal_distance(self.cell, state, self.goal))
+        if state.grasped:
+            self._done.setdefault((node, skill), []).append(
+                goal_distance(self.cell, state, self.goal))
 
     def looping(self, node: str, state: CellState) -> set[str]:
         """The skills not to be done after ``node`` at ``state``."""
+        if not state.grasped:
+            return set()
         now = goal_distance(self.cell, state, self.goal)
         return {skill for (n, skill), then in self._done.items()
                 if n == node and len(then) >= REPEATS and now >= then[-REPEATS]}
