@@ -121,6 +121,7 @@ def test_a_state_seen_after_the_same_skill_is_not_left_by_the_same_skill_again(r
         assert d["chosen"] is None or d["chosen"]["skill"] not in {t[1] for t in d["been_here"]}
     assert "unrecoverable" in episode.reason
     assert len(episode.skills) < online.MAX_STEPS   # it stopped, it did not go round
+    assert "(earlier, Reset left letter " in episode.reason   # put back: not where Reset keeps it
 
 
 def test_a_skill_that_keeps_the_goal_no_nearer_is_not_done_a_third_time_after_a_node(rig):

@@ -91,6 +91,8 @@ def test_letter_reoriented_by_hand_during_the_pick_is_detected_and_recovered(rig
     first = _recoveries(episode, after="Pi_St")[0]
     assert first["recovery"]["recovered"]
     assert first["chosen"]["skill"] == "Pi_Fl"   # it now lies: picked as a lying letter
+    picked = next(d for d in episode.decisions if d["chosen"] and d["chosen"]["skill"] == "Pi_St")
+    assert picked["off_effect"]["letter"].endswith("lying, not standing")   # not in the hand
     text = "\n".join(explain_decision(first))
     assert "failure detected after Pi_St" in text and "recovered" in text
 

@@ -116,6 +116,9 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
                 out.append(f"    refused: {d['refused']}; deciding again without it")
             if "unreachable" in d:
                 out.append(f"    execution: {d['unreachable']}; nothing moved, deciding again without it")
+            if "off_effect" in d:
+                out.append("    left far from its effect model's prediction: " + "; ".join(
+                    f"{o} {v}" for o, v in d["off_effect"].items()))
             if "not_started" in d:
                 out.append(f"    could not start: {d['not_started']}; deciding again without it")
             if d.get("no_change"):

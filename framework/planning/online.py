@@ -33,6 +33,7 @@ from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
 from skillcell.execution.trial import pose_error, run_learned, settle
 from skillcell.models.frames import normalize_quaternion
+from skillcell.placement import stance_of
 from skillcell.planning.admissible import (
     blocked,
     clear_target,
@@ -66,6 +67,7 @@ AGAIN = 1        # times a skill is done again from a state it led back to (afte
 REPEATS = 2      # times a skill may follow a node with the goal come no nearer: not once more
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
+KNOCKED = 3.0    # cm from where the effect model puts an object after a skill: knocked or slipped
 
 GOAL_MET = "the goal test passes: the goal is reached, though no end edge scores the threshold"
 
@@ -141,6 +143,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     staged = True   # at this state, only what the current stage moves may move
     been: list[tuple[str, CellState, tuple[str, str, int]]] = []   # node, state, a skill done there
     progress = Progress(cell, problem.goal)
+    mishaps: list[str] = []   # skills that left an object far off their effect model's prediction
     moves = {n: moved_objects(cell.skill(n)) for n in cell.skills}
     if max_steps is None:
         max_steps = max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
@@ -242,6 +245,9 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             episode.skills.pop()
             continue
         record.update(latency_ms=clock.lap, latency_calls=clock.calls, settle_s=settled_s)
+        if off := off_effect(cell, bundles[skill], state, decision.chosen.free, outcome.observed):
+            record["off_effect"] = off
+            mishaps.append(f"{skill} left " + "; ".join(f"{o} {v}" for o, v in off.items()))
         computed_ms += clock.lap["total"] - clock.lap["settle"]
         settled_s = outcome.settle_s
         episode.motion_s += outcome.motion_s
@@ -261,6 +267,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         else:
             episode.success = True
             episode.decisions[-1]["goal_met"] = GOAL_MET
+    if not episode.success and mishaps:
+        episode.reason = f"{episode.reason} (earlier, {mishaps[-1]})"
     tail = clock.stop()
     episode.cycle_s = cell_s + 1e-3 * (computed_ms + tail["total"] - tail["settle"])
     episode.total_s = time.perf_counter() - t0
@@ -417,6 +425,26 @@ def _turn_while_fingers_move(x: np.ndarray, dt: float, objects: np.ndarray) -> f
 def _pose(x: np.ndarray) -> np.ndarray:
     """The end-effector pose (7,) of a reference's row (8,), its quaternion made unit."""
     return np.r_[x[:3], normalize_quaternion(x[3:7])]
+
+
+def off_effect(cell: Cell, bundle: SkillBundle, state: CellState, free: Mapping[str, np.ndarray],
+               observed: CellState) -> dict[str, str]:
+    """The objects a skill done from ``state`` with ``free`` left ``observed`` farther than
+    ``KNOCKED`` from where its effect model puts them, or in another stance (a box tipped over,
+    a letter tilted in the fingers): object -> how far off, e.g. ``"11.4 cm off, tilted, not
+    upright"``."""
+    spec = cell.skill(bundle.name)
+    frames = task_frames(cell, spec, state, free)
+    predicted = bundle.predict_effect(state, cell.robot.base, {p.name: frames[p.name] for p in spec.free})
+    out = {}
+    for name, pose in observed.objects.items():
+        obj, want = cell.objects[name], predicted.objects[name]
+        cm = 100 * float(np.linalg.norm(pose[:3] - want[:3]))
+        expected, seen = stance_of(obj, want).name, stance_of(obj, pose).name
+        turned = expected is not None and seen != expected
+        if cm > KNOCKED or turned:
+            out[name] = f"{cm:.1f} cm off" + (f", {seen or 'tilted'}, not {expected}" if turned else "")
+    return out
 
 
 def same_state(cell: Cell, a: CellState, b: CellState) -> bool:
