@@ -53,8 +53,8 @@ from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
 from skillcell.state import CellState, held_among
 
-MAX_STEPS = 30   # skills per problem before the loop is called stuck, at least
-STUCK = 2        # times the GTN's longest plan: skills before the loop is called stuck
+MAX_STEPS = 30   # decisions per problem before the loop is called stuck, at least
+STUCK = 2        # times the GTN's longest plan: decisions before the loop is called stuck
 LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
 LOOKAHEAD_ROOM = 0.15   # rad from every joint limit that is enough for a skill looked ahead (it starts
                         # from a prediction)
@@ -126,7 +126,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     reaches its end node or cannot go on. ``on_cycle(skill, cycle)`` is called after every
     control cycle (faults injected in tests, an operator's stop), ``before_decision()`` before
     every decision (a pause), and ``hooks`` get the lifecycle (:mod:`skillcell.hookspecs`).
-    What these raise ends the pursuit and passes on to the caller. After ``max_steps`` skills
+    What these raise ends the pursuit and passes on to the caller. After ``max_steps`` decisions
     (default ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) it gives up.
     Each decision that starts a skill records its latency (:mod:`~skillcell.execution.latency`;
     ``latency_ms``, ``latency_calls``) and the cell's time its settles took (``settle_s``)."""
@@ -263,7 +263,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         node, state = skill, outcome.observed
     else:
         if goal_reached(cell, state, problem.goal, home):
-            episode.reason = f"no end after {max_steps} skills"
+            episode.reason = f"no end after {max_steps} decisions ({len(episode.skills)} skills)"
         else:
             episode.success = True
             episode.decisions[-1]["goal_met"] = GOAL_MET
