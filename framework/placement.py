@@ -61,7 +61,8 @@ def stance_of(obj: ObjectSpec, pose: np.ndarray) -> Stance:
 
 
 def nearest_stance(obj: ObjectSpec, pose: np.ndarray) -> Stance:
-    """The stance ``obj`` at ``pose`` is least tilted from, its yaw and that tilt, however large."""
+    """The stance ``obj`` at ``pose`` is least tilted from, its yaw, and that tilt however
+    large."""
     names, turns = _stance_turns(obj.symmetry, tuple((n, tuple(q)) for n, q in obj.stances.items()))
     m = rotation_matrix(normalize_quaternion(pose[3:])) @ turns   # Rz(yaw) where the object is in that stance
     tilts = np.arccos(np.clip(m[:, 2, 2], -1.0, 1.0))

@@ -47,7 +47,8 @@ def test_a_tilted_object_is_in_no_stance():
 
 def test_a_tilted_object_is_nearest_the_stance_it_tipped_from():
     letter = TASK3.objects["letter_L"]
-    q = (Rotation.from_euler("x", 0.4) * Rotation.from_quat(letter.orientation("lying", 0.7))).as_quat()
+    lying = Rotation.from_quat(letter.orientation("lying", 0.7))
+    q = (Rotation.from_euler("x", 0.4) * lying).as_quat()
     near = nearest_stance(letter, np.r_[0, 0, 0, q])
     assert near.name == "lying" and near.tilt == pytest.approx(0.4)
     assert stance_of(letter, np.r_[0, 0, 0, q]) == type(near)(None, near.yaw, near.tilt)

@@ -435,7 +435,8 @@ def off_effect(cell: Cell, bundle: SkillBundle, state: CellState, free: Mapping[
     upright"``."""
     spec = cell.skill(bundle.name)
     frames = task_frames(cell, spec, state, free)
-    predicted = bundle.predict_effect(state, cell.robot.base, {p.name: frames[p.name] for p in spec.free})
+    predicted = bundle.predict_effect(state, cell.robot.base,
+                                      {p.name: frames[p.name] for p in spec.free})
     out = {}
     for name, pose in observed.objects.items():
         obj, want = cell.objects[name], predicted.objects[name]
@@ -443,7 +444,8 @@ def off_effect(cell: Cell, bundle: SkillBundle, state: CellState, free: Mapping[
         expected, seen = stance_of(obj, want).name, stance_of(obj, pose).name
         turned = expected is not None and seen != expected
         if cm > KNOCKED or turned:
-            out[name] = f"{cm:.1f} cm off" + (f", {seen or 'tilted'}, not {expected}" if turned else "")
+            out[name] = f"{cm:.1f} cm off" + (f", {seen or 'tilted'}, not {expected}"
+                                              if turned else "")
     return out
 
 

@@ -347,7 +347,8 @@ def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
 def goal_distance(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]) -> int:
     """How far ``state`` is from ``goal`` in the search's terms: the objects' unmet goal
     conditions and ``ASIDE`` for each object in the way (:func:`in_the_way_count`)."""
-    return len(unmet(cell, state.objects, dict(goal))) + ASIDE * in_the_way_count(cell, state, goal)
+    return (len(unmet(cell, state.objects, dict(goal)))
+            + ASIDE * in_the_way_count(cell, state, goal))
 
 
 def in_the_way_count(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]) -> int:
