@@ -143,7 +143,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
     staged = True   # at this state, only what the current stage moves may move
     been: list[tuple[str, CellState, tuple[str, str, int]]] = []   # node, state, a skill done there
     progress = Progress(cell, problem.goal)
-    mishaps: list[str] = []   # skills that left an object far off their effect model's prediction
+    mishap: str | None = None   # the last skill that left an object far off its effect model's
+                                # prediction, and how
     moves = {n: moved_objects(cell.skill(n)) for n in cell.skills}
     if max_steps is None:
         max_steps = max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
@@ -247,7 +248,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         record.update(latency_ms=clock.lap, latency_calls=clock.calls, settle_s=settled_s)
         if off := off_effect(cell, bundles[skill], state, decision.chosen.free, outcome.observed):
             record["off_effect"] = off
-            mishaps.append(f"{skill} left " + "; ".join(f"{o} {v}" for o, v in off.items()))
+            mishap = f"{skill} left " + "; ".join(f"{o} {v}" for o, v in off.items())
         computed_ms += clock.lap["total"] - clock.lap["settle"]
         settled_s = outcome.settle_s
         episode.motion_s += outcome.motion_s
@@ -267,8 +268,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         else:
             episode.success = True
             episode.decisions[-1]["goal_met"] = GOAL_MET
-    if not episode.success and mishaps:
-        episode.reason = f"{episode.reason} (earlier, {mishaps[-1]})"
+    if not episode.success and mishap:
+        episode.reason = f"{episode.reason} (earlier, {mishap})"
     tail = clock.stop()
     episode.cycle_s = cell_s + 1e-3 * (computed_ms + tail["total"] - tail["settle"])
     episode.total_s = time.perf_counter() - t0
@@ -279,7 +280,7 @@ class Progress:
     """What the hand has done with what it holds after which node, and how far the goal was then
     (:func:`~skillcell.planning.search.goal_distance`): a skill done ``REPEATS`` times after a
     node with an object in the hand, the goal no nearer now than at the first of those, is
-    looping (a letter put down off its goal and picked up again, time after time) and is not
+    looping (an object put down off its goal and picked up again, time after time) and is not
     done there once more; the hand does something else with it. The search's plans never do
     that."""
 
@@ -362,9 +363,7 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
     references the arm reaches alike, a pick so keeps the wrist's room for the turn and the
     put-down that follow. ``clock`` times their retrieval and IK."""
     spec = cell.skill(skill)
-    frames = task_frames(cell, spec, state, free)
-    predicted = bundles[skill].predict_effect(state, cell.robot.base,
-                                              {p.name: frames[p.name] for p in spec.free})
+    predicted = predicted_effect(cell, bundles[skill], state, free)
     held = held_among(state, spec.objects)
     at = np.array([p[:3] for p in state.objects.values()]).reshape(-1, 3)
 
@@ -427,16 +426,23 @@ def _pose(x: np.ndarray) -> np.ndarray:
     return np.r_[x[:3], normalize_quaternion(x[3:7])]
 
 
+def predicted_effect(cell: Cell, bundle: SkillBundle, state: CellState,
+                     free: Mapping[str, np.ndarray]) -> CellState:
+    """The state after ``bundle``'s skill done from ``state`` with ``free``, as its effect model
+    predicts it (:meth:`~skillcell.skills.bundle.SkillBundle.predict_effect`)."""
+    spec = cell.skill(bundle.name)
+    frames = task_frames(cell, spec, state, free)
+    return bundle.predict_effect(state, cell.robot.base,
+                                 {p.name: frames[p.name] for p in spec.free})
+
+
 def off_effect(cell: Cell, bundle: SkillBundle, state: CellState, free: Mapping[str, np.ndarray],
                observed: CellState) -> dict[str, str]:
     """The objects a skill done from ``state`` with ``free`` left ``observed`` farther than
-    ``KNOCKED`` from where its effect model puts them, or in another stance (a box tipped over,
-    a letter tilted in the fingers): object -> how far off, e.g. ``"11.4 cm off, tilted, not
+    ``KNOCKED`` from where its effect model puts them, or in another stance (tipped over, or
+    tilted in the fingers): object -> how far off, e.g. ``"11.4 cm off, tilted, not
     upright"``."""
-    spec = cell.skill(bundle.name)
-    frames = task_frames(cell, spec, state, free)
-    predicted = bundle.predict_effect(state, cell.robot.base,
-                                      {p.name: frames[p.name] for p in spec.free})
+    predicted = predicted_effect(cell, bundle, state, free)
     out = {}
     for name, pose in observed.objects.items():
         obj, want = cell.objects[name], predicted.objects[name]
