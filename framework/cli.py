@@ -466,6 +466,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="where the GTN stops short of a validation goal, the hybrid search "
                             "takes over for up to S s (reported beside the GTN's own success); "
                             "default off")
+    bench.add_argument("--practice", type=_positive_int, metavar="N",
+                       help="before the validation, solve N practice problems with the search "
+                            "completing the GTN (for --completion s, default 60) and learn the "
+                            "GTN again with the plans completed; the GTN before that is "
+                            "validated too and reported beside it; default off")
     bench.add_argument("--json", type=Path, help="also write the report here")
     bench.add_argument("--quiet", action="store_true", help="no progress bars")
     bench.set_defaults(run=_bench)
@@ -778,7 +783,8 @@ def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
                          expansions=args.expansions,
                          time_limit=args.time_limit,
                          progress=not args.quiet, baselines=args.baselines,
-                         completion=args.completion, hb_mp_expansions=args.hb_mp_expansions,
+                         completion=args.completion, practice=args.practice or 0,
+                         hb_mp_expansions=args.hb_mp_expansions,
                          hb_lfd_expansions=args.hb_lfd_expansions,
                          extra={"skills_from": args.skills, "t_skills_s": t_skills})
 
@@ -801,7 +807,8 @@ def _bench_all(args: argparse.Namespace) -> int:
                "expansions": args.expansions, "time_limit": args.time_limit,
                "skills": args.skills,
                "planners": list(args.planners),
-               **({"completion_s": args.completion} if args.completion is not None else {})}
+               **({"completion_s": args.completion} if args.completion is not None else {}),
+               **({"practice": args.practice} if args.practice else {})}
 
     def one(task: str) -> dict:
         report = _bench_task(task, args, out / dict(tasks)[task])

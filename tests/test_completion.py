@@ -14,15 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from skillcell import cli
 from skillcell.config import load_cell
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import settle
 from skillcell.placement import stance_of
 from skillcell.planning import benchmark, online
-from skillcell.planning.completion import solve_completed
-from skillcell.planning.dataset import generate
+from skillcell.planning.completion import completed_plan, learn_completed, solve_completed
+from skillcell.planning.dataset import generate, state_from_dict
 from skillcell.planning.explain import explain_episodes
-from skillcell.planning.gtn import learn_gtn
+from skillcell.planning.gtn import learn_gtn, load_gtn
 from skillcell.planning.online import pursue, same_state, solve_online
 from skillcell.planning.problems import draw_problem, generate_problems, goal_reached
 from skillcell.plugins import load_driver, load_planner, load_skills
@@ -76,6 +77,42 @@ def test_the_search_completes_what_the_gtn_cannot_and_says_where(rig, tmp_path):
     path = tmp_path / "episodes.json"
     path.write_text(json.dumps([episode.to_dict()]))
     assert "the search takes over" in explain_episodes(path)
+
+
+def test_a_completed_plan_learned_covers_the_situation_the_gtn_stopped_in(rig, tmp_path):
+    """The GTN cannot turn the letter over; the search completes the problem; learned again with
+    that plan, the GTN decides where it stopped before, and solves the problem alone."""
+    gtn, bundles, motion, dataset = rig
+    problem = _turning_problem(motion)
+    search = load_planner(CELL, "search", bundles, seed=0)
+    episode = solve_completed(CELL, gtn, search, bundles, motion, problem, limit=10.0)
+    assert episode.success and episode.completion is not None, episode.reason
+    episode = online.Episode.from_dict(json.loads(json.dumps(episode.to_dict())))   # as stored
+    problem_done, plan = completed_plan(CELL, episode)
+    assert all(np.array_equal(problem_done.goal[o], g) for o, g in problem.goal.items())
+    assert plan.skills[0] == episode.skills[0] and plan.skills[-1] == episode.skills[-1]
+    assert set(plan.skills) <= set(episode.skills) and len(plan.skills) >= 2
+    home = motion.kinematics.fk(np.asarray(CELL.robot.home, float))
+    assert not goal_reached(CELL, plan.steps[-1].state, problem.goal, home)   # observed there
+    learn = load_planner(CELL, "online", bundles).learn
+    completed = learn_completed(learn, CELL, dataset.plans, [episode], {"seed": 3})
+    assert completed.provenance["training_plans"] == len(dataset.plans)
+    [listed] = completed.provenance["online_plans"]
+    assert (listed["index"], listed["node"]) == (problem.index, episode.completion["node"])
+    assert tuple(listed["skills"]) == plan.skills and plan.skills in completed.plans
+    completed = load_gtn(completed.save(tmp_path / "gtn.json"), CELL)
+    assert completed.provenance["online_plans"] == [listed]
+    joints = np.asarray(CELL.robot.home, float)
+    after = episode.completion["after_skills"]
+    stopped = state_from_dict(episode.executed["states"][after], joints)
+    node = episode.completion["node"]
+    assert gtn.decide(node, stopped, problem.goal).chosen is None   # where it stopped before
+    decision = completed.decide(node, stopped, problem.goal)
+    assert decision.chosen is not None and decision.skill == episode.skills[after]
+    again = solve_completed(CELL, completed, search, bundles, motion, problem, limit=10.0)
+    assert again.success and again.completion is None, again.reason   # the GTN alone
+    assert not any("planner" in d for d in again.decisions)
+    assert completed_plan(CELL, again) is None   # nothing more to learn from it
 
 
 def test_the_report_keeps_the_gtn_success_apart_from_the_completed_one(rig):
@@ -198,3 +235,35 @@ def test_a_goal_met_where_no_end_edge_scores_is_reached_all_the_same(rig):
     assert not episode.success and episode.reason.startswith("unrecoverable after <start>")
     assert "goal_met" not in episode.decisions[-1]
 
+
+
+@pytest.mark.slow
+def test_a_bench_with_practice_learns_the_completed_plans_and_validates_both_gtns(tmp_path,
+                                                                                   capsys):
+    out = tmp_path / "bench"
+    assert cli.main(["bench", "task1", "--train", "6", "--validation", "2", "--practice", "3",
+                     "--completion", "10", "--jobs", "1", "--seed", "5", "--skills", "plugins",
+                     "--planners", "gtn", "--out", str(out), "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    validate(report, "bench-report")
+    done = report["practice"]
+    practice = [online.Episode.from_dict(e)
+                for e in json.loads((out / done["episodes"]).read_text())]
+    assert [(e.problem.split, e.problem.index) for e in practice] == [("practice", k)
+                                                                      for k in range(3)]
+    learned = [e for e in practice if completed_plan(CELL, e) is not None]
+    assert done["plans_added"] == len(learned) == done["solved_by_search"] > 0
+    trained = load_gtn(out / benchmark.TRAINED, CELL)
+    gtn = load_gtn(out / "gtn.json", CELL)
+    assert "online_plans" not in trained.provenance
+    assert [p["index"] for p in gtn.provenance["online_plans"]] == [e.problem.index
+                                                                     for e in learned]
+    assert {tuple(p["skills"]) for p in gtn.provenance["online_plans"]} <= set(gtn.plans)
+    assert gtn.provenance["plans"] == trained.provenance["plans"] + len(learned)
+    assert done["gtn_before"]["tpgmms"] == trained.n_tpgmms
+    before = json.loads((out / done["episodes_before"]).read_text())
+    after = json.loads((out / "episodes.json").read_text())
+    assert [e["problem"]["goal"] for e in before] == [e["problem"]["goal"] for e in after]
+    assert done["before"]["success_rate"] == np.mean([e["success"] and "completion" not in e
+                                                      for e in before])
+    assert "success before practice (the GTN alone)" in capsys.readouterr().out

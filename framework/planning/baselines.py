@@ -291,6 +291,7 @@ def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
             episode.reason = done.failed
             return state, node, done.failed
         episode.skills.append(step.skill)
+        episode.ran(cell, step.skill, step.free, state, step.confidence, done.observed)
         record["executed"].append(step.skill)
         state, node = done.observed, step.skill
         off = departure(cell, step.state, state)

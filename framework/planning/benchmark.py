@@ -30,36 +30,39 @@ from skillcell.execution.latency import PARTS
 from skillcell.execution.motion import MotionPath
 from skillcell.planning import baselines as baseline_planners
 from skillcell.planning import comparison
-from skillcell.planning.completion import solve_completed
+from skillcell.planning.completion import LIMIT_S, learn_completed, solve_completed
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.executors import Executor, ProcessExecutor, Work
 from skillcell.planning.gtn import GTN
 from skillcell.planning.hb_mp import EXPANSIONS, solve_with_hb_mp
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.paper import PAPER
-from skillcell.planning.problems import draw_problem, generate_problems
+from skillcell.planning.problems import Problem, draw_problem, generate_problems
 from skillcell.planning.search import EXPANSIONS as SEARCH_EXPANSIONS
+from skillcell.planning.search import Plan
 from skillcell.planning.shards import Records, Shards, fan_out
 from skillcell.plugins import PLANNERS, load, load_driver, load_planner
 from skillcell.skills.bundle import SkillBundle
 
 _WORKER: dict[str, Any] = {}
+TRAINED = "gtn-trained.json"   # with practice: the GTN learned from the training plans alone
+BEFORE = "before-practice"      # with practice: the validation of that GTN
 
 
 def _init_validation(cell_path: str, model_path: str, bundles: Mapping[str, SkillBundle],
-                     completion: float | None, seed: int) -> None:
+                     completion: float | None, seed: int, split: str = "validation") -> None:
     cell = load_cell(cell_path)
     model = load_planner(cell, "online", bundles).load(model_path)
     search = (load_planner(cell, "search", bundles, time_limit=completion, seed=seed)
               if completion is not None else None)
     _WORKER.update(cell=cell, gtn=model, bundles=bundles, search=search, limit=completion,
-                   seed=seed, motion=MotionPath.for_cell(cell, load_driver(cell)))
+                   seed=seed, split=split, motion=MotionPath.for_cell(cell, load_driver(cell)))
 
 
 def _validate(job: tuple[int, int]) -> Episode:
     index, seed = job
     w = _WORKER
-    problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
+    problem = draw_problem(w["cell"], w["split"], index, seed, w["motion"].driver)
     if w["search"] is not None:
         return solve_completed(w["cell"], w["gtn"], w["search"], w["bundles"], w["motion"],
                                problem, limit=w["limit"], seed=w["seed"])
@@ -124,7 +127,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         seed: int = 0, jobs: int = 2, expansions: int | None = SEARCH_EXPANSIONS,
         time_limit: float | None = None, progress: bool = True,
         extra: Mapping[str, Any] | None = None, baselines: Sequence[str] = (),
-        completion: float | None = None, hb_mp_expansions: int = EXPANSIONS,
+        completion: float | None = None, practice: int = 0, hb_mp_expansions: int = EXPANSIONS,
         hb_lfd_expansions: int = baseline_planners.EXPANSIONS,
         executor: Executor | None = None, resume: bool = False) -> dict[str, Any]:
     """The whole benchmark; returns the report (also written to ``out/report.json``).
@@ -133,6 +136,8 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     the planner plugin of its name, trained on the GTN's plans with ``seed``. With
     ``completion`` (s), the search takes over where the GTN stops, for at most that long per
     problem (:mod:`~skillcell.planning.completion`); ``success_rate`` stays the GTN's own.
+    With ``practice`` problems (:func:`_practise`), the GTN learns from its completed ones before
+    the validation, and the GTN before that is validated too (``practice`` in the report).
     Hb-lfd's searches of a problem share a budget of ``hb_lfd_expansions`` expanded states, and
     Hb-mp searches with a budget of ``hb_mp_expansions`` expanded states per search. The
     training search's budget per problem is ``expansions`` expanded states and ``time_limit`` s
@@ -161,12 +166,20 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     gtn = planner.learn(plans, {"dataset": "plans.json", "seed": seed})
     t_l = time.perf_counter() - t0
     gtn.save(out / "gtn.json")
+    if practice:
+        gtn, practised = _practise(cell, planner.learn, plans, bundles, out, practice, seed, fan,
+                                   completion or LIMIT_S, {"dataset": "plans.json", "seed": seed})
     episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, fan, completion)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
     report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed),
               "planners": [comparison.GTN, *baselines]}
     if completion is not None:
         report["completion"] = _completion_report(episodes, completion)
+    if practice:
+        before = _run_validation(cell, out / TRAINED, bundles, validation, seed, fan, completion,
+                                 name=BEFORE)
+        report["practice"] = {**practised, "episodes_before": _episodes_file(out, BEFORE, before),
+                              "before": _before_report(before)}
     for baseline in baselines:
         if baseline == baseline_planners.HB_LFD:
             work = Work(_init_hb_lfd, (str(cell.path), dict(bundles), hb_lfd_expansions, seed),
@@ -218,19 +231,20 @@ class Fan:
 
 
 def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle], count: int,
-                    seed: int, fan: Fan, completion: float | None = None) -> list[Episode]:
-    """Validation problems ``0 .. count - 1`` of ``seed`` solved with the GTN file ``model``
-    (and the search after it, with ``completion`` s), in problem order."""
-    work = Work(_init_validation, (str(cell.path), str(model), dict(bundles), completion, seed),
-                _validate, _close_worker)
-    return _run_jobs(cell, fan, "validation", work, count, seed,
-                     {"gtn_sha256": _sha256(model), "completion": completion})
+                    seed: int, fan: Fan, completion: float | None = None,
+                    split: str = "validation", name: str = "validation") -> list[Episode]:
+    """Problems ``0 .. count - 1`` of ``split`` and ``seed`` solved with the GTN file ``model``
+    (and the search after it, with ``completion`` s), in problem order, as part ``name``."""
+    work = Work(_init_validation, (str(cell.path), str(model), dict(bundles), completion, seed,
+                                   split), _validate, _close_worker)
+    return _run_jobs(cell, fan, name, work, count, seed,
+                     {"gtn_sha256": _sha256(model), "completion": completion, "split": split})
 
 
 def _run_jobs(cell: Cell, fan: Fan, name: str, work: Work, count: int, seed: int,
               options: Mapping[str, Any]) -> list[Episode]:
-    """Validation problems ``0 .. count - 1`` of ``seed``, each ``work.solve((index, seed))``
-    over ``fan``, part ``name`` (its shards ``episodes.shards`` for validation, else
+    """Problems ``0 .. count - 1`` of ``seed``, each ``work.solve((index, seed))`` over
+    ``fan``, part ``name`` (its shards ``episodes.shards`` for validation, else
     ``<name>-episodes.shards``, made by ``options``); the episodes in problem order."""
     run = {"kind": name, "cell": cell.name, "seed": seed, "count": count,
            "skillcell_version": __version__, **options}
@@ -350,6 +364,44 @@ def _completion_report(episodes: list[Episode], limit: float) -> dict[str, Any]:
         "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
                      for e in episodes if not e.success],
     }
+
+
+def _practise(cell: Cell, learn: Any, plans: Sequence[tuple[Problem, Plan]],
+              bundles: Mapping[str, SkillBundle], out: Path, count: int, seed: int, fan: Fan,
+              limit: float, provenance: Mapping[str, Any]) -> tuple[GTN, dict[str, Any]]:
+    """Practice problems ``0 .. count - 1`` of ``seed`` solved with ``out/gtn.json`` and the
+    search completing it (``limit`` s each), then the GTN learned again (``learn``, the online
+    planner's) with the completed plans (:func:`~skillcell.planning.completion.learn_completed`)
+    into ``out/gtn.json``, the GTN before kept as ``out/gtn-trained.json``; the new GTN and the
+    report's ``practice`` part."""
+    trained = (out / "gtn.json").replace(out / TRAINED)
+    runs = _run_validation(cell, trained, bundles, count, seed, fan, limit, split="practice",
+                           name="practice")
+    t0 = time.perf_counter()
+    gtn = learn_completed(learn, cell, plans, runs, provenance)
+    t_l = time.perf_counter() - t0
+    gtn.save(out / "gtn.json")
+    old = load_planner(cell, "online", bundles).load(trained)
+    return gtn, {"problems": count, "search_limit_s": limit,
+                 "gtn_alone": sum(e.success and e.completion is None for e in runs),
+                 "used": sum(e.completion is not None for e in runs),
+                 "solved_by_search": sum(e.success and e.completion is not None for e in runs),
+                 "plans_added": len(gtn.provenance["online_plans"]), "t_L_s": t_l,
+                 "gtn_before": {"nodes": len(old.nodes), "edges": len(old.edges),
+                                "tpgmms": old.n_tpgmms},
+                 "episodes": _episodes_file(out, "practice", runs)}
+
+
+def _before_report(episodes: list[Episode]) -> dict[str, Any]:
+    """The validation of the GTN before practice: its own success, and with the search."""
+    return {"success_rate": float(np.mean([e.success and e.completion is None
+                                           for e in episodes])) if episodes else 0.0,
+            "completed_success_rate": float(np.mean([e.success for e in episodes]))
+            if episodes else 0.0,
+            "failures": [{"problem": e.problem.index,
+                          "reason": e.completion["gtn_reason"] if e.completion else e.reason,
+                          "skills": e.skills} for e in episodes
+                         if not (e.success and e.completion is None)]}
 
 
 def _solution_times(episodes: list[Episode]) -> list[float]:
@@ -515,6 +567,14 @@ def table(report: dict[str, Any]) -> str:
                      f"{100 * done['success_rate']:.0f} % of {report['validation']} (search in "
                      f"{done['used']}, solved {done['solved_by_search']}; "
                      f"{done['search_limit_s']:g} s each)", ""))
+    practised = report.get("practice")
+    if practised is not None:
+        before, g = practised["before"], practised["gtn_before"]
+        rows.append(("success before practice (the GTN alone)",
+                     f"{100 * before['success_rate']:.0f} % of {report['validation']}, GTN "
+                     f"({g['nodes']}, {g['edges']}, {g['tpgmms']}); practice on "
+                     f"{practised['problems']}: search in {practised['used']}, "
+                     f"{practised['plans_added']} plans learned", ""))
     w = max(len(r[0]) for r in rows)
     v = max(len(r[1]) for r in rows)
     lines = [f"{'':{w}}  {'skillcell':{v}}  paper", f"{'-' * w}  {'-' * v}  -----"]

@@ -7,22 +7,33 @@ planner plans and its plan is executed as Hb-lfd online executes one
 (:func:`~skillcell.planning.baselines.search_on`: planning again when a skill departs from its
 prediction). The episode's ``completion`` record says where and why the search took over, so the
 GTN's own success and the cell's are both read from one run.
+
+A completed episode that reached its goal is a plan of the cell's own (:func:`completed_plan`):
+its observed start and every skill that changed the cell, with the observed state after it.
+:func:`learn_completed` learns the GTN again from the training plans and these (eq. 5: each
+new discrete plan a mode of the edges it passes), so that the situation where the GTN stopped is
+covered next time; the GTN file lists them under ``provenance.online_plans``.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from typing import Any
+
+import numpy as np
 
 from skillcell.config import Cell
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import settle
 from skillcell.planning import online
 from skillcell.planning.baselines import SEARCHES, Budget, search_on
+from skillcell.planning.dataset import plan_from_dict
 from skillcell.planning.gtn import GTN, START
-from skillcell.planning.online import Episode
+from skillcell.planning.online import Episode, unchanged
 from skillcell.planning.problems import Problem
+from skillcell.planning.search import Plan
 from skillcell.skills.bundle import SkillBundle
 
 LIMIT_S = 60.0   # s of search after the GTN stops, per problem
@@ -50,3 +61,35 @@ def solve_completed(cell: Cell, gtn: GTN, search: Any, bundles: Mapping[str, Ski
                   on_cycle=on_cycle)
     episode.total_s = time.perf_counter() - t0
     return episode
+
+
+def completed_plan(cell: Cell, episode: Episode) -> tuple[Problem, Plan] | None:
+    """``episode``'s problem from its observed start and the skills done in it that changed the
+    cell, each with the observed state after it; None unless the search completed it and the
+    goal was reached."""
+    if not (episode.success and episode.completion and episode.executed):
+        return None
+    plan = plan_from_dict(episode.executed, np.asarray(cell.robot.home, float))
+    steps, before = [], plan.initial
+    for step in plan.steps:
+        if not unchanged(before, step.state):
+            steps.append(step)
+            before = step.state
+    problem = replace(episode.problem, initial=dict(plan.initial.objects))
+    return problem, replace(plan, steps=steps, cost=float(len(steps)), seconds=episode.planning_s)
+
+
+def learn_completed(learn: Callable[[Sequence[tuple[Problem, Plan]], Mapping[str, Any]], GTN],
+                    cell: Cell, plans: Sequence[tuple[Problem, Plan]],
+                    episodes: Sequence[Episode], provenance: Mapping[str, Any] | None = None
+                    ) -> GTN:
+    """``learn(plans, provenance)`` (the online planner's) on the training ``plans`` and the
+    completed ``episodes``' plans; the provenance lists each of those (``online_plans``: the
+    problem, the node and skill count where the search took over, the skills) and counts the
+    training plans."""
+    online = [(e, done) for e in episodes if (done := completed_plan(cell, e)) is not None]
+    listed = [{"split": e.problem.split, "index": e.problem.index, "seed": e.problem.seed,
+               "after_skills": e.completion["after_skills"], "node": e.completion["node"],
+               "skills": list(plan.skills)} for e, (_, plan) in online]
+    return learn([*plans, *(done for _, done in online)],
+                 {**(provenance or {}), "training_plans": len(plans), "online_plans": listed})

@@ -84,22 +84,28 @@ def _solved_dict(s: Solved) -> dict[str, Any]:
         out["reason"] = s.reason
         return out
     p = s.plan
-    out["plan"] = {
-        "states": [state_dict(p.initial)] + [state_dict(step.state) for step in p.steps],
-        "actions": [{"skill": step.skill, "confidence": step.confidence,
-                     "free": {k: v.tolist() for k, v in step.free.items()},
-                     "frames": {k: v.tolist() for k, v in step.frames.items()}} for step in p.steps],
-        "cost": p.cost, "expanded": p.expanded, "seconds": p.seconds,
-    }
+    out["plan"] = {"states": [state_dict(p.initial)] + [state_dict(step.state) for step in p.steps],
+                   "actions": [action_dict(step) for step in p.steps],
+                   "cost": p.cost, "expanded": p.expanded, "seconds": p.seconds}
     return out
 
 
-def _plan_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> Plan:
+def action_dict(step: Step) -> dict[str, Any]:
+    """A plan's action as the dataset file has it: the skill, its start's confidence, its free
+    values and their frames."""
+    return {"skill": step.skill, "confidence": step.confidence,
+            "free": {k: v.tolist() for k, v in step.free.items()},
+            "frames": {k: v.tolist() for k, v in step.frames.items()}}
+
+
+def plan_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> Plan:
+    """A plan as the dataset file has it (``states``, ``actions``; ``cost``, ``expanded`` and
+    ``seconds`` 0 where absent), every state at arm ``joints`` (7,) rad."""
     states = [state_from_dict(s, joints) for s in d["states"]]
     steps = [Step(a["skill"], {k: np.array(v, float) for k, v in a["free"].items()},
                   {k: np.array(v, float) for k, v in a["frames"].items()}, a["confidence"], s)
              for a, s in zip(d["actions"], states[1:], strict=True)]
-    return Plan(states[0], steps, d["cost"], d["expanded"], d["seconds"])
+    return Plan(states[0], steps, d.get("cost", 0.0), d.get("expanded", 0), d.get("seconds", 0.0))
 
 
 def load_dataset(path: str | Path, cell: Cell) -> Dataset:
@@ -119,7 +125,7 @@ def load_dataset(path: str | Path, cell: Cell) -> Dataset:
 
 
 def _solved_from_dict(d: Mapping[str, Any], joints: np.ndarray) -> Solved:
-    plan = _plan_from_dict(d["plan"], joints) if "plan" in d else None
+    plan = plan_from_dict(d["plan"], joints) if "plan" in d else None
     return Solved(Problem.from_dict(d["problem"]), plan, d.get("reason"))
 
 

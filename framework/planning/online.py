@@ -45,9 +45,10 @@ from skillcell.planning.admissible import (
     refusal,
     target_refusal,
 )
+from skillcell.planning.dataset import action_dict, state_dict
 from skillcell.planning.gtn import END, GTN, START
 from skillcell.planning.problems import POSITION_TOL, Problem, goal_reached, unmet
-from skillcell.planning.search import goal_distance, goal_stages
+from skillcell.planning.search import Step, goal_distance, goal_stages
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
@@ -92,18 +93,33 @@ class Episode:
     completion: dict[str, Any] | None = None   # where a search took over from the GTN, and why
     motion_s: float = 0.0
     cycle_s: float = 0.0
+    executed: dict[str, Any] | None = None   # the observed start and what was done, as a plan
+
+    def ran(self, cell: Cell, skill: str, free: Mapping[str, np.ndarray], before: CellState,
+            confidence: float, after: CellState) -> None:
+        """Record ``skill`` done with ``free`` from ``before``, observed at ``after``, in the plan
+        dataset's layout (:mod:`~skillcell.planning.dataset`; the first ``before`` its start),
+        so that it can be learned from."""
+        frames = task_frames(cell, cell.skill(skill), before, free)
+        step = Step(skill, dict(free), {p.name: frames[p.name] for p in cell.skill(skill).free},
+                    float(confidence), after)
+        if self.executed is None:
+            self.executed = {"states": [state_dict(before)], "actions": []}
+        self.executed["actions"].append(action_dict(step))
+        self.executed["states"].append(state_dict(after))
 
     def to_dict(self) -> dict[str, Any]:
         return {"problem": self.problem.to_dict(), "success": self.success, "reason": self.reason,
                 "skills": self.skills, "planning_s": self.planning_s, "total_s": self.total_s,
                 "motion_s": self.motion_s, "cycle_s": self.cycle_s, "decisions": self.decisions,
-                **({"completion": self.completion} if self.completion else {})}
+                **({"completion": self.completion} if self.completion else {}),
+                **({"executed": self.executed} if self.executed else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Episode:
         return cls(Problem.from_dict(d["problem"]), d["success"], d["reason"], d["decisions"],
                    d["skills"], d["planning_s"], d["total_s"], d.get("completion"),
-                   d.get("motion_s", 0.0), d.get("cycle_s", 0.0))
+                   d.get("motion_s", 0.0), d.get("cycle_s", 0.0), d.get("executed"))
 
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
@@ -254,6 +270,8 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         episode.motion_s += outcome.motion_s
         hooks.call("skill_finished", cell=name, skill=skill,
                    state=state_message(outcome.observed, -1, False), latency_ms=clock.lap)
+        episode.ran(cell, skill, decision.chosen.free, state, decision.chosen.score,
+                    outcome.observed)
         if unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
             episode.decisions[-1]["no_change"] = True
             passed_over.append(tried)

@@ -7,8 +7,9 @@ that carries it) keeps the heading it starts with in the drawn goal, and the hea
 that looks the same turned by any angle about its axis (a cylinder) is not tested at all; a
 symmetric object is tested in its nearest turn.
 
-Problem ``k`` of a split is drawn from its own random stream ``(seed, split, k)``, so the training
-and validation sets are disjoint and any problem can be redrawn alone. With a driver, each
+Problem ``k`` of a split is drawn from its own random stream ``(seed, split, k)``, so the training,
+validation and practice sets (:data:`SPLITS`) are disjoint and any problem can be redrawn
+alone. With a driver, each
 drawn state is made physical: placed, left to settle, and kept as it settled (a cap put on a peg
 slides down over it) if it then holds still, every object in the stance drawn and within
 ``SETTLE_MOVE`` of where it was put; else it is redrawn (counted). So every state is one the
@@ -39,7 +40,7 @@ from skillcell.state import CellState
 
 POSITION_TOL = 0.015            # m
 ANGLE_TOL = math.radians(10)    # rad, the goal's yaw
-SPLITS = {"training": 0, "validation": 1}
+SPLITS = {"training": 0, "validation": 1, "practice": 2}   # practice: solved, then learned from
 SETTLE_S = 0.5                  # s an object is left to settle when a drawn state is checked
 SETTLE_MOVE = 0.05              # m an object may settle from where it was drawn
 MAX_DRAWS = 20                  # draws of one state before the cell config is blamed
@@ -89,7 +90,7 @@ def _settled(cell: Cell, driver: Driver, poses: dict[str, np.ndarray]) -> dict[s
 
 
 def draw_problem(cell: Cell, split: str, index: int, seed: int, driver: Driver | None = None) -> Problem:
-    """Problem ``index`` of ``split`` (``"training"`` or ``"validation"``) under ``seed``."""
+    """Problem ``index`` of ``split`` (a key of :data:`SPLITS`) under ``seed``."""
     if cell.problems is None:
         raise SkillcellError("the cell config has no problems section to draw problems from", path=cell.path,
                              field="/problems")
