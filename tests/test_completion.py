@@ -115,6 +115,36 @@ def test_a_completed_plan_learned_covers_the_situation_the_gtn_stopped_in(rig, t
     assert completed_plan(CELL, again) is None   # nothing more to learn from it
 
 
+def test_a_completed_plan_leaves_out_every_detour_back_to_a_state_passed_before():
+    home = np.r_[0.3, 0.0, 0.5, 1.0, 0, 0, 0]
+    start = np.array([0.5, 0.0, 0.03, 0, 0, 0, 1.0])
+
+    def state(letter_x: float, hand_x: float = 0.3, gap: float = 0.08) -> dict:
+        letter = start + np.r_[letter_x, 0, 0, 0, 0, 0, 0]
+        return {"ee": (home + np.r_[hand_x - 0.3, 0, 0, 0, 0, 0, 0]).tolist(), "gripper": gap,
+                "objects": {"letter": letter.tolist()}}
+
+    walk = [("Pi_St", state(0.0, 0.5, 0.02)), ("Reset", state(0.0)),     # back to the start
+            ("Pi_St", state(0.0, 0.5, 0.02)), ("Tr_St", state(0.1, 0.6, 0.02)),
+            ("Reset", state(0.1)), ("Reset", state(0.1, 0.305)),        # changed nothing
+            ("Pi_St", state(0.1, 0.6, 0.02)), ("Tr_St", state(0.1, 0.6, 0.02)),
+            ("Reset", state(0.1))]                                      # back after the Reset
+    executed = {"states": [state(0.0)] + [s for _, s in walk],
+                "actions": [{"skill": k, "confidence": 1.0, "free": {}, "frames": {}}
+                            for k, _ in walk]}
+    goal = {"letter": start + np.r_[0.1, 0, 0, 0, 0, 0, 0]}
+    problem = replace(draw_problem(CELL, "validation", 0, 7), goal=goal)
+    episode = online.Episode(problem, True, None, skills=[k for k, _ in walk],
+                             completion={"after_skills": 2, "node": "Reset", "gtn_reason": "x"},
+                             executed=executed)
+    _, plan = completed_plan(CELL, episode)
+    assert plan.skills == ("Pi_St", "Tr_St", "Reset")
+    assert plan.initial.objects["letter"][0] == start[0]
+    assert [s.state.ee[0] for s in plan.steps] == [0.5, 0.6, 0.3]
+    assert completed_plan(CELL, replace(episode, completion=None)) is None   # the GTN's own
+    assert completed_plan(CELL, replace(episode, success=False)) is None
+
+
 def test_the_report_keeps_the_gtn_success_apart_from_the_completed_one(rig):
     gtn, bundles, motion, dataset = rig
     search = load_planner(CELL, "search", bundles, seed=0)

@@ -31,12 +31,14 @@ from skillcell.planning import online
 from skillcell.planning.baselines import SEARCHES, Budget, search_on
 from skillcell.planning.dataset import plan_from_dict
 from skillcell.planning.gtn import GTN, START
-from skillcell.planning.online import Episode, unchanged
+from skillcell.planning.online import Episode, same_state
 from skillcell.planning.problems import Problem
-from skillcell.planning.search import Plan
+from skillcell.planning.search import Plan, Step
 from skillcell.skills.bundle import SkillBundle
+from skillcell.state import CellState
 
 LIMIT_S = 60.0   # s of search after the GTN stops, per problem
+FINGERS = 0.01   # m of finger gap within which two states of a plan hold the same
 
 
 def solve_completed(cell: Cell, gtn: GTN, search: Any, bundles: Mapping[str, SkillBundle],
@@ -64,19 +66,31 @@ def solve_completed(cell: Cell, gtn: GTN, search: Any, bundles: Mapping[str, Ski
 
 
 def completed_plan(cell: Cell, episode: Episode) -> tuple[Problem, Plan] | None:
-    """``episode``'s problem from its observed start and the skills done in it that changed the
-    cell, each with the observed state after it; None unless the search completed it and the
-    goal was reached."""
+    """``episode``'s problem from its observed start and the skills done in it, each with the
+    observed state after it, less every stretch that led back to a state passed before (a skill
+    that changed nothing, a letter put down and picked up again where it was): a plan that never
+    returns to an earlier state, as the search's. None unless the search completed the episode
+    and the goal was reached."""
     if not (episode.success and episode.completion and episode.executed):
         return None
     plan = plan_from_dict(episode.executed, np.asarray(cell.robot.home, float))
-    steps, before = [], plan.initial
+    steps: list[Step] = []
+    passed = [plan.initial]
     for step in plan.steps:
-        if not unchanged(before, step.state):
+        back = next((i for i, s in enumerate(passed) if _same(cell, s, step.state)), None)
+        if back is None:
             steps.append(step)
-            before = step.state
+            passed.append(step.state)
+        else:   # back where it was after the back-th step: the detour is left out
+            del steps[back:], passed[back + 1:]
     problem = replace(episode.problem, initial=dict(plan.initial.objects))
     return problem, replace(plan, steps=steps, cost=float(len(steps)), seconds=episode.planning_s)
+
+
+def _same(cell: Cell, a: CellState, b: CellState) -> bool:
+    """One state within the goal test's tolerances (:func:`~skillcell.planning.online.same_state`)
+    with the fingers as far open (the grasp is not kept in a plan's states)."""
+    return same_state(cell, a, b) and abs(a.gripper - b.gripper) <= FINGERS
 
 
 def learn_completed(learn: Callable[[Sequence[tuple[Problem, Plan]], Mapping[str, Any]], GTN],
