@@ -195,7 +195,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
                 staged, waited = False, []
                 continue
             episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}" + (
-                f" (last: {episode.reason})" if passed_over else "")
+                f" (last: {episode.reason})" if passed_over and episode.reason else "")
             break
         tried = (decision.chosen.source, decision.chosen.skill, decision.chosen.mode)
         if decision.skill == END:
