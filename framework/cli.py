@@ -593,6 +593,13 @@ def _kernel_options(p: argparse.ArgumentParser) -> None:
                    help="start in validation problem K and pursue its goal")
     p.add_argument("--once", action="store_true", help="exit when the first goal ends (status 0 if reached)")
     p.add_argument("--cpus", type=_cpus, metavar="LIST", help="run on these CPUs only, e.g. 1 or 2,3")
+    p.add_argument("--completion", type=float, metavar="S",
+                   help="where the GTN stops short of a goal, the hybrid search takes over for "
+                        "up to S s of planning; default off")
+    p.add_argument("--learn", action="store_true",
+                   help="with --completion: learn each plan the search completes, rewriting "
+                        "the GTN file (its training plans must be beside it, as bench writes "
+                        "them; the completed ones go to <gtn>-online-plans.json)")
 
 
 def _load(text: str):
@@ -609,13 +616,15 @@ def _run(args: argparse.Namespace) -> int:
     kernel_cpus, driver_cpus = split if split else (args.cpus, None)
     return operate.run_kernel(cell, gtn=args.gtn, log=args.log, goal_problem=args.problem, once=args.once,
                               driver=operate.driver_command(cell, args.problem, args.gui, driver_cpus),
-                              cpus=kernel_cpus, web=args.web)
+                              cpus=kernel_cpus, web=args.web, completion=args.completion,
+                              learn=args.learn)
 
 
 def _kernel(args: argparse.Namespace) -> int:
     from skillcell import operate
     return operate.run_kernel(_load(args.cell), gtn=args.gtn, log=args.log, goal_problem=args.problem,
-                              once=args.once, cpus=args.cpus)
+                              once=args.once, cpus=args.cpus, completion=args.completion,
+                              learn=args.learn)
 
 
 def _driver(args: argparse.Namespace) -> int:

@@ -5,7 +5,10 @@ queries; publishes lifecycle events (``events/<kind>``) and every decision's exp
 (``explain``), and calls the installed lifecycle hooks with the same. Goals are pursued one at a
 time by :func:`skillcell.planning.online.pursue`, the same loop the benchmark runs in lock-step;
 here the motion path's driver is the cell's driver across the bus
-(:class:`~skillcell.bus.remote_driver.BusDriver`), whose rate sets the clock.
+(:class:`~skillcell.bus.remote_driver.BusDriver`), whose rate sets the clock. With a
+:class:`~skillcell.planning.completion.Completion`, the search goes on where the GTN stops short
+of a goal, and the kernel may learn the plan it completed, so that the next goal in the same
+situation is the GTN's.
 
 A malformed or unknown message is answered with an ``events/error`` (a query with an error
 reply) and logged; nothing a message holds can stop the kernel. When the driver's liveliness
@@ -38,8 +41,9 @@ from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.motion import MotionPath
 from skillcell.hookspecs import hookimpl
+from skillcell.planning.completion import Completion, complete
 from skillcell.planning.gtn import GTN, START
-from skillcell.planning.online import pursue
+from skillcell.planning.online import Episode, pursue
 from skillcell.planning.problems import Problem
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
@@ -89,8 +93,9 @@ class Kernel:
     the installed lifecycle hooks (:func:`skillcell.plugins.load_hooks`)."""
 
     def __init__(self, cell: Cell, session: zenoh.Session, gtn: GTN, bundles: Mapping[str, SkillBundle],
-                 hooks: Hooks | None = None) -> None:
+                 hooks: Hooks | None = None, completion: Completion | None = None) -> None:
         self.cell, self.session, self.gtn, self.bundles = cell, session, gtn, dict(bundles)
+        self.completion = completion
         self.keys = Keys(cell.name)
         self.hooks = hooks or Hooks()
         self.hooks.register(BusEvents(self), "skillcell-bus")
@@ -299,11 +304,14 @@ class Kernel:
         result: dict[str, Any]
         try:
             state = self.driver.state()
-            problem = Problem("bus", 0, 0, dict(state.objects), goal)
+            problem = Problem("bus", sum(self.results.values()), 0, dict(state.objects), goal)
             episode = pursue(self.cell, self.gtn, self.bundles, self.motion, problem, hooks=self.hooks,
                              on_cycle=self._on_cycle, before_decision=self._between)
+            if not episode.success and self.completion is not None:
+                self._complete(episode, self.completion)
             result = {"reached": episode.success, "reason": episode.reason, "skills": episode.skills,
-                      "planning_s": episode.planning_s, "total_s": episode.total_s}
+                      "planning_s": episode.planning_s, "total_s": episode.total_s,
+                      "completed": episode.completion is not None}
         except (Stopped, DriverLost) as e:
             result = {"reached": False, "reason": str(e), "skills": []}
         except Exception as e:   # a bug must not take the kernel down: the goal fails, said why
@@ -313,11 +321,27 @@ class Kernel:
         self.last_result = {"goal": gid, **result}
         self.event("goal_finished", goal=gid, operator=operator, reached=result["reached"],
                    reason=result["reason"] or "", skills=result["skills"],
-                   details={k: result[k] for k in ("planning_s", "total_s") if k in result})
+                   details={k: result[k] for k in ("planning_s", "total_s", "completed")
+                            if k in result})
         self.hooks.call("goal_finished", cell=self.cell.name, goal=gid, result=_plain(result))
         self.goal, self.skill, self._current_goal = None, None, None
         if self.mode != "stopped":
             self.mode = "idle"
+
+    def _complete(self, episode: Episode, c: Completion) -> None:
+        """The search goes on where the GTN stopped (``events/completion_started``); a plan
+        completed to the goal is learned if the kernel learns (``events/gtn_learned``)."""
+        self.event("completion_started", reason=episode.reason or "",
+                   details={"after_skills": len(episode.skills), "search_limit_s": c.limit})
+        complete(self.cell, c.search, self.bundles, self.motion, episode, limit=c.limit,
+                 on_cycle=self._on_cycle, before_step=self._between, hooks=self.hooks)
+        if episode.success and c.learning is not None:
+            gtn = c.learning.add(episode)
+            if gtn is not None:
+                self.gtn = gtn
+                self.event("gtn_learned", skills=list(gtn.plans[-1]) if gtn.plans else [],
+                           details={"file": str(c.learning.path), "plans": len(gtn.plans),
+                                    "online_plans": len(gtn.provenance["online_plans"])})
 
     def close(self) -> None:
         self._closing.set()

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +27,12 @@ from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.latency import describe
 from skillcell.placement import home_placements
+from skillcell.planning.completion import Completion, Learning
+from skillcell.planning.dataset import load_dataset
+from skillcell.planning.gtn import GTN
 from skillcell.planning.problems import draw_problem
 from skillcell.plugins import load_driver, load_hooks, load_planner, load_skills
+from skillcell.skills.bundle import SkillBundle
 
 PROBLEM_SEED = 0   # --problem K: validation problem K under this seed, as `skillcell bench` draws them
 PARENT_WATCH_S = 0.2   # s between two checks that a driver's parent kernel is still there
@@ -114,12 +119,15 @@ def _print_event(event: dict[str, Any]) -> None:
 
 def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
                driver: list[str] | None = None, goal_problem: int | None = None, once: bool = False,
-               cpus: list[int] | None = None, web: int | None = None) -> int:
+               cpus: list[int] | None = None, web: int | None = None,
+               completion: float | None = None, learn: bool = False) -> int:
     """The kernel on the bus until SIGINT/SIGTERM (or, with ``once``, until its first goal ends).
     ``driver``: a command line started as the cell's driver beside it (``skillcell run``) and
     stopped with it. ``web``: serve the cell's web page on this port (``skillcell web``, a child
     process stopped with it). ``goal_problem``: pursue validation problem K's goal as soon as the
-    driver is up. ``log``: record the bus to this MCAP file. ``cpus``: run on these CPUs only."""
+    driver is up. ``log``: record the bus to this MCAP file. ``cpus``: run on these CPUs only.
+    ``completion``: where the GTN stops short of a goal, the search takes over for up to that
+    many s; with ``learn``, each plan it completes is learned (:func:`kernel_completion`)."""
     from skillcell.kernel import Kernel
     pin_to(cpus)
     gtn_path = gtn or default_gtn(cell)
@@ -133,7 +141,8 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
         print(f"plugin {failed.name} ({failed.distribution}) failed to load: {failed.error}", file=sys.stderr)
     session = open_session(cell, "kernel")
     recorder = BusRecorder(session, cell.name, log, FoxgloveScene(cell)) if log else None
-    kernel = Kernel(cell, session, model, bundles, hooks)
+    kernel = Kernel(cell, session, model, bundles, hooks,
+                    kernel_completion(cell, model, gtn_path, bundles, completion, learn))
     child = subprocess.Popen(driver) if driver else None
     page = subprocess.Popen(web_command(cell, web, gtn_path)) if web is not None else None
     stop = threading.Event()
@@ -175,6 +184,34 @@ def run_kernel(cell: Cell, *, gtn: Path | None = None, log: Path | None = None,
                     process.kill()
         session.close()
     return code
+
+
+def kernel_completion(cell: Cell, gtn: GTN, path: Path, bundles: Mapping[str, SkillBundle],
+                      limit: float | None, learn: bool) -> Completion | None:
+    """The kernel's completion by the search for ``limit`` s (None: none). With ``learn``, the
+    training plans are the dataset the GTN file ``path`` names (``provenance.dataset``, beside
+    it, as ``skillcell bench`` writes it), the completed plans are kept in
+    ``<stem>-online-plans.json`` beside it, and the GTN file is rewritten with each."""
+    if limit is None:
+        if learn:
+            raise SkillcellError("learning from completed plans needs the completion: give "
+                                 "--completion S too")
+        return None
+    search = load_planner(cell, "search", bundles, time_limit=limit)
+    if not learn:
+        return Completion(search, limit)
+    name = gtn.provenance.get("dataset")
+    plans = path.parent / str(name) if name else None
+    if plans is None or not plans.is_file():
+        raise SkillcellError(f"cannot learn from completed plans: the GTN's training plans "
+                             f"({name or 'not named'}) are not beside it", path=path,
+                             field="/provenance/dataset", value=name)
+    training = load_dataset(plans, cell).plans
+    learner = load_planner(cell, "online", bundles)
+    kept = {k: v for k, v in gtn.provenance.items() if k in ("dataset", "seed")}
+    return Completion(search, limit, Learning(learner.learn, cell, training, path,
+                                              path.with_name(f"{path.stem}-online-plans.json"),
+                                              kept))
 
 
 def driver_command(cell: Cell, problem: int | None, gui: bool | None, cpus: list[int] | None = None

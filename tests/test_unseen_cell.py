@@ -1,13 +1,15 @@
-"""The planners on a cell the project does not ship: a wider platform (so its edge, and the places
-at the edge where the letter is re-oriented, move) and another letter shape (a taller stem and a
-longer foot, so every grasp moves). Its skills are demonstrated by the teleoperator and learned
-here; the hybrid search and the GTN then run on it unchanged."""
+"""The planners on a cell the project does not ship (``tools/bench_unseen.py``'s wide-long-foot):
+a wider platform (so its edge, and the places at the edge where the letter is re-oriented, move)
+and another letter shape (a taller stem and a longer foot, so every grasp moves). Its skills are
+demonstrated by the teleoperator and learned here; the hybrid search and the GTN then run on it
+unchanged."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import demonstrate  # tools/, importable through conftest
+import bench_unseen  # tools/, importable through conftest
+import demonstrate
 import pytest
 import yaml
 
@@ -22,21 +24,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def unseen_config(path: Path) -> Path:
-    raw = yaml.safe_load((ROOT / "cells" / "scrabble-task1.yaml").read_text())
-    raw["name"] = "unseen-wide"
-    platform = next(f for f in raw["fixtures"] if f["name"] == "platform")
-    platform["parts"] = [{"box": [0.40, 0.56, 0.05]}]            # edge at y = -0.23 instead of -0.20
-    letter = raw["objects"][0]
-    letter["parts"] = [{"box": [0.02, 0.025, 0.09], "at": [-0.023, 0, 0]},
-                       {"box": [0.046, 0.025, 0.02], "at": [0.010, 0, -0.035]}]
-    letter["grasps"] = {"top": [-0.023, 0, 0.03, 0, 1, 0, 0],
-                        "side": [0.023, 0, -0.035, 0, -0.7071068, 0, 0.7071068],
-                        "flat": [-0.023, 0, 0.025, 0.5, 0.5, -0.5, 0.5]}
-    regions = raw["regions"]
-    regions["workspace"]["y"] = [-0.215, 0.24]
-    regions["edge"]["y"] = [-0.215, -0.209]          # the foot over the new edge
-    regions["edge_lying"]["y"] = [-0.187, -0.181]
-    for skill in raw["skills"]:   # fewer demonstrations than the shipped cells, to keep the test short
+    """``tools/bench_unseen.py``'s wide-long-foot workstation, with fewer demonstrations than the
+    shipped cells to keep the test short."""
+    raw = yaml.safe_load(bench_unseen.write_config("wide-long-foot", path).read_text())
+    for skill in raw["skills"]:
         skill["demo"]["count"] = 24 if skill["name"] == "Reset" else 10
     path.write_text(yaml.safe_dump(raw, sort_keys=False))
     return path

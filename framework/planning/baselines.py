@@ -28,8 +28,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from skillcell.bus.codec import state_message
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
+from skillcell.execution.latency import Latency
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import run_learned, settle
 from skillcell.planning import online
@@ -38,6 +40,7 @@ from skillcell.planning.gtn import END, START
 from skillcell.planning.online import Episode, Follow
 from skillcell.planning.problems import Problem, goal_reached, unmet
 from skillcell.planning.search import NoPlan, Plan
+from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.state import CellState
 
@@ -121,11 +124,13 @@ def solve_with_search(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle
 def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motion: MotionPath,
               episode: Episode, node: str, budget: Budget, *, seed: int = 0,
               searches: int = SEARCHES, max_steps: int = online.MAX_STEPS,
-              on_cycle: Callable[[str, int], None] | None = None) -> None:
+              on_cycle: Callable[[str, int], None] | None = None,
+              before_step: Callable[[], None] | None = None, hooks: Hooks | None = None) -> None:
     """Go on with ``episode`` from the arm's current state (after skill ``node``) by searching and
     executing as :func:`solve_with_search` does, until the searches from here have spent
     ``budget`` or ``episode.skills`` reaches ``max_steps``; sets its outcome, appends its
-    decision records."""
+    decision records. ``before_step()`` is called before each skill (a pause) and ``hooks`` get
+    each skill's start and end, as in :func:`~skillcell.planning.online.pursue`."""
     problem = episode.problem
     state = motion.driver.state()
     home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
@@ -169,7 +174,7 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
                       plan=[{"skill": s.skill, "free": {n: v.tolist() for n, v in s.free.items()}}
                             for s in plan.steps])
         state, node, left_plan = _execute(cell, bundles, motion, plan, state, node, episode,
-                                          max_steps, on_cycle)
+                                          max_steps, on_cycle, before_step, hooks or Hooks())
         record["left_plan"] = left_plan
     else:
         missing = goal_reached(cell, state, problem.goal, home)
@@ -273,7 +278,8 @@ def policy_follow(policy: Policy, history: Sequence[tuple[str, CellState]],
 
 def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath, plan: Plan,
              state: CellState, node: str, episode: Episode,
-             max_steps: int, on_cycle: Callable[[str, int], None] | None
+             max_steps: int, on_cycle: Callable[[str, int], None] | None,
+             before_step: Callable[[], None] | None, hooks: Hooks
              ) -> tuple[CellState, str, str | None]:
     """Run ``plan``'s skills from the observed ``state`` (after skill ``node``) until one cannot be
     done or departs from its prediction; the observed state, the last skill run and why the
@@ -282,14 +288,29 @@ def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
     for i, step in enumerate(plan.steps):
         if len(episode.skills) >= max_steps:
             return state, node, f"{max_steps} skills run"
-        done = run_step(cell, bundles, motion, step.skill, step.free, state, plan_follow(plan, i),
-                        on_cycle)
+        if before_step is not None:
+            before_step()
+        clock = Latency()
+        hooks.call("skill_started", cell=cell.name, skill=step.skill,
+                   free={k: v.tolist() for k, v in step.free.items()})
+        try:
+            done = run_step(cell, bundles, motion, step.skill, step.free, state,
+                            plan_follow(plan, i), on_cycle, clock)
+        except BaseException as e:    # stopped, or the driver lost: said, then passed on
+            hooks.call("skill_failed", cell=cell.name, skill=step.skill,
+                       reason=f"{type(e).__name__}: {e}")
+            raise
+        if done.refused is not None or done.failed is not None:
+            hooks.call("skill_failed", cell=cell.name, skill=step.skill,
+                       reason=done.refused or done.failed)
         if done.refused is not None:
             episode.reason = done.refused
             return state, node, f"{step.skill} refused: {done.refused}"
         if done.failed is not None:
             episode.reason = done.failed
             return state, node, done.failed
+        hooks.call("skill_finished", cell=cell.name, skill=step.skill,
+                   state=state_message(done.observed, -1, False), latency_ms=clock.lap)
         episode.skills.append(step.skill)
         episode.ran(cell, step.skill, step.free, state, step.confidence, done.observed)
         record["executed"].append(step.skill)
@@ -314,21 +335,23 @@ class Done:
 
 def run_step(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath, skill: str,
              free: Mapping[str, np.ndarray], state: CellState, follow: Follow,
-             on_cycle: Callable[[str, int], None] | None = None) -> Done:
+             on_cycle: Callable[[str, int], None] | None = None,
+             clock: Latency | None = None) -> Done:
     """Run ``skill`` with ``free`` from the observed ``state`` as the GTN's loop runs a skill
     (:func:`~skillcell.planning.online.pursue`): the geometry's refusal, the reference checks
     with what ``follow`` would do next looked ahead ``LOOKAHEAD`` skills, the learned skill on
-    the arm; ``on_cycle(skill, cycle)`` after every control cycle."""
+    the arm; ``on_cycle(skill, cycle)`` after every control cycle; ``clock`` times the latency
+    to its first command."""
     why = refusal(cell, cell.skill(skill), free, state)
     if why is not None:
         return Done(None, refused=why)
     try:
         valid, room = online.reference_checks(cell, follow, bundles, motion, skill, state, free,
-                                              online.LOOKAHEAD)
+                                              online.LOOKAHEAD, clock=clock)
         cycles = iter(range(10**9))
         hook = (lambda c=cycles: on_cycle(skill, next(c))) if on_cycle else None
         outcome = run_learned(cell, bundles[skill], motion, free, on_cycle=hook, valid=valid,
-                              room=room, enough=online.LOOKAHEAD_ROOM)
+                              room=room, enough=online.LOOKAHEAD_ROOM, clock=clock)
     except SkillcellError as e:   # its task parameters cannot be set in this state
         return Done(None, failed=f"{skill} could not start: {e.message}")
     if outcome.unreachable:   # nothing moved

@@ -19,21 +19,24 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.trial import settle
 from skillcell.planning import online
 from skillcell.planning.baselines import SEARCHES, Budget, search_on
-from skillcell.planning.dataset import plan_from_dict
+from skillcell.planning.dataset import Dataset, Solved, load_dataset, plan_from_dict
 from skillcell.planning.gtn import GTN, START
 from skillcell.planning.online import Episode, same_state
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import Plan, Step
+from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.state import CellState
 
@@ -46,23 +49,35 @@ def solve_completed(cell: Cell, gtn: GTN, search: Any, bundles: Mapping[str, Ski
                     seed: int = 0, max_steps: int | None = None,
                     on_cycle: Callable[[str, int], None] | None = None) -> Episode:
     """Put the cell in ``problem``'s initial state and solve it with ``gtn``; if it stops short
-    of the goal, go on with ``search`` (``solve(state, goal, seed=, time_limit=) -> Plan``) for at
-    most ``limit`` s of planning and ``online.MAX_STEPS`` more skills. ``episode.completion`` is
-    None when the GTN reached the goal alone, else ``{"after_skills", "node", "gtn_reason"}``."""
+    of the goal, go on with ``search`` (:func:`complete`)."""
     t0 = time.perf_counter()
     motion.driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
     settle(motion)
     episode = online.pursue(cell, gtn, bundles, motion, problem, max_steps=max_steps,
                             on_cycle=on_cycle)
     if not episode.success:
-        node = episode.skills[-1] if episode.skills else START
-        episode.completion = {"after_skills": len(episode.skills), "node": node,
-                              "gtn_reason": episode.reason}
-        search_on(cell, search, bundles, motion, episode, node, Budget(seconds=limit),
-                  seed=seed, searches=SEARCHES, max_steps=len(episode.skills) + online.MAX_STEPS,
-                  on_cycle=on_cycle)
+        complete(cell, search, bundles, motion, episode, limit=limit, seed=seed,
+                 on_cycle=on_cycle)
     episode.total_s = time.perf_counter() - t0
     return episode
+
+
+def complete(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motion: MotionPath,
+             episode: Episode, *, limit: float = LIMIT_S, seed: int = 0,
+             on_cycle: Callable[[str, int], None] | None = None,
+             before_step: Callable[[], None] | None = None, hooks: Hooks | None = None) -> None:
+    """Go on with ``episode``, which the GTN ended short of its goal, from the arm's state with
+    ``search`` (``solve(state, goal, seed=, time_limit=) -> Plan``) for at most ``limit`` s of
+    planning and ``online.MAX_STEPS`` more skills; its outcome becomes the search's, and
+    ``episode.completion`` says where and why the search took over (``after_skills``,
+    ``node``, ``gtn_reason``). ``on_cycle``, ``before_step`` and ``hooks`` as for
+    :func:`~skillcell.planning.baselines.search_on`."""
+    node = episode.skills[-1] if episode.skills else START
+    episode.completion = {"after_skills": len(episode.skills), "node": node,
+                          "gtn_reason": episode.reason}
+    search_on(cell, search, bundles, motion, episode, node, Budget(seconds=limit), seed=seed,
+              searches=SEARCHES, max_steps=len(episode.skills) + online.MAX_STEPS,
+              on_cycle=on_cycle, before_step=before_step, hooks=hooks)
 
 
 def completed_plan(cell: Cell, episode: Episode) -> tuple[Problem, Plan] | None:
@@ -107,3 +122,46 @@ def learn_completed(learn: Callable[[Sequence[tuple[Problem, Plan]], Mapping[str
                "skills": list(plan.skills)} for e, (_, plan) in online]
     return learn([*plans, *(done for _, done in online)],
                  {**(provenance or {}), "training_plans": len(plans), "online_plans": listed})
+
+
+class Learning:
+    """A cell that learns from what the search completes: the online planner's ``learn`` over
+    the ``training`` plans and the plans completed so far, kept in the plan dataset file
+    ``online`` (read at the start if it is there, rewritten with each new plan); the GTN file
+    ``path`` is rewritten with each."""
+
+    def __init__(self, learn: Callable[[Sequence[tuple[Problem, Plan]], Mapping[str, Any]], GTN],
+                 cell: Cell, training: Sequence[tuple[Problem, Plan]], path: Path,
+                 online: Path, provenance: Mapping[str, Any] | None = None) -> None:
+        self.learn, self.cell, self.training = learn, cell, list(training)
+        self.path, self.online, self.provenance = path, online, dict(provenance or {})
+        self.done = (load_dataset(online, cell) if online.is_file()
+                     else Dataset(cell.name, 0, [], {"skillcell_version": __version__,
+                                                     "search": "completed online"}))
+
+    def add(self, episode: Episode) -> GTN | None:
+        """Learn ``episode``'s completed plan (:func:`completed_plan`) and save both files; the
+        new GTN, or None if the episode gives no plan."""
+        done = completed_plan(self.cell, episode)
+        if done is None:
+            return None
+        self.done.solved.append(Solved(*done))
+        self.done.save(self.online)
+        listed = [{"split": s.problem.split, "index": s.problem.index, "seed": s.problem.seed,
+                   "skills": list(s.plan.skills)} for s in self.done.solved]
+        gtn = self.learn([*self.training, *self.done.plans],
+                         {**self.provenance, "training_plans": len(self.training),
+                          "online_plans": listed, "online_dataset": self.online.name})
+        gtn.save(self.path)
+        return gtn
+
+
+@dataclass(frozen=True)
+class Completion:
+    """What a cell's kernel does where its GTN stops short of a goal: ``search`` completes it
+    (:func:`complete`, at most ``limit`` s of planning); with ``learning``, the plan completed
+    is learned and the GTN replaced."""
+
+    search: Any
+    limit: float = LIMIT_S
+    learning: Learning | None = None
