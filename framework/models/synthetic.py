@@ -6,6 +6,9 @@ above a *target* frame, where it settles. Via-points are fixed in their frames; 
 segments between them, orientations slerp, the gripper moves linearly. Frames are placed at
 random on a table (random position and yaw), so the demonstrations differ only through their
 task parameters and a little noise: a TP-HSMM should explain them well.
+
+:func:`separated_mixture` draws samples of a known TP-GMM with well separated clusters, on which
+EM's initialisation decides which optimum it reaches.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from skillcell.models.frames import Frame, Layout, project
+from skillcell.models.tpgmm import TPGMM
 
 LAYOUT = Layout.pose_and(1)  # [x, y, z, qx, qy, qz, qw, gripper]
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.08, 0.0   # metres between the fingers
@@ -90,3 +94,30 @@ def demonstrations(n_demos: int, n_steps: int, seed: int, noise: float = 1e-3) -
     """``n_demos`` demonstrations of ``n_steps`` each, with random frames, from ``seed``."""
     rng = np.random.default_rng(seed)
     return [demonstrate(random_frame_poses(rng), n_steps, rng, noise) for _ in range(n_demos)]
+
+
+@dataclass(frozen=True)
+class MixtureProblem:
+    """Samples ``Z`` (N, P, D) of a known Euclidean TP-GMM ``model``, with the component
+    ``labels`` (N,) that drew each."""
+
+    Z: np.ndarray
+    labels: np.ndarray
+    model: TPGMM
+
+
+def separated_mixture(seed: int, n_components: int = 8, n_frames: int = 2, dim: int = 3,
+                      n_samples: int = 300, spread: float = 8.0) -> MixtureProblem:
+    """A TP-GMM problem with well separated clusters: means ``N(0, spread^2)`` in every frame,
+    covariances of unit order (so most pairs of clusters are several standard deviations apart),
+    weights from a Dirichlet(2); a sample draws its coordinates in each frame independently."""
+    rng = np.random.default_rng(seed)
+    k, p, d = n_components, n_frames, dim
+    weights = rng.dirichlet(np.full(k, 2.0))
+    means = rng.normal(0.0, spread, (k, p, d))
+    m = rng.normal(size=(k, p, d, d))
+    covariances = m @ np.swapaxes(m, -1, -2) / d + 0.2 * np.eye(d)
+    labels = rng.choice(k, n_samples, p=weights)
+    noise = rng.standard_normal((n_samples, p, d))
+    Z = means[labels] + np.einsum("npij,npj->npi", np.linalg.cholesky(covariances)[labels], noise)
+    return MixtureProblem(Z, labels, TPGMM(weights, means, covariances, Layout.euclidean(d)))

@@ -32,8 +32,9 @@ from skillcell.models import gaussians as G
 from skillcell.models.frames import Frame, Layout, align_hemisphere, stack_frames
 from skillcell.models.gaussians import logsumexp, safe_log
 from skillcell.models.gmm import GMM
+from skillcell.models.kmeans import kmeans
 
-Init = Literal["kbins", "kmeans"]
+Init = Literal["kbins", "kmeans", "kmeans++"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,7 +196,7 @@ class TPGMMFit:
 
 
 def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
-              lengths: Sequence[int] | None = None, init: Init = "kbins",
+              lengths: Sequence[int] | None = None, init: Init = "kbins", n_init: int = 1,
               reg_covar: float | np.ndarray = 1e-6, tol: float = 1e-5, max_iter: int = 200,
               seed: int = 0) -> TPGMMFit:
     """Fit a TP-GMM to local data by EM.
@@ -207,8 +208,12 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     layout : pose blocks of the state; their quaternions are put on one hemisphere per frame.
     lengths : sample count of each demonstration (sums to N); ``kbins`` splits each in time.
         Without it, the data are one sequence.
-    init : ``"kbins"`` (equal time bins per demonstration) or ``"kmeans"`` (k-means++ on the
-        stacked frame coordinates, seeded).
+    init : ``"kbins"`` (equal time bins per demonstration), ``"kmeans"`` (scipy's k-means with
+        plain k-means++ seeding and 10 Lloyd iterations) or ``"kmeans++"`` (greedy k-means++
+        seeding, Lloyd to convergence: :mod:`skillcell.models.kmeans`), both k-means on the
+        stacked frame coordinates scaled to unit variance, seeded.
+    n_init : EM runs from this many k-means initialisations (one seeded generator draws them
+        all); the fit of the highest objective is kept. Only with a k-means ``init``.
     reg_covar : prior covariance (scalar or ``(D,)``, in the squared units of each dimension).
     tol : stop when the objective gains less than ``tol`` nats per sample (scikit-learn's
         GaussianMixture uses 1e-3 on the mean log-likelihood).
@@ -227,14 +232,24 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     lengths = [n] if lengths is None else [int(t) for t in lengths]
     if sum(lengths) != n or min(lengths) < 1:
         raise ValueError(f"lengths {lengths} do not add up to N={n}")
+    if n_init < 1 or (n_init > 1 and init == "kbins"):
+        raise ValueError(f"n_init must be 1, or more with a k-means init; got {n_init} with {init!r}")
     Z = np.stack([align_hemisphere(Z[:, f], layout) for f in range(p)], axis=1)
     rng = np.random.default_rng(seed)
     reg = np.broadcast_to(np.asarray(reg_covar, dtype=float), (d,))
-
     data = _CentredData(Z, layout)
-    resp = _initial_responsibilities(Z, n_components, lengths, init, rng)
-    means = np.zeros((n_components, p, d))
-    diff = np.broadcast_to(data.z, (n_components, *data.z.shape))  # hemisphere-aligned z - 0
+    fits = [_em(data, _initial_responsibilities(Z, n_components, lengths, init, rng), reg, tol,
+                max_iter) for _ in range(n_init)]
+    return max(fits, key=lambda f: f.trace.objective[-1])
+
+
+def _em(data: _CentredData, resp: np.ndarray, reg: np.ndarray, tol: float, max_iter: int
+        ) -> TPGMMFit:
+    """EM from initial responsibilities ``resp`` (N, K); see :func:`fit_tpgmm`."""
+    n, k = resp.shape
+    p, d = data.centre.shape
+    means = np.zeros((k, p, d))
+    diff = np.broadcast_to(data.z, (k, *data.z.shape))  # hemisphere-aligned z - 0
     weights, means, covs = data.m_step(resp, diff, reg, means)
     objective, data_ll = [], []
     converged = False
@@ -255,10 +270,9 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
         if it == max_iter:
             break
         weights, means, covs = data.m_step(np.exp(log_resp), diff, reg, means)
-    model = TPGMM(weights, data.uncentre(means), covs, layout)
+    model = TPGMM(weights, data.uncentre(means), covs, data.layout)
     trace = EMTrace(np.array(objective), np.array(data_ll), converged)
     return TPGMMFit(model, trace, np.exp(log_resp))
-
 
 
 class _CentredData:
@@ -278,6 +292,7 @@ class _CentredData:
             centre[:, qs] = 0.0
         self.centre = centre
         self.z = np.ascontiguousarray((Z - centre).transpose(1, 0, 2))       # (P, N, D)
+        self.layout = layout
         self.quaternion_slices = layout.quaternion_slices
         self._buffer: np.ndarray | None = None  # the deviations, reused by every E-step
 
@@ -339,22 +354,29 @@ def _initial_responsibilities(Z: np.ndarray, k: int, lengths: list[int], init: I
     n = len(Z)
     if init == "kbins":
         labels = np.concatenate([np.minimum(np.arange(t) * k // t, k - 1) for t in lengths])
-    elif init == "kmeans":
-        flat = Z.reshape(n, -1)
-        scale = flat.std(axis=0)
-        flat = flat / np.where(scale > 0, scale, 1.0)
-        for _ in range(10):  # k-means++ can leave a cluster empty on unlucky seeds
-            try:
-                _, labels = kmeans2(flat, k, minit="++", seed=rng, missing="raise")
-                break
-            except ClusterError:
-                continue
-        else:
-            raise ValueError(f"k-means found fewer than {k} clusters; use fewer components")
+    elif init in ("kmeans", "kmeans++"):
+        labels = _kmeans_labels(Z.reshape(n, -1), k, init, rng)
     else:
-        raise ValueError(f"init must be 'kbins' or 'kmeans', got {init!r}")
+        raise ValueError(f"init must be 'kbins', 'kmeans' or 'kmeans++', got {init!r}")
     resp = np.zeros((n, k))
     resp[np.arange(n), labels] = 1.0
     for empty in np.flatnonzero(resp.sum(axis=0) == 0):  # more components than distinct data
         resp[rng.integers(n)] = np.eye(k)[empty]
     return resp
+
+
+def _kmeans_labels(flat: np.ndarray, k: int, init: Init, rng: np.random.Generator) -> np.ndarray:
+    """``(N,)`` k-means labels of ``flat`` (N, P D), each coordinate scaled to unit variance."""
+    scale = flat.std(axis=0)
+    flat = flat / np.where(scale > 0, scale, 1.0)
+    if init == "kmeans++":
+        labels = kmeans(flat, k, rng).labels
+        if len(np.unique(labels)) == k:
+            return labels
+    else:
+        for _ in range(10):  # k-means++ can leave a cluster empty on unlucky seeds
+            try:
+                return kmeans2(flat, k, minit="++", seed=rng, missing="raise")[1]
+            except ClusterError:
+                continue
+    raise ValueError(f"k-means found fewer than {k} clusters; use fewer components")

@@ -20,7 +20,7 @@ from scipy.special import chdtrc
 from skillcell.demonstrations import Demonstration
 from skillcell.errors import SkillcellError
 from skillcell.models.frames import POSE_DIM, Frame, Layout
-from skillcell.models.tpgmm import TPGMM, fit_tpgmm
+from skillcell.models.tpgmm import TPGMM, Init, fit_tpgmm
 from skillcell.skills.prior import covariance_prior
 from skillcell.skills.symmetry import canonical_turns, turn_state, variants
 from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
@@ -28,6 +28,8 @@ from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
 ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
 DEMOS_PER_COMPONENT = 8   # demonstrations per precondition component, at least
 CACHED_FRAMES = 4096      # models put in frames kept per condition model (a search asks again)
+INIT: Init = "kmeans"     # EM's initialisation (tools/compare_models.py measures the choices)
+N_INIT = 1                # EM runs, the best kept
 
 
 def state_layout(n_objects: int) -> Layout:
@@ -88,11 +90,10 @@ class ConditionModel:
         return gmm.means[int(np.argmax(gmm.weights))]
 
 
-def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_components: int | None,
-         ee_symmetry: int, seed: int) -> ConditionModel:
-    if len(demos) < MIN_DEMONSTRATIONS:
-        raise SkillcellError(f"skill {demos[0].skill if demos else '?'} has {len(demos)} demonstrations; "
-                             f"at least {MIN_DEMONSTRATIONS} are needed to learn it")
+def condition_data(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...],
+                   ee_symmetry: int) -> np.ndarray:
+    """``(M, P, 8 + 7 n)`` the state at sample ``at`` of each of the ``M`` demonstrations, seen
+    from each of ``frames``, the end effector turned as the demonstrations agree."""
     objects = demos[0].objects
     layout = state_layout(len(objects))
     Z = []
@@ -100,19 +101,34 @@ def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_com
         s = turn_state(state_vector(d.ee[at], d.gripper[at], {o: d.poses[o][at] for o in objects}, objects),
                        k, ee_symmetry)
         Z.append([Frame.from_pose(d.frames[n], layout).to_local(s) for n in frames])
-    Z = np.array(Z)
+    return np.array(Z)
+
+
+def fit_condition(Z: np.ndarray, layout: Layout, n_components: int | None, *,
+                  init: Init = INIT, n_init: int = N_INIT, seed: int = 0) -> TPGMM:
+    """A condition model of states ``Z`` (M, P, D): ``n_components``, or as many as the BIC
+    prefers with at least ``DEMOS_PER_COMPONENT`` states each; ``init`` and ``n_init`` as in
+    :func:`~skillcell.models.tpgmm.fit_tpgmm`."""
+    options = dict(init=init, n_init=n_init, reg_covar=covariance_prior(layout), seed=seed)
     if n_components is not None:
-        model = fit_tpgmm(Z, n_components, layout, init="kmeans", reg_covar=covariance_prior(layout),
-                          seed=seed).model
-    else:
-        fits = []
-        for k in range(1, max(1, len(demos) // DEMOS_PER_COMPONENT) + 1):
-            try:
-                fits.append(fit_tpgmm(Z, k, layout, init="kmeans", reg_covar=covariance_prior(layout),
-                                      seed=seed).model)
-            except ValueError:   # the starts form fewer than k clusters
-                break
-        model = min(fits, key=lambda m: _bic(m, Z))
+        return fit_tpgmm(Z, n_components, layout, **options).model
+    fits = []
+    for k in range(1, max(1, len(Z) // DEMOS_PER_COMPONENT) + 1):
+        try:
+            fits.append(fit_tpgmm(Z, k, layout, **options).model)
+        except ValueError:   # the states form fewer than k clusters
+            break
+    return min(fits, key=lambda m: _bic(m, Z))
+
+
+def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_components: int | None,
+         ee_symmetry: int, seed: int) -> ConditionModel:
+    if len(demos) < MIN_DEMONSTRATIONS:
+        raise SkillcellError(f"skill {demos[0].skill if demos else '?'} has {len(demos)} demonstrations; "
+                             f"at least {MIN_DEMONSTRATIONS} are needed to learn it")
+    objects = demos[0].objects
+    Z = condition_data(demos, at, frames, ee_symmetry)
+    model = fit_condition(Z, state_layout(len(objects)), n_components, seed=seed)
     return ConditionModel(demos[0].skill, objects, frames, model, ee_symmetry)
 
 
