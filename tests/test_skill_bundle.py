@@ -73,10 +73,10 @@ def test_provenance_names_the_recordings_and_their_hash(tmp_path):
 def test_a_precondition_gets_the_components_its_config_gives(tmp_path):
     [bic] = learn_recordings([RECORDING], tmp_path / "bic", skills=["Reset"], ee_symmetry=2)
     [given] = learn_recordings([RECORDING], tmp_path / "given", skills=["Reset"], ee_symmetry=2,
-                               precondition_components={"Reset": 1, "Pi_St": 2})
-    assert load_bundle(bic).precondition.model.means.shape[0] == 3   # Task-1's Reset, by BIC
-    assert load_bundle(given).precondition.model.means.shape[0] == 1
-    assert json.loads((given / MANIFEST).read_text())["models"]["precondition"]["components"] == 1
+                               precondition_components={"Reset": 3, "Pi_St": 2})
+    assert load_bundle(bic).precondition.model.means.shape[0] == 2   # Task-1's Reset, by BIC
+    assert load_bundle(given).precondition.model.means.shape[0] == 3
+    assert json.loads((given / MANIFEST).read_text())["models"]["precondition"]["components"] == 3
 
 
 def test_the_free_range_is_what_the_demonstrations_covered(tr_st):

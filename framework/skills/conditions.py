@@ -28,8 +28,8 @@ from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
 ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
 DEMOS_PER_COMPONENT = 8   # demonstrations per precondition component, at least
 CACHED_FRAMES = 4096      # models put in frames kept per condition model (a search asks again)
-INIT: Init = "kmeans"     # EM's initialisation (tools/compare_models.py measures the choices)
-N_INIT = 1                # EM runs, the best kept
+INIT: Init = "kmeans++"   # EM's initialisation (tools/compare_models.py measures the choices)
+N_INIT = 5                # EM runs from greedy k-means++, the most likely kept
 
 
 def state_layout(n_objects: int) -> Layout:
