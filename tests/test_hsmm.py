@@ -13,8 +13,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import logsumexp
 
+from skillcell.models import synthetic
 from skillcell.models.frames import Frame, Layout
-from skillcell.models.hsmm import TPHSMM, Segment, SemiMarkovChain, fit_semi_markov, fit_tphsmm
+from skillcell.models.hsmm import (
+    TPHSMM,
+    Segment,
+    SemiMarkovChain,
+    fit_semi_markov,
+    fit_tphsmm,
+    fit_tphsmm_choosing,
+)
+from skillcell.models.lqt import lqt_recursive, stepwise_targets
 from skillcell.models.tpgmm import fit_tpgmm
 
 SETTINGS = settings(max_examples=25, deadline=None)
@@ -711,3 +720,95 @@ def test_time_segmentation_refuses_demonstrations_shorter_than_the_components():
     with pytest.raises(ValueError, match="segmentation must be"):
         fit_tphsmm(demos, 2, Layout.euclidean(2), segmentation="viterbi")
 
+
+
+# --- HSMM EM with durations -------------------------------------------------------------------------
+
+def brute_force_posteriors(chain: SemiMarkovChain, b: np.ndarray):
+    """Log-likelihood and expected occupancy, first and last stay, moves and stay lengths of a
+    complete sequence (ends with the exit after its last step), over all segmentations."""
+    horizon, k = b.shape
+    paths = list(segmentations(horizon, k, chain.max_duration))
+    tables = duration_tables(chain)
+    w = np.array([path_log_weight(chain, p, b=b, tables=tables) + chain.log_exit[p[-1][0]]
+                  for p in paths])
+    total = logsumexp(w)
+    occ, first, last = np.zeros((horizon, k)), np.zeros(k), np.zeros(k)
+    moves, stays = np.zeros((k, k)), np.zeros((k, chain.max_duration))
+    for path, q in zip(paths, np.exp(w - total), strict=True):
+        t = 0
+        for i, (c, d) in enumerate(path):
+            occ[t:t + d, c] += q
+            stays[c, d - 1] += q
+            if i:
+                moves[path[i - 1][0], c] += q
+            t += d
+        first[path[0][0]] += q
+        last[path[-1][0]] += q
+    return total, occ, first, last, moves, stays
+
+
+@given(seed=st.integers(0, 2 ** 32 - 1), k=st.integers(2, 3), dmax=st.integers(2, 4),
+       horizon=st.integers(4, 6), acyclic=st.booleans())
+@SETTINGS
+def test_posteriors_match_brute_force_enumeration(seed, k, dmax, horizon, acyclic):
+    rng = np.random.default_rng(seed)
+    chain = random_chain(rng, k, dmax, acyclic=acyclic)
+    b = 2.0 * rng.standard_normal((horizon, k))
+    total, occ, first, last, moves, stays = brute_force_posteriors(chain, b)
+    post = chain.posteriors(b)
+    assert post.log_likelihood == pytest.approx(total, abs=1e-9)
+    for got, want in ((post.occupancy, occ), (post.initial, first), (post.exits, last),
+                      (post.transitions, moves), (post.durations, stays)):
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_posteriors_refuse_a_sequence_no_stays_can_fill():
+    chain = SemiMarkovChain(**_valid_parts())       # 0 -> 1 -> 2, stays of at most 6 steps
+    with pytest.raises(ValueError, match="no sequence of stays"):
+        chain.posteriors(np.zeros((19, 3)))
+
+
+def test_hsmm_em_recovers_stays_that_equal_stretches_of_time_cut_wrongly():
+    """The true stays last 10, 20 and 15 steps: equal thirds of time label almost every
+    demonstration wrongly, EM with durations labels every step right and finds the durations."""
+    demos, true_labels, durations, means = simulate_one_frame()
+    layout = Layout.euclidean(3)
+    by_time = fit_tphsmm(demos, 3, layout, segmentation="time")
+    fit = fit_tphsmm(demos, 3, layout, segmentation="hsmm")
+    right = [np.array_equal(a, b) for a, b in zip(fit.labels, true_labels, strict=True)]
+    assert all(right)
+    assert not any(np.array_equal(a, b) for a, b in zip(by_time.labels, true_labels, strict=True))
+    chain = fit.model.chain
+    np.testing.assert_allclose(chain.duration_mean, durations.mean(axis=0), atol=0.05)
+    np.testing.assert_array_less(np.abs(chain.duration_std - DURATION_STD), 0.35 * DURATION_STD)
+    np.testing.assert_allclose(fit.model.tpgmm.means[:, 0], means, atol=0.1)
+    trace = fit.tpgmm_fit.trace
+    assert trace.converged and trace.objective[-1] == trace.objective.max()
+    seq = sum(by_time.model.chain.posteriors(by_time.model.tpgmm.component_log_likelihood(z))
+              .log_likelihood for z in demos)
+    assert trace.log_likelihood.max() > seq + 100    # nats: far likelier than the equal cut
+
+
+def test_bic_picks_the_true_number_of_components():
+    demos, *_ = simulate_one_frame()
+    fit, scores = fit_tphsmm_choosing(demos, (2, 3, 4, 5), Layout.euclidean(3))
+    assert fit.model.chain.n_components == 3 == min(scores, key=scores.get)
+    assert set(scores) == {2, 3, 4, 5}
+    with pytest.raises(ValueError, match="exceeds the shortest"):
+        fit_tphsmm_choosing([d[:4] for d in demos], (5, 6), Layout.euclidean(3))
+
+
+def test_hsmm_em_model_reproduces_an_unseen_synthetic_demonstration():
+    """The three-frame synthetic skill: retrieval in the frames of an unseen demonstration
+    ends within 1 cm of it, closes the gripper and releases nothing."""
+    demos = synthetic.demonstrations(10, 60, seed=0)
+    fit = fit_tphsmm([d.local() for d in demos], 8, synthetic.LAYOUT, segmentation="hsmm",
+                     reg_covar=1e-5)
+    rng = np.random.default_rng(1)
+    new = synthetic.demonstrate(synthetic.random_frame_poses(rng), 60, rng)
+    gmm, stays = fit.model.future_segments(new.x[0], new.frames, horizon=60)
+    means, covariances = stepwise_targets(gmm, stays)
+    x = lqt_recursive(new.x[0], means, covariances, synthetic.LAYOUT, dt=0.1).x
+    assert np.linalg.norm(x[-1, :3] - new.x[-1, :3]) < 0.01
+    assert x[-1, 7] < 0.01 and x[0, 7] > 0.07

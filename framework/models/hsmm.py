@@ -21,10 +21,18 @@ from functools import cached_property
 import numpy as np
 from scipy.stats import norm
 
-from skillcell.models.frames import Frame, Layout
+from skillcell.models import gaussians as G
+from skillcell.models.frames import Frame, Layout, align_hemisphere
 from skillcell.models.gaussians import logsumexp, safe_log
 from skillcell.models.gmm import GMM
-from skillcell.models.tpgmm import TPGMM, TPGMMFit, fit_tpgmm
+from skillcell.models.tpgmm import (
+    TPGMM,
+    CentredData,
+    EMTrace,
+    TPGMMFit,
+    covariance_log_prior,
+    fit_tpgmm,
+)
 
 
 @dataclass(frozen=True)
@@ -33,6 +41,25 @@ class Segment:
 
     component: int
     duration: int
+
+
+@dataclass(frozen=True, eq=False)
+class StayPosteriors:
+    """Expected statistics of one demonstration's stays (:meth:`SemiMarkovChain.posteriors`).
+
+    log_likelihood : log P(the demonstration) (nats).
+    occupancy : ``(T, K)`` P(in k at step t).
+    initial, exits : ``(K,)`` P(the first stay is in k), P(the last stay is in k).
+    transitions : ``(K, K)`` expected number of moves from ``h`` to ``k``.
+    durations : ``(K, max_duration)`` expected number of stays in k of 1..max_duration steps.
+    """
+
+    log_likelihood: float
+    occupancy: np.ndarray
+    initial: np.ndarray
+    transitions: np.ndarray
+    exits: np.ndarray
+    durations: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,6 +164,44 @@ class SemiMarkovChain:
             log_end[t] = logsumexp(log_start[s] + obs + self.log_duration_pmf[:, :n].T, axis=0)
             log_occ[t] = logsumexp(log_start[s] + obs + self.log_duration_survival[:, :n].T, axis=0)
         return log_start, log_end, log_occ, window
+
+    def posteriors(self, log_obs: np.ndarray) -> StayPosteriors:
+        """What a complete demonstration says about its stays (the E-step of HSMM EM).
+
+        ``log_obs`` (T, K): log-likelihood of each step under each component. The skill starts
+        at step 0 and ends (leaves its last component with ``log_exit``) after step ``T - 1``.
+        Forward variables as in :meth:`forward`; the backward ones are ``Be[t, k]``, log P(the
+        steps after t, the end | a stay in k ends at t), and ``Bs[t, k]``, log P(steps t..T-1,
+        the end | a stay in k starts at t).
+        """
+        log_obs = np.atleast_2d(np.asarray(log_obs, dtype=float))
+        horizon, k, dmax = len(log_obs), self.n_components, self.max_duration
+        if log_obs.shape != (horizon, k) or horizon == 0:
+            raise ValueError(f"log_obs must be (T >= 1, {k}), got {log_obs.shape}")
+        log_start, log_end, _, window = self._forward_pass(horizon, log_obs)
+        total = float(logsumexp(log_end[-1] + self.log_exit))
+        if not np.isfinite(total):
+            raise ValueError(f"no sequence of stays explains the {horizon} steps and ends "
+                             "the skill")
+        be = np.full((horizon, k), -np.inf)
+        bs = np.full((horizon, k), -np.inf)
+        stay = np.full((horizon, dmax, k), -np.inf)   # [t, d - 1]: a stay of d steps from t, on
+        be[-1] = self.log_exit
+        for t in range(horizon - 1, -1, -1):
+            n = min(dmax, horizon - t)
+            d = np.arange(1, n + 1)
+            stay[t, :n] = self.log_duration_pmf[:, :n].T + window.between(t, t + d) + be[t + d - 1]
+            bs[t] = logsumexp(stay[t, :n], axis=0)
+            if t > 0:
+                be[t - 1] = logsumexp(self.log_transition + bs[t], axis=1)
+        p_start = np.exp(log_start + bs - total)
+        p_end = np.exp(log_end + be - total)
+        ended_before = np.vstack([np.zeros((1, k)), np.cumsum(p_end, axis=0)[:-1]])
+        occupancy = np.clip(np.cumsum(p_start, axis=0) - ended_before, 0.0, 1.0)
+        trans = logsumexp(log_end[:-1, :, None] + self.log_transition + bs[1:, None, :], axis=0)
+        durations = logsumexp(log_start[:, None, :] + stay, axis=0).T       # (K, dmax)
+        return StayPosteriors(total, occupancy, p_start[0], np.exp(trans - total), p_end[-1],
+                              np.exp(durations - total))
 
     def current_stay(self, log_obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where a running skill is, from the observations of all its steps so far.
@@ -297,8 +362,8 @@ class _WindowSums:
         self._sum = np.vstack([zero, np.cumsum(np.where(impossible, 0.0, b), axis=0)])
         self._impossible = np.vstack([zero, np.cumsum(impossible, axis=0)])
 
-    def between(self, start: np.ndarray, stop: int) -> np.ndarray:
-        """``(len(start), K)`` sums of ``b[start_i:stop]``."""
+    def between(self, start: np.ndarray | int, stop: np.ndarray | int) -> np.ndarray:
+        """``(n, K)`` sums of ``b[start_i:stop_i]``, ``start`` or ``stop`` broadcast."""
         total = self._sum[stop] - self._sum[start]
         return np.where(self._impossible[stop] - self._impossible[start] > 0, -np.inf, total)
 
@@ -402,7 +467,8 @@ class TPHSMMFit:
 
 def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *,
                duration_prior_var: float = 1.0, max_duration: int | None = None,
-               segmentation: str = "em", **tpgmm_options) -> TPHSMMFit:
+               segmentation: str = "em", hsmm_iter: int = 100, hsmm_tol: float = 1e-4,
+               **tpgmm_options) -> TPHSMMFit:
     """Learn a TP-HSMM from demonstrations, each ``(T_m, P, D)`` in local frame coordinates.
 
     ``segmentation`` says which samples a component holds. ``"em"``: EM over all samples
@@ -410,12 +476,18 @@ def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *
     goes to its most responsible component. ``"time"``: component k holds the k-th of
     ``n_components`` equal stretches of time of every demonstration, a left-to-right model whose
     components never mix the start of one demonstration with the end of another, however much
-    they vary in between (EM would, and its chain then learns shortcuts).
+    they vary in between (EM would, and its chain then learns shortcuts). ``"hsmm"``: from
+    ``"time"``, EM of the whole HSMM (paper eq. 2; Yu 2010): the E-step weighs every sequence
+    of stays of each demonstration (:meth:`SemiMarkovChain.posteriors`), the M-step refits
+    the Gaussians to the expected occupancies, and the initial, transition, exit and
+    duration statistics to the expected stays, for at most ``hsmm_iter`` iterations, until the
+    penalised log-likelihood gains less than ``hsmm_tol`` nats per step; the model stays
+    left-to-right (EM keeps impossible moves impossible) and its stays find their own lengths.
     ``duration_prior_var`` and ``max_duration`` go to :func:`fit_semi_markov`;
     ``tpgmm_options`` to :func:`~skillcell.models.tpgmm.fit_tpgmm`.
     """
-    if segmentation not in ("em", "time"):
-        raise ValueError(f"segmentation must be 'em' or 'time', got {segmentation!r}")
+    if segmentation not in ("em", "time", "hsmm"):
+        raise ValueError(f"segmentation must be 'em', 'time' or 'hsmm', got {segmentation!r}")
     demos = [np.asarray(z, dtype=float) for z in demos]
     if not demos:
         raise ValueError("no demonstration to learn from")
@@ -429,16 +501,126 @@ def fit_tphsmm(demos: Sequence[np.ndarray], n_components: int, layout: Layout, *
         if len(bad):
             raise ValueError(f"demonstration {m} has non-finite values at step {bad[0]}")
     lengths = [len(z) for z in demos]
-    if segmentation == "time":
+    if segmentation in ("time", "hsmm"):
         if min(lengths) < n_components:
             raise ValueError(f"a demonstration of {min(lengths)} steps cannot be cut into "
                              f"{n_components} stretches of time")
         tpgmm_options.update(init="kbins", max_iter=0)
     fit = fit_tpgmm(np.concatenate(demos), n_components, layout, lengths=lengths, **tpgmm_options)
-    if segmentation == "time":
-        labels = [np.minimum(np.arange(t) * n_components // t, n_components - 1) for t in lengths]
-    else:
+    if segmentation == "em":
         labels = np.split(fit.responsibilities.argmax(axis=1), np.cumsum(lengths)[:-1])
+    else:
+        labels = [np.minimum(np.arange(t) * n_components // t, n_components - 1) for t in lengths]
+    if segmentation == "hsmm":
+        chain = fit_semi_markov(labels, n_components, duration_prior_var=duration_prior_var,
+                                max_duration=max(lengths) - n_components + 1)
+        reg = tpgmm_options.get("reg_covar", 1e-6)
+        return _hsmm_em(demos, fit.model, chain, reg, duration_prior_var, max_duration,
+                        hsmm_iter, hsmm_tol)
     chain = fit_semi_markov(labels, n_components, duration_prior_var=duration_prior_var,
                             max_duration=max_duration)
     return TPHSMMFit(TPHSMM(fit.model, chain), fit, labels)
+
+
+def _hsmm_em(demos: list[np.ndarray], tpgmm: TPGMM, chain: SemiMarkovChain,
+             reg_covar: float | np.ndarray, duration_prior_var: float, max_duration: int | None,
+             max_iter: int, tol: float) -> TPHSMMFit:
+    """EM of a TP-HSMM from a first model (see :func:`fit_tphsmm`, ``"hsmm"``). The chain's
+    ``max_duration`` bounds the stays during EM; the result's is ``max_duration`` or, if
+    ``None``, the longest stay its durations make likely (mean + 4 std)."""
+    layout, p = tpgmm.layout, tpgmm.n_frames
+    Z = np.concatenate(demos)
+    Z = np.stack([align_hemisphere(Z[:, f], layout) for f in range(p)], axis=1)
+    bounds = np.cumsum([len(z) for z in demos])[:-1]
+    reg = np.broadcast_to(np.asarray(reg_covar, dtype=float), (layout.dim,))
+    data = CentredData(Z, layout)
+    weights, means, covs = tpgmm.weights, tpgmm.means - data.centre, tpgmm.covariances
+    objective, data_ll, best = [], [], None
+    converged = False
+    for it in range(max_iter + 1):
+        lc, inv_l = G.cholesky_with_inverse(covs)
+        log_lik, diff = data.e_step(means, lc, inv_l)
+        posts = [chain.posteriors(b) for b in np.split(log_lik, bounds)]
+        data_ll.append(sum(q.log_likelihood for q in posts))
+        objective.append(data_ll[-1] + covariance_log_prior(lc, inv_l, reg))
+        if best is None or objective[-1] > best[0]:
+            best = (objective[-1], weights, means, covs, chain, posts)
+        # the duration update fits a Gaussian, not the truncated discrete law: not exactly an
+        # M-step, so the objective may stall or dip; the best iteration is kept
+        if it > 0 and objective[-1] - objective[-2] < tol * len(Z):
+            converged = True
+            break
+        if it == max_iter:
+            break
+        occupancy = np.concatenate([q.occupancy for q in posts])
+        weights, means, covs = data.m_step(occupancy, diff, reg, means)
+        chain = _chain_from_posteriors(posts, chain, duration_prior_var)
+    _, weights, means, covs, chain, posts = best
+    chain = _chain_from_posteriors(posts, chain, duration_prior_var, max_duration, update=False)
+    occupancy = np.concatenate([q.occupancy for q in posts])
+    model = TPGMM(weights, data.uncentre(means), covs, layout)
+    trace = EMTrace(np.array(objective), np.array(data_ll), converged)
+    labels = np.split(occupancy.argmax(axis=1), bounds)
+    return TPHSMMFit(TPHSMM(model, chain), TPGMMFit(model, trace, occupancy), labels)
+
+
+def _chain_from_posteriors(posts: Sequence[StayPosteriors], chain: SemiMarkovChain,
+                           duration_prior_var: float, max_duration: int | None = None, *,
+                           update: bool = True) -> SemiMarkovChain:
+    """The M-step of the chain from the demonstrations' expected stays (``update``), or the same
+    chain with its ``max_duration`` set for use (``None``: mean + 4 std of the longest)."""
+    if not update:
+        mean, std = chain.duration_mean, chain.duration_std
+        if max_duration is None:
+            max_duration = max(1, int(np.ceil(np.max(mean + 4 * std))))
+        return SemiMarkovChain(chain.log_initial, chain.log_transition, chain.log_exit, mean, std,
+                               int(max_duration))
+    initial = sum(q.initial for q in posts)
+    trans = sum(q.transitions for q in posts)
+    exits = sum(q.exits for q in posts)
+    stays = sum(q.durations for q in posts)                                # (K, dmax)
+    leave = trans.sum(axis=1) + exits
+    row = np.where(leave > 0, leave, 1.0)
+    log_trans = safe_log(trans / row[:, None])
+    np.fill_diagonal(log_trans, -np.inf)
+    count = stays.sum(axis=1)
+    d = np.arange(1, chain.max_duration + 1)
+    mean = np.where(count > 0, stays @ d / np.where(count > 0, count, 1.0), chain.duration_mean)
+    var = (np.sum(stays * (d - mean[:, None]) ** 2, axis=1) + duration_prior_var) / (count + 1)
+    return SemiMarkovChain(safe_log(initial / initial.sum()), log_trans, safe_log(exits / row),
+                           mean, np.sqrt(var), chain.max_duration)
+
+
+def n_parameters(model: TPHSMM) -> int:
+    """Free parameters of a TP-HSMM: weights, each frame's means and covariances, two per
+    duration, and the probabilities of the chain that are not zero (less one per row)."""
+    k, p, d = model.tpgmm.means.shape
+    chain = model.chain
+    moves = np.column_stack([chain.log_transition, chain.log_exit])
+    free = [np.isfinite(chain.log_initial).sum() - 1]
+    free += [np.isfinite(row).sum() - 1 for row in moves if np.isfinite(row).any()]
+    return k - 1 + k * p * (d + d * (d + 1) // 2) + 2 * k + int(sum(free))
+
+
+def bic(fit: TPHSMMFit) -> float:
+    """Bayesian information criterion of a fit (nats; lower is better): the steps count as
+    samples, the sequence log-likelihood of the demonstrations as the fit."""
+    steps = len(fit.tpgmm_fit.responsibilities)
+    log_likelihood = float(fit.tpgmm_fit.trace.log_likelihood[-1])
+    return n_parameters(fit.model) * np.log(steps) - 2 * log_likelihood
+
+
+def fit_tphsmm_choosing(demos: Sequence[np.ndarray], candidates: Sequence[int], layout: Layout,
+                        **options) -> tuple[TPHSMMFit, dict[int, float]]:
+    """The fit of :func:`fit_tphsmm` (``segmentation="hsmm"``) with the component count among
+    ``candidates`` of lowest :func:`bic`, and the criterion of each count tried (counts longer
+    than the shortest demonstration are skipped). The steps of a demonstration are far from
+    independent samples: on the shipped skills the BIC prefers fewer components than reproduce
+    the skill best (tools/compare_models.py)."""
+    fits = {k: fit_tphsmm(demos, k, layout, segmentation="hsmm", **options)
+            for k in candidates if k <= min(len(z) for z in demos)}
+    if not fits:
+        raise ValueError(f"every candidate count {list(candidates)} exceeds the shortest "
+                         "demonstration")
+    scores = {k: bic(f) for k, f in fits.items()}
+    return fits[min(scores, key=scores.get)], scores

@@ -143,7 +143,7 @@ class TPGMM:
         Z = np.asarray(Z, dtype=float)
         if Z.ndim != 3 or Z.shape[1:] != self.means.shape[1:]:
             raise ValueError(f"Z must be (N, {self.n_frames}, {self.dim}), got {Z.shape}")
-        data = _CentredData(Z, self.layout)
+        data = CentredData(Z, self.layout)
         return data.e_step(self.means - data.centre, *G.cholesky_with_inverse(self.covariances))[0]
 
     def log_likelihood(self, Z: np.ndarray) -> np.ndarray:
@@ -237,13 +237,13 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     Z = np.stack([align_hemisphere(Z[:, f], layout) for f in range(p)], axis=1)
     rng = np.random.default_rng(seed)
     reg = np.broadcast_to(np.asarray(reg_covar, dtype=float), (d,))
-    data = _CentredData(Z, layout)
+    data = CentredData(Z, layout)
     fits = [_em(data, _initial_responsibilities(Z, n_components, lengths, init, rng), reg, tol,
                 max_iter) for _ in range(n_init)]
     return max(fits, key=lambda f: f.trace.objective[-1])
 
 
-def _em(data: _CentredData, resp: np.ndarray, reg: np.ndarray, tol: float, max_iter: int
+def _em(data: CentredData, resp: np.ndarray, reg: np.ndarray, tol: float, max_iter: int
         ) -> TPGMMFit:
     """EM from initial responsibilities ``resp`` (N, K); see :func:`fit_tpgmm`."""
     n, k = resp.shape
@@ -259,7 +259,7 @@ def _em(data: _CentredData, resp: np.ndarray, reg: np.ndarray, tol: float, max_i
         log_resp, log_ev = G.log_responsibilities(log_lik, safe_log(weights))
         ll = float(log_ev.sum())
         data_ll.append(ll)
-        objective.append(ll + _log_prior(lc, inv_l, reg))
+        objective.append(ll + covariance_log_prior(lc, inv_l, reg))
         if it > 0:
             gain = objective[-1] - objective[-2]
             # EM never loses more than rounding; a real drop is a defect, not convergence
@@ -275,7 +275,7 @@ def _em(data: _CentredData, resp: np.ndarray, reg: np.ndarray, tol: float, max_i
     return TPGMMFit(model, trace, np.exp(log_resp))
 
 
-class _CentredData:
+class CentredData:
     """The fixed data of an EM fit, arranged for its two steps.
 
     Each frame's plain coordinates are centred on their mean (the model is translation-
@@ -338,7 +338,7 @@ class _CentredData:
         return weights, old_means + shift, covs
 
 
-def _log_prior(cov_chol: np.ndarray, inv_l: np.ndarray, reg: np.ndarray) -> float:
+def covariance_log_prior(cov_chol: np.ndarray, inv_l: np.ndarray, reg: np.ndarray) -> float:
     """Wishart log-prior (one pseudo-observation of covariance diag(reg)), up to a constant.
 
     ``-(1/2) (log|Sigma| + tr(diag(reg) Sigma^-1))`` summed over components and frames;

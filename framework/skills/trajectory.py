@@ -18,7 +18,7 @@ from scipy.special import logsumexp
 from skillcell.demonstrations import Demonstration
 from skillcell.errors import SkillcellError
 from skillcell.models.frames import Frame, Layout, project
-from skillcell.models.hsmm import TPHSMM, fit_tphsmm
+from skillcell.models.hsmm import TPHSMM, fit_tphsmm, fit_tphsmm_choosing
 from skillcell.models.lqt import lqt_recursive, stepwise_targets
 from skillcell.skills.prior import covariance_prior
 from skillcell.skills.symmetry import canonical_turns, turn, turn_state, variants
@@ -26,6 +26,7 @@ from skillcell.skills.symmetry import canonical_turns, turn, turn_state, variant
 LAYOUT = Layout.pose_and(1)   # end-effector pose and finger gap, D = 8
 MIN_DEMONSTRATIONS = 3
 DEFAULT_COMPONENTS = 8
+COMPONENT_CHOICES = (4, 6, 8, 10, 12)   # counts the BIC chooses among for HSMM EM
 VARIANT_NATS = 10.0   # a variant of the end effector this much less likely a start is not tried
 LONG_WAY_FROM = np.radians(30)   # a turn this large is also tried the long way round
 TILT_KEPT = np.radians(20)   # a turn that tilts the vertical less than this is a turn about it
@@ -137,10 +138,15 @@ def observed(demo: Demonstration, k: int = 0, n: int = 1) -> np.ndarray:
     return np.c_[turn(demo.ee, k, n), demo.gripper_command]
 
 
-def learn_trajectory(demos: Sequence[Demonstration], *, n_components: int = DEFAULT_COMPONENTS,
+def learn_trajectory(demos: Sequence[Demonstration], *,
+                     n_components: int | None = DEFAULT_COMPONENTS, segmentation: str = "time",
                      ee_symmetry: int = 1, seed: int = 0) -> TrajectoryModel:
     """Learn the trajectory model of one skill from its demonstrations (at least three, all with
-    the same frames and sample period); ``ee_symmetry`` as in :class:`TrajectoryModel`."""
+    the same frames and sample period); ``ee_symmetry`` as in :class:`TrajectoryModel`.
+    ``segmentation``: ``"time"`` (equal stretches of time) or ``"hsmm"`` (then EM of the HSMM
+    with durations) as in :func:`~skillcell.models.hsmm.fit_tphsmm`; with ``"hsmm"``,
+    ``n_components=None`` lets the BIC choose among ``COMPONENT_CHOICES``
+    (tools/compare_models.py compares the two)."""
     if not demos:
         raise SkillcellError("no demonstrations to learn from")
     skill = demos[0].skill
@@ -160,6 +166,12 @@ def learn_trajectory(demos: Sequence[Demonstration], *, n_components: int = DEFA
     turns = canonical_turns(demos, ee_symmetry)
     data = [project(observed(d, k, ee_symmetry), [Frame.from_pose(d.frames[n], LAYOUT) for n in names])
             for d, k in zip(demos, turns, strict=True)]
-    fit = fit_tphsmm(data, n_components, LAYOUT, segmentation="time",
-                     reg_covar=covariance_prior(LAYOUT), seed=seed)
+    options = dict(reg_covar=covariance_prior(LAYOUT), seed=seed)
+    if segmentation not in ("time", "hsmm") or (n_components is None and segmentation == "time"):
+        raise SkillcellError(f"segmentation {segmentation!r} with n_components {n_components}: "
+                             "use 'time' with a count, or 'hsmm' with a count or None")
+    if n_components is None:
+        fit, _ = fit_tphsmm_choosing(data, COMPONENT_CHOICES, LAYOUT, **options)
+    else:
+        fit = fit_tphsmm(data, n_components, LAYOUT, segmentation=segmentation, **options)
     return TrajectoryModel(skill, fit.model, names, dt, ee_symmetry)
