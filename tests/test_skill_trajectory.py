@@ -31,6 +31,27 @@ def test_a_learned_skill_reproduces_held_out_demonstrations(skill):
         assert abs(len(reference) - len(x)) <= 0.2 * len(x)                  # takes about as long
 
 
+@pytest.mark.parametrize("skill", ["Pi_St", "Tr_St"])
+def test_a_skill_learned_by_hsmm_em_reproduces_held_out_demonstrations(skill):
+    demos = read_demonstrations(RECORDING, skill=skill)
+    model = learn_trajectory(demos[:10], segmentation="hsmm", seed=0)
+    assert model.model.chain.n_components == 8
+    for demo in demos[10:]:
+        x = observed(demo)
+        reference = model.retrieve(x[0], demo.frames)
+        assert np.linalg.norm(reference[-1, :3] - x[-1, :3]) < 0.01
+        assert abs(reference[:, 7].min() - x[:, 7].min()) < 0.005
+        assert abs(len(reference) - len(x)) <= 0.2 * len(x)
+
+
+def test_a_component_count_is_chosen_only_for_hsmm_em():
+    demos = read_demonstrations(RECORDING, skill="Pi_St")
+    with pytest.raises(SkillcellError, match="segmentation 'time' with n_components None"):
+        learn_trajectory(demos, n_components=None)
+    with pytest.raises(SkillcellError, match="segmentation 'em'"):
+        learn_trajectory(demos, segmentation="em")
+
+
 def test_the_reference_follows_a_moved_free_target():
     """Moving the translation target moves where the skill ends: the frames, not the examples, matter."""
     demos = read_demonstrations(RECORDING, skill="Tr_St")
