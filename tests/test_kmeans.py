@@ -45,7 +45,8 @@ def test_kmeans_recovers_the_clusters_and_lloyd_is_at_a_fixed_point():
     again = lloyd(x, result.centres)
     assert np.array_equal(again.labels, result.labels)
     np.testing.assert_allclose(again.centres, result.centres)
-    brute = sum(np.sum((x[result.labels == j] - x[result.labels == j].mean(0)) ** 2) for j in range(5))
+    brute = sum(np.sum((x[result.labels == j] - x[result.labels == j].mean(0)) ** 2)
+                for j in range(5))
     assert result.inertia == pytest.approx(brute)
 
 

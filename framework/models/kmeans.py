@@ -43,7 +43,8 @@ def greedy_kmeans_pp(x: np.ndarray, k: int, rng: np.random.Generator,
             candidates = rng.integers(n, size=trials)
         else:
             cumulative = np.cumsum(closest)
-            candidates = np.searchsorted(cumulative, rng.uniform(size=trials) * total, side="right")
+            draws = rng.uniform(size=trials) * total
+            candidates = np.searchsorted(cumulative, draws, side="right")
             candidates = np.minimum(candidates, n - 1)
         new = np.minimum(closest[None], squared_distances(x, x[candidates]).T)   # (trials, N)
         best = int(np.argmin(new.sum(axis=1)))
