@@ -556,7 +556,7 @@ def _hsmm_em(demos: list[np.ndarray], tpgmm: TPGMM, chain: SemiMarkovChain,
         weights, means, covs = data.m_step(occupancy, diff, reg, means)
         chain = _chain_from_posteriors(posts, chain, duration_prior_var)
     _, weights, means, covs, chain, posts = best
-    chain = _chain_from_posteriors(posts, chain, duration_prior_var, max_duration, update=False)
+    chain = _for_use(chain, max_duration)
     occupancy = np.concatenate([q.occupancy for q in posts])
     model = TPGMM(weights, data.uncentre(means), covs, layout)
     trace = EMTrace(np.array(objective), np.array(data_ll), converged)
@@ -564,17 +564,19 @@ def _hsmm_em(demos: list[np.ndarray], tpgmm: TPGMM, chain: SemiMarkovChain,
     return TPHSMMFit(TPHSMM(model, chain), TPGMMFit(model, trace, occupancy), labels)
 
 
+def _for_use(chain: SemiMarkovChain, max_duration: int | None) -> SemiMarkovChain:
+    """The chain with ``max_duration`` (``None``: mean + 4 std of its longest stays)."""
+    mean, std = chain.duration_mean, chain.duration_std
+    if max_duration is None:
+        max_duration = max(1, int(np.ceil(np.max(mean + 4 * std))))
+    return SemiMarkovChain(chain.log_initial, chain.log_transition, chain.log_exit, mean, std,
+                           int(max_duration))
+
+
 def _chain_from_posteriors(posts: Sequence[StayPosteriors], chain: SemiMarkovChain,
-                           duration_prior_var: float, max_duration: int | None = None, *,
-                           update: bool = True) -> SemiMarkovChain:
-    """The M-step of the chain from the demonstrations' expected stays (``update``), or the same
-    chain with its ``max_duration`` set for use (``None``: mean + 4 std of the longest)."""
-    if not update:
-        mean, std = chain.duration_mean, chain.duration_std
-        if max_duration is None:
-            max_duration = max(1, int(np.ceil(np.max(mean + 4 * std))))
-        return SemiMarkovChain(chain.log_initial, chain.log_transition, chain.log_exit, mean, std,
-                               int(max_duration))
+                           duration_prior_var: float) -> SemiMarkovChain:
+    """The M-step of the chain from the demonstrations' expected stays; durations get one
+    pseudo-stay of variance ``duration_prior_var`` (steps^2), as in :func:`fit_semi_markov`."""
     initial = sum(q.initial for q in posts)
     trans = sum(q.transitions for q in posts)
     exits = sum(q.exits for q in posts)
