@@ -755,6 +755,11 @@ def test_posteriors_match_brute_force_enumeration(seed, k, dmax, horizon, acycli
     rng = np.random.default_rng(seed)
     chain = random_chain(rng, k, dmax, acyclic=acyclic)
     b = 2.0 * rng.standard_normal((horizon, k))
+    paths = segmentations(horizon, k, dmax)
+    if not any(np.isfinite(path_log_weight(chain, p) + chain.log_exit[p[-1][0]]) for p in paths):
+        with pytest.raises(ValueError, match="no sequence of stays"):
+            chain.posteriors(b)
+        return
     total, occ, first, last, moves, stays = brute_force_posteriors(chain, b)
     post = chain.posteriors(b)
     assert post.log_likelihood == pytest.approx(total, abs=1e-9)
