@@ -722,7 +722,7 @@ def test_time_segmentation_refuses_demonstrations_shorter_than_the_components():
 
 
 
-# --- HSMM EM with durations -------------------------------------------------------------------------
+# --- HSMM EM with durations ----------------------------------------------------------------------
 
 def brute_force_posteriors(chain: SemiMarkovChain, b: np.ndarray):
     """Log-likelihood and expected occupancy, first and last stay, moves and stay lengths of a

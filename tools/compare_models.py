@@ -37,7 +37,12 @@ from skillcell.skills.conditions import (
     fit_condition,
     state_layout,
 )
-from skillcell.skills.trajectory import COMPONENT_CHOICES, TrajectoryModel, learn_trajectory, observed
+from skillcell.skills.trajectory import (
+    COMPONENT_CHOICES,
+    TrajectoryModel,
+    learn_trajectory,
+    observed,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CELLS = ("scrabble-task1", "scrabble-task2", "scrabble-task3", "assembly")

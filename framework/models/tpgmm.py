@@ -233,7 +233,8 @@ def fit_tpgmm(Z: np.ndarray, n_components: int, layout: Layout, *,
     if sum(lengths) != n or min(lengths) < 1:
         raise ValueError(f"lengths {lengths} do not add up to N={n}")
     if n_init < 1 or (n_init > 1 and init == "kbins"):
-        raise ValueError(f"n_init must be 1, or more with a k-means init; got {n_init} with {init!r}")
+        raise ValueError(f"n_init must be 1, or more with a k-means init; got {n_init} "
+                         f"with {init!r}")
     Z = np.stack([align_hemisphere(Z[:, f], layout) for f in range(p)], axis=1)
     rng = np.random.default_rng(seed)
     reg = np.broadcast_to(np.asarray(reg_covar, dtype=float), (d,))

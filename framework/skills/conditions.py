@@ -121,11 +121,12 @@ def fit_condition(Z: np.ndarray, layout: Layout, n_components: int | None, *,
     return min(fits, key=lambda m: _bic(m, Z))
 
 
-def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...], n_components: int | None,
-         ee_symmetry: int, seed: int) -> ConditionModel:
+def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...],
+         n_components: int | None, ee_symmetry: int, seed: int) -> ConditionModel:
     if len(demos) < MIN_DEMONSTRATIONS:
-        raise SkillcellError(f"skill {demos[0].skill if demos else '?'} has {len(demos)} demonstrations; "
-                             f"at least {MIN_DEMONSTRATIONS} are needed to learn it")
+        raise SkillcellError(f"skill {demos[0].skill if demos else '?'} has {len(demos)} "
+                             f"demonstrations; at least {MIN_DEMONSTRATIONS} are needed to "
+                             "learn it")
     objects = demos[0].objects
     Z = condition_data(demos, at, frames, ee_symmetry)
     model = fit_condition(Z, state_layout(len(objects)), n_components, seed=seed)
