@@ -145,8 +145,9 @@ def learn_trajectory(demos: Sequence[Demonstration], *,
     the same frames and sample period); ``ee_symmetry`` as in :class:`TrajectoryModel`.
     ``segmentation``: ``"time"`` (equal stretches of time) or ``"hsmm"`` (then EM of the HSMM
     with durations) as in :func:`~skillcell.models.hsmm.fit_tphsmm`; with ``"hsmm"``,
-    ``n_components=None`` lets the BIC choose among ``COMPONENT_CHOICES``
-    (tools/compare_models.py compares the two)."""
+    ``n_components=None`` lets the BIC choose among ``COMPONENT_CHOICES``. EM ends nearer
+    held-out demonstrations on most skills but not all, learns 20 times slower, and made Task-1
+    no better; the BIC's counts reproduce worse (tools/compare_models.py compares them)."""
     if not demos:
         raise SkillcellError("no demonstrations to learn from")
     skill = demos[0].skill
