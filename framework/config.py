@@ -226,11 +226,37 @@ class Robot:
 
 
 @dataclass(frozen=True)
+class Perception:
+    """What an emulated cell's camera adds to the object poses it observes: an isotropic Gaussian
+    error of ``position_noise`` m std along each world axis, a turn by a rotation vector of
+    ``angle_noise`` rad std per world axis, a lag of ``latency`` s; drawn under ``seed``."""
+
+    position_noise: float = 0.0
+    angle_noise: float = 0.0
+    latency: float = 0.0
+    seed: int = 0
+
+    def exact(self) -> bool:
+        """Whether the observed poses are the true ones (no noise, no latency)."""
+        return self.position_noise == self.angle_noise == self.latency == 0
+
+    def to_dict(self) -> dict[str, float]:
+        return {"position_noise": self.position_noise, "angle_noise": self.angle_noise,
+                "latency": self.latency, "seed": self.seed}
+
+    def describe(self) -> str:
+        """One line in the units a camera's sheet gives: mm, degrees, ms."""
+        return (f"{1e3 * self.position_noise:.3g} mm, {math.degrees(self.angle_noise):.3g} deg, "
+                f"{1e3 * self.latency:.3g} ms")
+
+
+@dataclass(frozen=True)
 class DriverConfig:
     plugin: str
     gui: bool
     control_rate_hz: float
     solver_iterations: int
+    perception: Perception = Perception()
 
 
 @dataclass(frozen=True)
@@ -332,6 +358,20 @@ def build_cell(raw: Any, path: str | Path) -> Cell:
     check_tree(raw, path, max_nodes=MAX_NODES)   # finite numbers, bounded depth and size
     validate(raw, "cell", path=path)
     return _Builder(raw, path).cell()
+
+
+def perception_of(raw: dict[str, Any]) -> Perception:
+    """The :class:`Perception` of a ``driver/perception`` section (already validated)."""
+    return Perception(**{k: float(v) for k, v in raw.items() if k != "seed"},
+                      seed=int(raw.get("seed", 0)))
+
+
+def with_perception(cell: Cell, raw: dict[str, Any], source: str) -> Cell:
+    """``cell`` with the fields of ``raw`` (a ``driver/perception`` section, SI units) over its
+    perception; ``source`` names where they came from (a command-line option) in a refusal."""
+    merged = {**cell.driver.perception.to_dict(), **raw}
+    validate(merged, "cell#perception", path=source, what="perception (m, rad, s):")
+    return replace(cell, driver=replace(cell.driver, perception=perception_of(merged)))
 
 
 class _Builder:
@@ -436,7 +476,8 @@ class _Builder:
         return Cell(
             name=raw["name"], path=self.path, description=raw.get("description", ""), robot=self.robot(),
             driver=DriverConfig(d["plugin"], bool(d.get("gui", False)), float(d.get("control_rate_hz", 1000)),
-                                int(d.get("solver_iterations", 50))),
+                                int(d.get("solver_iterations", 50)),
+                                perception_of(d.get("perception", {}))),
             bus=self.bus(bus),
             fixtures=fixtures, objects=objects, regions=regions, skills=skills,
             problems=self.problems(objects, regions),

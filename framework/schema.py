@@ -17,9 +17,14 @@ from skillcell.errors import SkillcellError
 
 @cache
 def schema(name: str) -> dict:
-    """The JSON Schema ``schemas/<name>.schema.json`` as a dict."""
+    """The JSON Schema ``schemas/<name>.schema.json`` as a dict; ``<name>#<def>`` is the part of
+    it under ``$defs/<def>`` (a config section given on its own, as on a command line)."""
+    name, _, part = name.partition("#")
     text = resources.files("skillcell.schemas").joinpath(f"{name}.schema.json").read_text()
-    return json.loads(text)
+    whole = json.loads(text)
+    if not part:
+        return whole
+    return {"$schema": whole["$schema"], "$ref": f"#/$defs/{part}", "$defs": whole["$defs"]}
 
 
 @cache
