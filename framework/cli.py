@@ -466,6 +466,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="where the GTN stops short of a validation goal, the hybrid search "
                             "takes over for up to S s (reported beside the GTN's own success); "
                             "default off")
+    bench.add_argument("--perception-noise", metavar="MM,DEG",
+                       help="the emulated cell observes the object poses in validation with this "
+                            "noise: std per world axis of position (mm) and of the rotation "
+                            "vector (degrees); over the cell config's driver/perception; "
+                            "success is judged on the true state")
+    bench.add_argument("--perception-latency", metavar="MS",
+                       help="and this long (ms) after the fact")
     bench.add_argument("--json", type=Path, help="also write the report here")
     bench.add_argument("--quiet", action="store_true", help="no progress bars")
     bench.set_defaults(run=_bench)
@@ -747,18 +754,43 @@ def _say_nodes(executor) -> None:
               + ", ".join(f"{node[:8]} {n}" for node, n in nodes.most_common()))
 
 
+def perception_options(noise: str | None, latency: str | None) -> dict[str, float]:
+    """A ``driver/perception`` section (m, rad, s) from ``--perception-noise MM,DEG`` and
+    ``--perception-latency MS`` (either None: not given)."""
+    raw: dict[str, float] = {}
+    for option, text, names, scales, form in (
+            ("--perception-noise", noise, ("position_noise", "angle_noise"), (1e-3, np.pi / 180),
+             "MM,DEG: two numbers separated by a comma"),
+            ("--perception-latency", latency, ("latency",), (1e-3,), "MS: one number")):
+        if text is None:
+            continue
+        try:
+            values = [float(v) for v in text.split(",")]
+        except ValueError:
+            values = []
+        if len(values) != len(names) or not np.isfinite(values).all():
+            raise SkillcellError(f"expected {form}", field=option, value=text)
+        raw |= {n: v * k for n, v, k in zip(names, values, scales, strict=True)}
+    return raw
+
+
 def _bench_task(task: str, args: argparse.Namespace, out: Path | None) -> dict:
     """One task's benchmark (``out`` default runs/<cell>); returns its report."""
-    from skillcell.config import load_cell
+    from skillcell.config import load_cell, with_perception
     from skillcell.planning import benchmark
     from skillcell.plugins import load_skills
     from skillcell.shipped import cell_path, recording_of
     path = cell_path(task)
     cell = load_cell(path)
+    perception = perception_options(args.perception_noise, args.perception_latency)
+    if perception:
+        cell = with_perception(cell, perception, "--perception-noise/--perception-latency")
     out = out or Path("runs") / cell.name
     train = args.train if args.train is not None else benchmark.PAPER.get(cell.name, (100,))[0]
     print(f"{cell.name}: {train} training and {args.validation} validation problems "
           f"(seed {args.seed}); files in {out}/", flush=True)
+    if not cell.driver.perception.exact():
+        print(f"perception of the object poses: {cell.driver.perception.describe()}", flush=True)
     t0 = time.perf_counter()
     if args.skills == "recording":   # demonstrations to bundles, as the paper's Alg. 1 starts
         from skillcell.skills.bundle import load_bundle

@@ -25,6 +25,7 @@ from skillcell.bus.session import kernel_listen, open_session, pin_to
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.latency import describe
+from skillcell.execution.perception import perceived
 from skillcell.placement import home_placements
 from skillcell.planning.problems import draw_problem
 from skillcell.plugins import load_driver, load_hooks, load_planner, load_skills
@@ -69,14 +70,16 @@ def run_driver(cell: Cell, *, problem: int | None = None, gui: bool | None = Non
                name: str = "driver", cpus: list[int] | None = None, parent: int | None = None) -> int:
     """The cell's driver on the bus in real time until SIGINT/SIGTERM (or, with ``parent``, until
     that process is gone); the emulated cell starts with the arm home and every object at its
-    home, or with ``problem`` in validation problem ``problem``'s initial state; on ``cpus`` only."""
+    home, or with ``problem`` in validation problem ``problem``'s initial state; on ``cpus`` only.
+    Its object poses are published as the config's ``driver/perception`` sees them."""
     from skillcell.bus.driver_node import DriverNode
     pin_to(cpus)
-    driver = load_driver(cell, gui=gui)
+    truth = load_driver(cell, gui=gui)
     if problem is not None:
-        objects = draw_problem(cell, "validation", problem, PROBLEM_SEED, driver).initial
+        objects = draw_problem(cell, "validation", problem, PROBLEM_SEED, truth).initial
     else:
         objects = home_placements(cell)
+    driver = perceived(truth, cell.driver.perception)   # the config's camera, if not exact
     driver.reset(cell.robot.home, cell.robot.gripper_max, objects)
     session = open_session(cell, "driver")
     node = DriverNode(cell, driver, session, name)

@@ -9,6 +9,11 @@ run on the same validation problems after the GTN), ``<policy>.zip`` for each le
 (:mod:`skillcell.planning.policy`, trained on the same plans) and ``report.json``. Each of the
 fanned-out parts (plans, validation, each baseline) runs over one executor and keeps its results
 as they arrive in ``<file>.shards/`` beside its file, from which ``resume`` goes on.
+
+Validation runs on the cell as the config's ``driver/perception`` sees it (noisy, late object
+poses: :mod:`~skillcell.execution.perception`), so the planners and their goal tests decide on
+what they observe; the problems are drawn on the true cell, and a success is judged on the true
+state (:func:`judged`; the report's ``perception`` keeps the GTN's own verdicts too).
 """
 
 from __future__ import annotations
@@ -24,10 +29,11 @@ from typing import Any
 import numpy as np
 
 from skillcell import __version__
-from skillcell.config import Cell, load_cell
+from skillcell.config import Cell, Perception, load_cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.latency import PARTS
 from skillcell.execution.motion import MotionPath
+from skillcell.execution.perception import Perceived, perceived
 from skillcell.planning import baselines as baseline_planners
 from skillcell.planning import comparison
 from skillcell.planning.completion import solve_completed
@@ -37,87 +43,116 @@ from skillcell.planning.gtn import GTN
 from skillcell.planning.hb_mp import EXPANSIONS, solve_with_hb_mp
 from skillcell.planning.online import Episode, solve_online
 from skillcell.planning.paper import PAPER
-from skillcell.planning.problems import draw_problem, generate_problems
+from skillcell.planning.problems import draw_problem, generate_problems, goal_reached
 from skillcell.planning.search import EXPANSIONS as SEARCH_EXPANSIONS
 from skillcell.planning.shards import Records, Shards, fan_out
 from skillcell.plugins import PLANNERS, load, load_driver, load_planner
 from skillcell.skills.bundle import SkillBundle
 
 _WORKER: dict[str, Any] = {}
+NOT_IN_TRUTH = "reached as observed, not in truth"   # a noisy perception's false success
+
+
+def _operated(cell: Cell, perception: Perception) -> dict[str, Any]:
+    """A worker's cell as validation runs it: the true driver (``truth``, which problems are
+    drawn on) and the motion path over it seen through ``perception`` (``motion``)."""
+    truth = load_driver(cell)
+    return {"truth": truth, "motion": MotionPath.for_cell(cell, perceived(truth, perception))}
+
+
+def judged(cell: Cell, motion: MotionPath, episode: Episode) -> Episode:
+    """``episode`` judged on the true cell where ``motion``'s driver perceives it with noise: a
+    success only if the goal test passes on the true state too (``observed_success`` keeps the
+    online loop's own verdict, on what it observed)."""
+    driver = motion.driver
+    if not isinstance(driver, Perceived):
+        return episode
+    episode.observed_success = episode.success
+    home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
+    missing = episode.success and goal_reached(cell, driver.truth(), episode.problem.goal, home)
+    if missing:
+        episode.success = False
+        episode.reason = f"{NOT_IN_TRUTH}: {'; '.join(missing)}"
+    return episode
 
 
 def _init_validation(cell_path: str, model_path: str, bundles: Mapping[str, SkillBundle],
-                     completion: float | None, seed: int) -> None:
+                     completion: float | None, seed: int, perception: Perception) -> None:
     cell = load_cell(cell_path)
     model = load_planner(cell, "online", bundles).load(model_path)
     search = (load_planner(cell, "search", bundles, time_limit=completion, seed=seed)
               if completion is not None else None)
     _WORKER.update(cell=cell, gtn=model, bundles=bundles, search=search, limit=completion,
-                   seed=seed, motion=MotionPath.for_cell(cell, load_driver(cell)))
+                   seed=seed, **_operated(cell, perception))
 
 
 def _validate(job: tuple[int, int]) -> Episode:
     index, seed = job
     w = _WORKER
-    problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
+    problem = draw_problem(w["cell"], "validation", index, seed, w["truth"])
     if w["search"] is not None:
-        return solve_completed(w["cell"], w["gtn"], w["search"], w["bundles"], w["motion"],
-                               problem, limit=w["limit"], seed=w["seed"])
-    return solve_online(w["cell"], w["gtn"], w["bundles"], w["motion"], problem)
+        episode = solve_completed(w["cell"], w["gtn"], w["search"], w["bundles"], w["motion"],
+                                  problem, limit=w["limit"], seed=w["seed"])
+    else:
+        episode = solve_online(w["cell"], w["gtn"], w["bundles"], w["motion"], problem)
+    return judged(w["cell"], w["motion"], episode)
 
 
 def _init_hb_lfd(cell_path: str, bundles: Mapping[str, SkillBundle], expansions: int,
-                 seed: int) -> None:
+                 seed: int, perception: Perception) -> None:
     cell = load_cell(cell_path)
     _WORKER.update(cell=cell, bundles=bundles, seed=seed,
                    budget=baseline_planners.Budget(expansions=expansions),
                    search=load_planner(cell, "search", bundles, seed=seed),
-                   motion=MotionPath.for_cell(cell, load_driver(cell)))
+                   **_operated(cell, perception))
 
 
 def _solve_hb_lfd(job: tuple[int, int]) -> Episode:
     index, seed = job
     w = _WORKER
-    problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
-    return baseline_planners.solve_with_search(w["cell"], w["search"], w["bundles"], w["motion"],
-                                               problem, w["budget"], seed=w["seed"])
+    problem = draw_problem(w["cell"], "validation", index, seed, w["truth"])
+    episode = baseline_planners.solve_with_search(w["cell"], w["search"], w["bundles"],
+                                                  w["motion"], problem, w["budget"],
+                                                  seed=w["seed"])
+    return judged(w["cell"], w["motion"], episode)
 
 
-def _defer_hb_mp(cell_path: str, expansions: int) -> None:
-    _WORKER.update(hb_mp=(cell_path, expansions))
+def _defer_hb_mp(cell_path: str, expansions: int, perception: Perception) -> None:
+    _WORKER.update(hb_mp=(cell_path, expansions, perception))
 
 
 def _solve_hb_mp(job: tuple[int, int]) -> Episode:
     """One problem in a process of its own (``maxtasksperchild=1``), whose OMPL sample generator
     is seeded by the problem: its searches are the same whatever process runs them."""
     index, seed = job
-    cell_path, expansions = _WORKER.pop("hb_mp")
+    cell_path, expansions, perception = _WORKER.pop("hb_mp")
     cell = load_cell(cell_path)
     planner = load(PLANNERS, baseline_planners.HB_MP)(cell, {}, expansions=expansions,
                                                       seed=seed + 1000 * index)
-    motion = MotionPath.for_cell(cell, load_driver(cell))
+    cell_run = _operated(cell, perception)
+    motion = cell_run["motion"]
     try:
-        problem = draw_problem(cell, "validation", index, seed, motion.driver)
-        return solve_with_hb_mp(cell, planner, motion, problem, seed=seed)
+        problem = draw_problem(cell, "validation", index, seed, cell_run["truth"])
+        return judged(cell, motion, solve_with_hb_mp(cell, planner, motion, problem, seed=seed))
     finally:
         planner.close()
         motion.driver.close()
 
 
 def _init_policy(cell_path: str, model_path: str, name: str,
-                 bundles: Mapping[str, SkillBundle]) -> None:
+                 bundles: Mapping[str, SkillBundle], perception: Perception) -> None:
     cell = load_cell(cell_path)
     policy = load(PLANNERS, name)(cell, bundles).load(model_path)
-    _WORKER.update(cell=cell, bundles=bundles, policy=policy,
-                   motion=MotionPath.for_cell(cell, load_driver(cell)))
+    _WORKER.update(cell=cell, bundles=bundles, policy=policy, **_operated(cell, perception))
 
 
 def _solve_policy(job: tuple[int, int]) -> Episode:
     index, seed = job
     w = _WORKER
-    problem = draw_problem(w["cell"], "validation", index, seed, w["motion"].driver)
-    return baseline_planners.solve_with_policy(w["cell"], w["policy"], w["bundles"], w["motion"],
-                                               problem)
+    problem = draw_problem(w["cell"], "validation", index, seed, w["truth"])
+    episode = baseline_planners.solve_with_policy(w["cell"], w["policy"], w["bundles"],
+                                                  w["motion"], problem)
+    return judged(w["cell"], w["motion"], episode)
 
 
 def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int, validation: int,
@@ -144,6 +179,7 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         raise SkillcellError(f"no baseline {', '.join(unknown)} (built: "
                              f"{', '.join(baseline_planners.BASELINES)})")
     baseline_planners.require(baselines)
+    perception = cell.driver.perception
     out.mkdir(parents=True, exist_ok=True)
     driver = load_driver(cell)   # training goals settled as the validation ones are (an object put on another
     try:                         # slides down over it): the search's goal test is the same
@@ -169,14 +205,15 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
         report["completion"] = _completion_report(episodes, completion)
     for baseline in baselines:
         if baseline == baseline_planners.HB_LFD:
-            work = Work(_init_hb_lfd, (str(cell.path), dict(bundles), hb_lfd_expansions, seed),
-                        _solve_hb_lfd, _close_worker)
+            work = Work(_init_hb_lfd, (str(cell.path), dict(bundles), hb_lfd_expansions, seed,
+                                       perception), _solve_hb_lfd, _close_worker)
             runs = _run_jobs(cell, fan, baseline, work, validation, seed,
                              {"expansions": hb_lfd_expansions})
             entry = _hb_lfd_report(runs, hb_lfd_expansions, dataset, episodes,
                                    _episodes_file(out, baseline, runs))
         elif baseline == baseline_planners.HB_MP:
-            work = Work(_defer_hb_mp, (str(cell.path), hb_mp_expansions), _solve_hb_mp, fresh=True)
+            work = Work(_defer_hb_mp, (str(cell.path), hb_mp_expansions, perception), _solve_hb_mp,
+                        fresh=True)
             runs = _run_jobs(cell, fan, baseline, work, validation, seed,
                              {"expansions": hb_mp_expansions})
             entry = _hb_mp_report(runs, hb_mp_expansions, episodes,
@@ -187,8 +224,8 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
             policy = learner.learn(plans, {"dataset": "plans.json", "seed": seed})
             t_policy = time.perf_counter() - t0
             model = policy.save(out / f"{baseline}.zip")
-            work = Work(_init_policy, (str(cell.path), str(model), baseline, dict(bundles)),
-                        _solve_policy, _close_worker)
+            work = Work(_init_policy, (str(cell.path), str(model), baseline, dict(bundles),
+                                       perception), _solve_policy, _close_worker)
             runs = _run_jobs(cell, fan, baseline, work, validation, seed,
                              {"model_sha256": _sha256(model)})
             entry = _policy_report(baseline, policy.training, t_policy, model.name, runs, episodes,
@@ -221,8 +258,8 @@ def _run_validation(cell: Cell, model: Path, bundles: Mapping[str, SkillBundle],
                     seed: int, fan: Fan, completion: float | None = None) -> list[Episode]:
     """Validation problems ``0 .. count - 1`` of ``seed`` solved with the GTN file ``model``
     (and the search after it, with ``completion`` s), in problem order."""
-    work = Work(_init_validation, (str(cell.path), str(model), dict(bundles), completion, seed),
-                _validate, _close_worker)
+    work = Work(_init_validation, (str(cell.path), str(model), dict(bundles), completion, seed,
+                                   cell.driver.perception), _validate, _close_worker)
     return _run_jobs(cell, fan, "validation", work, count, seed,
                      {"gtn_sha256": _sha256(model), "completion": completion})
 
@@ -234,6 +271,8 @@ def _run_jobs(cell: Cell, fan: Fan, name: str, work: Work, count: int, seed: int
     ``<name>-episodes.shards``, made by ``options``); the episodes in problem order."""
     run = {"kind": name, "cell": cell.name, "seed": seed, "count": count,
            "skillcell_version": __version__, **options}
+    if not cell.driver.perception.exact():   # without, the shards of runs before it was kept
+        run["perception"] = cell.driver.perception.to_dict()
     file = "episodes" if name == "validation" else f"{name}-episodes"
     shards = (Shards(fan.out / f"{file}.shards", run, resume=fan.resume)
               if fan.out is not None else None)
@@ -328,12 +367,25 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
             "training": sum(len(s.problem.unreachable) for s in dataset.solved),
             "validation": sum(len(e.problem.unreachable) for e in episodes)},
         "success_rate": float(np.mean(alone)) if episodes else 0.0,
+        "perception": _perception_report(cell.driver.perception, episodes),
         "failures": [{"problem": e.problem.index,
                       "reason": e.completion["gtn_reason"] if e.completion else e.reason,
                       "skills": e.skills[:e.completion["after_skills"]] if e.completion
                       else e.skills}
                      for e, ok in zip(episodes, alone, strict=True) if not ok],
     }
+
+
+def _perception_report(perception: Perception, episodes: list[Episode]) -> dict[str, Any]:
+    """The perception the validation ran with (SI units) and, where it was not exact, the GTN's
+    own verdicts on what it observed: how often it saw its goal reached, and how often that was
+    not true (success is judged on the true state: :func:`judged`)."""
+    out: dict[str, Any] = perception.to_dict()
+    if not perception.exact():
+        observed = [bool(e.observed_success) and e.completion is None for e in episodes]
+        out["observed_success_rate"] = float(np.mean(observed)) if episodes else 0.0
+        out["not_in_truth"] = sum(bool(e.observed_success) and not e.success for e in episodes)
+    return out
 
 
 def _completion_report(episodes: list[Episode], limit: float) -> dict[str, Any]:
@@ -509,6 +561,12 @@ def table(report: dict[str, Any]) -> str:
     if any(dropped.values()):
         rows.append(("goals drawn out of reach, redrawn", f"{dropped['training']} training, "
                      f"{dropped['validation']} validation", ""))
+    seen = report.get("perception", {})
+    if "observed_success_rate" in seen:   # noisy: success is the true state's
+        camera = Perception(*(seen[k] for k in ("position_noise", "angle_noise", "latency")))
+        rows.append(("perception of the object poses", f"{camera.describe()}: the GTN saw "
+                     f"{100 * seen['observed_success_rate']:.0f} % solved; "
+                     f"{seen['not_in_truth']} successes seen were not true", ""))
     done = report.get("completion")
     if done is not None:
         rows.append(("success, the search completing the GTN",

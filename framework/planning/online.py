@@ -92,18 +92,22 @@ class Episode:
     completion: dict[str, Any] | None = None   # where a search took over from the GTN, and why
     motion_s: float = 0.0
     cycle_s: float = 0.0
+    observed_success: bool | None = None   # the loop's verdict where the cell was judged on the
+                                           # truth behind a noisy perception (None: it was exact)
 
     def to_dict(self) -> dict[str, Any]:
         return {"problem": self.problem.to_dict(), "success": self.success, "reason": self.reason,
                 "skills": self.skills, "planning_s": self.planning_s, "total_s": self.total_s,
                 "motion_s": self.motion_s, "cycle_s": self.cycle_s, "decisions": self.decisions,
-                **({"completion": self.completion} if self.completion else {})}
+                **({"completion": self.completion} if self.completion else {}),
+                **({"observed_success": self.observed_success}
+                   if self.observed_success is not None else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Episode:
         return cls(Problem.from_dict(d["problem"]), d["success"], d["reason"], d["decisions"],
                    d["skills"], d["planning_s"], d["total_s"], d.get("completion"),
-                   d.get("motion_s", 0.0), d.get("cycle_s", 0.0))
+                   d.get("motion_s", 0.0), d.get("cycle_s", 0.0), d.get("observed_success"))
 
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
