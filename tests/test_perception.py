@@ -84,7 +84,8 @@ def test_noise_moves_and_turns_object_poses_with_its_spread_and_leaves_the_arm_a
         pose, truth = looked.objects["letter"], true.objects["letter"]
         assert pose[6] >= 0 and np.linalg.norm(pose[3:]) == pytest.approx(1.0)
         shifts.append(pose[:3] - truth[:3])
-        turns.append((Rotation.from_quat(pose[3:]) * Rotation.from_quat(truth[3:]).inv()).as_rotvec())
+        turn = Rotation.from_quat(pose[3:]) * Rotation.from_quat(truth[3:]).inv()
+        turns.append(turn.as_rotvec())
     shifts, turns = np.array(shifts), np.array(turns)   # (600, 3) m, rad per world axis
     assert np.allclose(shifts.std(axis=0), NOISE.position_noise, rtol=0.15)
     assert np.allclose(turns.std(axis=0), NOISE.angle_noise, rtol=0.15)
@@ -222,3 +223,24 @@ def test_validation_through_a_noisy_perception_keeps_both_verdicts(task1_gtn_fil
     assert exact[0].observed_success is None
     assert [e.problem.initial["letter"].tolist() for e in episodes[:1]] == \
         [e.problem.initial["letter"].tolist() for e in exact]   # drawn on the true cell
+
+
+def test_the_noise_table_counts_successes_seen_and_true_and_failures_by_kind():
+    import bench_perception
+
+    problem = Problem("validation", 0, 4, {}, {})
+    episodes = [Episode(problem, True, None, observed_success=True),
+                Episode(problem, False, f"{benchmark.NOT_IN_TRUTH}: letter 2.0 cm from its goal",
+                        observed_success=True),
+                Episode(problem, False, "unrecoverable after Pi_Fl: no edge out of Pi_Fl scores",
+                        observed_success=False),
+                Episode(problem, False, "no end after 30 decisions (30 skills)",
+                        observed_success=False)]
+    row = bench_perception.row("3mm-2deg", NOISE, episodes)
+    assert (row["success"], row["observed_success"], row["problems"]) == (1, 2, 4)
+    assert row["failures"] == {"seen solved, not true": 1, "unrecoverable": 1, "step limit": 1}
+    text = bench_perception.table([row], markdown=True).splitlines()
+    assert text[2] == ("| 3, 2 | 0 | 1 of 4 | 2 of 4 | seen solved, not true 1, step limit 1, "
+                       "unrecoverable 1 |")
+    names = [n for n, _ in bench_perception.settings([0, 3], [[3, 2, 30]])]
+    assert names == ["0mm-0deg", "3mm-3deg", "3mm-2deg-30ms"]

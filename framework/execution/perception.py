@@ -83,7 +83,8 @@ class Perceived:
 
     def reset(self, joints: np.ndarray, gripper: float, objects: dict[str, np.ndarray]) -> None:
         self.driver.reset(joints, gripper, objects)
-        self._rng = np.random.default_rng([self.perception.seed, *_digest(joints, gripper, objects)])
+        seed = [self.perception.seed, *_digest(joints, gripper, objects)]
+        self._rng = np.random.default_rng(seed)
         self._seen.clear()
         self._seen.append(self.driver.state().objects)
         self._looked = None
@@ -96,7 +97,7 @@ class Perceived:
         return self.driver.velocities()
 
     def move_object(self, name: str, pose: np.ndarray) -> None:
-        """As the driver does; the camera sees the move from the next cycle on, ``latency`` late."""
+        """As the driver does; the camera sees the move from the next cycle on, latency late."""
         self.driver.move_object(name, pose)
         self._looked = None
 
