@@ -94,6 +94,8 @@ class Episode:
     motion_s: float = 0.0
     cycle_s: float = 0.0
     executed: dict[str, Any] | None = None   # the observed start and what was done, as a plan
+    observed_success: bool | None = None   # the loop's verdict where the cell was judged on the
+                                           # truth behind a noisy perception (None: it was exact)
 
     def ran(self, cell: Cell, skill: str, free: Mapping[str, np.ndarray], before: CellState,
             confidence: float, after: CellState) -> None:
@@ -113,13 +115,16 @@ class Episode:
                 "skills": self.skills, "planning_s": self.planning_s, "total_s": self.total_s,
                 "motion_s": self.motion_s, "cycle_s": self.cycle_s, "decisions": self.decisions,
                 **({"completion": self.completion} if self.completion else {}),
-                **({"executed": self.executed} if self.executed else {})}
+                **({"executed": self.executed} if self.executed else {}),
+                **({"observed_success": self.observed_success}
+                   if self.observed_success is not None else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Episode:
         return cls(Problem.from_dict(d["problem"]), d["success"], d["reason"], d["decisions"],
                    d["skills"], d["planning_s"], d["total_s"], d.get("completion"),
-                   d.get("motion_s", 0.0), d.get("cycle_s", 0.0), d.get("executed"))
+                   d.get("motion_s", 0.0), d.get("cycle_s", 0.0), d.get("executed"),
+                   d.get("observed_success"))
 
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
