@@ -161,6 +161,8 @@ def test_the_report_keeps_the_gtn_success_apart_from_the_completed_one(rig):
     validate(report, "bench-report")
     assert report["success_rate"] == 0.5   # the GTN's own
     assert report["failures"][0]["reason"] == episodes[1].completion["gtn_reason"]
+    kind = report["failures"][0]["kind"]
+    assert kind is not None and kind == episodes[1].completion["gtn_kind"]
     done = report["completion"]
     assert (done["used"], done["solved_by_search"], done["success_rate"]) == (1, 1, 1.0)
     text = benchmark.table(report)
@@ -186,7 +188,7 @@ def test_a_state_seen_after_the_same_skill_is_not_left_by_the_same_skill_again(r
     assert again, [d["node"] for d in episode.decisions]
     for d in again:   # what it did there twice before, it does not do a third time
         assert d["chosen"] is None or d["chosen"]["skill"] not in {t[1] for t in d["been_here"]}
-    assert "unrecoverable" in episode.reason
+    assert "unrecoverable" in episode.reason and episode.kind == online.NO_OPTION
     assert len(episode.skills) < online.MAX_STEPS   # it stopped, it did not go round
     assert "(earlier, Reset left letter " in episode.reason   # put back: not where Reset keeps it
 
@@ -263,6 +265,7 @@ def test_a_goal_met_where_no_end_edge_scores_is_reached_all_the_same(rig):
     assert episode.decisions[-1]["goal_met"] == online.GOAL_MET
     episode = pursue(CELL, strict, bundles, motion, problem)
     assert not episode.success and episode.reason.startswith("unrecoverable after <start>")
+    assert episode.kind == online.NO_OPTION and episode.to_dict()["kind"] == online.NO_OPTION
     assert "goal_met" not in episode.decisions[-1]
 
 

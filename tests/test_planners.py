@@ -77,8 +77,9 @@ def test_baselines_is_said_to_be_deprecated_and_still_checked(tmp_path, capsys):
     ("its worker died on it 2 times, last killed by SIGKILL", "worker died"),
     ("something new", "other"),
 ])
-def test_a_failure_is_counted_by_the_kind_its_reason_says(reason, kind):
-    assert comparison.failure_kind(reason) == kind
+def test_an_old_report_s_failure_is_counted_by_the_kind_its_reason_says(reason, kind):
+    assert comparison.failure_kind({"problem": 0, "reason": reason}) == kind
+    assert comparison.failure_kind({"problem": 0, "reason": reason, "kind": "stuck"}) == "stuck"
 
 
 def cells(text: str) -> dict[str, list[str]]:

@@ -138,10 +138,11 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
     for k in range(searches):
         missing = goal_reached(cell, state, problem.goal, home)
         if not missing:
-            episode.success, episode.reason = True, None
+            episode.succeed()
             break
         if len(episode.skills) >= max_steps:
-            episode.reason = f"no goal after {max_steps} skills ({'; '.join(missing)})"
+            episode.fail(online.STEP_LIMIT,
+                         f"no goal after {max_steps} skills ({'; '.join(missing)})")
             break
         left = budget.left(expanded, episode.planning_s - planning_before)
         record: dict[str, Any] = {"planner": HB_LFD, "node": node,
@@ -157,7 +158,7 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
         spent = budget.spent(left)
         if spent is not None:
             record["no_plan"] = spent
-            episode.reason = f"no plan from {node} (search {k + 1}): {spent}"
+            episode.fail(online.NO_PLAN, f"no plan from {node} (search {k + 1}): {spent}")
             break
         t = time.perf_counter()
         try:
@@ -166,7 +167,7 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
             seconds = time.perf_counter() - t
             episode.planning_s += seconds
             record.update(no_plan=e.message, t_ms=1e3 * seconds)
-            episode.reason = f"no plan from {node} (search {k + 1}): {e.message}"
+            episode.fail(online.NO_PLAN, f"no plan from {node} (search {k + 1}): {e.message}")
             break
         episode.planning_s += plan.seconds
         expanded += plan.expanded
@@ -178,10 +179,12 @@ def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motio
         record["left_plan"] = left_plan
     else:
         missing = goal_reached(cell, state, problem.goal, home)
-        episode.success = not missing
-        episode.reason = None if episode.success else (
-            f"goal not reached after {searches} searches ({'; '.join(missing)}); last plan left: "
-            f"{episode.decisions[-1]['left_plan'] or 'it ended short of the goal'}")
+        if not missing:
+            episode.succeed()
+        else:
+            episode.fail(online.SEARCHES_SPENT, f"goal not reached after {searches} searches "
+                         f"({'; '.join(missing)}); last plan left: "
+                         f"{episode.decisions[-1]['left_plan'] or 'it ended short of the goal'}")
 
 
 @dataclass(frozen=True)
@@ -238,17 +241,19 @@ def solve_with_policy(cell: Cell, policy: Policy, bundles: Mapping[str, SkillBun
             episode.success = not missing
             if missing:
                 record["goal_not_met"] = "; ".join(missing)
-                episode.reason = f"ended with the goal not met: {record['goal_not_met']}"
+                episode.fail(online.OFF_GOAL,
+                             f"ended with the goal not met: {record['goal_not_met']}")
             break
         if decision.skill == idle:
             record["chosen_again"] = True
-            episode.reason = f"{idle} chosen again after it left the cell as it found it"
+            episode.fail(online.STUCK_AGAIN,
+                         f"{idle} chosen again after it left the cell as it found it")
             break
         done = run_step(cell, bundles, motion, decision.skill, decision.free, state,
                         policy_follow(policy, history, problem.goal), on_cycle)
         if done.observed is None:
             record["not_done"] = done.failed or f"{decision.skill} refused: {done.refused}"
-            episode.reason = record["not_done"]
+            episode.fail(done.kind, record["not_done"])
             break
         episode.skills.append(decision.skill)
         idle = decision.skill if online.unchanged(state, done.observed) else None
@@ -257,7 +262,7 @@ def solve_with_policy(cell: Cell, policy: Policy, bundles: Mapping[str, SkillBun
         state = done.observed
         history.append((decision.skill, state))
     else:
-        episode.reason = f"no end after {max_steps} skills"
+        episode.fail(online.STEP_LIMIT, f"no end after {max_steps} skills")
     episode.total_s = time.perf_counter() - t0
     return episode
 
@@ -304,10 +309,10 @@ def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
             hooks.call("skill_failed", cell=cell.name, skill=step.skill,
                        reason=done.refused or done.failed)
         if done.refused is not None:
-            episode.reason = done.refused
+            episode.fail(done.kind, done.refused)
             return state, node, f"{step.skill} refused: {done.refused}"
         if done.failed is not None:
-            episode.reason = done.failed
+            episode.fail(done.kind, done.failed)
             return state, node, done.failed
         hooks.call("skill_finished", cell=cell.name, skill=step.skill,
                    state=state_message(done.observed, -1, False), latency_ms=clock.lap)
@@ -317,7 +322,7 @@ def _execute(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
         state, node = done.observed, step.skill
         off = departure(cell, step.state, state)
         if off is not None:
-            episode.reason = f"{step.skill} departed from its prediction: {off}"
+            episode.fail(online.OFF_PREDICTION, f"{step.skill} departed from its prediction: {off}")
             return state, node, episode.reason
     return state, node, None
 
@@ -331,6 +336,7 @@ class Done:
     observed: CellState | None
     refused: str | None = None
     failed: str | None = None
+    kind: str | None = None   # of the failure (online.FAILURES), if it was not done
 
 
 def run_step(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath, skill: str,
@@ -344,7 +350,7 @@ def run_step(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
     to its first command."""
     why = refusal(cell, cell.skill(skill), free, state)
     if why is not None:
-        return Done(None, refused=why)
+        return Done(None, refused=why, kind=online.REFUSED)
     try:
         valid, room = online.reference_checks(cell, follow, bundles, motion, skill, state, free,
                                               online.LOOKAHEAD, clock=clock)
@@ -353,9 +359,10 @@ def run_step(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
         outcome = run_learned(cell, bundles[skill], motion, free, on_cycle=hook, valid=valid,
                               room=room, enough=online.LOOKAHEAD_ROOM, clock=clock)
     except SkillcellError as e:   # its task parameters cannot be set in this state
-        return Done(None, failed=f"{skill} could not start: {e.message}")
+        return Done(None, failed=f"{skill} could not start: {e.message}", kind=online.NOT_STARTED)
     if outcome.unreachable:   # nothing moved
-        return Done(None, failed=f"{skill} unreachable: {outcome.unreachable}")
+        return Done(None, failed=f"{skill} unreachable: {outcome.unreachable}",
+                    kind=online.OUT_OF_REACH)
     return Done(outcome.observed)
 
 

@@ -35,7 +35,7 @@ from skillcell.execution.latency import PARTS
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.perception import Perceived, perceived
 from skillcell.planning import baselines as baseline_planners
-from skillcell.planning import comparison
+from skillcell.planning import comparison, online
 from skillcell.planning.completion import LIMIT_S, learn_completed, solve_completed
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.executors import Executor, ProcessExecutor, Work
@@ -76,7 +76,7 @@ def judged(cell: Cell, motion: MotionPath, episode: Episode) -> Episode:
     missing = episode.success and goal_reached(cell, driver.truth(), episode.problem.goal, home)
     if missing:
         episode.success = False
-        episode.reason = f"{NOT_IN_TRUTH}: {'; '.join(missing)}"
+        episode.fail(online.NOT_IN_TRUTH, f"{NOT_IN_TRUTH}: {'; '.join(missing)}")
     return episode
 
 
@@ -303,7 +303,8 @@ def _crashed(cell: Cell, job: tuple[int, int], reason: str) -> Episode:
     """The failed episode of validation problem ``job`` (index, seed), whose worker died."""
     driver = load_driver(cell)
     try:
-        return Episode(draw_problem(cell, "validation", *job, driver), False, reason)
+        return Episode(draw_problem(cell, "validation", *job, driver), False, reason,
+                       kind=online.WORKER_DIED)
     finally:
         driver.close()
 
@@ -386,6 +387,7 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
         "perception": _perception_report(cell.driver.perception, episodes),
         "failures": [{"problem": e.problem.index,
                       "reason": e.completion["gtn_reason"] if e.completion else e.reason,
+                      "kind": e.completion.get("gtn_kind") if e.completion else e.kind,
                       "skills": e.skills[:e.completion["after_skills"]] if e.completion
                       else e.skills}
                      for e, ok in zip(episodes, alone, strict=True) if not ok],
@@ -415,7 +417,8 @@ def _completion_report(episodes: list[Episode], limit: float) -> dict[str, Any]:
         "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
         "t_V_s": {"planning": _stats([e.planning_s for e in episodes]),
                   "with_execution": _stats([e.total_s for e in episodes])},
-        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "kind": e.kind,
+                      "skills": e.skills}
                      for e in episodes if not e.success],
     }
 
@@ -454,6 +457,7 @@ def _before_report(episodes: list[Episode]) -> dict[str, Any]:
             if episodes else 0.0,
             "failures": [{"problem": e.problem.index,
                           "reason": e.completion["gtn_reason"] if e.completion else e.reason,
+                          "kind": e.completion.get("gtn_kind") if e.completion else e.kind,
                           "skills": e.skills} for e in episodes
                          if not (e.success and e.completion is None)]}
 
@@ -499,7 +503,8 @@ def _hb_lfd_report(runs: list[Episode], expansions: int, dataset: Dataset,
                             if r["expanded"] is not None]),
         **_ratios(runs, gtn_episodes),
         "episodes": episodes_file,
-        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "kind": e.kind,
+                      "skills": e.skills}
                      for e in runs if not e.success],
     }
 
@@ -543,7 +548,8 @@ def _hb_mp_report(runs: list[Episode], expansions: int, gtn_episodes: list[Episo
         "joint_paths": effort("joint_paths"), "rrt_connect": effort("rrt_connect"),
         **_ratios(runs, gtn_episodes),
         "episodes": episodes_file,
-        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "kind": e.kind,
+                      "skills": e.skills}
                      for e in runs if not e.success],
     }
 
@@ -574,7 +580,8 @@ def _policy_report(name: str, training: Mapping[str, Any], t_l: float, model: st
                             "with_execution": e.total_s} for e in runs]},
         "skills": _stats([len(e.skills) for e in runs]),
         "episodes": episodes_file,
-        "failures": [{"problem": e.problem.index, "reason": e.reason, "skills": e.skills}
+        "failures": [{"problem": e.problem.index, "reason": e.reason, "kind": e.kind,
+                      "skills": e.skills}
                      for e in runs if not e.success],
     }
 

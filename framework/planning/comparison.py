@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from skillcell.errors import SkillcellError
-from skillcell.planning import paper
+from skillcell.planning import online, paper
 from skillcell.planning.baselines import BASELINES, HB_LFD, HB_MP, MLP, NAMES, NPI, POLICIES, require
 
 GTN = "gtn"
@@ -23,19 +23,21 @@ NEEDS = {HB_MP: "ompl.geometric", MLP: "torch", NPI: "torch"}   # the baselines 
 
 # what a failure's reason says -> its kind; the first that matches (the reasons of online.py,
 # baselines.py, hb_mp.py and the executors)
+# the kind a failure's reason says, for reports written before episodes kept their kind
 FAILURE_KINDS = (
-    ("its worker died", "worker died"),
-    ("unrecoverable after", "no option scores"),
-    ("goal not reached after", "searches used up"),
-    ("no plan", "no plan found"),
-    ("no end after", "step limit"),
-    ("no goal after", "step limit"),
-    ("chosen again", "stuck"),
-    ("could not start", "could not start"),
-    ("unreachable", "out of reach"),
-    ("refused", "refused"),
-    ("departed", "off its prediction"),
-    ("goal not met", "ended off the goal"),
+    ("its worker died", online.WORKER_DIED),
+    ("unrecoverable after", online.NO_OPTION),
+    ("goal not reached after", online.SEARCHES_SPENT),
+    ("no plan", online.NO_PLAN),
+    ("no end after", online.STEP_LIMIT),
+    ("no goal after", online.STEP_LIMIT),
+    ("chosen again", online.STUCK_AGAIN),
+    ("could not start", online.NOT_STARTED),
+    ("unreachable", online.OUT_OF_REACH),
+    ("refused", online.REFUSED),
+    ("departed", online.OFF_PREDICTION),
+    ("goal not met", online.OFF_GOAL),
+    ("not in truth", online.NOT_IN_TRUTH),
 )
 
 
@@ -152,9 +154,13 @@ def _budget(name: str, entry: Mapping[str, Any]) -> str:
     return f"{entry['time_limit_s']:.3g} s/problem"
 
 
-def failure_kind(reason: str | None) -> str:
-    """The kind of failure a reason says (:data:`FAILURE_KINDS`; else ``other``)."""
-    text = reason or ""
+def failure_kind(failure: Mapping[str, Any]) -> str:
+    """The kind of a report's failure (one of :data:`~skillcell.planning.online.FAILURES`): its
+    own, or in a report from before kinds were kept, the one its reason says
+    (:data:`FAILURE_KINDS`; else ``other``)."""
+    if failure.get("kind"):
+        return failure["kind"]
+    text = failure.get("reason") or ""
     return next((kind for said, kind in FAILURE_KINDS if said in text), "other")
 
 
@@ -185,7 +191,7 @@ def rows(report: Mapping[str, Any]) -> tuple[list[str], list[list[str]]]:
         row("success", "success",
             [f"{100 * c.success_rate:.0f} % of {c.validation}" for c in cols]),
     ]
-    kinds = [Counter(failure_kind(f["reason"]) for f in c.failures) for c in cols]
+    kinds = [Counter(failure_kind(f) for f in c.failures) for c in cols]
     for kind in sorted(set().union(*kinds)):
         table.append(row(f"failed: {kind}", "", [str(k[kind]) if k[kind] else "–"
                                                  for k in kinds]))

@@ -74,7 +74,7 @@ def complete(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motion
     :func:`~skillcell.planning.baselines.search_on`."""
     node = episode.skills[-1] if episode.skills else START
     episode.completion = {"after_skills": len(episode.skills), "node": node,
-                          "gtn_reason": episode.reason}
+                          "gtn_reason": episode.reason, "gtn_kind": episode.kind}
     search_on(cell, search, bundles, motion, episode, node, Budget(seconds=limit), seed=seed,
               searches=SEARCHES, max_steps=len(episode.skills) + online.MAX_STEPS,
               on_cycle=on_cycle, before_step=before_step, hooks=hooks)

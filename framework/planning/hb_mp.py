@@ -44,6 +44,7 @@ from skillcell.execution.kinematics import ArmKinematics, Unreachable, pose_to_s
 from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.trial import settle
 from skillcell.placement import region_to_world, rest_pose, stance_of, surface_below
+from skillcell.planning import online
 from skillcell.planning.admissible import held_object, refusal
 from skillcell.planning.baselines import HB_MP, departure
 from skillcell.planning.online import Episode, unchanged
@@ -477,7 +478,7 @@ def solve_with_hb_mp(cell: Cell, planner: HbMp, motion: MotionPath, problem: Pro
         except NoMotionPlan as e:
             effort = e.effort
             record.update(no_plan=e.message)
-            episode.reason = f"no plan (search {k + 1}): {e.message}"
+            episode.fail(online.NO_PLAN, f"no plan (search {k + 1}): {e.message}")
         else:
             effort = plan
             record["plan"] = [{"skill": s.skill,
@@ -497,16 +498,16 @@ def solve_with_hb_mp(cell: Cell, planner: HbMp, motion: MotionPath, problem: Pro
             record["executed"].append(step.skill)
             off = departure(cell, step.state, state)
             if off is not None:
-                episode.reason = f"{step.skill} departed from the copy: {off}"
+                episode.fail(online.OFF_PREDICTION, f"{step.skill} departed from the copy: {off}")
                 record["left_plan"] = episode.reason
                 break
     missing = goal_reached(cell, state, problem.goal, home)
-    episode.success = not missing
-    if episode.success:
-        episode.reason = None
+    if not missing:
+        episode.succeed()
     elif episode.reason is None or episode.decisions[-1]["no_plan"] is None:
-        episode.reason = (f"goal not reached after {len(episode.decisions)} searches "
-                          f"({'; '.join(missing)})"
-                          + (f"; last: {episode.reason}" if episode.reason else ""))
+        episode.fail(online.SEARCHES_SPENT,
+                     f"goal not reached after {len(episode.decisions)} searches "
+                     f"({'; '.join(missing)})"
+                     + (f"; last: {episode.reason}" if episode.reason else ""))
     episode.total_s = time.perf_counter() - t0
     return episode

@@ -72,6 +72,14 @@ KNOCKED = 3.0    # cm from where the effect model puts an object after a skill: 
 
 GOAL_MET = "the goal test passes: the goal is reached, though no end edge scores the threshold"
 
+# why an episode ends short of its goal (Episode.kind), in the order the benchmark's tables list
+NO_OPTION, NO_PLAN, SEARCHES_SPENT = "no option scores", "no plan found", "searches used up"
+STEP_LIMIT, STUCK_AGAIN, NOT_STARTED = "step limit", "stuck", "could not start"
+OUT_OF_REACH, REFUSED, OFF_PREDICTION = "out of reach", "refused", "off its prediction"
+OFF_GOAL, NOT_IN_TRUTH, WORKER_DIED = "ended off the goal", "not in truth", "worker died"
+FAILURES = (WORKER_DIED, NO_OPTION, SEARCHES_SPENT, NO_PLAN, STEP_LIMIT, STUCK_AGAIN, NOT_STARTED,
+            OUT_OF_REACH, REFUSED, OFF_PREDICTION, OFF_GOAL, NOT_IN_TRUTH)
+
 Follow = Callable[[str, CellState, int], tuple[str, dict[str, np.ndarray]] | None]
 """What the planner would do after ``skill`` at a predicted ``state``, ``k`` skills after the one
 checked (1 the next): the skill and its free values, or None (nothing follows, or the end)."""
@@ -96,6 +104,14 @@ class Episode:
     executed: dict[str, Any] | None = None   # the observed start and what was done, as a plan
     observed_success: bool | None = None   # the loop's verdict where the cell was judged on the
                                            # truth behind a noisy perception (None: it was exact)
+    kind: str | None = None   # why it failed, one of FAILURES (None: it did not, or not yet)
+
+    def fail(self, kind: str, reason: str) -> None:
+        """Say why the episode is (so far) short of its goal: ``kind``, one of ``FAILURES``."""
+        self.kind, self.reason = kind, reason
+
+    def succeed(self) -> None:
+        self.success, self.kind, self.reason = True, None, None
 
     def ran(self, cell: Cell, skill: str, free: Mapping[str, np.ndarray], before: CellState,
             confidence: float, after: CellState) -> None:
@@ -117,14 +133,15 @@ class Episode:
                 **({"completion": self.completion} if self.completion else {}),
                 **({"executed": self.executed} if self.executed else {}),
                 **({"observed_success": self.observed_success}
-                   if self.observed_success is not None else {})}
+                   if self.observed_success is not None else {}),
+                **({"kind": self.kind} if self.kind else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Episode:
         return cls(Problem.from_dict(d["problem"]), d["success"], d["reason"], d["decisions"],
                    d["skills"], d["planning_s"], d["total_s"], d.get("completion"),
                    d.get("motion_s", 0.0), d.get("cycle_s", 0.0), d.get("executed"),
-                   d.get("observed_success"))
+                   d.get("observed_success"), d.get("kind"))
 
 
 def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
@@ -191,7 +208,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
             hooks.call("recovery", cell=name, recovery=decision.recovery)
         if decision.chosen is None:
             if not goal_reached(cell, state, problem.goal, home):   # there, though no end scores
-                episode.success, episode.reason = True, None
+                episode.succeed()
                 record["goal_met"] = GOAL_MET
                 break
             if waited:   # nothing the stage moves will do: whatever the whole goal moves may
@@ -199,16 +216,16 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
                 passed_over = [t for t in passed_over if t not in waited]
                 staged, waited = False, []
                 continue
-            episode.reason = f"unrecoverable after {node}: {decision.recovery['reason']}" + (
-                f" (last: {episode.reason})" if passed_over and episode.reason else "")
+            episode.fail(NO_OPTION, f"unrecoverable after {node}: {decision.recovery['reason']}"
+                         + (f" (last: {episode.reason})" if passed_over and episode.reason else ""))
             break
         tried = (decision.chosen.source, decision.chosen.skill, decision.chosen.mode)
         if decision.skill == END:
             missing = goal_reached(cell, state, problem.goal, home)
-            episode.success = not missing
-            episode.reason = "; ".join(missing) or None
-            if episode.success:
+            if not missing:
+                episode.succeed()
                 break
+            episode.fail(OFF_GOAL, "; ".join(missing))
             episode.decisions[-1]["goal_not_met"] = episode.reason   # decide again without the end
             passed_over += [(tried[0], END, m) for m in range(gtn.modes(tried[0], END))]
             continue
@@ -233,7 +250,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
                 decision.chosen.free = moved
         if why is not None:   # the geometry forbids it: decide again without this option
             episode.decisions[-1]["refused"] = why
-            episode.reason = why
+            episode.fail(REFUSED, why)
             passed_over.append(tried)
             continue
         episode.skills.append(skill)
@@ -249,7 +266,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
                                   valid=valid, room=room, enough=LOOKAHEAD_ROOM, clock=clock)
         except SkillcellError as e:   # its task parameters cannot be set here: decide again
             episode.decisions[-1]["not_started"] = e.message
-            episode.reason = f"{skill} could not start: {e.message}"
+            episode.fail(NOT_STARTED, f"{skill} could not start: {e.message}")
             hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
             passed_over.append(tried)
             episode.skills.pop()
@@ -261,7 +278,7 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         if outcome.unreachable:   # nothing moved: decide again without this option
             settled_s += outcome.settle_s
             episode.decisions[-1]["unreachable"] = outcome.unreachable
-            episode.reason = f"{skill} unreachable: {outcome.unreachable}"
+            episode.fail(OUT_OF_REACH, f"{skill} unreachable: {outcome.unreachable}")
             hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
             passed_over.append(tried)
             episode.skills.pop()
@@ -287,9 +304,10 @@ def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: Mot
         node, state = skill, outcome.observed
     else:
         if goal_reached(cell, state, problem.goal, home):
-            episode.reason = f"no end after {max_steps} decisions ({len(episode.skills)} skills)"
+            episode.fail(STEP_LIMIT,
+                         f"no end after {max_steps} decisions ({len(episode.skills)} skills)")
         else:
-            episode.success = True
+            episode.succeed()
             episode.decisions[-1]["goal_met"] = GOAL_MET
     if not episode.success and mishap:
         episode.reason = f"{episode.reason} (earlier, {mishap})"
