@@ -555,6 +555,17 @@ def build_parser() -> argparse.ArgumentParser:
                      help="end when process PID (the kernel that started it) is gone")
     web.set_defaults(run=_web)
 
+    fox = sub.add_parser("foxglove", help="the cell's frames and shapes live for Foxglove (its "
+                         "WebSocket protocol), fed from the bus; needs skillcell[foxglove]")
+    fox.add_argument("cell", help=cell_help)
+    fox.add_argument("--port", type=int, default=8765,
+                     help="WebSocket port (default 8765, Foxglove's; 0: any free one)")
+    fox.add_argument("--address", default="127.0.0.1",
+                     help="address to serve on (default 127.0.0.1; 0.0.0.0: every interface)")
+    fox.add_argument("--operator", help="the bus identity to watch as (default: the cell's "
+                     "first operator; in a secured cell, its certificate)")
+    fox.set_defaults(run=_foxglove)
+
     certs = sub.add_parser("certs", help="a secured cell's certificates: a CA, and a certificate "
                            "and key per identity (kernel, driver, recorder, each operator)")
     certs.add_argument("cell", help=cell_help)
@@ -666,6 +677,11 @@ def _web(args: argparse.Namespace) -> int:
     cell = _load(args.cell)
     return serve(cell, args.gtn or default_gtn(cell), address=args.address, port=args.port,
                  operator=args.operator, parent=args.parent)
+
+
+def _foxglove(args: argparse.Namespace) -> int:
+    from skillcell.bus.foxglove_live import serve
+    return serve(_load(args.cell), address=args.address, port=args.port, operator=args.operator)
 
 
 def _certs(args: argparse.Namespace) -> int:

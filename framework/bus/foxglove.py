@@ -7,6 +7,7 @@ Schemas of the npm package ``@foxglove/schemas`` 2.1.0 (MIT)."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import Any
 
 from skillcell.config import Body, Cell
@@ -76,14 +77,16 @@ class FoxgloveScene:
         frames += [_transform(t_ns, name, list(p)) for name, p in state["objects"].items()]
         return json.dumps({"transforms": frames}).encode()
 
-    def scene(self, t_ns: int) -> bytes:
-        """Every body's shapes in its own frame."""
+    def scene(self, t_ns: int, url: Callable[[str], str] | None = None) -> bytes:
+        """Every body's shapes in its own frame; the arm's meshes by ``url(mesh)`` (``mesh``: its
+        path in the URDF's folder; default its ``file://`` URL)."""
         bodies = [*self.cell.fixtures.values(), *self.cell.objects.values()]
         entities = [_entity(t_ns, b.name, **_shapes(b)) for b in bodies]
         folder = self.cell.robot.model.parent.resolve()
         for m in self.meshes:
+            where = url(m.mesh) if url else (folder / m.mesh).as_uri()
             model = {"pose": _pose(m.origin.tolist()), "scale": {"x": 1, "y": 1, "z": 1},
                      "color": {"r": 0.9, "g": 0.9, "b": 0.9, "a": 1}, "override_color": True,
-                     "url": (folder / m.mesh).as_uri(), "media_type": "model/obj", "data": ""}
+                     "url": where, "media_type": "model/obj", "data": ""}
             entities.append(_entity(t_ns, m.link, models=[model]) | {"id": f"{m.link}/{m.mesh}"})
         return json.dumps({"deletions": [], "entities": entities}).encode()
