@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from loopback import end, free_port, task1_on_free_port
+from scipy.spatial.transform import Rotation
 from test_bus import SAME_STANCE, SECOND, START_S
 
 from skillcell.bus.codec import decode
@@ -303,6 +304,51 @@ def test_a_goal_from_the_page_is_reached_with_the_highlight_following_the_skills
     events = page.eval_on_selector_all('#events li[data-kind="skill_finished"]',
                                        "ls => ls.map((l) => l.textContent)")
     assert events and all(" latency " in e for e in events)   # what each skill waited for
+    assert not page.errors, page.errors
+
+
+def _fill_pose(page, pose: dict) -> None:
+    page.select_option("#pose-object", pose["object"])
+    page.select_option("#pose-stance", pose["stance"])
+    for field in ("x", "y", "z"):
+        page.fill(f"#pose-{field}", str(pose[field]))
+    page.fill("#pose-yaw", str(pose["yaw_deg"]))
+
+
+def test_a_goal_by_an_objects_pose_is_checked_sent_and_reached(rig, page):
+    letter = rig.states[-1]["objects"]["letter"]   # lying where the problem's goal left it
+    turn = Rotation.from_quat(letter[3:]) * Rotation.from_quat(
+        rig.cell.objects["letter"].stances["lying"]).inv()
+    yaw = round(float(np.degrees(turn.as_euler("xyz")[2])) + 90) % 360 - 180
+    target = {"object": "letter", "stance": "lying", "x": 0.48, "y": 0.06,
+              "z": round(letter[2], 4), "yaw_deg": yaw}
+    options = page.eval_on_selector_all("#pose-stance option", "os => os.map((o) => o.value)")
+    assert options == list(rig.cell.objects["letter"].stances)
+    mark = len(rig.events)
+    high = rig.cell.teleop.workspace[0][1]
+    for field, value, words in (("x", high + 0.5, "field /pose/x: outside the cell's workspace"),
+                                ("y", "", "field /pose/y")):   # an empty field: NaN, sent null
+        _fill_pose(page, target | {field: value})
+        page.click("#goal-pose")
+        page.wait_for_function(
+            "() => document.querySelector('#message').className.includes('refused')")
+        assert words in _message(page)[1], _message(page)
+        page.evaluate("() => { document.querySelector('#message').className = 'message'; }")
+    time.sleep(1.0)
+    assert not [e for e in rig.events[mark:] if e["kind"] == "goal_accepted"]   # nothing sent
+    _fill_pose(page, target)
+    page.click("#goal-pose")
+    page.wait_for_function(
+        "() => document.querySelector('#message').className.includes('ok')", timeout=30_000)
+    gid = rig.wait_event("goal_accepted", 30, since=mark)["goal"]
+    assert gid.startswith("web-pose-") and gid in _message(page)[1]
+    rig.wait_event("skill_started", 60, since=mark, goal=gid)   # the kernel pursues it
+    result = rig.wait_event("goal_finished", 180, since=mark, goal=gid)
+    reached = rig.states[-1]["objects"]["letter"]
+    miss = np.linalg.norm(np.subtract(reached[:2], [target["x"], target["y"]]))
+    print(f"goal by pose: {result['skills']} reached {result['reached']}, {100 * miss:.1f} cm "
+          "from the target in x, y")
+    assert result["reached"], result
     assert not page.errors, page.errors
 
 

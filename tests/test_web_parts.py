@@ -12,10 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from skillcell.bus.codec import decode
 from skillcell.config import load_cell
+from skillcell.errors import SkillcellError
 from skillcell.execution.kinematics import ArmKinematics
 from skillcell.execution.links import ArmPoses, urdf_meshes
-from skillcell.web.controls import Controls, Refused, cell_token
+from skillcell.web.controls import Controls, Refused, cell_token, pose_goal
 from skillcell.web.feed import PAGE_QUEUE, Hub
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,3 +82,24 @@ def test_the_page_server_never_loads_the_simulator():
     code = ("import sys, skillcell.web.server, skillcell.web.controls, skillcell.operate; "
             "assert 'pybullet' not in sys.modules, 'pybullet loaded'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_goal_by_pose_is_the_objects_stance_turned_and_refused_outside_the_cell():
+    pose = {"object": "letter", "stance": "lying", "x": 0.5, "y": 0.1, "z": 0.06, "yaw_deg": 90}
+    (name, goal), = pose_goal(CELL, pose).items()
+    turned = CELL.objects["letter"].orientation("lying", np.pi / 2)
+    assert name == "letter" and goal[:3] == [0.5, 0.1, 0.06] and np.allclose(goal[3:], turned)
+    low, high = CELL.teleop.workspace[0]
+    for field, value, words in (("object", "ghost", "no such object"),
+                                ("stance", "upside", "no such stance"),
+                                ("x", high + 0.01, "workspace"), ("z", -5.0, "workspace")):
+        with pytest.raises(Refused) as refused:
+            pose_goal(CELL, pose | {field: value})
+        assert refused.value.status == 400 and refused.value.field == f"/pose/{field}"
+        assert words in str(refused.value) and str(value) in str(refused.value)
+    head = b'{"action": "goal", "pose": {"object": "letter", "stance": "lying", "y": 0, "z": 0, '
+    for rest, words in ((b'"x": null, "yaw_deg": 0}}', "field /pose/x"),   # an empty field
+                        (b'"x": NaN, "yaw_deg": 0}}', "NaN"),
+                        (b'"x": 0.5, "yaw_deg": 400}}', "field /pose/yaw_deg")):
+        with pytest.raises(SkillcellError, match=words):
+            decode(head + rest, "web-control", "/api/control")

@@ -1,9 +1,11 @@
-"""The page's controls: goal, stop, pause and resume, each sent on the bus as ``skillcell remote``
-sends it, and only for a request that holds the cell's token."""
+"""The page's controls: goal (of a validation problem, or an object's pose), stop, pause and
+resume, each sent on the bus as ``skillcell remote`` sends it, and only for a request that holds
+the cell's token."""
 
 from __future__ import annotations
 
 import hmac
+import math
 import multiprocessing
 import secrets
 import threading
@@ -14,6 +16,7 @@ from typing import Any
 
 from skillcell.bus.codec import decode
 from skillcell.bus.remote import Remote
+from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 
 TOKEN_ENV = "SKILLCELL_WEB_TOKEN"
@@ -68,6 +71,27 @@ class ProblemGoals:
         self._pool.shutdown(cancel_futures=True)
 
 
+def pose_goal(cell: Cell, pose: dict[str, Any]) -> dict[str, list[float]]:
+    """The goal of a ``pose`` control (``web-control``'s ``pose``, already schema-checked): the
+    object at ``x, y, z`` (m, world) in its ``stance`` turned by ``yaw_deg`` about world z. Raises
+    :class:`Refused` (400) naming the field for an object or stance the cell does not have or a
+    position outside its workspace (``teleop.workspace``)."""
+    name = pose["object"]
+    if name not in cell.objects:
+        raise Refused(f"the cell has no such object (it has {', '.join(cell.objects)})", 400,
+                      field="/pose/object", value=name)
+    spec = cell.objects[name]
+    if pose["stance"] not in spec.stances:
+        raise Refused(f"{name} has no such stance (it has {', '.join(spec.stances)})", 400,
+                      field="/pose/stance", value=pose["stance"])
+    for axis, (low, high) in zip("xyz", cell.teleop.workspace.tolist(), strict=True):
+        if not low <= pose[axis] <= high:
+            raise Refused(f"outside the cell's workspace: {axis} from {low:.3f} to {high:.3f} m",
+                          400, field=f"/pose/{axis}", value=pose[axis])
+    orientation = spec.orientation(pose["stance"], math.radians(pose["yaw_deg"]))
+    return {name: [pose["x"], pose["y"], pose["z"], *orientation.tolist()]}
+
+
 def cell_token(environ: dict[str, str]) -> tuple[str, bool]:
     """The token from ``SKILLCELL_WEB_TOKEN``, or a new random one: ``(token, generated)``."""
     token = environ.get(TOKEN_ENV, "")
@@ -101,10 +125,13 @@ class Controls:
         if action != "goal":
             self.remote.command(action, request.get("reason", "from the web page"))
             return {"sent": action, "operator": self.remote.operator}
-        if "problem" not in request:
-            raise Refused("a goal needs a validation problem", 400, field="/problem")
-        problem = request["problem"]
-        gid = self.remote.send_goal(
-            self.goals.goal(problem), f"web-{problem}-{secrets.token_hex(3)}"
-        )
-        return {"sent": "goal", "goal": gid, "problem": problem, "operator": self.remote.operator}
+        if ("problem" in request) == ("pose" in request):
+            raise Refused("a goal needs either a validation problem or an object's pose", 400,
+                          field="/problem")
+        if "pose" in request:
+            goal, name = pose_goal(self.remote.cell, request["pose"]), "pose"
+        else:
+            goal, name = self.goals.goal(request["problem"]), str(request["problem"])
+        gid = self.remote.send_goal(goal, f"web-{name}-{secrets.token_hex(3)}")
+        answer = {"problem": request["problem"]} if "problem" in request else {"objects": goal}
+        return {"sent": "goal", "goal": gid, "operator": self.remote.operator, **answer}

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
-from skillcell.config import Body, Cell, Fixture
+from skillcell.config import Body, Cell, Fixture, ObjectSpec
 from skillcell.errors import SkillcellError
 from skillcell.execution.links import LinkMesh
 from skillcell.planning.gtn import GTN
@@ -23,12 +23,14 @@ def _body(body: Body, kind: str) -> dict[str, Any]:
         for p in body.parts
     ]
     pose = body.pose.tolist() if isinstance(body, Fixture) else None
+    stances = list(body.stances) if isinstance(body, ObjectSpec) else []
     return {
         "name": body.name,
         "kind": kind,
         "color": list(body.color or (0.6, 0.6, 0.6, 1)),
         "pose": pose,
         "parts": parts,
+        "stances": stances,
     }
 
 
@@ -72,7 +74,8 @@ def skill_durations(cell: Cell) -> dict[str, float]:
 
 
 def scene(cell: Cell, meshes: list[LinkMesh], gtn: GTN) -> dict[str, Any]:
-    """What the page is told once: the bodies, the arm's meshes, the GTN's graph."""
+    """What the page is told once: the bodies (objects with their stances), the arm's meshes, the
+    GTN's graph, the workspace a goal's object positions must be in ((3, 2) world m)."""
     bodies = [_body(f, "fixture") for f in cell.fixtures.values()]
     bodies += [_body(o, "object") for o in cell.objects.values()]
     arm = [{"link": m.link, "mesh": m.mesh, "origin": m.origin.tolist()} for m in meshes]
@@ -82,6 +85,7 @@ def scene(cell: Cell, meshes: list[LinkMesh], gtn: GTN) -> dict[str, Any]:
         "bodies": bodies,
         "arm": arm,
         "home": cell.robot.home.tolist(),
+        "workspace": cell.teleop.workspace.tolist(),
         "gtn": gtn_graph(gtn),
         "durations": skill_durations(cell),
     }

@@ -10,6 +10,7 @@ const page = {
   scene: null, bodies: {}, arm: [], render: () => {}, webgl: false,
   current: null, highlights: [], plan: [], planGoal: null, stateRate: 0, lastState: null,
   durations: {}, running: null, chosen: null, predictions: [], took: { actual: 0, expected: 0 },
+  refusals: [],
 };
 window.skillcell = page;   // for the browser tests and the curious
 
@@ -122,6 +123,7 @@ function listObjects(info) {
 
 function showState(s) {
   page.lastState = s;
+  fillPose(false);
   for (const [name, pose] of Object.entries(s.objects)) {
     const body = page.bodies[name];
     if (!body) continue;
@@ -386,10 +388,64 @@ function bindControls() {
   $('resume').addEventListener('click', () => control('resume'));
   $('goal').addEventListener('click',
     () => control('goal', { problem: Number($('problem').value) }));
+  $('goal-pose').addEventListener('click', () => control('goal', { pose: {
+    object: $('pose-object').value, stance: $('pose-stance').value,
+    x: $('pose-x').valueAsNumber, y: $('pose-y').valueAsNumber, z: $('pose-z').valueAsNumber,
+    yaw_deg: $('pose-yaw').valueAsNumber,   // an empty field is NaN: sent as null, refused
+  } }));
+}
+
+// the pose form: the objects and their stances from the config, the position at first where the
+// object is observed; the workspace as the inputs' bounds (the server checks it again)
+function buildPoseForm(info) {
+  const objects = info.bodies.filter((b) => b.kind === 'object');
+  const stances = () => {
+    const body = objects.find((b) => b.name === $('pose-object').value);
+    $('pose-stance').replaceChildren(...(body ? body.stances : []).map((s) => el('option', s)));
+  };
+  $('pose-object').replaceChildren(...objects.map((b) => el('option', b.name)));
+  $('pose-object').addEventListener('change', () => { stances(); fillPose(true); });
+  stances();
+  ['x', 'y', 'z'].forEach((axis, i) => {
+    $(`pose-${axis}`).min = info.workspace[i][0];
+    $(`pose-${axis}`).max = info.workspace[i][1];
+  });
+}
+
+function fillPose(always) {
+  const s = page.lastState, name = $('pose-object').value;
+  if (!s || !s.objects[name] || (!always && $('pose-x').value !== '')) return;
+  ['x', 'y', 'z'].forEach((axis, i) => { $(`pose-${axis}`).value = s.objects[name][i].toFixed(3); });
+}
+
+// -- watching: a cell whose config says web.watch_token refuses its scene without the token; the
+// answer that takes it also sets the cookie the stream and the meshes are then admitted by
+function askToken(why) {
+  $('watch-why').textContent = why;
+  $('watch').hidden = false;
+  return new Promise((resolve) => {
+    $('watch-go').onclick = () => {
+      sessionStorage.setItem('skillcell-token', $('watch-token').value);
+      $('watch').hidden = true;
+      resolve();
+    };
+  });
+}
+
+async function loadScene() {
+  for (;;) {
+    const token = sessionStorage.getItem('skillcell-token') || '';
+    const r = await fetch('/api/scene', { headers: { 'X-Skillcell-Token': token } });
+    if (r.ok) return r.json();
+    const answer = await r.json();
+    if (r.status !== 403) throw new Error(answer.error);
+    page.refusals.push(answer.error);
+    await askToken(answer.error);
+  }
 }
 
 async function main() {
-  const info = await (await fetch('/api/scene')).json();
+  const info = await loadScene();
   $('cell').textContent = info.cell;
   document.title = `${info.cell} · skillcell web`;
   $('cell').title = `${info.description} (commands as ${info.operator})`;
@@ -397,6 +453,7 @@ async function main() {
   build3d(info);
   buildGtn(info.gtn);
   listObjects(info);
+  buildPoseForm(info);
   bindControls();
   const stream = new EventSource('/api/stream');
   stream.onmessage = (m) => handle(JSON.parse(m.data));
