@@ -272,6 +272,13 @@ class TeleopConfig:
 
 
 @dataclass(frozen=True)
+class WebConfig:
+    """The operator's web page: ``watch_token``, watching it needs the cell's token too."""
+
+    watch_token: bool = False
+
+
+@dataclass(frozen=True)
 class PlannerConfig:
     """The planner plugins: ``search`` makes training plans, ``online`` is learned from them."""
 
@@ -328,6 +335,7 @@ class Cell:
     teleop: TeleopConfig
     problems: ProblemSpace | None = None
     planner: PlannerConfig = PlannerConfig()
+    web: WebConfig = WebConfig()
 
     def precondition_components(self) -> dict[str, int]:
         """skill -> the components its config gives its precondition model (where it gives any)."""
@@ -482,6 +490,7 @@ class _Builder:
             fixtures=fixtures, objects=objects, regions=regions, skills=skills,
             problems=self.problems(objects, regions),
             planner=PlannerConfig(**raw.get("planner", {})),
+            web=WebConfig(bool(raw.get("web", {}).get("watch_token", False))),
             teleop=self.teleop(raw.get("teleop", {}), fixtures))
 
     def teleop(self, t: dict[str, Any], fixtures: dict[str, Fixture]) -> TeleopConfig:

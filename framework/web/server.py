@@ -1,5 +1,7 @@
 """``skillcell web``: the operator's page, served over HTTP by the standard library, fed live by
-Server-Sent Events from a bus client of the cell (it never touches the simulator)."""
+Server-Sent Events from a bus client of the cell (it never touches the simulator). With the
+config's ``web: {watch_token: true}`` the page's data (scene, stream, meshes) needs the token too;
+its files (the page's code) do not, so that it can ask for it."""
 
 from __future__ import annotations
 
@@ -19,6 +21,7 @@ from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.links import ArmPoses, urdf_meshes
 from skillcell.planning.gtn import load_gtn
+from skillcell.web.access import TOKEN_HEADER, WatchGate
 from skillcell.web.controls import (
     MAX_TOKEN,
     TOKEN_ENV,
@@ -54,13 +57,14 @@ def _static() -> dict[str, bytes]:
 
 class Page:
     """What the handler serves: the static files, the robot's meshes, the scene, the live feed
-    and the controls."""
+    and the controls; ``gate``: who may watch."""
 
     def __init__(
-        self, scene_json: bytes, meshes: dict[str, Path], feed: Feed, controls: Controls
+        self, scene_json: bytes, meshes: dict[str, Path], feed: Feed, controls: Controls,
+        gate: WatchGate,
     ) -> None:
         self.static, self.scene, self.meshes = _static(), scene_json, meshes
-        self.feed, self.controls = feed, controls
+        self.feed, self.controls, self.gate = feed, controls, gate
 
 
 def handler(page: Page) -> type[BaseHTTPRequestHandler]:
@@ -74,13 +78,17 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
             if args and str(args[1])[:1] in "45":
                 sys.stderr.write(f"web: {self.address_string()} {format % args}\n")
 
-        def _send(self, code: int, body: bytes, kind: str, cache: bool = False) -> None:
+        def _send(self, code: int, body: bytes, kind: str, cache: bool = False,
+                  cookie: str | None = None) -> None:
             self.send_response(code)
             self.send_header("Content-Type", kind)
+            if cookie is not None:
+                self.send_header("Set-Cookie", cookie)
             self.send_header("Content-Length", str(len(body)))
             self.send_header("Content-Security-Policy", POLICY)
             self.send_header("X-Content-Type-Options", "nosniff")
-            self.send_header("Cache-Control", "max-age=3600" if cache else "no-store")
+            kept = "private, max-age=3600" if page.gate.closed else "max-age=3600"
+            self.send_header("Cache-Control", kept if cache else "no-store")
             self.end_headers()
             self.wfile.write(body)
 
@@ -98,11 +106,17 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
                         TYPES.get(Path(name).suffix, "text/plain"),
                         cache=name != "index.html",
                     )
-            elif path.startswith("/robot/") and path.removeprefix("/robot/") in page.meshes:
+                return self._json(404, {"error": f"no such page: {path[:100]}"})
+            if not page.gate.admits(self.headers):
+                why = ("the token is not the cell's" if self.headers.get(TOKEN_HEADER)
+                       else "watching this cell needs its token (enter it on the page)")
+                return self._json(403, {"error": f"refused: {why}", "watch_token": True})
+            if path.startswith("/robot/") and path.removeprefix("/robot/") in page.meshes:
                 mesh = page.meshes[path.removeprefix("/robot/")]
                 return self._send(200, mesh.read_bytes(), TYPES[".obj"], cache=True)
             elif path == "/api/scene":
-                return self._send(200, page.scene, TYPES[".json"])
+                cookie = page.gate.cookie() if page.gate.holds_token(self.headers) else None
+                return self._send(200, page.scene, TYPES[".json"], cookie=cookie)
             elif path == "/api/stream":
                 return self._stream()
             self._json(404, {"error": f"no such page: {path[:100]}"})
@@ -147,7 +161,7 @@ def handler(page: Page) -> type[BaseHTTPRequestHandler]:
             if not 0 <= length <= MAX_BODY:
                 return self._json(413, {"error": f"a control is at most {MAX_BODY} bytes"})
             body = self.rfile.read(length)
-            token = self.headers.get("X-Skillcell-Token", "")[: MAX_TOKEN + 1]
+            token = self.headers.get(TOKEN_HEADER, "")[: MAX_TOKEN + 1]
             try:
                 answer = page.controls.act(body, token)
             except Refused as e:
@@ -187,6 +201,7 @@ class WebServer:
             files,
             self.feed,
             Controls(self.remote, self.token, self.goals),
+            WatchGate(self.token if cell.web.watch_token else None),
         )
         try:
             self.httpd = ThreadingHTTPServer((address, port), handler(page))
@@ -239,6 +254,8 @@ def serve(cell: Cell, gtn: Path, *, address: str, port: int, operator: str | Non
             f"{web.feed.rates()['page_hz']:g} Hz; commands as {web.remote.operator})",
             flush=True,
         )
+        if cell.web.watch_token:
+            print("watching needs the token too (the config's web.watch_token)", flush=True)
         if web.generated:
             print(f"no {TOKEN_ENV} set: the token for control is {web.token}", flush=True)
         while not stop.wait(0.5):
