@@ -1,7 +1,8 @@
 """Who may watch the page of a cell whose config says ``web: {watch_token: true}``: a request that
 holds the cell's token (header ``X-Skillcell-Token``), or the cookie such a request was given (an
-``EventSource`` and the 3D loader send no headers of their own). The cookie is a keyed hash of the
-token, never the token; ``SameSite=Strict`` and ``HttpOnly`` keep it from other sites and scripts."""
+``EventSource`` and the 3D loader send no headers of their own). The cookie is a keyed hash of
+the token, never the token; ``SameSite=Strict`` and ``HttpOnly`` keep it from other sites and
+scripts."""
 
 from __future__ import annotations
 

@@ -415,7 +415,9 @@ function buildPoseForm(info) {
 function fillPose(always) {
   const s = page.lastState, name = $('pose-object').value;
   if (!s || !s.objects[name] || (!always && $('pose-x').value !== '')) return;
-  ['x', 'y', 'z'].forEach((axis, i) => { $(`pose-${axis}`).value = s.objects[name][i].toFixed(3); });
+  ['x', 'y', 'z'].forEach((axis, i) => {
+    $(`pose-${axis}`).value = s.objects[name][i].toFixed(3);
+  });
 }
 
 // -- watching: a cell whose config says web.watch_token refuses its scene without the token; the
