@@ -208,24 +208,29 @@ function showPlan(goal, decisions) {
     page.plan = [];
     document.querySelectorAll('#gtn .node.done').forEach((n) => n.classList.remove('done'));
   }
-  page.plan.push(...decisions.map((c) => c.skill));
+  page.plan.push(...decisions.filter((c) => c).map((c) => c.skill));   // null: nothing chosen
   $('plan').replaceChildren(...page.plan.map((s) => el('li', s)));
 }
 
 // -- the last decision -----------------------------------------------------------------------
 function fmt(x) { return Number(x).toPrecision(3); }
 
+function chosenRows(d, c) {
+  if (!c) return [['chosen', 'nothing (no option left)']];
+  const free = Object.entries(c.free)
+    .map(([k, v]) => `${k} = [${v.map((x) => x.toFixed(3)).join(', ')}]`);
+  return [
+    ['chosen', `${c.from} -> ${c.skill} (mode ${c.mode})`],
+    ['parameters', free.join('; ') || 'none'],
+    ['score', `${fmt(c.score)} ${c.score >= d.threshold ? '≥' : '<'} threshold ${d.threshold}`],
+  ];
+}
+
 function showDecision(message) {
   const d = message.decision, c = d.chosen;
   const box = $('decision');
-  const pass = c.score >= d.threshold;
-  const free = Object.entries(c.free)
-    .map(([k, v]) => `${k} = [${v.map((x) => x.toFixed(3)).join(', ')}]`);
   const rows = [
-    ['goal', d.goal], ['at node', d.node], ['chosen', `${c.from} -> ${c.skill} (mode ${c.mode})`],
-    ['parameters', free.join('; ') || 'none'],
-    ['score', `${fmt(c.score)} ${pass ? '≥' : '<'} threshold ${d.threshold}`],
-    ['decided by', d.decided_by ?? ''],
+    ['goal', d.goal], ['at node', d.node], ...chosenRows(d, c), ['decided by', d.decided_by ?? ''],
   ];
   if (d.recovery) {
     const outcome = d.recovery.recovered ? 'recovered' : 'unrecoverable';
@@ -241,15 +246,16 @@ function showDecision(message) {
   alts.appendChild(el('tr'));
   alts.firstChild.append(el('th', 'alternative'), el('th', 'score'));
   for (const a of d.alternatives.slice(0, 6)) {
-    const tr = el('tr', undefined, (a.from === c.from && a.skill === c.skill) ? 'chosen' : '');
+    const mine = c && a.from === c.from && a.skill === c.skill;
+    const tr = el('tr', undefined, mine ? 'chosen' : '');
     tr.append(el('td', `${a.from} -> ${a.skill}`), el('td', fmt(a.score)));
     alts.appendChild(tr);
   }
   box.replaceChildren(table, alts);
-  box.dataset.skill = c.skill;
+  box.dataset.skill = c ? c.skill : '';
   $('explain').textContent = message.lines.join('\n');
   page.chosen = c;
-  setChosen(c.from, c.skill);
+  setChosen(c && c.from, c && c.skill);
 }
 
 // -- progress: the skills' expected durations (their TP-HSMMs' mean stays) ----------------------
