@@ -10,6 +10,7 @@ const page = {
   scene: null, bodies: {}, arm: [], render: () => {}, webgl: false,
   current: null, highlights: [], plan: [], planGoal: null, stateRate: 0, lastState: null,
   durations: {}, running: null, chosen: null, predictions: [], took: { actual: 0, expected: 0 },
+  refusals: [],
 };
 window.skillcell = page;   // for the browser tests and the curious
 
@@ -122,6 +123,7 @@ function listObjects(info) {
 
 function showState(s) {
   page.lastState = s;
+  fillPose(false);
   for (const [name, pose] of Object.entries(s.objects)) {
     const body = page.bodies[name];
     if (!body) continue;
@@ -206,24 +208,29 @@ function showPlan(goal, decisions) {
     page.plan = [];
     document.querySelectorAll('#gtn .node.done').forEach((n) => n.classList.remove('done'));
   }
-  page.plan.push(...decisions.map((c) => c.skill));
+  page.plan.push(...decisions.filter((c) => c).map((c) => c.skill));   // null: nothing chosen
   $('plan').replaceChildren(...page.plan.map((s) => el('li', s)));
 }
 
 // -- the last decision -----------------------------------------------------------------------
 function fmt(x) { return Number(x).toPrecision(3); }
 
+function chosenRows(d, c) {
+  if (!c) return [['chosen', 'nothing (no option left)']];
+  const free = Object.entries(c.free)
+    .map(([k, v]) => `${k} = [${v.map((x) => x.toFixed(3)).join(', ')}]`);
+  return [
+    ['chosen', `${c.from} -> ${c.skill} (mode ${c.mode})`],
+    ['parameters', free.join('; ') || 'none'],
+    ['score', `${fmt(c.score)} ${c.score >= d.threshold ? '≥' : '<'} threshold ${d.threshold}`],
+  ];
+}
+
 function showDecision(message) {
   const d = message.decision, c = d.chosen;
   const box = $('decision');
-  const pass = c.score >= d.threshold;
-  const free = Object.entries(c.free)
-    .map(([k, v]) => `${k} = [${v.map((x) => x.toFixed(3)).join(', ')}]`);
   const rows = [
-    ['goal', d.goal], ['at node', d.node], ['chosen', `${c.from} -> ${c.skill} (mode ${c.mode})`],
-    ['parameters', free.join('; ') || 'none'],
-    ['score', `${fmt(c.score)} ${pass ? '≥' : '<'} threshold ${d.threshold}`],
-    ['decided by', d.decided_by ?? ''],
+    ['goal', d.goal], ['at node', d.node], ...chosenRows(d, c), ['decided by', d.decided_by ?? ''],
   ];
   if (d.recovery) {
     const outcome = d.recovery.recovered ? 'recovered' : 'unrecoverable';
@@ -239,15 +246,16 @@ function showDecision(message) {
   alts.appendChild(el('tr'));
   alts.firstChild.append(el('th', 'alternative'), el('th', 'score'));
   for (const a of d.alternatives.slice(0, 6)) {
-    const tr = el('tr', undefined, (a.from === c.from && a.skill === c.skill) ? 'chosen' : '');
+    const mine = c && a.from === c.from && a.skill === c.skill;
+    const tr = el('tr', undefined, mine ? 'chosen' : '');
     tr.append(el('td', `${a.from} -> ${a.skill}`), el('td', fmt(a.score)));
     alts.appendChild(tr);
   }
   box.replaceChildren(table, alts);
-  box.dataset.skill = c.skill;
+  box.dataset.skill = c ? c.skill : '';
   $('explain').textContent = message.lines.join('\n');
   page.chosen = c;
-  setChosen(c.from, c.skill);
+  setChosen(c && c.from, c && c.skill);
 }
 
 // -- progress: the skills' expected durations (their TP-HSMMs' mean stays) ----------------------
@@ -386,10 +394,66 @@ function bindControls() {
   $('resume').addEventListener('click', () => control('resume'));
   $('goal').addEventListener('click',
     () => control('goal', { problem: Number($('problem').value) }));
+  $('goal-pose').addEventListener('click', () => control('goal', { pose: {
+    object: $('pose-object').value, stance: $('pose-stance').value,
+    x: $('pose-x').valueAsNumber, y: $('pose-y').valueAsNumber, z: $('pose-z').valueAsNumber,
+    yaw_deg: $('pose-yaw').valueAsNumber,   // an empty field is NaN: sent as null, refused
+  } }));
+}
+
+// the pose form: the objects and their stances from the config, the position at first where the
+// object is observed; the workspace as the inputs' bounds (the server checks it again)
+function buildPoseForm(info) {
+  const objects = info.bodies.filter((b) => b.kind === 'object');
+  const stances = () => {
+    const body = objects.find((b) => b.name === $('pose-object').value);
+    $('pose-stance').replaceChildren(...(body ? body.stances : []).map((s) => el('option', s)));
+  };
+  $('pose-object').replaceChildren(...objects.map((b) => el('option', b.name)));
+  $('pose-object').addEventListener('change', () => { stances(); fillPose(true); });
+  stances();
+  ['x', 'y', 'z'].forEach((axis, i) => {
+    $(`pose-${axis}`).min = info.workspace[i][0];
+    $(`pose-${axis}`).max = info.workspace[i][1];
+  });
+}
+
+function fillPose(always) {
+  const s = page.lastState, name = $('pose-object').value;
+  if (!s || !s.objects[name] || (!always && $('pose-x').value !== '')) return;
+  ['x', 'y', 'z'].forEach((axis, i) => {
+    $(`pose-${axis}`).value = s.objects[name][i].toFixed(3);
+  });
+}
+
+// -- watching: a cell whose config says web.watch_token refuses its scene without the token; the
+// answer that takes it also sets the cookie the stream and the meshes are then admitted by
+function askToken(why) {
+  $('watch-why').textContent = why;
+  $('watch').hidden = false;
+  return new Promise((resolve) => {
+    $('watch-go').onclick = () => {
+      sessionStorage.setItem('skillcell-token', $('watch-token').value);
+      $('watch').hidden = true;
+      resolve();
+    };
+  });
+}
+
+async function loadScene() {
+  for (;;) {
+    const token = sessionStorage.getItem('skillcell-token') || '';
+    const r = await fetch('/api/scene', { headers: { 'X-Skillcell-Token': token } });
+    if (r.ok) return r.json();
+    const answer = await r.json();
+    if (r.status !== 403) throw new Error(answer.error);
+    page.refusals.push(answer.error);
+    await askToken(answer.error);
+  }
 }
 
 async function main() {
-  const info = await (await fetch('/api/scene')).json();
+  const info = await loadScene();
   $('cell').textContent = info.cell;
   document.title = `${info.cell} · skillcell web`;
   $('cell').title = `${info.description} (commands as ${info.operator})`;
@@ -397,6 +461,7 @@ async function main() {
   build3d(info);
   buildGtn(info.gtn);
   listObjects(info);
+  buildPoseForm(info);
   bindControls();
   const stream = new EventSource('/api/stream');
   stream.onmessage = (m) => handle(JSON.parse(m.data));
