@@ -313,10 +313,11 @@ class Kernel:
                       "planning_s": episode.planning_s, "total_s": episode.total_s,
                       "completed": episode.completion is not None}
         except (Stopped, DriverLost) as e:
-            result = {"reached": False, "reason": str(e), "skills": []}
+            result = {"reached": False, "reason": str(e), "skills": [], "completed": False}
         except Exception as e:   # a bug must not take the kernel down: the goal fails, said why
             log.exception("goal %s", gid)
-            result = {"reached": False, "reason": f"{type(e).__name__}: {e}", "skills": []}
+            result = {"reached": False, "reason": f"{type(e).__name__}: {e}", "skills": [],
+                      "completed": False}
         self.results["reached" if result["reached"] else "failed"] += 1
         self.last_result = {"goal": gid, **result}
         self.event("goal_finished", goal=gid, operator=operator, reached=result["reached"],

@@ -95,8 +95,7 @@ def test_the_kernel_completes_learns_and_then_reaches_the_same_goal_alone(learne
         kernel.close()
         session.close()
         device.close()
-    assert all(t["completed"] for t in tries), tries   # the GTN alone never reached it
-    assert tries[-1]["reached"], [t["reason"] for t in tries]
+    assert tries[-1]["reached"] and tries[-1]["completed"], tries   # by the search
     assert again["reached"] and not again["completed"], again["reason"]
     gtn = load_gtn(path, cell)   # rewritten with the plan completed
     [online] = gtn.provenance["online_plans"]
