@@ -67,8 +67,10 @@ def learned(tmp_path_factory):
 def test_the_kernel_completes_learns_and_then_reaches_the_same_goal_alone(learned):
     cell, bundles, path = learned
     device = load_driver(cell, gui=False)
-    problem = next(p for k in range(20)
-                   if _turns(cell, p := draw_problem(cell, "validation", k, 7, device)))
+    letter = cell.objects["letter"]
+    problem = next(p for k in range(20)   # a letter lying, to stand: a shorter plan to complete
+                   if _turns(cell, p := draw_problem(cell, "validation", k, 7, device))
+                   and stance_of(letter, p.initial["letter"]).name == "lying")
     completion = kernel_completion(cell, load_gtn(path, cell), path, bundles, 10.0, learn=True)
     session = open_session(cell, "kernel")
     kernel = Kernel(cell, session, load_gtn(path, cell), bundles, completion=completion)
