@@ -594,6 +594,14 @@ def build_parser() -> argparse.ArgumentParser:
                      help="where to write (default: beside FILE, as <stem>.repaired.mcap)")
     fix.add_argument("--in-place", action="store_true", help="replace FILE itself")
     fix.set_defaults(run=_log_repair)
+    scene = log_sub.add_parser("scene", help="a demonstration recording for Foxglove's 3D panel: "
+                               "the arm's and objects' frames and shapes in its schemas")
+    scene.add_argument("path", type=Path, metavar="RECORDING", help="a demonstration recording")
+    scene.add_argument("--cell", help="its cell config (default the shipped cell it names)")
+    scene.add_argument("--skill", help="only this skill's demonstrations")
+    scene.add_argument("--out", type=Path,
+                       help="where to write (default: beside RECORDING, as <stem>.scene.mcap)")
+    scene.set_defaults(run=_log_scene)
 
     expl = sub.add_parser("explain", help="why the GTN chose what it did: the decisions of solved problems")
     expl.add_argument("episodes", type=Path, help="episodes.json written by skillcell bench")
@@ -715,6 +723,21 @@ def _log_repair(args: argparse.Namespace) -> int:
         raise SkillcellError("--in-place and --out exclude each other")
     out, recovery = repair(args.path, args.out, in_place=args.in_place)
     print(f"{args.path}: {recovery.describe()}; written whole to {out}")
+    return 0
+
+
+def _log_scene(args: argparse.Namespace) -> int:
+    from skillcell.bus.foxglove_recording import write_scene
+    from skillcell.demonstrations import read_demonstrations, read_meta
+    cell = _load(args.cell or read_meta(args.path)["cell"])
+    demos = read_demonstrations(args.path, skill=args.skill)
+    if not demos:
+        raise SkillcellError(f"no demonstrations{' of ' + args.skill if args.skill else ''} in "
+                             f"the recording", path=args.path)
+    out = args.out or args.path.with_name(f"{args.path.stem}.scene.mcap")
+    counts = write_scene(cell, demos, out)
+    print(f"{out}: {len(demos)} demonstrations of {cell.name}; "
+          + ", ".join(f"{n} on {topic}" for topic, n in counts.items()))
     return 0
 
 

@@ -91,3 +91,32 @@ def test_the_recorder_writes_them_down_sampled_and_a_replay_leaves_them_out(tmp_
     sent: list[str] = []
     assert replay(path, lambda key, _: sent.append(key), speed=0)[0] == n
     assert set(sent) == {keys.state}
+
+
+def test_a_recording_is_written_for_foxglove_demonstration_after_demonstration(tmp_path, capsys):
+    from skillcell import cli
+    from skillcell.demonstrations import read_demonstrations
+    recording = ROOT / "cells" / "demos" / "scrabble-task1.mcap"
+    out = tmp_path / "pi_st.scene.mcap"
+    assert cli.main(["log", "scene", str(recording), "--skill", "Pi_St", "--out", str(out)]) == 0
+    demos = read_demonstrations(recording, skill="Pi_St")
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "skillcell-scene"
+        seen: dict[str, list] = {}
+        for sch, channel, message in reader.iter_messages():
+            body = json.loads(message.data)
+            if sch.name != "foxglove.Log":
+                jsonschema.validate(body, schema(sch.name))
+            seen.setdefault(channel.topic, []).append((message.log_time, body))
+    starts = [t for t, _ in seen["/demonstration"]]
+    assert len(starts) == len(demos) == len(set(starts)) and starts == sorted(starts)
+    assert [b["message"].split(" demonstration ")[0] for _, b in seen["/demonstration"]] == [
+        "Pi_St"] * len(demos)
+    for d, t0, t1 in zip(demos, starts, [*starts[1:], None], strict=True):
+        frames = [(t, b) for t, b in seen[TF_TOPIC] if t >= t0 and (t1 is None or t < t1)]
+        assert (len(d.t) - 1) / d.t[-1] < TF_HZ and len(frames) == len(d.t)   # every sample
+        first = {f["child_frame_id"]: f for f in frames[0][1]["transforms"]}
+        assert np.allclose([first["letter"]["translation"][k] for k in "xyz"], d.poses["letter"][0][:3])
+        assert any(t0 <= t < (t1 or t0 + 10**12) for t, _ in seen[SCENE_TOPIC])
+    assert f"{len(demos)} demonstrations of scrabble-task1" in capsys.readouterr().out
