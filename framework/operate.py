@@ -204,7 +204,8 @@ def kernel_completion(cell: Cell, gtn: GTN, path: Path, bundles: Mapping[str, Sk
     if not learn:
         return Completion(search, limit)
     name = gtn.provenance.get("dataset")
-    plans = path.parent / str(name) if name else None
+    beside = isinstance(name, str) and name not in ("", ".", "..") and Path(name).name == name
+    plans = path.parent / name if beside else None   # a file name, not a path elsewhere
     if plans is None or not plans.is_file():
         raise SkillcellError(f"cannot learn from completed plans: the GTN's training plans "
                              f"({name or 'not named'}) are not beside it", path=path,

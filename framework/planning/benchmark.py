@@ -36,7 +36,7 @@ from skillcell.execution.motion import MotionPath
 from skillcell.execution.perception import Perceived, perceived
 from skillcell.planning import baselines as baseline_planners
 from skillcell.planning import comparison, online
-from skillcell.planning.completion import LIMIT_S, learn_completed, solve_completed
+from skillcell.planning.completion import LIMIT_S, Learn, learn_completed, solve_completed
 from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.executors import Executor, ProcessExecutor, Work
 from skillcell.planning.gtn import GTN
@@ -205,8 +205,9 @@ def run(cell: Cell, bundles: Mapping[str, SkillBundle], out: Path, *, train: int
     t_l = time.perf_counter() - t0
     gtn.save(out / "gtn.json")
     if practice:
-        gtn, practised = _practise(cell, planner.learn, plans, bundles, out, practice, seed, fan,
-                                   completion or LIMIT_S, {"dataset": "plans.json", "seed": seed})
+        gtn, practised = _practise(cell, planner.learn, gtn, plans, bundles, out, practice, seed,
+                                   fan, completion or LIMIT_S,
+                                   {"dataset": "plans.json", "seed": seed})
     episodes = _run_validation(cell, out / "gtn.json", bundles, validation, seed, fan, completion)
     (out / "episodes.json").write_text(json.dumps([e.to_dict() for e in episodes], allow_nan=False) + "\n")
     report = {**(extra or {}), **_report(cell, dataset, t_d, gtn, t_l, episodes, seed),
@@ -360,7 +361,6 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
     per_problem = [s.plan.seconds for s in dataset.solved if s.plan is not None]
     expanded = [s.plan.expanded for s in dataset.solved if s.plan is not None]
     t_e = [d["t_ms"] for e in episodes for d in e.decisions if "planner" not in d]
-    alone = [e.success and e.completion is None for e in episodes]   # the GTN without a search
     return {
         "cell": cell.name, "seed": seed, "skillcell_version": __version__,
         "train": len(dataset.solved), "validation": len(episodes),
@@ -383,15 +383,28 @@ def _report(cell: Cell, dataset: Dataset, t_d: float, gtn: GTN, t_l: float, epis
         "goals_out_of_reach": {   # drawn, found out of the scripts' reach, redrawn (problems.py)
             "training": sum(len(s.problem.unreachable) for s in dataset.solved),
             "validation": sum(len(e.problem.unreachable) for e in episodes)},
-        "success_rate": float(np.mean(alone)) if episodes else 0.0,
+        "success_rate": _alone_rate(episodes),
         "perception": _perception_report(cell.driver.perception, episodes),
-        "failures": [{"problem": e.problem.index,
-                      "reason": e.completion["gtn_reason"] if e.completion else e.reason,
-                      "kind": e.completion.get("gtn_kind") if e.completion else e.kind,
-                      "skills": e.skills[:e.completion["after_skills"]] if e.completion
-                      else e.skills}
-                     for e, ok in zip(episodes, alone, strict=True) if not ok],
+        "failures": _gtn_failures(episodes),
     }
+
+
+def _alone(episode: Episode) -> bool:
+    """Whether the GTN reached the goal without a search."""
+    return episode.success and episode.completion is None
+
+
+def _alone_rate(episodes: Sequence[Episode]) -> float:
+    return float(np.mean([_alone(e) for e in episodes])) if episodes else 0.0
+
+
+def _gtn_failures(episodes: Sequence[Episode]) -> list[dict[str, Any]]:
+    """The problems the GTN did not reach alone: where and why it stopped, its skills."""
+    return [{"problem": e.problem.index,
+             "reason": e.completion["gtn_reason"] if e.completion else e.reason,
+             "kind": e.completion.get("gtn_kind") if e.completion else e.kind,
+             "skills": e.skills[:e.completion["after_skills"]] if e.completion else e.skills}
+            for e in episodes if not _alone(e)]
 
 
 def _perception_report(perception: Perception, episodes: list[Episode]) -> dict[str, Any]:
@@ -423,14 +436,14 @@ def _completion_report(episodes: list[Episode], limit: float) -> dict[str, Any]:
     }
 
 
-def _practise(cell: Cell, learn: Any, plans: Sequence[tuple[Problem, Plan]],
+def _practise(cell: Cell, learn: Learn, trained_gtn: GTN, plans: Sequence[tuple[Problem, Plan]],
               bundles: Mapping[str, SkillBundle], out: Path, count: int, seed: int, fan: Fan,
               limit: float, provenance: Mapping[str, Any]) -> tuple[GTN, dict[str, Any]]:
-    """Practice problems ``0 .. count - 1`` of ``seed`` solved with ``out/gtn.json`` and the
-    search completing it (``limit`` s each), then the GTN learned again (``learn``, the online
-    planner's) with the completed plans (:func:`~skillcell.planning.completion.learn_completed`)
-    into ``out/gtn.json``, the GTN before kept as ``out/gtn-trained.json``; the new GTN and the
-    report's ``practice`` part."""
+    """Practice problems ``0 .. count - 1`` of ``seed`` solved with ``trained_gtn`` (saved as
+    ``out/gtn.json``) and the search completing it (``limit`` s each), then the GTN learned
+    again (``learn``, the online planner's) with the completed plans
+    (:func:`~skillcell.planning.completion.learn_completed`) into ``out/gtn.json``, the GTN
+    before kept as ``out/gtn-trained.json``; the new GTN and the report's ``practice`` part."""
     trained = (out / "gtn.json").replace(out / TRAINED)
     runs = _run_validation(cell, trained, bundles, count, seed, fan, limit, split="practice",
                            name="practice")
@@ -438,28 +451,23 @@ def _practise(cell: Cell, learn: Any, plans: Sequence[tuple[Problem, Plan]],
     gtn = learn_completed(learn, cell, plans, runs, provenance)
     t_l = time.perf_counter() - t0
     gtn.save(out / "gtn.json")
-    old = load_planner(cell, "online", bundles).load(trained)
     return gtn, {"problems": count, "search_limit_s": limit,
-                 "gtn_alone": sum(e.success and e.completion is None for e in runs),
+                 "gtn_alone": sum(_alone(e) for e in runs),
                  "used": sum(e.completion is not None for e in runs),
                  "solved_by_search": sum(e.success and e.completion is not None for e in runs),
                  "plans_added": len(gtn.provenance["online_plans"]), "t_L_s": t_l,
-                 "gtn_before": {"nodes": len(old.nodes), "edges": len(old.edges),
-                                "tpgmms": old.n_tpgmms},
+                 "gtn_before": {"nodes": len(trained_gtn.nodes),
+                                "edges": len(trained_gtn.edges),
+                                "tpgmms": trained_gtn.n_tpgmms},
                  "episodes": _episodes_file(out, "practice", runs)}
 
 
 def _before_report(episodes: list[Episode]) -> dict[str, Any]:
     """The validation of the GTN before practice: its own success, and with the search."""
-    return {"success_rate": float(np.mean([e.success and e.completion is None
-                                           for e in episodes])) if episodes else 0.0,
+    return {"success_rate": _alone_rate(episodes),
             "completed_success_rate": float(np.mean([e.success for e in episodes]))
             if episodes else 0.0,
-            "failures": [{"problem": e.problem.index,
-                          "reason": e.completion["gtn_reason"] if e.completion else e.reason,
-                          "kind": e.completion.get("gtn_kind") if e.completion else e.kind,
-                          "skills": e.skills} for e in episodes
-                         if not (e.success and e.completion is None)]}
+            "failures": _gtn_failures(episodes)}
 
 
 def _solution_times(episodes: list[Episode]) -> list[float]:

@@ -108,20 +108,31 @@ def _same(cell: Cell, a: CellState, b: CellState) -> bool:
     return same_state(cell, a, b) and abs(a.gripper - b.gripper) <= FINGERS
 
 
-def learn_completed(learn: Callable[[Sequence[tuple[Problem, Plan]], Mapping[str, Any]], GTN],
-                    cell: Cell, plans: Sequence[tuple[Problem, Plan]],
+Learn = Callable[[Sequence[tuple[Problem, Plan]], Mapping[str, Any]], GTN]
+"""An online planner's ``learn(plans, provenance)``."""
+
+
+def learn_completed(learn: Learn, cell: Cell, plans: Sequence[tuple[Problem, Plan]],
                     episodes: Sequence[Episode], provenance: Mapping[str, Any] | None = None
                     ) -> GTN:
-    """``learn(plans, provenance)`` (the online planner's) on the training ``plans`` and the
-    completed ``episodes``' plans; the provenance lists each of those (``online_plans``: the
-    problem, the node and skill count where the search took over, the skills) and counts the
-    training plans."""
-    online = [(e, done) for e in episodes if (done := completed_plan(cell, e)) is not None]
-    listed = [{"split": e.problem.split, "index": e.problem.index, "seed": e.problem.seed,
-               "after_skills": e.completion["after_skills"], "node": e.completion["node"],
-               "skills": list(plan.skills)} for e, (_, plan) in online]
-    return learn([*plans, *(done for _, done in online)],
-                 {**(provenance or {}), "training_plans": len(plans), "online_plans": listed})
+    """``learn`` on the training ``plans`` and the completed ``episodes``' plans
+    (:func:`_learn_with`; each listed with the node and skill count where the search took
+    over)."""
+    online = [(*done, {"after_skills": e.completion["after_skills"], "node": e.completion["node"]})
+              for e in episodes if (done := completed_plan(cell, e)) is not None]
+    return _learn_with(learn, plans, online, provenance or {})
+
+
+def _learn_with(learn: Learn, training: Sequence[tuple[Problem, Plan]],
+                online: Sequence[tuple[Problem, Plan, Mapping[str, Any]]],
+                provenance: Mapping[str, Any]) -> GTN:
+    """``learn`` on the ``training`` plans and the ``online`` ones (each with what its entry in
+    the list adds); the provenance counts the training plans and lists the online ones
+    (``online_plans``: problem split, index and seed, the skills)."""
+    listed = [{"split": p.split, "index": p.index, "seed": p.seed, **extra,
+               "skills": list(plan.skills)} for p, plan, extra in online]
+    return learn([*training, *((p, plan) for p, plan, _ in online)],
+                 {**provenance, "training_plans": len(training), "online_plans": listed})
 
 
 class Learning:
@@ -130,9 +141,8 @@ class Learning:
     ``online`` (read at the start if it is there, rewritten with each new plan); the GTN file
     ``path`` is rewritten with each."""
 
-    def __init__(self, learn: Callable[[Sequence[tuple[Problem, Plan]], Mapping[str, Any]], GTN],
-                 cell: Cell, training: Sequence[tuple[Problem, Plan]], path: Path,
-                 online: Path, provenance: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, learn: Learn, cell: Cell, training: Sequence[tuple[Problem, Plan]],
+                 path: Path, online: Path, provenance: Mapping[str, Any] | None = None) -> None:
         self.learn, self.cell, self.training = learn, cell, list(training)
         self.path, self.online, self.provenance = path, online, dict(provenance or {})
         self.done = (load_dataset(online, cell) if online.is_file()
@@ -147,11 +157,9 @@ class Learning:
             return None
         self.done.solved.append(Solved(*done))
         self.done.save(self.online)
-        listed = [{"split": s.problem.split, "index": s.problem.index, "seed": s.problem.seed,
-                   "skills": list(s.plan.skills)} for s in self.done.solved]
-        gtn = self.learn([*self.training, *self.done.plans],
-                         {**self.provenance, "training_plans": len(self.training),
-                          "online_plans": listed, "online_dataset": self.online.name})
+        gtn = _learn_with(self.learn, self.training,
+                          [(p, plan, {}) for p, plan in self.done.plans],
+                          {**self.provenance, "online_dataset": self.online.name})
         gtn.save(self.path)
         return gtn
 
