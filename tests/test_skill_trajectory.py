@@ -13,16 +13,18 @@ from scipy.spatial.transform import Rotation
 from skillcell.demonstrations import read_demonstrations
 from skillcell.errors import SkillcellError
 from skillcell.skills.symmetry import canonical_turns, turn, turn_state, variants
-from skillcell.skills.trajectory import learn_trajectory, observed
+from skillcell.skills.trajectory import START, learn_trajectory, observed
 
-RECORDING = Path(__file__).resolve().parents[1] / "cells" / "demos" / "scrabble-task1.mcap"
+DEMOS = Path(__file__).resolve().parents[1] / "cells" / "demos"
+RECORDING = DEMOS / "scrabble-task1.mcap"
 
 
 @pytest.mark.parametrize("skill", ["Pi_St", "Pi_Si", "Tr_St", "Reset"])
 def test_a_learned_skill_reproduces_held_out_demonstrations(skill):
     demos = read_demonstrations(RECORDING, skill=skill)
     model = learn_trajectory(demos[:10], seed=0)
-    assert model.frames == tuple(demos[0].frames) and model.dt == pytest.approx(0.1)
+    starts = (START,) if skill == "Reset" else ()   # it involves no object
+    assert model.frames == tuple(demos[0].frames) + starts and model.dt == pytest.approx(0.1)
     for demo in demos[10:]:
         x = observed(demo)
         reference = model.retrieve(x[0], demo.frames)
@@ -42,6 +44,25 @@ def test_a_skill_learned_by_hsmm_em_reproduces_held_out_demonstrations(skill):
         assert np.linalg.norm(reference[-1, :3] - x[-1, :3]) < 0.01
         assert abs(reference[:, 7].min() - x[:, 7].min()) < 0.005
         assert abs(len(reference) - len(x)) <= 0.2 * len(x)
+
+
+def test_a_skill_with_no_object_leaves_every_start_as_shown():
+    """Task-3's Reset goes up 10 cm first, from wherever the skill before left the hand (13
+    setups), and home after. In the robot's frame alone the start is the mean of all starts:
+    from a hand turned a half-turn after a letter was stood up on the box, it swept the letter
+    off at the height it started. In its start's frame too, it rises from either hand."""
+    demos = read_demonstrations(DEMOS / "scrabble-task3.mcap", skill="Reset")
+    model = learn_trajectory(demos[::2], ee_symmetry=2, seed=0)
+    assert model.frames == ("robot", START)
+    lift = round(0.8 / model.dt)        # the demonstrations' lift takes 0.8 s
+    for demo in demos[1::6]:
+        x = observed(demo)
+        for k in (0, 1):
+            reference = model.retrieve(turn_state(x[0], k, 2), demo.frames)
+            shown = x[lift, :3] - x[0, :3]
+            assert shown[2] > 0.09
+            assert np.linalg.norm(reference[lift, :3] - x[lift, :3]) < 0.03, (demo.index, k)
+            assert np.linalg.norm(reference[-1, :3] - x[-1, :3]) < 0.01
 
 
 def test_a_component_count_is_chosen_only_for_hsmm_em():

@@ -23,9 +23,8 @@ from skillcell.models.frames import POSE_DIM, Frame, Layout
 from skillcell.models.tpgmm import TPGMM, Init, fit_tpgmm
 from skillcell.skills.prior import covariance_prior
 from skillcell.skills.symmetry import canonical_turns, turn_state, variants
-from skillcell.skills.trajectory import MIN_DEMONSTRATIONS
+from skillcell.skills.trajectory import MIN_DEMONSTRATIONS, ROBOT
 
-ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
 DEMOS_PER_COMPONENT = 8   # demonstrations per precondition component, at least
 CACHED_FRAMES = 4096      # models put in frames kept per condition model (a search asks again)
 INIT: Init = "kmeans++"   # EM's initialisation (tools/compare_models.py measures the choices)

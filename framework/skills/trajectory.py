@@ -2,6 +2,9 @@
 commanded finger gap, ``x = [x, y, z, qx, qy, qz, qw, gap]`` (m; commanded, since fingers closed
 on an object stop short of it), in the task-parameter frames every demonstration
 records (the robot base, each object involved, each free target), learned only from recordings.
+A skill whose only recorded frame is the robot's (it involves no object: sending the arm home)
+is also learned in ``START``, where the end effector is when it starts, so that how it leaves
+(up first, clear of what it let go) holds from every start.
 The end effector's symmetry is taken out before learning and tried in each variant online
 (:mod:`skillcell.skills.symmetry`).
 """
@@ -32,6 +35,8 @@ LONG_WAY_FROM = np.radians(30)   # a turn this large is also tried the long way 
 TILT_KEPT = np.radians(20)   # a turn that tilts the vertical less than this is a turn about it
 FREE_ORIENTATION = 1e2   # variance added to an orientation target let free
 GAP_MOVED = 0.01   # m: a stay whose finger gap differs this much from the start's grasps or lets go
+ROBOT = "robot"      # the frame of the robot base, recorded with every demonstration
+START = "<start>"   # frame: the end effector's position at the skill's start, the world's axes
 
 
 @dataclass(frozen=True)
@@ -46,8 +51,12 @@ class TrajectoryModel:
     dt: float
     ee_symmetry: int = 1
 
-    def frames_at(self, poses: Mapping[str, np.ndarray]) -> list[Frame]:
-        """The task parameters for frame poses ``name -> (7,)`` (world)."""
+    def frames_at(self, poses: Mapping[str, np.ndarray], x_now: np.ndarray | None = None
+                  ) -> list[Frame]:
+        """The task parameters for frame poses ``name -> (7,)`` (world); ``START`` from the
+        end-effector pose ``x_now`` (7+,) if the model has it."""
+        if START in self.frames and x_now is not None:
+            poses = {**poses, START: start_frame(x_now)}
         missing = [n for n in self.frames if n not in poses]
         if missing:
             raise SkillcellError(f"skill {self.skill} needs the poses of frames {', '.join(missing)}")
@@ -74,7 +83,7 @@ class TrajectoryModel:
         neither is the same motion for the object unless the turn is about the vertical (it
         would roll against the surface, or be held the other way up), so then both are only
         taken for such a turn. Made as they are asked for."""
-        gmm = self.model.in_frames(self.frames_at(poses))
+        gmm = self.model.in_frames(self.frames_at(poses, x_now))
         chain, n = self.model.chain, self.ee_symmetry
         starts = variants(x_now, n)
         log_obs = gmm.component_log_pdf(starts)                     # (n, K)
@@ -99,6 +108,12 @@ class TrajectoryModel:
                         loose, extra = _loosened(means, covariances, stays, way)
                         x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
                         yield turn_state(x, -k, n)
+
+def start_frame(x: np.ndarray) -> np.ndarray:
+    """(7,) the ``START`` frame's pose for an end-effector pose ``x`` (7+,): its position, the
+    world's axes (a half-turned hand is the same hand, and up is up from either)."""
+    return np.r_[np.asarray(x, float)[:3], 0.0, 0.0, 0.0, 1.0]
+
 
 def _angle(q0: np.ndarray, q1: np.ndarray) -> float:
     """Rad between two orientations given as (possibly unnormalised) quaternions."""
@@ -155,6 +170,7 @@ def learn_trajectory(demos: Sequence[Demonstration], *,
         raise SkillcellError(f"skill {skill} has {len(demos)} demonstrations; at least "
                              f"{MIN_DEMONSTRATIONS} are needed to learn it")
     names = tuple(demos[0].frames)
+    starts = names == (ROBOT,)
     dt = float(np.median(np.diff(demos[0].t)))
     for d in demos:
         if d.skill != skill:
@@ -165,8 +181,10 @@ def learn_trajectory(demos: Sequence[Demonstration], *,
         if not np.allclose(np.diff(d.t), dt, atol=1e-9):
             raise SkillcellError(f"demonstration {d.index} of {skill} is not sampled every {dt} s")
     turns = canonical_turns(demos, ee_symmetry)
-    data = [project(observed(d, k, ee_symmetry), [Frame.from_pose(d.frames[n], LAYOUT) for n in names])
-            for d, k in zip(demos, turns, strict=True)]
+    poses = [[d.frames[n] for n in names] + ([start_frame(d.ee[0])] if starts else [])
+             for d in demos]
+    data = [project(observed(d, k, ee_symmetry), [Frame.from_pose(p, LAYOUT) for p in ps])
+            for d, k, ps in zip(demos, turns, poses, strict=True)]
     options = dict(reg_covar=covariance_prior(LAYOUT), seed=seed)
     if segmentation not in ("time", "hsmm") or (n_components is None and segmentation == "time"):
         raise SkillcellError(f"segmentation {segmentation!r} with n_components {n_components}: "
@@ -175,4 +193,4 @@ def learn_trajectory(demos: Sequence[Demonstration], *,
         fit, _ = fit_tphsmm_choosing(data, COMPONENT_CHOICES, LAYOUT, **options)
     else:
         fit = fit_tphsmm(data, n_components, LAYOUT, segmentation=segmentation, **options)
-    return TrajectoryModel(skill, fit.model, names, dt, ee_symmetry)
+    return TrajectoryModel(skill, fit.model, names + (START,) * starts, dt, ee_symmetry)
