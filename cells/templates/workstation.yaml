@@ -1,10 +1,11 @@
 # yaml-language-server: $schema=../../schemas/cell.schema.json
-# A new workstation (skillcell cell new): edit it, then check it with `skillcell cell check`.
+# A new workstation (skillcell cell new): edit it, check it (`skillcell cell check`), then
+# demonstrate, learn and bench it as the README's "A new workstation" shows.
 # Units m, rad, s; poses [x, y, z, qx, qy, qz, qw] in the world frame (robot base at the origin).
 format: skillcell-cell
 format_version: 1
 name: NAME
-description: A new workstation - one part on a table.
+description: A new workstation - one part to move on a table.
 
 robot:
   model: franka_panda/panda.urdf
@@ -39,6 +40,10 @@ objects:
 regions:
   bench: {surface: table, x: [0.40, 0.60], y: [-0.15, 0.15]}
 
+problems:   # the benchmark's random problems: the part anywhere on the bench, to another place
+  initial: {part: [{region: bench, stance: upright}]}
+  goal: {part: [{region: bench, stance: upright}]}
+
 skills:
   - name: Pick
     description: pick the part from the top
@@ -51,3 +56,27 @@ skills:
         - {gripper: close, duration: 0.8}
         - {move: {lift: 0.12}, duration: 1.0}
       expect: {part: {held: true}}
+
+  - name: Place
+    description: put the held part down upright at a position on the bench
+    objects: [part]
+    free: [{name: target, kind: position, region: bench}]
+    demo:
+      start: {part: {region: bench, stance: upright}}
+      after: [Pick]
+      steps:
+        - {move: {carry: {object: part, position: target, height: 0.04}}, duration: 2.2}
+        - {move: {carry: {object: part, position: target, height: 0.004}}, duration: 0.8}
+        - {gripper: open, duration: 0.6}
+        - {move: {retreat: 0.10}, duration: 1.0}
+      expect: {part: {held: false, stance: upright, position: target}}
+
+  - name: Reset
+    description: send the arm home
+    objects: []
+    demo:
+      start: {part: {region: bench, stance: upright}}
+      after: [Pick, Place]
+      steps:
+        - {move: {lift: 0.06}, gripper: open, duration: 0.6}
+        - {move: {home: true}, gripper: open, duration: 2.5}
