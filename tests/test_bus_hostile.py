@@ -15,11 +15,14 @@ import zenoh
 from loopback import task1_on_free_port
 
 from skillcell.bus.codec import decode, encode, state_message
+from skillcell.bus.demo_recorder import DemoRecorder
 from skillcell.bus.driver_node import DriverNode
 from skillcell.bus.keys import Keys
 from skillcell.bus.remote_driver import BusDriver
 from skillcell.bus.session import open_session
+from skillcell.bus.teleop_client import TeleopClient
 from skillcell.config import load_cell
+from skillcell.demonstrations import DemonstrationWriter, read_demonstrations
 from skillcell.execution.driver import CellVelocities, Velocities
 from skillcell.execution.motion import MotionPath
 from skillcell.execution.safety import robot_limits
@@ -192,6 +195,36 @@ def test_states_from_another_session_are_refused(bus):
                            atol=0.01)
     finally:
         view.close()
+
+
+def test_a_demonstration_records_the_drivers_states_only(bus, tmp_path):
+    """A peer publishing its own states at about 1 kHz (numbered ahead of the driver's, the
+    letter elsewhere) while a demonstration is recorded: none is in the recording, each is
+    refused and the refusals are reported."""
+    client, path = TeleopClient(bus.cell, bus.peer), tmp_path / "demos.mcap"
+    with DemonstrationWriter(path, cell=bus.cell.name, meta={"tool": "test"}) as writer:
+        recorder = DemoRecorder(bus.cell, bus.kernel, "Pi_St", writer)
+        try:
+            bus.wait(lambda: recorder.states.received > 20)
+            client.mark("start")
+            bus.wait(lambda: bus.event("demo_started"))
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                bus.peer.put(bus.keys.state, spoofed_state(bus, bus.states[-1]["seq"] + 5))
+                time.sleep(1e-3)
+            client.mark("stop")
+            bus.wait(lambda: bus.event("demo_recorded"))
+        finally:
+            recorder.close()
+            client.close()
+    demo, = read_demonstrations(path)
+    assert len(demo.t) >= 8 and np.allclose(np.diff(demo.t), 0.1)   # the driver's clock
+    home = home_placements(bus.cell)["letter"]
+    assert np.abs(demo.poses["letter"] - home).max() < 0.01
+    assert np.abs(demo.frames["letter"] - home).max() < 0.01
+    assert recorder.states.refused > 200 and recorder.states.source == \
+        str(bus.nodes[0][2].info.zid())
+    assert any("not the driver's" in e["reason"] for e in bus.event("demo_error"))
 
 
 def test_an_implausible_state_from_the_driver_is_refused(bus):

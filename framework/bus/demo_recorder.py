@@ -4,7 +4,11 @@
 same :class:`~skillcell.demonstrations.Recorder` as the scripted teleoperator, into a
 demonstration recording (:class:`~skillcell.demonstrations.DemonstrationWriter`).
 
-At ``start`` the task-parameter frames are taken from the newest state, with the free
+States are taken as the kernel takes them (:class:`~skillcell.bus.remote_driver.DriverStates`):
+only from the driver found by liveliness, numbered in order and plausible; a state from any
+other session is refused (reported as ``events/demo_error``), and a demonstration under way when
+the driver is lost or replaced is discarded. At ``start`` the task-parameter frames are taken
+from the newest state, with the free
 parameters the mark gives and the others drawn (announced in ``events/demo_started``); a sample
 is taken every ``1 / rate_hz`` s of the driver's clock (its cycle numbers). ``stop`` writes the
 demonstration (``events/demo_recorded``), ``discard`` drops it and counts it in the recording
@@ -21,8 +25,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from skillcell.bus.codec import BusMessageError, decode, encode, state_from_message
+from skillcell.bus.codec import BusMessageError, decode, encode
 from skillcell.bus.keys import Keys
+from skillcell.bus.remote_driver import DriverStates
 from skillcell.config import Cell
 from skillcell.demonstrations import DemonstrationWriter, Recorder, Take
 from skillcell.errors import SkillcellError
@@ -54,21 +59,29 @@ class DemoRecorder:
         self._state: CellState | None = None
         self._seq = -1         # the newest state's cycle number
         self._pubs: dict[str, zenoh.Publisher] = {}
-        self._subs = [session.declare_subscriber(self.keys.state, self._on_state),
-                      session.declare_subscriber(self.keys.cmd("demo"), self._on_mark)]
+        self._mark = session.declare_subscriber(self.keys.cmd("demo"), self._on_mark)
+        self.states = DriverStates(cell, session, report=self._refused,
+                                   on_change=self._on_driver, on_state=self._on_state)
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), "bus-state", str(sample.key_expr))
-        except BusMessageError:
-            return   # the driver's view refuses and reports states; a recording skips them
-        state = state_from_message(m)
+    def _on_state(self, seq: int, state: CellState) -> None:
         with self._lock:
-            if m["seq"] <= self._seq and self._seq - m["seq"] < self.recorder.every:
-                return   # late or repeated
-            cycles = m["seq"] - self._seq if 0 <= self._seq < m["seq"] else 1
-            self._state, self._seq = state, m["seq"]
+            cycles = seq - self._seq if 0 <= self._seq < seq else 1
+            self._state, self._seq = state, seq
             self.recorder.cycle(lambda: state, cycles)
+
+    def _on_driver(self, change: str, name: str, session: str, reason: str) -> None:
+        """A driver found or lost: the states before it are not this driver's."""
+        if change == "refused":
+            self._event("error", reason=reason, details={"driver": name, "session": session})
+            return
+        with self._lock:
+            self._state, self._seq = None, -1
+            if self.recorder.recording:
+                self._discard({"reason": f"driver {name} {change} during the demonstration"})
+
+    def _refused(self, key: str, kind: str, reason: str, count: int) -> None:
+        self._event("error", key=key, reason=f"state refused: {reason}",
+                    details={"kind": kind, "count": count})
 
     def _on_mark(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -130,7 +143,7 @@ class DemoRecorder:
 
     def close(self) -> None:
         """Stop listening (a demonstration under way is dropped, not written)."""
-        for s in self._subs:
-            s.undeclare()
+        self.states.close()
+        self._mark.undeclare()
         with self._lock:
             self.recorder.discard()

@@ -3,9 +3,10 @@ whose state is the newest ``state/observed`` message and whose commands go out o
 ``cmd/joints``. :meth:`BusDriver.step` waits for the driver's next cycles, so the same motion
 code that runs a simulator in lock-step runs a cell in real time at the driver's rate.
 
-A state is taken only from the zenoh session of the driver found by liveliness (``source``: the
-first driver token seen; a second driver while it lives is refused and reported; the session id
-is in each sample's timestamp), numbered after the state before
+A state is taken (:class:`DriverStates`, which every client acting on states uses) only from the
+zenoh session of the driver found by liveliness (``source``: the first driver token seen; a
+second driver while it lives is refused and reported; the session id is in each sample's
+timestamp), numbered after the state before
 and not further ahead than the time since allows, and plausible: no joint moved faster than
 ``JUMP_SHARE`` times its velocity limit since the state before, unit quaternions, and the
 velocities measured with it (if any) no joint faster than that either and one per object of the
@@ -50,31 +51,33 @@ class DriverLost(RuntimeError):
     under way ends (not a user's error, so not a :class:`SkillcellError`)."""
 
 
-class BusDriver:
-    """The driver of ``cell`` over ``session``."""
+StateFn = Callable[[int, CellState], None]   # (cycle number, state) of each state taken
 
-    def __init__(self, cell: Cell, session: zenoh.Session, timeout_cycles: int = TIMEOUT_CYCLES,
-                 report: ReportFn | None = None, on_change: DriverChange | None = None) -> None:
-        realtime_gil()   # the motion loop waits on states that zenoh's callbacks deliver
+
+class DriverStates:
+    """The states of ``cell``'s driver over ``session``, taken as the module says; each one
+    taken is passed to ``on_state`` (outside any lock held here), each refusal to ``report``
+    (throttled), each driver found, lost or refused to ``on_change``."""
+
+    def __init__(self, cell: Cell, session: zenoh.Session, report: ReportFn | None = None,
+                 on_change: DriverChange | None = None, on_state: StateFn | None = None) -> None:
         self.cell = cell
         self.keys = Keys(cell.name)
         self.control_period = 1.0 / cell.driver.control_rate_hz
-        self.timeout = timeout_cycles * self.control_period
         self._cond = threading.Condition()
         self._state: CellState | None = None
         self._velocities: CellVelocities | None = None   # measured with the newest state
         self._seq = -1
-        self.commands = 0
         self.refused = 0        # state messages refused (malformed, foreign, implausible)
         self.received = 0       # state messages taken
         self.source: str | None = None   # zenoh session id of the driver states are taken from
         self._max_speed = JUMP_SHARE * np.asarray(cell.robot.limits.velocity, float)
         self._report = Throttled(report or (lambda *a: None))
         self._on_change = on_change or (lambda *a: None)
+        self._on_taken = on_state or (lambda *a: None)
         self.lost_states = 0    # gaps in their numbers
         self.lost: str | None = None   # set from outside (liveliness) to fail the next wait
         self.last_received: float | None = None   # time.monotonic() of the newest state
-        self._pub = session.declare_publisher(self.keys.cmd("joints"))
         self._sub = session.declare_subscriber(self.keys.state, self._on_state)
         self._tokens = session.liveliness().declare_subscriber(self.keys.alive_drivers,
                                                                self._on_token, history=True)
@@ -124,6 +127,7 @@ class BusDriver:
             self._state, self._seq, self.last_received = state, m["seq"], time.monotonic()
             self._velocities = rates
             self._cond.notify_all()
+        self._on_taken(m["seq"], state)
 
     def _refuse(self, key: str, kind: str, reason: str) -> None:
         with self._cond:
@@ -170,6 +174,28 @@ class BusDriver:
         """The newest state's cycle number (-1 before the first)."""
         return self._seq
 
+    @property
+    def newest(self) -> CellState | None:
+        """The newest state taken (None before the first, and since the driver changed)."""
+        return self._state
+
+    def close(self) -> None:
+        self._tokens.undeclare()
+        self._sub.undeclare()
+
+
+class BusDriver(DriverStates):
+    """The driver of ``cell`` over ``session``: its states (:class:`DriverStates`), waited for
+    cycle by cycle, and the joint references sent to it."""
+
+    def __init__(self, cell: Cell, session: zenoh.Session, timeout_cycles: int = TIMEOUT_CYCLES,
+                 report: ReportFn | None = None, on_change: DriverChange | None = None) -> None:
+        realtime_gil()   # the motion loop waits on states that zenoh's callbacks deliver
+        self.commands = 0
+        self._pub = session.declare_publisher(Keys(cell.name).cmd("joints"))
+        super().__init__(cell, session, report, on_change)
+        self.timeout = timeout_cycles * self.control_period
+
     def _wait(self, until_seq: int) -> None:
         with self._cond:
             if not self._cond.wait_for(lambda: self._seq >= until_seq or self.lost is not None,
@@ -204,6 +230,5 @@ class BusDriver:
                              "state wanted (skillcell driver CELL --problem K)")
 
     def close(self) -> None:
-        self._tokens.undeclare()
-        self._sub.undeclare()
+        super().close()
         self._pub.undeclare()
