@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal, overload
 
 import pluggy
 
@@ -21,6 +21,9 @@ from skillcell.config import Cell
 from skillcell.errors import SkillcellError
 from skillcell.execution.driver import Driver
 from skillcell.skills.bundle import SkillBundle, load_bundle
+
+if TYPE_CHECKING:   # the planning layer, above this one, states the planner contract
+    from skillcell.planning.planner import OnlinePlanner, Planner, SearchPlanner
 
 DRIVERS = "skillcell.drivers"
 PLANNERS = "skillcell.planners"
@@ -187,8 +190,20 @@ def load_skills(cell: Cell) -> dict[str, SkillBundle]:
     return {s: load_skill(s, cell=cell.name) for s in cell.skills}
 
 
-def load_planner(cell: Cell, role: str, bundles: Mapping[str, SkillBundle], **options: Any) -> Any:
-    """The planner ``cell.planner.<role>`` (``"search"`` or ``"online"``) made for ``cell``."""
+@overload
+def load_planner(cell: Cell, role: Literal["search"], bundles: Mapping[str, SkillBundle],
+                 **options: Any) -> SearchPlanner: ...
+
+
+@overload
+def load_planner(cell: Cell, role: Literal["online"], bundles: Mapping[str, SkillBundle],
+                 **options: Any) -> OnlinePlanner: ...
+
+
+def load_planner(cell: Cell, role: str, bundles: Mapping[str, SkillBundle],
+                 **options: Any) -> Planner:
+    """The planner ``cell.planner.<role>`` (``"search"`` or ``"online"``) made for ``cell``
+    (:mod:`skillcell.planning.planner` says what each role provides)."""
     name = getattr(cell.planner, role)
     try:
         factory = load(PLANNERS, name)

@@ -1,10 +1,12 @@
 """Plugins through entry points alone: a third party's distribution (tests/thirdparty), installed
 with pip into a folder of its own, is found by ``skillcell plugins``; its broken entry point is
 reported with its distribution and error while everything else loads; a hook that raises is
-reported and the other hooks still run."""
+reported and the other hooks still run; and every built-in planner provides the contract of
+its role (``skillcell.planning.planner``)."""
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import shutil
@@ -14,8 +16,16 @@ from pathlib import Path
 
 import pytest
 
+from skillcell.config import load_cell
 from skillcell.hookspecs import hookimpl
-from skillcell.plugins import Hooks, inventory
+from skillcell.planning import comparison
+from skillcell.planning.planner import (
+    MotionPlanner,
+    OnlinePlanner,
+    PolicyPlanner,
+    SearchPlanner,
+)
+from skillcell.plugins import PLANNERS, Hooks, inventory, load, load_planner, load_skills
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "tests" / "thirdparty" / "skillcell-example"
@@ -94,3 +104,44 @@ def test_a_hook_that_raises_does_not_stop_the_others():
     hooks.call("skill_started", cell="c", skill="Tr_St", free={"target": [0.0, 0.0, 0.0]})
     assert calls == [("c", "Pi_St", {}), ("c", "Tr_St", {"target": [0.0, 0.0, 0.0]})]
     assert len(hooks.errors) == 2 and "'broken'" in hooks.errors[0] and "ValueError: boom" in hooks.errors[0]
+
+
+ROLES = {"hybrid-search": SearchPlanner, "gtn": OnlinePlanner, "hb-mp": MotionPlanner,
+         "mlp": PolicyPlanner, "npi": PolicyPlanner}   # the built-in planners, by their contract
+SHAPES = (SearchPlanner, MotionPlanner, OnlinePlanner)   # a policy planner's is an online one's
+
+
+def provides(planner: object, protocol: type) -> bool:
+    """Whether ``planner`` has every member of ``protocol``, each of its methods taking every
+    parameter of the protocol's by name (which ``isinstance`` does not check)."""
+    methods = {n: f for n, f in vars(protocol).items()
+               if inspect.isfunction(f) and not n.startswith("_")}
+    if not all(hasattr(planner, n) for n in [*methods, *protocol.__annotations__]):
+        return False
+    for name, method in methods.items():
+        wanted = list(inspect.signature(method).parameters)[1:]   # but self
+        given = inspect.signature(getattr(planner, name)).parameters
+        if not all(w in given for w in wanted):
+            return False
+    return True
+
+
+@pytest.mark.parametrize("name", ROLES)
+def test_each_built_in_planner_provides_the_contract_of_its_role(name):
+    if name not in comparison.installed() and name in comparison.NEEDS:
+        pytest.skip(f"{name} needs the baselines extra")
+    cell = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+    planner = load(PLANNERS, name)(cell, load_skills(cell))
+    try:
+        assert isinstance(planner, ROLES[name]) and provides(planner, ROLES[name])
+        assert [provides(planner, shape) for shape in SHAPES].count(True) == 1
+    finally:
+        if isinstance(planner, MotionPlanner):
+            planner.close()
+
+
+def test_the_cell_s_planner_of_each_role_provides_its_contract():
+    cell = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
+    bundles = load_skills(cell)
+    assert provides(load_planner(cell, "search", bundles), SearchPlanner)
+    assert provides(load_planner(cell, "online", bundles), OnlinePlanner)

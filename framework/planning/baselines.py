@@ -24,7 +24,7 @@ import importlib.util
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from skillcell.planning import online
 from skillcell.planning.admissible import refusal
 from skillcell.planning.gtn import END, START
 from skillcell.planning.online import Episode, Follow
+from skillcell.planning.planner import Policy, SearchPlanner
 from skillcell.planning.problems import Problem, goal_reached, unmet
 from skillcell.planning.search import NoPlan, Plan
 from skillcell.plugins import Hooks
@@ -99,12 +100,11 @@ class Budget:
         return None
 
 
-def solve_with_search(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle],
+def solve_with_search(cell: Cell, search: SearchPlanner, bundles: Mapping[str, SkillBundle],
                       motion: MotionPath, problem: Problem, budget: Budget, *, seed: int = 0,
                       searches: int = SEARCHES, max_steps: int = online.MAX_STEPS,
                       on_cycle: Callable[[str, int], None] | None = None) -> Episode:
-    """Put the cell in ``problem``'s initial state and solve it with ``search`` (an object with
-    ``solve(state, goal, seed=, expansions=, time_limit=) -> Plan``, raising ``NoPlan``),
+    """Put the cell in ``problem``'s initial state and solve it with ``search``,
     planning again from the observed state as the module says, at most ``searches`` times and
     ``max_steps`` skills, all searches within ``budget``; ``on_cycle(skill, cycle)`` after every
     control cycle (as for :func:`~skillcell.planning.online.pursue`). ``planning_s`` is the
@@ -121,8 +121,8 @@ def solve_with_search(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle
     return episode
 
 
-def search_on(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-              episode: Episode, node: str, budget: Budget, *, seed: int = 0,
+def search_on(cell: Cell, search: SearchPlanner, bundles: Mapping[str, SkillBundle],
+              motion: MotionPath, episode: Episode, node: str, budget: Budget, *, seed: int = 0,
               searches: int = SEARCHES, max_steps: int = online.MAX_STEPS,
               on_cycle: Callable[[str, int], None] | None = None,
               before_step: Callable[[], None] | None = None, hooks: Hooks | None = None) -> None:
@@ -207,14 +207,6 @@ class PolicyDecision:
                 "alternatives": [{"skill": k, "score": self.scores[k]}
                                  for k in others[:ALTERNATIVES]],
                 "free": {k: v.tolist() for k, v in self.free.items()}, "t_ms": 1e3 * self.seconds}
-
-
-class Policy(Protocol):
-    """A learned policy (:class:`skillcell.planning.policy.Policy`): the next skill from the
-    ``history`` of ``(skill run before, observed state)`` pairs (``START`` first, oldest first)."""
-
-    def decide(self, history: Sequence[tuple[str, CellState]],
-               goal: Mapping[str, np.ndarray]) -> PolicyDecision: ...
 
 
 def solve_with_policy(cell: Cell, policy: Policy, bundles: Mapping[str, SkillBundle],

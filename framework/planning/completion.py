@@ -34,6 +34,7 @@ from skillcell.planning.baselines import SEARCHES, Budget, search_on
 from skillcell.planning.dataset import Dataset, Solved, load_dataset, plan_from_dict
 from skillcell.planning.gtn import GTN, START
 from skillcell.planning.online import Episode, same_state
+from skillcell.planning.planner import SearchPlanner
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import Plan, Step
 from skillcell.plugins import Hooks
@@ -44,9 +45,9 @@ LIMIT_S = 60.0   # s of search after the GTN stops, per problem
 FINGERS = 0.01   # m of finger gap within which two states of a plan hold the same
 
 
-def solve_completed(cell: Cell, gtn: GTN, search: Any, bundles: Mapping[str, SkillBundle],
-                    motion: MotionPath, problem: Problem, *, limit: float = LIMIT_S,
-                    seed: int = 0, max_steps: int | None = None,
+def solve_completed(cell: Cell, gtn: GTN, search: SearchPlanner,
+                    bundles: Mapping[str, SkillBundle], motion: MotionPath, problem: Problem, *,
+                    limit: float = LIMIT_S, seed: int = 0, max_steps: int | None = None,
                     on_cycle: Callable[[str, int], None] | None = None) -> Episode:
     """Put the cell in ``problem``'s initial state and solve it with ``gtn``; if it stops short
     of the goal, go on with ``search`` (:func:`complete`)."""
@@ -62,12 +63,12 @@ def solve_completed(cell: Cell, gtn: GTN, search: Any, bundles: Mapping[str, Ski
     return episode
 
 
-def complete(cell: Cell, search: Any, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-             episode: Episode, *, limit: float = LIMIT_S, seed: int = 0,
+def complete(cell: Cell, search: SearchPlanner, bundles: Mapping[str, SkillBundle],
+             motion: MotionPath, episode: Episode, *, limit: float = LIMIT_S, seed: int = 0,
              on_cycle: Callable[[str, int], None] | None = None,
              before_step: Callable[[], None] | None = None, hooks: Hooks | None = None) -> None:
     """Go on with ``episode``, which the GTN ended short of its goal, from the arm's state with
-    ``search`` (``solve(state, goal, seed=, time_limit=) -> Plan``) for at most ``limit`` s of
+    ``search`` (given a time limit) for at most ``limit`` s of
     planning and ``online.MAX_STEPS`` more skills; its outcome becomes the search's, and
     ``episode.completion`` says where and why the search took over (``after_skills``,
     ``node``, ``gtn_reason``). ``on_cycle``, ``before_step`` and ``hooks`` as for
@@ -170,6 +171,6 @@ class Completion:
     (:func:`complete`, at most ``limit`` s of planning); with ``learning``, the plan completed
     is learned and the GTN replaced."""
 
-    search: Any
+    search: SearchPlanner
     limit: float = LIMIT_S
     learning: Learning | None = None

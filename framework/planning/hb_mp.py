@@ -48,6 +48,7 @@ from skillcell.planning import online
 from skillcell.planning.admissible import held_object, refusal
 from skillcell.planning.baselines import HB_MP, departure
 from skillcell.planning.online import Episode, unchanged
+from skillcell.planning.planner import MotionPlanner
 from skillcell.planning.problems import Problem, goal_reached
 from skillcell.skills.parameters import carried_object, draw_free
 from skillcell.state import CellState
@@ -452,7 +453,7 @@ def _angle(a: np.ndarray, b: np.ndarray) -> float:
 SEARCHES = 3   # searches per validation problem at most: the first and two re-plans
 
 
-def solve_with_hb_mp(cell: Cell, planner: HbMp, motion: MotionPath, problem: Problem, *,
+def solve_with_hb_mp(cell: Cell, planner: MotionPlanner, motion: MotionPath, problem: Problem, *,
                      seed: int = 0, searches: int = SEARCHES) -> Episode:
     """Put the cell in ``problem``'s initial state and solve it with ``planner``: search from the
     observed state, send each step's joint references to the arm, and search again from the

@@ -1,14 +1,9 @@
-"""The built-in planners (entry point group ``skillcell.planners``).
-
-A planner plugin is a callable ``factory(cell, bundles, **options)``. A search planner's factory
-gives an object with ``solve(state, goal, seed=, expansions=, time_limit=) -> Plan`` (raising
-``NoPlan``; a budget of expanded states and a time limit in s, given neither the planner's own;
-Hb-lfd online passes only ``expansions``); an online planner's gives an object with
-``learn(plans) -> model``, where the model has ``decide(node, state, goal) -> Decision``,
-``save(path)`` and ``load(path)``; a learned policy's (the MLP and NPI baselines,
-:mod:`skillcell_plugins.planners.policies`) the same, its model's decision
-``decide(history, goal) -> PolicyDecision``. Hb-mp's (``hb-mp``) gives an
-:class:`~skillcell.planning.hb_mp.HbMp`, ``solve(state, goal, seed=, expansions=) -> MotionPlan``.
+"""The built-in planners (entry point group ``skillcell.planners``), each a factory
+``factory(cell, bundles, **options)`` as :mod:`skillcell.planning.planner` states the contract:
+``hybrid-search`` gives a search planner (:class:`~skillcell.planning.search.HybridSearch`),
+``hb-mp`` a motion planner (:class:`~skillcell.planning.hb_mp.HbMp`), ``gtn`` an online planner
+(:class:`GTNPlanner`); the learned policies ``mlp`` and ``npi`` are in
+:mod:`skillcell_plugins.planners.policies`.
 """
 
 from __future__ import annotations
