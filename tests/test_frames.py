@@ -15,6 +15,7 @@ from skillcell.models.frames import (
     canonical_quaternion,
     mean_quaternion,
     normalize_quaternion,
+    pose_error,
     pose_from_frame,
     project,
     quaternion_left_matrix,
@@ -331,3 +332,11 @@ def test_layout_accessors():
 def test_a_pose_frame_needs_a_layout_with_poses():
     with pytest.raises(ValueError, match="without pose blocks"):
         Frame.from_pose(np.r_[0.0, 0, 0, 0, 0, 0, 1], Layout.euclidean(7))
+
+
+def test_pose_error_across_the_yaw_wrap_the_double_cover_and_an_unscaled_quaternion():
+    a = np.r_[0.1, 0.2, 0.3, Rotation.from_euler("z", 179, degrees=True).as_quat()]
+    b = np.r_[0.1, 0.2, 0.33, Rotation.from_euler("z", -179, degrees=True).as_quat()]
+    assert pose_error(a, b) == pytest.approx((3.0, 2.0))          # cm, degrees
+    assert pose_error(np.r_[a[:3], -3 * a[3:]], b) == pytest.approx((3.0, 2.0))
+    assert pose_error(b, np.r_[b[:3], -b[3:]]) == pytest.approx((0.0, 0.0), abs=1e-6)

@@ -14,7 +14,8 @@ from scipy.spatial.transform import Rotation
 
 from skillcell.config import load_cell
 from skillcell.execution.motion import MotionPath
-from skillcell.execution.trial import pose_error, run_learned
+from skillcell.execution.trial import run_learned
+from skillcell.models.frames import pose_error
 from skillcell.placement import rest_pose, stance_of
 from skillcell.planning.dataset import generate
 from skillcell.planning.explain import explain_decision

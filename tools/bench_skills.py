@@ -31,7 +31,7 @@ from skillcell.demonstrations import read_demonstrations, read_meta  # noqa: E40
 from skillcell.execution.kinematics import Unreachable  # noqa: E402
 from skillcell.execution.motion import MotionPath  # noqa: E402
 from skillcell.execution.runner import run_skill  # noqa: E402
-from skillcell.execution.trial import pose_error  # noqa: E402
+from skillcell.models.frames import pose_error  # noqa: E402
 from skillcell.skills.bundle import learn_skill  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

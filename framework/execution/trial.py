@@ -10,7 +10,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from skillcell.config import Cell
 from skillcell.execution.collision import keep_clear
@@ -19,6 +18,7 @@ from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.latency import Latency
 from skillcell.execution.motion import Execution, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, run_skill
+from skillcell.models.frames import pose_error
 from skillcell.placement import sample_placements, stance_of
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import draw_free, free_value, task_frames
@@ -50,12 +50,6 @@ class SkillOutcome:
     def effect_errors(self, objects: tuple[str, ...]) -> dict[str, tuple[float, float]]:
         """Object -> (cm, degrees) between its predicted and observed pose."""
         return {o: pose_error(self.predicted.objects[o], self.observed.objects[o]) for o in objects}
-
-
-def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """(cm, degrees) between two poses (7,); ``a``'s quaternion need not be unit."""
-    turn = Rotation.from_quat(a[3:] / np.linalg.norm(a[3:])).inv() * Rotation.from_quat(b[3:])
-    return 100 * float(np.linalg.norm(a[:3] - b[:3])), float(np.degrees(turn.magnitude()))
 
 
 def settle(motion: MotionPath) -> CellState:

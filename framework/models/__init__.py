@@ -1,6 +1,6 @@
 """The probabilistic models of skillcell (paper Sec. III and V-B-2), from the math up.
 
-- ``frames``: poses, quaternions, task parameters ``(A, b)`` and state layouts.
+- ``frames``: poses, quaternions, task parameters ``(A, b)``, state layouts, pose errors.
 - ``gaussians``: log-domain Gaussians, sign-folded quaternion deviations, products.
 - ``gmm``: a Gaussian mixture in the world frame; ``gmr``: regression by conditioning it.
 - ``kmeans``: k-means with greedy k-means++ seeding, EM's initialisation.

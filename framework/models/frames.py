@@ -231,6 +231,12 @@ def canonical_quaternion(q: np.ndarray) -> np.ndarray:
     return np.where((key < 0)[..., None], -q, q)
 
 
+def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """(cm, degrees) between two poses (7,); ``a``'s quaternion need not be unit."""
+    turn = Rotation.from_quat(a[3:] / np.linalg.norm(a[3:])).inv() * Rotation.from_quat(b[3:])
+    return 100 * float(np.linalg.norm(a[:3] - b[:3])), float(np.degrees(turn.magnitude()))
+
+
 _LEFT_INDEX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
 _LEFT_SIGN = np.array([[1.0, -1, 1, 1], [1, 1, -1, 1], [-1, 1, 1, 1], [-1, -1, -1, 1]])
 

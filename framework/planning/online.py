@@ -31,8 +31,8 @@ from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.latency import Latency
 from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
-from skillcell.execution.trial import pose_error, run_learned, settle
-from skillcell.models.frames import normalize_quaternion
+from skillcell.execution.trial import run_learned, settle
+from skillcell.models.frames import normalize_quaternion, pose_error
 from skillcell.placement import stance_of
 from skillcell.planning.admissible import (
     blocked,
