@@ -170,3 +170,19 @@ def test_in_a_circle_the_blocker_is_moved_aside_and_the_blocked_waits_unless_hel
     assert first in worth_moving(TASK3, _state(poses, first), stage, moves)
     assert needless(moves[f"Pi_Fl_{first[-1]}"], {other}, stage, state) == \
         f"{first} is not to be moved now (next: {other})"
+
+
+def test_a_letter_to_be_stacked_on_does_not_reserve_its_own_goal():
+    """Task-3 goal C lying on L: L's goal, under C's, is L's to take (seed 4 problem 12 put L
+    down beside it, 7 cm off, round and round); a J to go there still reserves it."""
+    poses = home_placements(TASK3)
+    under = _lying("letter_L", 0.40, 0.20)
+    top = rest_pose(TASK3.objects["letter_C"], np.r_[0.40, 0.20, under[2] + 0.0125], "lying", 0.0)
+    goal = {**poses, "letter_L": under, "letter_C": top}
+    holding = _state(poses, "letter_L")
+    there = {"target": np.r_[0.40, 0.20, 0.05]}
+    skill = TASK3.skill("Tr_Fl_L")
+    assert target_refusal(TASK3, skill, there, holding, goal) is None
+    beside = {**goal, "letter_J": _lying("letter_J", 0.41, 0.21)}
+    assert target_refusal(TASK3, skill, there, holding, beside) == \
+        "Tr_Fl_L would put letter_L down where letter_J is to go (at [0.4, 0.2, 0.05])"

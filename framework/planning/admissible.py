@@ -63,8 +63,18 @@ def crowded_target(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
 def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
              goal: Mapping[str, np.ndarray]) -> list[str]:
     """The objects off their ``goal`` (object -> pose (7,)) whose goal object ``name`` put down
-    at surface point ``point`` (3,) would stand in."""
+    at surface point ``point`` (3,) would stand in; not those the goal stacks on ``name``
+    (directly or on what rests on it), whose place is on top of it."""
+    on = resting_on(cell, {o: np.asarray(p, float) for o, p in goal.items()})
+
+    def stacked_on_name(o: str) -> bool:
+        below = [o]
+        while below[-1] in on and on[below[-1]] not in below:
+            below.append(on[below[-1]])
+        return name in below[1:]
+
     return [o for o, pose in goal.items() if o != name and unmet(cell, state.objects, {o: pose})
+            and not stacked_on_name(o)
             and crowding(cell, name, point, {name: state.objects[name], o: pose})]
 
 
