@@ -226,7 +226,8 @@ def _skill_show(args: argparse.Namespace) -> int:
     print(f"  learned from {p['demonstrations']} demonstrations of {recordings}, seed {p['seed']}, "
           f"skillcell {p['skillcell_version']}, in "
           + ", ".join(f"{k} {1e3 * v:.1f} ms" for k, v in p["learning_s"].items()))
-    print(f"  trajectory: TP-HSMM, {chain.n_components} components, dt {b.trajectory.dt:g} s")
+    print(f"  trajectory: TP-HSMM, {chain.n_components} components, dt {b.trajectory.dt:g} s, "
+          f"in frames {', '.join(b.trajectory.frames)}")
     for k in range(chain.n_components):
         mean, std = chain.duration_mean[k] * b.trajectory.dt, chain.duration_std[k] * b.trajectory.dt
         nxt = np.exp(chain.log_transition[k])
