@@ -38,7 +38,8 @@ from skillcell.skills.bundle import MANIFEST, load_bundle
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "cells").glob("*.yaml"))
-BUNDLE = ROOT / "plugins" / "skills" / "scrabble_task1" / "Tr_St"   # one with a free parameter
+# one with a free parameter
+BUNDLE = ROOT / "plugins" / "skillcell_plugins" / "skills" / "scrabble_task1" / "Tr_St"
 ARCHIVES = sorted(BUNDLE.glob("*.zip"))
 SCALE = int(os.environ.get("SKILLCELL_FUZZ_SCALE", "1"))
 TIMEOUT_S = 30            # one example taking longer is a hang

@@ -1,9 +1,9 @@
 """Rebuild the built-in skill plugins from the shipped recordings: for every cell, the bundle of
-each skill in ``plugins/skills/<cell>/<skill>/`` (learned from ``cells/demos/<cell>.mcap`` with
-the cell's end-effector symmetry, seed 0), and the ``skillcell.skills`` entry points in
-``pyproject.toml`` that register them; and the copy of Task-1's Pi_St that the third-party
-example distribution ships (``tests/thirdparty/skillcell-example``). Deterministic: a rebuild
-gives the same models.
+each skill in ``plugins/skillcell_plugins/skills/<cell>/<skill>/`` (learned from
+``cells/demos/<cell>.mcap`` with the cell's end-effector symmetry, seed 0), and the
+``skillcell.skills`` entry points in ``pyproject.toml`` that register them; and the copy of
+Task-1's Pi_St that the third-party example distribution ships
+(``tests/thirdparty/skillcell-example``). Deterministic: a rebuild gives the same models.
 
     python tools/build_skill_plugins.py [cells/scrabble-task1.yaml ...]
 """
@@ -21,7 +21,7 @@ from skillcell.config import load_cell
 from skillcell.skills.library import learn_recordings
 
 ROOT = Path(__file__).resolve().parents[1]
-PLUGINS = ROOT / "plugins" / "skills"
+PLUGINS = ROOT / "plugins" / "skillcell_plugins" / "skills"
 PYPROJECT = ROOT / "pyproject.toml"
 EXAMPLE = ROOT / "tests" / "thirdparty" / "skillcell-example" / "skillcell_example" / "Pi_St"
 EXAMPLE_FROM = PLUGINS / "scrabble_task1" / "Pi_St"
