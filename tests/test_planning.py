@@ -17,7 +17,7 @@ from skillcell.errors import SkillcellError
 from skillcell.models.frames import Frame, Layout, canonical_quaternion
 from skillcell.placement import crowding, stance_of
 from skillcell.planning.dataset import generate, load_dataset
-from skillcell.planning.explain import explain_episodes
+from skillcell.planning.explain import explain_decision, explain_episodes
 from skillcell.planning.gtn import (
     EE,
     END,
@@ -618,3 +618,17 @@ def test_what_a_stage_skills_need_is_moved_though_the_stage_does_not_place_it():
                    if np.linalg.norm(p.goal["cap"][:2] - p.goal["peg"][:2]) < 0.01)
     plan = search.solve(initial_state(cell, problem.initial, search.kinematics), problem.goal)
     assert plan.skills.index("In_Pg") < plan.skills.index("At_St"), plan.skills
+
+
+@pytest.mark.parametrize("score, says", [
+    (2e-7, "scores 2e-07, below 0.0001"),
+    (0.937, "scores 0.937, but every option above 0.0001 was tried here"),
+    (None, "no edge scores")])
+def test_an_unrecoverable_decision_says_why_its_best_edge_was_not_taken(score, says):
+    """Seed 4's Task-3 problem 3 said 'the best edge Reset -> Pi_Fl_J scores 0.937, below
+    0.0001': the edge scored above the threshold, but every option there had been tried."""
+    best = None if score is None else {"from": "Reset", "skill": "Pi_Fl_J", "score": score}
+    record = {"node": "Ro_Fl_L", "chosen": None, "excluded": [], "threshold": 1e-4,
+              "recovery": {"reason": "every option out of Ro_Fl_L that scores 0.0001 was tried",
+                           "edges_scored": 56, "recovered": False, "best": best}}
+    assert explain_decision(record)[-1].endswith(says)

@@ -25,8 +25,15 @@ def explain_decision(d: dict[str, Any]) -> list[str]:
                      "edges (eq. 10)")
         if not r["recovered"]:
             best = r["best"]
-            which = f"{best['from']} -> {best['skill']} scores {best['score']:.3g}" if best else "is none"
-            lines.append(f"  unrecoverable: the best edge {which}, below {d['threshold']:g}")
+            if not best:
+                lines.append("  unrecoverable: no edge scores")
+            elif best["score"] < d["threshold"]:
+                lines.append(f"  unrecoverable: the best edge {best['from']} -> {best['skill']} "
+                             f"scores {best['score']:.3g}, below {d['threshold']:g}")
+            else:   # above the threshold, but tried here already or refused
+                lines.append(f"  unrecoverable: the best edge {best['from']} -> {best['skill']} "
+                             f"scores {best['score']:.3g}, but every option above "
+                             f"{d['threshold']:g} was tried here")
             return lines
         lines.append(f"  recovered: resuming as after {c['from']}")
     free = ", ".join(f"{k} = [{', '.join(f'{x:.3f}' for x in v)}]" for k, v in c["free"].items()) or "none"
