@@ -186,3 +186,23 @@ def test_a_letter_to_be_stacked_on_does_not_reserve_its_own_goal():
     beside = {**goal, "letter_J": _lying("letter_J", 0.41, 0.21)}
     assert target_refusal(TASK3, skill, there, holding, beside) == \
         "Tr_Fl_L would put letter_L down where letter_J is to go (at [0.4, 0.2, 0.05])"
+
+
+def test_a_put_down_on_an_object_still_to_move_is_refused_on_one_in_place_taken():
+    """Seed 4 problem 3: L's goal was under C, C had to go; the put-down, moved clear of C's
+    reservation, landed on C, and C could not move with L on it, to the end."""
+    poses = {**home_placements(TASK3), "letter_C": _lying("letter_C", 0.48, 0.15)}
+    holding = _state(poses, "letter_L")
+    skill = TASK3.skill("Tr_Fl_L")
+    on_c = onto_surface(TASK3, skill, {"target": np.r_[0.48, 0.15, 0.2]}, holding)
+    assert on_c["target"][2] == pytest.approx(poses["letter_C"][2] + 0.0125, abs=1e-3)
+    elsewhere = {**poses, "letter_C": _lying("letter_C", 0.40, 0.22)}
+    assert target_refusal(TASK3, skill, on_c, holding, elsewhere) == (
+        "Tr_Fl_L would put letter_L down on letter_C, still to move (at "
+        f"{np.round(on_c['target'], 3).tolist()})")
+    assert target_refusal(TASK3, skill, on_c, holding, poses) is None   # C stays: L may go on it
+    box = poses["box"]
+    on_box = onto_surface(TASK3, skill, {"target": np.r_[box[:2], 0.3]}, holding)
+    assert target_refusal(TASK3, skill, on_box, holding, poses) is None   # the box stays
+    moved = clear_target(TASK3, skill, on_c, holding, elsewhere, np.random.default_rng(0))
+    assert moved is not None and target_refusal(TASK3, skill, moved, holding, elsewhere) is None

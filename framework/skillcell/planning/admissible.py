@@ -8,8 +8,9 @@ involve, so neither could foresee the harm).
   point (:func:`~skillcell.placement.crowding`);
 - a scripted skill that starts with the hand empty while it holds an object, or one that starts
   carrying an object the hand does not hold (:func:`~skillcell.config.held_at_start`);
-- putting an object down outside the free parameter's regions (:func:`outside_range`), or where
-  another object is still to go (:func:`reserved`); online, such a target is moved to the nearest
+- putting an object down outside the free parameter's regions (:func:`outside_range`), where
+  another object is still to go (:func:`reserved`), or on one still to move
+  (:func:`onto_unplaced`); online, such a target is moved to the nearest
   clear admissible point instead (:func:`clear_target`);
 - moving an object that is not worth moving towards the goal's current stage (:func:`movable`,
   :func:`needless`).
@@ -23,6 +24,7 @@ import numpy as np
 
 from skillcell.config import Cell, Skill, held_at_start
 from skillcell.placement import (
+    bodies_under,
     crowding,
     in_region,
     in_the_way,
@@ -65,17 +67,30 @@ def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
     """The objects off their ``goal`` (object -> pose (7,)) whose goal object ``name`` put down
     at surface point ``point`` (3,) would stand in; not those the goal stacks on ``name``
     (directly or on what rests on it), whose place is on top of it."""
-    on = resting_on(cell, {o: np.asarray(p, float) for o, p in goal.items()})
-
-    def stacked_on_name(o: str) -> bool:
-        below = [o]
-        while below[-1] in on and on[below[-1]] not in below:
-            below.append(on[below[-1]])
-        return name in below[1:]
-
     return [o for o, pose in goal.items() if o != name and unmet(cell, state.objects, {o: pose})
-            and not stacked_on_name(o)
+            and name not in _stacked_under(cell, o, goal)
             and crowding(cell, name, point, {name: state.objects[name], o: pose})]
+
+
+def onto_unplaced(cell: Cell, name: str, point: np.ndarray, state: CellState,
+                  goal: Mapping[str, np.ndarray]) -> list[str]:
+    """The objects that object ``name`` put down at surface point ``point`` (3,) would rest on
+    (directly or further down) and that ``goal`` (object -> pose (7,)) neither holds where they
+    are nor stacks ``name`` on: each still has to move, and could not with ``name`` on it
+    (:func:`moves_a_load`)."""
+    under = bodies_under(cell, np.asarray(point, float), state.objects, exclude=name)
+    stack = _stacked_under(cell, name, goal)
+    return sorted(o for o in under - set(cell.fixtures) - stack
+                  if o not in goal or unmet(cell, state.objects, {o: goal[o]}))
+
+
+def _stacked_under(cell: Cell, name: str, goal: Mapping[str, np.ndarray]) -> set[str]:
+    """The objects ``goal`` has object ``name`` rest on, directly or further down."""
+    on = resting_on(cell, {o: np.asarray(p, float) for o, p in goal.items()})
+    below = [name]
+    while below[-1] in on and on[below[-1]] not in below:
+        below.append(on[below[-1]])
+    return set(below[1:])
 
 
 def onto_surface(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
@@ -112,8 +127,9 @@ def outside_range(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
 def target_refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState,
                    goal: Mapping[str, np.ndarray]) -> str | None:
     """Why ``skill``'s free position may not be used: it lies outside the admissible set
-    (:func:`outside_range`), crowds another object (:func:`crowded_target`) or stands where an
-    object is still to go (:func:`reserved`)."""
+    (:func:`outside_range`), crowds another object (:func:`crowded_target`), stands where an
+    object is still to go (:func:`reserved`) or rests on one still to move
+    (:func:`onto_unplaced`)."""
     why = outside_range(cell, skill, free, state) or crowded_target(cell, skill, free, state)
     if why is not None or not skill.free:
         return why
@@ -125,6 +141,9 @@ def target_refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], sta
                 return (f"{skill.name} would put {carried} down where {', '.join(taken)} "
                         f"{'is' if len(taken) == 1 else 'are'} to go (at "
                         f"{np.round(point, 3).tolist()})")
+            if loads := onto_unplaced(cell, carried, point, state, goal):
+                return (f"{skill.name} would put {carried} down on {', '.join(loads)}, still to "
+                        f"move (at {np.round(point, 3).tolist()})")
     return None
 
 
