@@ -111,9 +111,9 @@ def test_a_nan_joint_reference_is_refused_and_the_driver_stays_up(bus):
     bus.peer.put(bus.keys.cmd("joints"), NAN_REFERENCE)
     bus.wait(lambda: bus.event("driver_error"))
     seen = len(bus.states)
-    time.sleep(0.3)
+    # the driver goes on publishing: 100 states take 0.1 s idle, longer on a loaded machine
+    bus.wait(lambda: len(bus.states) - seen > 100)
     assert all(loop.is_alive() for _, loop, _ in bus.nodes)
-    assert len(bus.states) - seen > 100, "the driver stopped publishing"
     assert "non-finite" in bus.event("driver_error")[0]["reason"]
     assert np.all(np.isfinite(bus.joints()))
 
