@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from ruckig import InputParameter, OutputParameter, Result, Ruckig
 
@@ -121,6 +121,7 @@ def test_a_non_finite_reference_brakes_the_arm_to_a_stop_where_it_is(cell, limit
 
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 2**32 - 1))
+@example(162141557)   # Ruckig found no profile at cycle 10; the wrist stopped dead from 0.12 rad/s
 def test_any_stream_of_references_keeps_every_limit(cell, limits, seed):
     """Random mixes of references anywhere (past the limits too), jitter of 1 cm a cycle, a held
     reference, the start position, fresh or stale."""

@@ -15,7 +15,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
+from ruckig import (
+    ControlInterface,
+    InputParameter,
+    OutputParameter,
+    Result,
+    Ruckig,
+    RuckigError,
+    Synchronization,
+)
 
 from skillcell.config import Robot
 from skillcell.execution.kinematics import ArmKinematics
@@ -80,6 +88,11 @@ class SafetyLayer:
         self._inp.max_acceleration = limits.acceleration.tolist()
         self._inp.max_jerk = limits.jerk.tolist()
         self._inp.synchronization = Synchronization.No   # every axis brakes as fast as it can
+        self._brake = InputParameter(self.n)   # to rest, where no profile reaches the target
+        self._brake.control_interface = ControlInterface.Velocity
+        self._brake.max_acceleration = limits.acceleration.tolist()
+        self._brake.max_jerk = limits.jerk.tolist()
+        self._brake.synchronization = Synchronization.No
         slack = 1 + TOLERANCE
         self._bounds = (limits.velocity * slack, limits.acceleration * slack, limits.jerk * slack)
         self._stopping = limits.braking_distance(self._bounds[0], self._bounds[1])   # the longest
@@ -158,6 +171,26 @@ class SafetyLayer:
         self._motion = (np.where(axes, motion[0], self._motion[0]),
                         np.where(axes, motion[1], self._motion[1]))
 
+    def _braked(self) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """One jerk-limited step of braking to rest from the motion under way: the position (n,)
+        and the motion (velocity, acceleration) it leaves; where even that has no profile, the
+        position where it is, at rest."""
+        lim, inp = self.limits, self._brake
+        inp.current_position = self.position.tolist()
+        inp.current_velocity = np.clip(self._motion[0], -lim.velocity, lim.velocity).tolist()
+        inp.current_acceleration = np.clip(self._motion[1], -lim.acceleration,
+                                           lim.acceleration).tolist()
+        inp.target_velocity = inp.target_acceleration = [0.0] * self.n
+        out = OutputParameter(self.n)
+        try:
+            result = Ruckig(self.n, self.dt).update(inp, out)
+        except RuckigError:
+            result = Result.Error
+        if result not in (Result.Working, Result.Finished):
+            return self.position, (np.zeros(self.n), np.zeros(self.n))
+        new = np.clip(np.asarray(out.new_position), lim.lower, lim.upper)
+        return new, (np.asarray(out.new_velocity), np.asarray(out.new_acceleration))
+
     def _limited(self, target: np.ndarray, velocity: np.ndarray, axes: np.ndarray,
                  others: np.ndarray | None = None) -> np.ndarray:
         """The command (n,): ``axes`` one jerk-limited step towards ``target`` (n,) reached at
@@ -181,8 +214,8 @@ class SafetyLayer:
         if result in (Result.Working, Result.Finished):
             new = np.clip(np.asarray(self._out.new_position), lim.lower, lim.upper)
             motion = (np.asarray(self._out.new_velocity), np.asarray(self._out.new_acceleration))
-        else:                 # no profile at all: stand still where it is
-            new, motion = self.position, (np.zeros(self.n), np.zeros(self.n))
+        else:                 # no profile to the target: brake to rest within the limits
+            new, motion = self._braked()
         command = np.where(axes, new, self.position if others is None else others)
         self._commanded(command, axes, motion)
         if others is not None:
