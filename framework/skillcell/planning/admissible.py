@@ -67,9 +67,12 @@ def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
     """The objects off their ``goal`` (object -> pose (7,)) whose goal object ``name`` put down
     at surface point ``point`` (3,) would stand in; not those the goal stacks on ``name``
     (directly or on what rests on it), whose place is on top of it."""
-    return [o for o, pose in goal.items() if o != name and unmet(cell, state.objects, {o: pose})
-            and name not in _stacked_under(cell, o, goal)
-            and crowding(cell, name, point, {name: state.objects[name], o: pose})]
+    taken = [o for o, pose in goal.items() if o != name and unmet(cell, state.objects, {o: pose})
+             and crowding(cell, name, point, {name: state.objects[name], o: pose})]
+    if not taken:
+        return taken
+    on = _goal_supports(cell, goal)
+    return [o for o in taken if name not in _below(on, o)]
 
 
 def onto_unplaced(cell: Cell, name: str, point: np.ndarray, state: CellState,
@@ -79,14 +82,18 @@ def onto_unplaced(cell: Cell, name: str, point: np.ndarray, state: CellState,
     are nor stacks ``name`` on: each still has to move, and could not with ``name`` on it
     (:func:`moves_a_load`)."""
     under = bodies_under(cell, np.asarray(point, float), state.objects, exclude=name)
-    stack = _stacked_under(cell, name, goal)
+    stack = _below(_goal_supports(cell, goal), name)
     return sorted(o for o in under - set(cell.fixtures) - stack
                   if o not in goal or unmet(cell, state.objects, {o: goal[o]}))
 
 
-def _stacked_under(cell: Cell, name: str, goal: Mapping[str, np.ndarray]) -> set[str]:
-    """The objects ``goal`` has object ``name`` rest on, directly or further down."""
-    on = resting_on(cell, {o: np.asarray(p, float) for o, p in goal.items()})
+def _goal_supports(cell: Cell, goal: Mapping[str, np.ndarray]) -> dict[str, str]:
+    """object -> the object ``goal`` has it rest on (:func:`~skillcell.placement.resting_on`)."""
+    return resting_on(cell, {o: np.asarray(p, float) for o, p in goal.items()})
+
+
+def _below(on: Mapping[str, str], name: str) -> set[str]:
+    """The objects ``name`` rests on as ``on`` has it, directly or further down."""
     below = [name]
     while below[-1] in on and on[below[-1]] not in below:
         below.append(on[below[-1]])
