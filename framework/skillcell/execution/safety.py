@@ -88,7 +88,8 @@ class SafetyLayer:
         self._inp.max_acceleration = limits.acceleration.tolist()
         self._inp.max_jerk = limits.jerk.tolist()
         self._inp.synchronization = Synchronization.No   # every axis brakes as fast as it can
-        self._brake = InputParameter(self.n)   # to rest, where no profile reaches the target
+        self._brake_otg = Ruckig(self.n, dt)   # to rest, where no profile reaches the target
+        self._brake, self._brake_out = InputParameter(self.n), OutputParameter(self.n)
         self._brake.control_interface = ControlInterface.Velocity
         self._brake.max_acceleration = limits.acceleration.tolist()
         self._brake.max_jerk = limits.jerk.tolist()
@@ -175,15 +176,14 @@ class SafetyLayer:
         """One jerk-limited step of braking to rest from the motion under way: the position (n,)
         and the motion (velocity, acceleration) it leaves; where even that has no profile, the
         position where it is, at rest."""
-        lim, inp = self.limits, self._brake
+        lim, inp, out = self.limits, self._brake, self._brake_out
         inp.current_position = self.position.tolist()
         inp.current_velocity = np.clip(self._motion[0], -lim.velocity, lim.velocity).tolist()
         inp.current_acceleration = np.clip(self._motion[1], -lim.acceleration,
                                            lim.acceleration).tolist()
         inp.target_velocity = inp.target_acceleration = [0.0] * self.n
-        out = OutputParameter(self.n)
         try:
-            result = Ruckig(self.n, self.dt).update(inp, out)
+            result = self._brake_otg.update(inp, out)
         except RuckigError:
             result = Result.Error
         if result not in (Result.Working, Result.Finished):
