@@ -32,13 +32,13 @@ from skillcell.models.synthetic import separated_mixture
 from skillcell.models.tpgmm import fit_tpgmm
 from skillcell.skills.conditions import (
     DEMOS_PER_COMPONENT,
-    ROBOT,
     condition_data,
     fit_condition,
     state_layout,
 )
 from skillcell.skills.trajectory import (
     COMPONENT_CHOICES,
+    ROBOT,
     TrajectoryModel,
     learn_trajectory,
     observed,

@@ -37,8 +37,8 @@ from skillcell.placement import in_the_way, resting_on, stance_of, surface_below
 from skillcell.planning import admissible
 from skillcell.planning.problems import POSITION_TOL, goal_reached, unmet
 from skillcell.skills.bundle import SkillBundle
-from skillcell.skills.conditions import ROBOT
 from skillcell.skills.parameters import carried_object, draw_free, task_frames
+from skillcell.skills.trajectory import ROBOT
 from skillcell.state import CellState
 
 MERGE = (0.01, math.radians(10), 0.01)   # m, rad, m: states closer than this are one search node

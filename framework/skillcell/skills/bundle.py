@@ -40,8 +40,8 @@ from skillcell.models.storage import load_model, save_model
 from skillcell.models.tpgmm import TPGMM
 from skillcell.parsing import SMALL_BYTES, parse_json, read_bytes
 from skillcell.schema import validate
-from skillcell.skills.conditions import ROBOT, ConditionModel, learn_effect, learn_precondition, state_vector
-from skillcell.skills.trajectory import DEFAULT_COMPONENTS, TrajectoryModel, learn_trajectory
+from skillcell.skills.conditions import ConditionModel, learn_effect, learn_precondition, state_vector
+from skillcell.skills.trajectory import DEFAULT_COMPONENTS, ROBOT, TrajectoryModel, learn_trajectory
 from skillcell.state import CellState
 
 FORMAT = "skillcell-skill-bundle"

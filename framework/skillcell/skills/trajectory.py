@@ -109,6 +109,7 @@ class TrajectoryModel:
                         x = lqt_recursive(starts[k], means, loose, LAYOUT, dt=self.dt, extra_turns=extra).x
                         yield turn_state(x, -k, n)
 
+
 def start_frame(x: np.ndarray) -> np.ndarray:
     """(7,) the ``START`` frame's pose for an end-effector pose ``x`` (7+,): its position, the
     world's axes (a half-turned hand is the same hand, and up is up from either)."""
