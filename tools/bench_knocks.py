@@ -27,22 +27,13 @@ from skillcell.models.frames import pose_error
 from skillcell.placement import sample_placements
 from skillcell.plugins import load_driver, load_skill
 from skillcell.skills.bundle import SkillBundle
-from skillcell.skills.parameters import draw_free, free_value
+from skillcell.skills.parameters import draw_free, free_value, parse_free_values
 
 
 def parse_step(text: str) -> tuple[str, dict[str, list[float]]]:
     """``NAME[:P=V[,V...][:P=V...]]`` -> (name, {param: values})."""
     name, *params = text.split(":")
-    values = {}
-    for p in params:
-        key, sep, numbers = p.partition("=")
-        try:
-            values[key] = [float(v) for v in numbers.split(",")]
-        except ValueError:
-            raise SkillcellError(f"skill step {text!r}: expected PARAM=NUMBER[,NUMBER...]") from None
-        if not sep or not key:
-            raise SkillcellError(f"skill step {text!r}: expected PARAM=NUMBER[,NUMBER...]")
-    return name, values
+    return name, parse_free_values(params, f"skill step {text!r}")
 
 
 def parse_start(cell: Cell, texts: list[str]) -> dict[str, Placement]:
@@ -57,7 +48,12 @@ def parse_start(cell: Cell, texts: list[str]) -> dict[str, Placement]:
                                  f"{cell.path}")
         if stance not in cell.objects[obj].stances:
             raise SkillcellError(f"--start {text!r}: {obj} has no stance {stance!r}")
-        bounds = tuple(float(v) for v in yaw.split(",")) if yaw else (-np.pi, np.pi)
+        try:
+            bounds = tuple(float(v) for v in yaw.split(",")) if yaw else (-np.pi, np.pi)
+        except ValueError:
+            bounds = ()
+        if len(bounds) != 2 or not np.all(np.isfinite(bounds)) or bounds[0] > bounds[1]:
+            raise SkillcellError(f"--start {text!r}: expected yaw bounds YAW_MIN,YAW_MAX (rad)")
         out[obj] = Placement((region,), stance, bounds)
     return out
 
@@ -73,11 +69,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cm", type=float, default=1.0)
     parser.add_argument("--deg", type=float, default=5.0)
     args = parser.parse_args(argv)
-    cell = load_cell(args.cell)
-    steps = [parse_step(s) for s in args.skills]
-    for name, _ in steps:
-        cell.skill(name)
-    start = parse_start(cell, args.start)
+    try:
+        cell = load_cell(args.cell)
+        steps = [parse_step(s) for s in args.skills]
+        for name, _ in steps:
+            cell.skill(name)
+        start = parse_start(cell, args.start)
+    except SkillcellError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     bundles: dict[str, SkillBundle] = {}
 
     def load(name: str) -> SkillBundle:

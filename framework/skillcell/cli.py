@@ -246,30 +246,16 @@ def _skill_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_params(texts: list[str]) -> dict[str, list[float]]:
-    out = {}
-    for text in texts:
-        name, sep, values = text.partition("=")
-        try:
-            numbers = [float(v) for v in values.split(",")]
-        except ValueError:
-            numbers = []
-        if not sep or not name or not numbers or not all(np.isfinite(numbers)):
-            raise SkillcellError(f"--param expects NAME=NUMBER[,NUMBER...], e.g. yaw=1.57 or target=0.5,0.1; "
-                                 f"got {text!r}")
-        out[name] = numbers
-    return out
-
-
 def _skill_run(args: argparse.Namespace) -> int:
     from skillcell.config import load_cell
     from skillcell.execution.motion import MotionPath
     from skillcell.execution.trial import describe, try_skill
     from skillcell.plugins import load_driver, load_skill
+    from skillcell.skills.parameters import parse_free_values
 
     cell = load_cell(args.cell)
     skill = cell.skill(args.name)
-    params = _parse_params(args.param)
+    params = parse_free_values(args.param, "--param")
     unknown = sorted(set(params) - {p.name for p in skill.free})
     if unknown:
         known = ", ".join(p.name for p in skill.free) or "none"

@@ -66,6 +66,24 @@ def task_frames(cell: Cell, skill: Skill, state: CellState,
     return frames
 
 
+def parse_free_values(texts: list[str], what: str) -> dict[str, list[float]]:
+    """``NAME=NUMBER[,NUMBER...]`` each (an operator's free values, as :func:`free_value` takes
+    them) -> {name: numbers}; ``what`` names the option in the error for anything else,
+    non-finite numbers included."""
+    out = {}
+    for text in texts:
+        name, sep, values = text.partition("=")
+        try:
+            numbers = [float(v) for v in values.split(",")]
+        except ValueError:
+            numbers = []
+        if not sep or not name or not numbers or not all(np.isfinite(numbers)):
+            raise SkillcellError(f"{what} expects NAME=NUMBER[,NUMBER...], e.g. yaw=1.57 or "
+                                 f"target=0.5,0.1; got {text!r}")
+        out[name] = numbers
+    return out
+
+
 def free_value(cell: Cell, skill: Skill, name: str, values: list[float], state: CellState) -> np.ndarray:
     """The value of free parameter ``name`` from numbers an operator gives: a yaw (rad); a position
     as ``x, y`` in its first region's coordinates (the world's for a fixture's region, the surface
