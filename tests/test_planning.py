@@ -551,13 +551,15 @@ def test_an_object_with_another_on_it_is_not_moved_and_nothing_is_put_down_into_
     task3 = load_skills(TASK3)
     search = HybridSearch(TASK3, task3)
     initial, goal = _stacked_goal()
-    stack = {**initial, "letter_L": goal["letter_L"], "letter_C": goal["letter_C"]}
+    from skillcell.placement import home_placements
+    stack = {**initial, "letter_L": goal["letter_L"], "letter_C": goal["letter_C"],
+             "letter_J": home_placements(TASK3)["letter_J"]}   # 4 cm off, no hand could take J
     state = initial_state(TASK3, stack, search.kinematics)
     rng = np.random.default_rng(0)
     assert task3["Pi_Fl_L"].confidence(state, search.base) >= search.precondition
     expanded = {s.skill for s in search.successors(state, goal, rng)}
     assert "Pi_Fl_L" not in expanded, expanded
-    pick = "Pi_Fl_J" if stance_of(TASK3.objects["letter_J"], initial["letter_J"]).name == "lying" \
+    pick = "Pi_Fl_J" if stance_of(TASK3.objects["letter_J"], stack["letter_J"]).name == "lying" \
         else "Pi_St_J"
     held = next(s.state for s in search.successors(state, goal, rng) if s.skill == pick)
     put = "Tr_" + pick[3:]

@@ -26,6 +26,7 @@ from skillcell.state import CellState, held_among
 
 TOLERANCE = 0.003   # m: a contact at most this deep is no collision
 CLEARANCE = 0.005   # m: the least gap a held object keeps from the objects it passes
+HAND_MARGIN = 0.01  # m: the least gap the hand keeps from objects a grasp or put-down passes
 MAX_STEP = 0.02     # rad: the most a joint turns between two configurations tested on a path
 
 
@@ -49,6 +50,18 @@ class Collides(Unreachable):
         self.position_error = self.rotation_error = 0.0
 
 
+def arm_geometry(cell: Cell) -> tuple[pin.Model, pin.GeometryModel]:
+    """The arm's kinematic model and its collision meshes, each made its convex hull."""
+    urdf = str(cell.robot.model)
+    model = pin.buildModelFromUrdf(urdf)
+    geometry = pin.buildGeomFromUrdf(model, urdf, pin.COLLISION,
+                                     package_dirs=[str(cell.robot.model.parent)])
+    for g in geometry.geometryObjects:
+        g.geometry.buildConvexRepresentation(False)
+        g.geometry = g.geometry.convex
+    return model, geometry
+
+
 def _shape(part) -> coal.ShapeBase:
     return coal.Box(*part.size) if part.kind == "box" else coal.Cylinder(*part.size)
 
@@ -63,13 +76,7 @@ class CollisionModel:
 
     def __init__(self, cell: Cell, *, tolerance: float = TOLERANCE,
                  clearance: float = CLEARANCE) -> None:
-        urdf = str(cell.robot.model)
-        self.model = pin.buildModelFromUrdf(urdf)
-        self.geometry = pin.buildGeomFromUrdf(self.model, urdf, pin.COLLISION,
-                                              package_dirs=[str(cell.robot.model.parent)])
-        for g in self.geometry.geometryObjects:
-            g.geometry.buildConvexRepresentation(False)
-            g.geometry = g.geometry.convex
+        self.model, self.geometry = arm_geometry(cell)
         self.base_from_world = pin.XYZQUATToSE3(np.asarray(cell.robot.base, float)).inverse()
         revolute = [j for j in range(1, self.model.njoints)
                     if self.model.joints[j].shortname().startswith("JointModelR")]
@@ -196,6 +203,96 @@ class CollisionModel:
                     return i, contact
         return None
 
+
+
+class HandModel:
+    """The links the arm's last joint carries (its last link, the hand, the fingers at a gap),
+    posed from an end-effector pose alone, no joints needed: what a grasp or a put-down brings
+    near the other objects, which it must pass at ``margin`` (m) or more. ``home`` (7,) is the
+    end effector's pose at the arm's home, world frame."""
+
+    def __init__(self, cell: Cell, *, margin: float = HAND_MARGIN) -> None:
+        self.model, geometry = arm_geometry(cell)
+        self.data = self.model.createData()
+        revolute = [j for j in range(1, self.model.njoints)
+                    if self.model.joints[j].shortname().startswith("JointModelR")]
+        self._fingers = [self.model.joints[j].idx_q for j in range(1, self.model.njoints)
+                         if j not in revolute]
+        self._links = [g for g in geometry.geometryObjects if g.parentJoint >= revolute[-1]]
+        for g in self._links:
+            g.geometry.computeLocalAABB()
+        self._ee = self.model.getFrameId(cell.robot.ee_link)
+        self._in_ee: dict[int, list[tuple[str, coal.ShapeBase, pin.SE3]]] = {}   # per gap, mm
+        self._parts = {name: [(_shape(p), _part_in_body(p), _radius(p)) for p in o.parts]
+                       for name, o in cell.objects.items()}
+        self._extent = {name: max(float(np.linalg.norm(at.translation)) + r for _, at, r in parts)
+                        for name, parts in self._parts.items()}   # m, frame to farthest point
+        self._reach = max(float(np.linalg.norm(at.act(shape.aabb_center))) + shape.aabb_radius
+                          for gap in (0.0, cell.robot.gripper_max)
+                          for _, shape, at in self._links_in_ee(gap))   # m, ee to farthest point
+        self.margin = margin
+        self._request = coal.CollisionRequest()
+        self._request.security_margin = margin
+        self._result = coal.CollisionResult()
+        q = pin.neutral(self.model)
+        q[[self.model.joints[j].idx_q for j in revolute]] = cell.robot.home
+        pin.framesForwardKinematics(self.model, self.data, q)
+        self.home = pin.SE3ToXYZQUAT(pin.XYZQUATToSE3(np.asarray(cell.robot.base, float))
+                                     * self.data.oMf[self._ee])
+
+    def _links_in_ee(self, gap: float) -> list[tuple[str, coal.ShapeBase, pin.SE3]]:
+        """The links' shapes and poses in the end effector's frame at finger gap ``gap`` (m)."""
+        mm = round(1000 * gap)
+        if mm not in self._in_ee:
+            q = pin.neutral(self.model)
+            for i in self._fingers:
+                q[i] = np.clip(mm / 2000, self.model.lowerPositionLimit[i],
+                               self.model.upperPositionLimit[i])
+            pin.framesForwardKinematics(self.model, self.data, q)
+            ee_inv = self.data.oMf[self._ee].inverse()
+            self._in_ee[mm] = [(g.name.rsplit("_", 1)[0], g.geometry,
+                                ee_inv * self.data.oMi[g.parentJoint] * g.placement)
+                               for g in self._links]
+        return self._in_ee[mm]
+
+    def hit(self, ee: np.ndarray, gap: float, objects: Mapping[str, np.ndarray]
+            ) -> Contact | None:
+        """The first object of ``objects`` (name -> (7,) pose, world) that the hand at
+        end-effector pose ``ee`` (7,, world) with finger gap ``gap`` (m) comes closer to than
+        ``margin``, and the link; None if it passes them all. Only the shapes whose bounding
+        spheres come that close are tested."""
+        ee = np.asarray(ee, float)
+        near = [n for n, pose in objects.items() if np.linalg.norm(np.asarray(pose[:3], float)
+                - ee[:3]) <= self._reach + self._extent[n] + self.margin]
+        if not near:
+            return None
+        world_ee = pin.XYZQUATToSE3(ee)
+        links = [(link, shape, world_ee * in_ee) for link, shape, in_ee in self._links_in_ee(gap)]
+        centres = np.array([at.act(shape.aabb_center) for _, shape, at in links])
+        radii = np.array([shape.aabb_radius for _, shape, _ in links]) + self.margin
+        for name in near:
+            body = pin.XYZQUATToSE3(np.asarray(objects[name], float))
+            for shape, in_body, radius in self._parts[name]:
+                placed = body * in_body
+                close = np.linalg.norm(centres - placed.translation, axis=1) <= radii + radius
+                for k in np.flatnonzero(close):
+                    link, link_shape, at = links[k]
+                    self._result.clear()
+                    if coal.collide(link_shape, _coal(at), shape, _coal(placed), self._request,
+                                    self._result):
+                        return Contact(link, name)
+        return None
+
+
+def _radius(part) -> float:
+    """m from a part's centre to its farthest point."""
+    if part.kind == "box":
+        return float(np.linalg.norm(part.size)) / 2
+    return float(np.hypot(part.size[0], part.size[1] / 2))
+
+
+def _coal(pose: pin.SE3) -> coal.Transform3s:
+    return coal.Transform3s(pose.rotation, pose.translation)
 
 
 def keep_clear(collision: CollisionModel, cell: Cell, skill: Skill, state: CellState,

@@ -6,6 +6,9 @@ involve, so neither could foresee the harm).
   tip it over);
 - putting the carried object down where it would overlap another object that is not under the
   point (:func:`~skillcell.placement.crowding`);
+- a scripted skill whose hand would come too close to an object it does not touch where its
+  script takes it (:func:`hand_hits`: a flat grasp's hand, 20 cm across its fingers, coming down
+  beside a standing object);
 - a scripted skill that starts with the hand empty while it holds an object, or one that starts
   carrying an object the hand does not hold (:func:`~skillcell.config.held_at_start`);
 - putting an object down outside the free parameter's regions (:func:`outside_range`), where
@@ -23,21 +26,27 @@ from collections.abc import Mapping
 import numpy as np
 
 from skillcell.config import Cell, Skill, held_at_start
+from skillcell.errors import SkillcellError
+from skillcell.execution.collision import HandModel
 from skillcell.placement import (
     bodies_under,
     crowding,
     in_region,
     in_the_way,
     resting_on,
+    stance_of,
     surface_below,
     surface_height,
 )
 from skillcell.planning.problems import unmet
 from skillcell.skills.parameters import carried_object, draw_free
+from skillcell.skills.script import gap_command, grasp_poses, keyframes
 from skillcell.state import CellState
 
 CLEAR_DRAWS = 200     # admissible targets drawn when a put-down's own target is not clear
 RANGE_MARGIN = 0.005  # m a free position may lie outside its regions (numeric slack)
+
+_HANDS: dict[int, tuple[Cell, HandModel]] = {}   # id(cell) -> the cell, its hand
 
 
 def moves_a_load(skill: Skill, on: Mapping[str, str]) -> str | None:
@@ -60,6 +69,101 @@ def crowded_target(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
                 return (f"{skill.name} would put {carried} down into {', '.join(others)} "
                         f"(at {np.round(free[p.name], 3).tolist()})")
     return None
+
+
+def hand_model(cell: Cell) -> HandModel:
+    """The hand of ``cell``'s arm (:class:`~skillcell.execution.collision.HandModel`), made once
+    per cell."""
+    if id(cell) not in _HANDS or _HANDS[id(cell)][0] is not cell:
+        _HANDS[id(cell)] = (cell, HandModel(cell))
+    return _HANDS[id(cell)][1]
+
+
+def hand_hits(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
+              state: CellState) -> str | None:
+    """Why ``skill`` with ``free`` may not run from ``state``: at a keyframe of its script
+    (:func:`~skillcell.skills.script.keyframes`; every symmetric turn of a grasp alike) its hand
+    would come closer than the hand's margin to an object it does not touch (not one of its
+    own, what they rest on or what rests on them, or what lies under a position target); or
+    None (also for a skill without a script, or whose keyframes cannot be set)."""
+    objects = state.objects
+    touched = set(skill.objects)
+    for name in skill.objects:
+        touched |= bodies_under(cell, objects[name][:3], objects, exclude=name)
+    touched |= {top for top, under in resting_on(cell, objects).items() if under in skill.objects}
+    carried = carried_object(skill) or ""
+    for value in free.values():
+        if np.size(value) == 3:
+            touched |= bodies_under(cell, np.asarray(value, float), objects, exclude=carried)
+    others = {o: pose for o, pose in objects.items() if o not in touched}
+    if not others:
+        return None
+    hand = hand_model(cell)
+    try:
+        frames = list(keyframes(cell, skill, free, state, hand.home))
+    except SkillcellError:   # out of every stance in the hand: no target can be set
+        return None
+    for frame in frames:
+        contacts = [hand.hit(pose, frame.gap, others) for pose in frame.poses]
+        if all(contacts):
+            return (f"{skill.name}'s hand would hit {contacts[0].body} ({contacts[0].link}, at "
+                    f"step {frame.step + 1} of its script)")
+    return None
+
+
+def grasp_hits(cell: Cell, name: str, pose: np.ndarray, objects: Mapping[str, np.ndarray]
+               ) -> str | None:
+    """The first of ``objects`` (name -> (7,) pose; not ``name``, what it rests on there or what
+    rests on it) that the hand would come too close to grasping object ``name`` at ``pose``
+    (7,) by any of the grasps the cell's scripted skills take it by in its stance there (each
+    move to it at every symmetric turn alike); None if one of those grasps keeps clear of them
+    all, or no skill takes it in that stance."""
+    stance = stance_of(cell.objects[name], pose).name
+    grasps = [moves for stances, moves in _grasps(cell, name) if not stances or stance in stances]
+    if not grasps:
+        return None
+    hand = hand_model(cell)
+    where = {**objects, name: np.asarray(pose, float)}
+    touched = bodies_under(cell, where[name][:3], where, exclude=name) | {
+        top for top, under in resting_on(cell, where).items() if under == name}
+    others = {o: p for o, p in objects.items() if o != name and o not in touched}
+    first = None
+    for moves in grasps:
+        hit = None
+        for move, gap in moves:
+            contacts = [hand.hit(g, gap, others) for g in grasp_poses(cell, move, where)]
+            if all(contacts):
+                hit = contacts[0]
+                break
+        if hit is None:
+            return None
+        first = first or hit.body
+    return first
+
+
+def _grasps(cell: Cell, name: str) -> list[tuple[set[str], list[tuple[dict, float]]]]:
+    """For each scripted skill of ``cell`` that grasps object ``name``: the stances its setups
+    start the object in (empty: not said) and its grasp moves of it, each with the finger gap
+    (m) there."""
+    out = []
+    for skill in cell.skills.values():
+        if skill.demo is None:
+            continue
+        gap, moves = cell.robot.gripper_max, []
+        for step in skill.demo["steps"]:
+            gap = gap_command(cell, step, gap)
+            move = step.get("move") or {}
+            if "grasp" in move and move["grasp"][0] == name:
+                moves.append((move, gap))
+        if moves:
+            stances = {setup.start[name].stance for setup in skill.setups if name in setup.start}
+            out.append((stances, moves))
+    return out
+
+
+def has_position(skill: Skill) -> bool:
+    """Whether ``skill`` has a free position (a put-down target)."""
+    return any(p.kind == "position" for p in skill.free)
 
 
 def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
@@ -134,10 +238,11 @@ def outside_range(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
 def target_refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState,
                    goal: Mapping[str, np.ndarray]) -> str | None:
     """Why ``skill``'s free position may not be used: it lies outside the admissible set
-    (:func:`outside_range`), crowds another object (:func:`crowded_target`), stands where an
-    object is still to go (:func:`reserved`) or rests on one still to move
-    (:func:`onto_unplaced`)."""
-    why = outside_range(cell, skill, free, state) or crowded_target(cell, skill, free, state)
+    (:func:`outside_range`), crowds another object (:func:`crowded_target`), takes the hand too
+    close to one (:func:`hand_hits`), stands where an object is still to go (:func:`reserved`)
+    or rests on one still to move (:func:`onto_unplaced`)."""
+    why = (outside_range(cell, skill, free, state) or crowded_target(cell, skill, free, state)
+           or (hand_hits(cell, skill, free, state) if has_position(skill) else None))
     if why is not None or not skill.free:
         return why
     carried = carried_object(skill)
@@ -197,9 +302,12 @@ def wrong_hand(skill: Skill, state: CellState) -> str | None:
 def refusal(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState, *,
             target: bool = True) -> str | None:
     """Why ``skill`` with ``free`` may not run at ``state`` (see the module), or None; with
-    ``target`` False, whatever its free position (:func:`crowded_target` left out)."""
+    ``target`` False, whatever its free position (:func:`crowded_target` left out, and
+    :func:`hand_hits` for a skill with one)."""
     return (wrong_hand(skill, state) or moves_a_load(skill, resting_on(cell, state.objects))
-            or (crowded_target(cell, skill, free, state) if target else None))
+            or (crowded_target(cell, skill, free, state) if target else None)
+            or (hand_hits(cell, skill, free, state) if target or not has_position(skill)
+                else None))
 
 
 def moved_objects(skill: Skill) -> tuple[str, ...]:
@@ -218,9 +326,10 @@ def moved_objects(skill: Skill) -> tuple[str, ...]:
 def movable(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray],
             moves: Mapping[str, tuple[str, ...]]) -> set[str]:
     """The objects worth moving at ``state`` towards ``goal`` (object -> pose (7,)): those off
-    it; those that stand where one of them is to go, or rest on an object that a skill moving
-    one of them involves (``moves``: skill -> :func:`moved_objects`), or are such an object
-    and not in ``goal``; and the one the hand holds (nearest the hand)."""
+    it; those that stand where one of them is to go, or in the hand's way of every grasp of one
+    (:func:`grasp_hits`), or rest on an object that a skill moving one of them involves
+    (``moves``: skill -> :func:`moved_objects`), or are such an object and not in ``goal``; and
+    the one the hand holds (nearest the hand)."""
     off = [o for o, pose in goal.items() if unmet(cell, state.objects, {o: pose})]
     out = set(off)
     involved = {o for name, moved in moves.items() if set(moved) & out
@@ -229,6 +338,8 @@ def movable(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray],
     out.update(t for t, u in resting_on(cell, state.objects).items() if u in involved)
     for o in off:
         out.update(in_the_way(cell, o, goal[o], state.objects))
+        if crowd := grasp_hits(cell, o, state.objects[o], state.objects):
+            out.add(crowd)
     held = held_object(state)
     return out | {held} if held else out
 

@@ -40,10 +40,10 @@ from skillcell.config import Cell, Skill
 from skillcell.errors import SkillcellError
 from skillcell.execution.collision import CollisionModel
 from skillcell.execution.driver import Driver, Snapshots
-from skillcell.execution.kinematics import ArmKinematics, Unreachable, pose_to_se3, se3_to_pose
+from skillcell.execution.kinematics import ArmKinematics, Unreachable, pose_to_se3
 from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.trial import settle
-from skillcell.placement import region_to_world, rest_pose, stance_of, surface_below
+from skillcell.placement import region_to_world, stance_of, surface_below
 from skillcell.planning import online
 from skillcell.planning.admissible import held_object, refusal
 from skillcell.planning.baselines import HB_MP, departure
@@ -51,6 +51,7 @@ from skillcell.planning.online import Episode, unchanged
 from skillcell.planning.planner import MotionPlanner
 from skillcell.planning.problems import Problem, goal_reached
 from skillcell.skills.parameters import carried_object, draw_free
+from skillcell.skills.script import approach, carry_pose, grasp_poses
 from skillcell.state import CellState
 
 EXPANSIONS = 40      # states expanded per search, at most (the budget)
@@ -365,42 +366,13 @@ class HbMp:
         if "lift" in move:
             return [np.r_[cursor[:3] + [0, 0, move["lift"]], cursor[3:]]]
         if "retreat" in move:
-            return [np.r_[cursor[:3] - move["retreat"] * _approach(cursor), cursor[3:]]]
+            return [np.r_[cursor[:3] - move["retreat"] * approach(cursor), cursor[3:]]]
         if "carry" in move:
-            return [self._carry(move["carry"], free, now)]
-        name, grasp = move["grasp"]
-        base = pose_to_se3(now.objects[name]) * pose_to_se3(self.cell.objects[name].grasps[grasp])
-        k = self.cell.robot.ee_symmetry
-        poses = []
-        for turn in range(k):
-            g = se3_to_pose(base * pin.SE3(pin.utils.rotate("z", 2 * math.pi * turn / k),
-                                           np.zeros(3)))
-            g[:3] += (np.asarray(move.get("offset", [0, 0, 0]))
-                      - move.get("back", 0.0) * _approach(g))
-            poses.append(g)
-        return sorted(poses, key=lambda g: _angle(g, cursor))
-
-    def _carry(self, carry: Mapping[str, Any], free: Mapping[str, np.ndarray],
-               now: CellState) -> np.ndarray:
-        """The end-effector pose that puts the held object where ``carry`` asks, the grasp kept."""
-        name = carry["object"]
-        obj, held = self.cell.objects[name], now.objects[name]
-        hand_in_obj = pose_to_se3(held).actInv(pose_to_se3(now.ee))
-        st = stance_of(obj, held)
-        stance = st.name if carry.get("stance", "keep") == "keep" else carry["stance"]
-        if stance is None:
-            raise NotDone(f"{name} is tilted in the hand")
-        yaw = st.yaw if carry.get("yaw", "keep") == "keep" else float(free[carry["yaw"]][0])
-        if "onto" in carry:
-            region = self.cell.regions[carry["onto"]]
-            centre = np.array([sum(region.x) / 2, sum(region.y) / 2])
-            point = region_to_world(self.cell, region, centre, now.objects)
-        elif carry.get("position", "keep") != "keep":
-            point = np.asarray(free[carry["position"]], float)
-        else:
-            point = np.r_[held[:2], surface_below(self.cell, held[:3], now.objects, exclude=name)]
-        goal = rest_pose(obj, point, stance, yaw, carry.get("height", 0.0))
-        return se3_to_pose(pose_to_se3(goal) * hand_in_obj)
+            try:
+                return [carry_pose(self.cell, move["carry"], free, now.ee, now.objects)]
+            except SkillcellError as e:
+                raise NotDone(e.message) from None
+        return sorted(grasp_poses(self.cell, move, now.objects), key=lambda g: _angle(g, cursor))
 
 
 def _demo_starts(cell: Cell) -> dict[str, list[tuple[str, float | None]]]:
@@ -436,11 +408,6 @@ def _timed(path: np.ndarray, gap: float, target_gap: float, duration: float,
     return JointReference(share * total, q, gap + (target_gap - gap) * share)
 
 
-
-
-def _approach(pose: np.ndarray) -> np.ndarray:
-    """(3,) the approach axis (z) of an end-effector pose, world frame."""
-    return pin.Quaternion(pose[6], *pose[3:6]).toRotationMatrix()[:, 2]
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
