@@ -21,6 +21,7 @@ from skillcell.planning.admissible import (
     movable,
     moved_objects,
     refusal,
+    reserved,
     target_refusal,
 )
 from skillcell.planning.search import goal_stages
@@ -120,3 +121,25 @@ def test_a_letter_goes_before_one_whose_goal_would_crowd_its_grasp_and_a_crowder
     poses["letter_C"] = _pose("letter_C", *(grasp[:2] + 0.3 * finger_axis[:2]), "standing")
     assert "letter_C" not in movable(TASK3, _empty(poses), {**goal, "letter_C": poses["letter_C"]},
                                      moves)
+    # C stands at its goal beside where L is to be put down (flat): C may move aside
+    poses = {**home_placements(TASK3), "letter_L": _pose("letter_L", *far, "lying"),
+             "letter_C": _pose("letter_C", *near, "standing")}
+    goal = {"letter_L": _pose("letter_L", X, Y, "lying"), "letter_C": poses["letter_C"]}
+    assert "letter_C" in movable(TASK3, _empty(poses), goal, moves)
+    poses["letter_C"] = goal["letter_C"] = _pose("letter_C", X, Y + 0.08, "standing")
+    assert "letter_C" not in movable(TASK3, _empty(poses), goal, moves)
+
+
+def test_a_put_down_may_not_crowd_the_grasp_another_object_needs_at_its_goal():
+    goal = {"letter_C": _pose("letter_C", X, Y, "lying")}
+    poses = {**home_placements(TASK3), "letter_L": _pose("letter_L", 0.56, 0.24, "standing")}
+    frames = list(keyframes(TASK3, TASK3.skill("Pi_Fl_C"), {}, _empty({**poses, **goal}),
+                            HAND.home))
+    grasp = frames[1].poses[0]
+    finger_axis = Rotation.from_quat(grasp[3:]).as_matrix()[:, 1]
+    near = np.r_[grasp[:2] + 0.11 * finger_axis[:2], TOP]
+    assert reserved(TASK3, "letter_L", near, _empty(poses), goal) == ["letter_C"]
+    far = np.r_[grasp[:2] + 0.3 * finger_axis[:2], TOP]
+    assert reserved(TASK3, "letter_L", far, _empty(poses), goal) == []
+    lying = {**poses, "letter_L": _pose("letter_L", 0.56, 0.24, "lying")}
+    assert reserved(TASK3, "letter_L", near, _empty(lying), goal) == []   # low: under the hand

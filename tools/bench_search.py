@@ -25,6 +25,7 @@ def main() -> int:
     parser.add_argument("cell")
     parser.add_argument("--problems", type=int, default=10, help="training problems (default 10)")
     parser.add_argument("--first", type=int, default=0, help="index of the first (default 0)")
+    parser.add_argument("--only", help="these indices alone, comma-separated (e.g. 8,27)")
     parser.add_argument("--seed", type=int, default=0, help="the problems' seed (default 0)")
     parser.add_argument("--expansions", type=int, default=5000,
                         help="expanded states per problem at most (default 5000)")
@@ -37,8 +38,10 @@ def main() -> int:
         return 2
     driver = load_driver(cell)
     try:
-        problems = generate_problems(cell, "training", args.first + args.problems, args.seed,
-                                     driver)[args.first:]
+        only = sorted({int(i) for i in args.only.split(",")}) if args.only else None
+        count = only[-1] + 1 if only else args.first + args.problems
+        problems = generate_problems(cell, "training", count, args.seed, driver)
+        problems = [p for p in problems if p.index in only] if only else problems[args.first:]
     finally:
         driver.close()
     search = HybridSearch(cell, bundles, expansions=args.expansions, seed=args.seed)

@@ -47,6 +47,7 @@ CLEAR_DRAWS = 200     # admissible targets drawn when a put-down's own target is
 RANGE_MARGIN = 0.005  # m a free position may lie outside its regions (numeric slack)
 
 _HANDS: dict[int, tuple[Cell, HandModel]] = {}   # id(cell) -> the cell, its hand
+_GRASPS: dict[tuple[int, str], tuple[Cell, list]] = {}   # id(cell), object -> the cell, _grasps
 
 
 def moves_a_load(skill: Skill, on: Mapping[str, str]) -> str | None:
@@ -144,7 +145,10 @@ def grasp_hits(cell: Cell, name: str, pose: np.ndarray, objects: Mapping[str, np
 def _grasps(cell: Cell, name: str) -> list[tuple[set[str], list[tuple[dict, float]]]]:
     """For each scripted skill of ``cell`` that grasps object ``name``: the stances its setups
     start the object in (empty: not said) and its grasp moves of it, each with the finger gap
-    (m) there."""
+    (m) there (found once per cell and object)."""
+    key = (id(cell), name)
+    if key in _GRASPS and _GRASPS[key][0] is cell:
+        return _GRASPS[key][1]
     out = []
     for skill in cell.skills.values():
         if skill.demo is None:
@@ -158,6 +162,7 @@ def _grasps(cell: Cell, name: str) -> list[tuple[set[str], list[tuple[dict, floa
         if moves:
             stances = {setup.start[name].stance for setup in skill.setups if name in setup.start}
             out.append((stances, moves))
+    _GRASPS[key] = (cell, out)
     return out
 
 
@@ -169,10 +174,14 @@ def has_position(skill: Skill) -> bool:
 def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
              goal: Mapping[str, np.ndarray]) -> list[str]:
     """The objects off their ``goal`` (object -> pose (7,)) whose goal object ``name`` put down
-    at surface point ``point`` (3,) would stand in; not those the goal stacks on ``name``
+    at surface point ``point`` (3,) as it is turned now would stand in, or stand in the hand's
+    way of every grasp of them there (:func:`grasp_hits`); not those the goal stacks on ``name``
     (directly or on what rests on it), whose place is on top of it."""
+    now = state.objects[name]
+    there = {name: np.r_[point[:2], point[2] - cell.objects[name].extent_z(now[3:])[0], now[3:]]}
     taken = [o for o, pose in goal.items() if o != name and unmet(cell, state.objects, {o: pose})
-             and crowding(cell, name, point, {name: state.objects[name], o: pose})]
+             and (crowding(cell, name, point, {name: now, o: pose})
+                  or grasp_hits(cell, o, pose, there))]
     if not taken:
         return taken
     on = _goal_supports(cell, goal)
@@ -327,9 +336,9 @@ def movable(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray],
             moves: Mapping[str, tuple[str, ...]]) -> set[str]:
     """The objects worth moving at ``state`` towards ``goal`` (object -> pose (7,)): those off
     it; those that stand where one of them is to go, or in the hand's way of every grasp of one
-    (:func:`grasp_hits`), or rest on an object that a skill moving one of them involves
-    (``moves``: skill -> :func:`moved_objects`), or are such an object and not in ``goal``; and
-    the one the hand holds (nearest the hand)."""
+    where it is or at its goal (:func:`grasp_hits`), or rest on an object that a skill moving
+    one of them involves (``moves``: skill -> :func:`moved_objects`), or are such an object and
+    not in ``goal``; and the one the hand holds (nearest the hand)."""
     off = [o for o, pose in goal.items() if unmet(cell, state.objects, {o: pose})]
     out = set(off)
     involved = {o for name, moved in moves.items() if set(moved) & out
@@ -338,8 +347,9 @@ def movable(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray],
     out.update(t for t, u in resting_on(cell, state.objects).items() if u in involved)
     for o in off:
         out.update(in_the_way(cell, o, goal[o], state.objects))
-        if crowd := grasp_hits(cell, o, state.objects[o], state.objects):
-            out.add(crowd)
+        for pose in (state.objects[o], goal[o]):   # its pick, its put-down at the goal
+            if crowd := grasp_hits(cell, o, pose, state.objects):
+                out.add(crowd)
     held = held_object(state)
     return out | {held} if held else out
 

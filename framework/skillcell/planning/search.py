@@ -317,8 +317,9 @@ def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
     """The goals the search reaches one after the other, each adding an object to the one before:
     first the objects already at their goal (kept there from then on), then the others, an
     object after the one its goal rests on (a stack is built from the bottom) and after those
-    of its level or below that stand where its goal is, or whose every grasp, where they are or
-    at their goal, it would stand in the hand's way of there
+    of its level or below that stand where its goal is or in the hand's way of its every grasp
+    there, or whose every grasp, where they are or at their goal, it would stand in the hand's
+    way of there
     (:func:`~skillcell.planning.admissible.grasp_hits`), else in the cell's order (a circle of
     them is cut where it closes). The last stage is ``goal``."""
     placed = [o for o in goal if not unmet(cell, state.objects, {o: goal[o]})]
@@ -329,12 +330,16 @@ def goal_stages(cell: Cell, state: CellState, goal: Mapping[str, np.ndarray]
         under = below.get(o)
         return 0 if under not in goal or under in seen else 1 + level(under, (*seen, o))
 
-    def first(o: str) -> list[str]:   # what goes before o: its support, what is in its way,
-        crowded = in_the_way(cell, o, goal[o], state.objects)   # what it would crowd the hand of
+    def first(o: str) -> list[str]:
+        # what goes before o: its support, what stands in its way or its hand's at its goal, and
+        # what its goal would stand in the hand's way of
+        crowded = in_the_way(cell, o, goal[o], state.objects)
         there = {o: goal[o]}
-        hands = [p for p in goal if p not in (o, *placed) and (
-            admissible.grasp_hits(cell, p, state.objects[p], there)
-            or admissible.grasp_hits(cell, p, goal[p], there))]
+        others = {p: state.objects[p] for p in goal if p not in (o, *placed)}
+        hands = [p for p in others if admissible.grasp_hits(cell, p, state.objects[p], there)
+                 or admissible.grasp_hits(cell, p, goal[p], there)]
+        if others and (p := admissible.grasp_hits(cell, o, goal[o], others)):
+            crowded.append(p)
         return [p for p in [below.get(o), *crowded, *hands] if p in goal and level(p) <= level(o)]
 
     def add(o: str, seen: tuple[str, ...] = ()) -> None:
