@@ -119,9 +119,11 @@ TRAIN = 16   # training problems of the interrupted bench
 
 def test_an_interrupted_bench_resumes_on_ray_without_redoing_finished_problems(tmp_path):
     out = tmp_path / "run"
+    # every planner runs on Ray after the resume, the two search baselines on a budget of one
+    # state: at Hb-mp's default of 40 its one validation problem took minutes (and failed)
     command = [sys.executable, "-m", "skillcell", "bench", "task1", "--skills", "plugins",
                "--train", str(TRAIN), "--validation", "1", "--seed", str(SEED), "--out", str(out),
-               "--quiet"]
+               "--hb-mp-expansions", "1", "--hb-lfd-expansions", "1", "--quiet"]
     # a shell's background job ignores SIGINT, and a child inherits that: handled here, the child
     # starts with the default and Python turns SIGINT into KeyboardInterrupt as on a terminal
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
