@@ -36,7 +36,8 @@ from skillcell.operate import problem_goal
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 SAME_STANCE = 0      # validation problem 0 (seed 0): the letter stays flat, Pi_Fl Ro_Fl Tr_Fl Reset
-SECOND = 4           # another goal, pursued from wherever the first left the letter
+SECOND = 4           # another goal (the letter turned over: 11 skills), test_web's to stop
+NEXT = 1             # the goal paused on: the letter stays flat, 4 skills from where 0 left it
 START_S = 60.0       # s for a process to come up
 
 
@@ -195,7 +196,7 @@ def test_a_goal_from_the_client_is_executed_and_its_result_comes_back(rig):
 
 def test_pause_waits_at_the_next_skill_and_resume_goes_on(rig):
     mark = rig.mark()
-    gid = rig.client.send_goal(problem_goal(rig.cell, SECOND))
+    gid = rig.client.send_goal(problem_goal(rig.cell, NEXT))
     first = rig.wait_event("skill_started", 60, since=mark, goal=gid)
     rig.client.command("pause", "test")
     finished = rig.wait_event("skill_finished", 60, since=mark, goal=gid)
@@ -241,7 +242,7 @@ def test_stop_halts_the_arm_within_one_control_cycle(rig):
 
 
 def test_a_killed_driver_is_detected(rig):
-    mark = rig.mark()   # the letter is at SECOND's goal: a goal it is not at makes the arm move
+    mark = rig.mark()   # the letter is at NEXT's goal: a goal it is not at makes the arm move
     gid = rig.client.send_goal(problem_goal(rig.cell, SAME_STANCE))
     rig.wait_event("skill_started", 60, since=mark, goal=gid)
     rig.driver.send_signal(signal.SIGKILL)
