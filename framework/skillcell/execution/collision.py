@@ -208,8 +208,10 @@ class CollisionModel:
 class HandModel:
     """The links the arm's last joint carries (its last link, the hand, the fingers at a gap),
     posed from an end-effector pose alone, no joints needed: what a grasp or a put-down brings
-    near the other objects, which it must pass at ``margin`` (m) or more. ``home`` (7,) is the
-    end effector's pose at the arm's home, world frame."""
+    near the other objects, which the hand and the last link must pass at ``margin`` (m) or
+    more and the fingers without a contact deeper than ``TOLERANCE`` (they come down beside
+    what they grasp, and brush what stands close). ``home`` (7,) is the end effector's pose at
+    the arm's home, world frame."""
 
     def __init__(self, cell: Cell, *, margin: float = HAND_MARGIN) -> None:
         self.model, geometry = arm_geometry(cell)
@@ -231,8 +233,11 @@ class HandModel:
                           for gap in (0.0, cell.robot.gripper_max)
                           for _, shape, at in self._links_in_ee(gap))   # m, ee to farthest point
         self.margin = margin
-        self._request = coal.CollisionRequest()
-        self._request.security_margin = margin
+        self._requests = []   # per link
+        for g in self._links:
+            request = coal.CollisionRequest()
+            request.security_margin = margin if g.parentJoint == revolute[-1] else -TOLERANCE
+            self._requests.append(request)
         self._result = coal.CollisionResult()
         q = pin.neutral(self.model)
         q[[self.model.joints[j].idx_q for j in revolute]] = cell.robot.home
@@ -259,8 +264,8 @@ class HandModel:
             ) -> Contact | None:
         """The first object of ``objects`` (name -> (7,) pose, world) that the hand at
         end-effector pose ``ee`` (7,, world) with finger gap ``gap`` (m) comes closer to than
-        ``margin``, and the link; None if it passes them all. Only the shapes whose bounding
-        spheres come that close are tested."""
+        the link's margin, and the link; None if it passes them all. Only the shapes whose
+        bounding spheres come that close are tested."""
         ee = np.asarray(ee, float)
         near = [n for n, pose in objects.items() if np.linalg.norm(np.asarray(pose[:3], float)
                 - ee[:3]) <= self._reach + self._extent[n] + self.margin]
@@ -269,7 +274,8 @@ class HandModel:
         world_ee = pin.XYZQUATToSE3(ee)
         links = [(link, shape, world_ee * in_ee) for link, shape, in_ee in self._links_in_ee(gap)]
         centres = np.array([at.act(shape.aabb_center) for _, shape, at in links])
-        radii = np.array([shape.aabb_radius for _, shape, _ in links]) + self.margin
+        radii = np.array([shape.aabb_radius + r.security_margin
+                          for (_, shape, _), r in zip(links, self._requests, strict=True)])
         for name in near:
             body = pin.XYZQUATToSE3(np.asarray(objects[name], float))
             for shape, in_body, radius in self._parts[name]:
@@ -278,8 +284,8 @@ class HandModel:
                 for k in np.flatnonzero(close):
                     link, link_shape, at = links[k]
                     self._result.clear()
-                    if coal.collide(link_shape, _coal(at), shape, _coal(placed), self._request,
-                                    self._result):
+                    if coal.collide(link_shape, _coal(at), shape, _coal(placed),
+                                    self._requests[k], self._result):
                         return Contact(link, name)
         return None
 
