@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from skillcell.errors import SkillcellError
+from skillcell.planning.records import StepRecord
 
 
 def explain_decision(d: dict[str, Any]) -> list[str]:
@@ -48,6 +49,34 @@ def explain_decision(d: dict[str, Any]) -> list[str]:
     if others:
         listed = ", ".join(f"{a['from']} -> {a['skill']} {a['score']:.3g}" for a in others)
         lines.append(f"    alternatives: {listed}")
+    return lines
+
+
+def explain_outcome(r: StepRecord) -> list[str]:
+    """Lines explaining what came of one decision of the online loop, besides the GTN's."""
+    lines = []
+    if r.been_here is not None:
+        lines.append("    been here before after the same skill: not repeating "
+                     + ", ".join(sorted({t[1] for t in r.been_here})))
+    if r.no_progress is not None:
+        lines.append("    done here before with the goal come no nearer: not repeating "
+                     + ", ".join(r.no_progress))
+    if r.refused is not None:
+        lines.append(f"    refused: {r.refused}; deciding again without it")
+    if r.unreachable is not None:
+        lines.append(f"    execution: {r.unreachable}; nothing moved, deciding again without it")
+    if r.off_effect is not None:
+        lines.append("    left far from its effect model's prediction: " + "; ".join(
+            f"{o} {v}" for o, v in r.off_effect.items()))
+    if r.not_started is not None:
+        lines.append(f"    could not start: {r.not_started}; deciding again without it")
+    if r.no_change:
+        lines.append("    it left the cell as it found it: not chosen again from here")
+    if r.goal_met is not None:
+        lines.append(f"    {r.goal_met}")
+    if r.goal_not_met is not None:
+        lines.append(f"    the goal is not met ({r.goal_not_met}): deciding again without this "
+                     "end")
     return lines
 
 
@@ -112,26 +141,5 @@ def explain_episodes(path: str | Path, *, problem: int | None = None, failed_onl
                     completion = None
                 out += explain_search(d) if "plan" in d else explain_policy(d)
                 continue
-            out += explain_decision(d)
-            if "been_here" in d:
-                out.append("    been here before after the same skill: not repeating "
-                           + ", ".join(sorted({t[1] for t in d["been_here"]})))
-            if "no_progress" in d:
-                out.append("    done here before with the goal come no nearer: not repeating "
-                           + ", ".join(d["no_progress"]))
-            if "refused" in d:
-                out.append(f"    refused: {d['refused']}; deciding again without it")
-            if "unreachable" in d:
-                out.append(f"    execution: {d['unreachable']}; nothing moved, deciding again without it")
-            if "off_effect" in d:
-                out.append("    left far from its effect model's prediction: " + "; ".join(
-                    f"{o} {v}" for o, v in d["off_effect"].items()))
-            if "not_started" in d:
-                out.append(f"    could not start: {d['not_started']}; deciding again without it")
-            if d.get("no_change"):
-                out.append("    it left the cell as it found it: not chosen again from here")
-            if "goal_met" in d:
-                out.append(f"    {d['goal_met']}")
-            if "goal_not_met" in d:
-                out.append(f"    the goal is not met ({d['goal_not_met']}): deciding again without this end")
+            out += explain_decision(d) + explain_outcome(StepRecord.from_dict(d))
     return "\n".join(out)
