@@ -20,7 +20,7 @@ from skillcell.placement import region_to_world, rest_pose, stance_of
 from skillcell.planning.dataset import generate
 from skillcell.planning.explain import explain_decision
 from skillcell.planning.gtn import THRESHOLD, learn_gtn
-from skillcell.planning.online import solve_online
+from skillcell.planning.online import OnlineLoop
 from skillcell.planning.problems import Problem, draw_problem, generate_problems, unmet
 from skillcell.plugins import load_driver, load_skills
 
@@ -65,7 +65,7 @@ def problem(rig) -> Problem:
     gtn, bundles, motion, _ = rig
     for k in range(5):
         p = draw_problem(EDGE, "validation", k, 7, motion.driver)
-        episode = solve_online(CELL, gtn, bundles, motion, p)
+        episode = OnlineLoop(CELL, gtn, bundles, motion).solve(p)
         if episode.success and "Re_Fl2St" in episode.skills:
             return p
     raise AssertionError("no validation problem from the edge is solved through Re_Fl2St")
@@ -109,7 +109,7 @@ def test_cap_stood_up_by_the_operator_after_the_pick_started_is_detected_and_rec
             motion.driver.move_object("cap", standing)
             moved.append(cycle)
 
-    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    episode = OnlineLoop(CELL, gtn, bundles, motion, on_cycle=fault).solve(problem)
     assert moved, "the fault was not injected"
     assert episode.success, (episode.reason, episode.skills)
     assert _detected_after(episode, "Pi_Fl")["chosen"]["skill"] == chosen
@@ -138,7 +138,7 @@ def test_cap_falling_back_lying_as_Re_Fl2St_lets_go_is_detected_and_recovered(ri
             motion.driver.push_object("cap", KNOCK * np.r_[away, 0.0], top)
             knocked.append(cycle)
 
-    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    episode = OnlineLoop(CELL, gtn, bundles, motion, on_cycle=fault).solve(problem)
     assert knocked, "the fault was not injected"
     assert then == ["lying"]
     assert episode.success, (episode.reason, episode.skills)

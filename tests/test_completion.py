@@ -24,7 +24,7 @@ from skillcell.planning.completion import completed_plan, learn_completed, solve
 from skillcell.planning.dataset import generate, state_from_dict
 from skillcell.planning.explain import explain_episodes
 from skillcell.planning.gtn import learn_gtn, load_gtn
-from skillcell.planning.online import pursue, same_state, solve_online
+from skillcell.planning.online import OnlineLoop, same_state
 from skillcell.planning.problems import draw_problem, generate_problems, goal_reached
 from skillcell.plugins import load_driver, load_planner, load_skills
 from skillcell.schema import validate
@@ -60,7 +60,7 @@ def _turning_problem(motion):
 def test_the_search_completes_what_the_gtn_cannot_and_says_where(rig, tmp_path):
     gtn, bundles, motion, _ = rig
     problem = _turning_problem(motion)
-    alone = solve_online(CELL, gtn, bundles, motion, problem)
+    alone = OnlineLoop(CELL, gtn, bundles, motion).solve(problem)
     assert not alone.success and alone.completion is None
     search = load_planner(CELL, "search", bundles, seed=0)
     episode = solve_completed(CELL, gtn, search, bundles, motion, problem, limit=10.0)
@@ -151,7 +151,7 @@ def test_the_report_keeps_the_gtn_success_apart_from_the_completed_one(rig):
     problems = [draw_problem(CELL, "validation", k, 7, motion.driver) for k in range(8)]
     turning = next(p for p in problems if _turns(p))
     keeping = next(p for p in problems
-                   if not _turns(p) and solve_online(CELL, gtn, bundles, motion, p).success)
+                   if not _turns(p) and OnlineLoop(CELL, gtn, bundles, motion).solve(p).success)
     episodes = [solve_completed(CELL, gtn, search, bundles, motion, p, limit=10.0)
                 for p in (keeping, turning)]
     assert [e.completion is None for e in episodes] == [True, False]
@@ -182,7 +182,7 @@ def test_a_state_seen_after_the_same_skill_is_not_left_by_the_same_skill_again(r
 
     motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
     settle(motion)
-    episode = pursue(CELL, gtn, bundles, motion, problem, on_cycle=undo)
+    episode = OnlineLoop(CELL, gtn, bundles, motion, on_cycle=undo).pursue(problem)
     assert len(undone) == 1 + online.AGAIN and not episode.success
     again = [d for d in episode.decisions if "been_here" in d]
     assert again, [d["node"] for d in episode.decisions]
@@ -209,7 +209,7 @@ def test_a_skill_that_keeps_the_goal_no_nearer_is_not_done_a_third_time_after_a_
 
     motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, problem.initial)
     settle(motion)
-    episode = pursue(CELL, gtn, bundles, motion, problem, on_cycle=elsewhere)
+    episode = OnlineLoop(CELL, gtn, bundles, motion, on_cycle=elsewhere).pursue(problem)
     assert not episode.success and len(moved) == online.REPEATS
     assert not any("been_here" in d for d in episode.decisions)   # never the same state twice
     stopped = [d for d in episode.decisions if "no_progress" in d]
@@ -259,11 +259,11 @@ def test_a_goal_met_where_no_end_edge_scores_is_reached_all_the_same(rig):
     there = replace(problem, goal=dict(problem.initial))
     motion.driver.reset(CELL.robot.home, CELL.robot.gripper_max, there.initial)
     settle(motion)
-    episode = pursue(CELL, strict, bundles, motion, there)
+    episode = OnlineLoop(CELL, strict, bundles, motion).pursue(there)
     assert episode.success and episode.reason is None and not episode.skills
     assert episode.decisions[-1]["chosen"] is None
     assert episode.decisions[-1]["goal_met"] == online.GOAL_MET
-    episode = pursue(CELL, strict, bundles, motion, problem)
+    episode = OnlineLoop(CELL, strict, bundles, motion).pursue(problem)
     assert not episode.success and episode.reason.startswith("unrecoverable after <start>")
     assert episode.kind == online.NO_OPTION and episode.to_dict()["kind"] == online.NO_OPTION
     assert "goal_met" not in episode.decisions[-1]

@@ -20,7 +20,7 @@ from skillcell.placement import rest_pose, stance_of
 from skillcell.planning.dataset import generate
 from skillcell.planning.explain import explain_decision
 from skillcell.planning.gtn import learn_gtn
-from skillcell.planning.online import carried, gtn_follow, reference_checks, solve_online
+from skillcell.planning.online import OnlineLoop, carried, gtn_follow, reference_checks
 from skillcell.planning.problems import Problem, draw_problem, generate_problems
 from skillcell.plugins import load_driver, load_skills
 from skillcell.skills.parameters import task_frames
@@ -50,7 +50,7 @@ def _problem(rig, initial: str, goal: str) -> Problem:
     for k in range(60):
         p = draw_problem(CELL, "validation", k, 7, motion.driver)
         stances = stance_of(LETTER, p.initial["letter"]).name, stance_of(LETTER, p.goal["letter"]).name
-        if stances == (initial, goal) and solve_online(CELL, gtn, bundles, motion, p).success:
+        if stances == (initial, goal) and OnlineLoop(CELL, gtn, bundles, motion).solve(p).success:
             return p
     raise AssertionError(f"no validation problem from {initial} to {goal} is solved")
 
@@ -65,7 +65,7 @@ def test_problems_without_faults_are_solved_physically(rig):
     solved = []
     for k in range(8):
         problem = draw_problem(CELL, "validation", k, 7, motion.driver)
-        episode = solve_online(CELL, gtn, bundles, motion, problem)
+        episode = OnlineLoop(CELL, gtn, bundles, motion).solve(problem)
         if episode.success:
             solved.append(episode)
             assert not _recoveries(episode)
@@ -86,7 +86,7 @@ def test_letter_reoriented_by_hand_during_the_pick_is_detected_and_recovered(rig
             motion.driver.move_object("letter", rest_pose(LETTER, np.r_[where[:2], 0.05], "lying", 0.5))
             moved.append(cycle)
 
-    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    episode = OnlineLoop(CELL, gtn, bundles, motion, on_cycle=fault).solve(problem)
     assert moved, "the fault was not injected"
     assert episode.success, (episode.reason, episode.skills)
     first = _recoveries(episode, after="Pi_St")[0]
@@ -108,7 +108,7 @@ def test_reorientation_that_drops_the_letter_is_detected_and_recovered(rig):
             motion.driver.drop_grasp()
             dropped.append(cycle)
 
-    episode = solve_online(CELL, gtn, bundles, motion, problem, on_cycle=fault)
+    episode = OnlineLoop(CELL, gtn, bundles, motion, on_cycle=fault).solve(problem)
     assert dropped, "the fault was not injected"
     assert episode.success, (episode.reason, episode.skills)
     first = _recoveries(episode, after="Re_Fl2St")[0]

@@ -14,7 +14,7 @@ from skillcell.execution.motion import MotionPath
 from skillcell.planning import benchmark
 from skillcell.planning.dataset import generate
 from skillcell.planning.gtn import learn_gtn
-from skillcell.planning.online import solve_online
+from skillcell.planning.online import OnlineLoop
 from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.planning.summary import markdown_table
 from skillcell.plugins import load_driver, load_skills
@@ -50,8 +50,8 @@ def episodes():
     try:
         runs = []
         for k in range(4):
-            runs.append(solve_online(CELL, gtn, bundles, motion,
-                                     draw_problem(CELL, "validation", k, 7, driver)))
+            runs.append(OnlineLoop(CELL, gtn, bundles, motion).solve(
+                draw_problem(CELL, "validation", k, 7, driver)))
             if len(runs[-1].skills) >= 3:
                 break
         yield data, gtn, runs

@@ -18,7 +18,7 @@ import numpy as np
 from skillcell.config import load_cell
 from skillcell.execution.collision import CollisionModel
 from skillcell.execution.motion import MotionPath
-from skillcell.planning.online import solve_online
+from skillcell.planning.online import OnlineLoop
 from skillcell.planning.problems import draw_problem
 from skillcell.plugins import load_driver, load_planner, load_skills
 
@@ -58,11 +58,12 @@ def main(argv: list[str] | None = None) -> int:
         for checked in (False, True):
             collision = Timed(cell) if checked else None
             motion = MotionPath(cell.robot, driver, collision=collision)
+            loop = OnlineLoop(cell, gtn, bundles, motion)
             decisions, solved, refused, spent = [], 0, [], 0.0
             for k in range(args.problems):
                 problem = draw_problem(cell, "validation", k, args.seed, driver)
                 before = collision.seconds if collision else 0.0
-                episode = solve_online(cell, gtn, bundles, motion, problem)
+                episode = loop.solve(problem)
                 solved += episode.success
                 decisions += [d["t_ms"] for d in episode.decisions]
                 spent += (collision.seconds - before) if collision else 0.0

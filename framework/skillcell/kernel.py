@@ -3,8 +3,8 @@
 It takes goals (``cmd/goal``), stop, pause and resume; answers the ``status`` and ``plan``
 queries; publishes lifecycle events (``events/<kind>``) and every decision's explanation
 (``explain``), and calls the installed lifecycle hooks with the same. Goals are pursued one at a
-time by :func:`skillcell.planning.online.pursue`, the same loop the benchmark runs in lock-step;
-here the motion path's driver is the cell's driver across the bus
+time by :class:`skillcell.planning.online.OnlineLoop`, the same loop the benchmark runs in
+lock-step; here the motion path's driver is the cell's driver across the bus
 (:class:`~skillcell.bus.remote_driver.BusDriver`), whose rate sets the clock. With a
 :class:`~skillcell.planning.completion.Completion`, the search goes on where the GTN stops short
 of a goal, and the kernel may learn the plan it completed, so that the next goal in the same
@@ -43,7 +43,7 @@ from skillcell.execution.motion import MotionPath
 from skillcell.hookspecs import hookimpl
 from skillcell.planning.completion import Completion, complete
 from skillcell.planning.gtn import GTN, START
-from skillcell.planning.online import Episode, pursue
+from skillcell.planning.online import Episode, OnlineLoop
 from skillcell.planning.problems import Problem
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
@@ -305,8 +305,9 @@ class Kernel:
         try:
             state = self.driver.state()
             problem = Problem("bus", sum(self.results.values()), 0, dict(state.objects), goal)
-            episode = pursue(self.cell, self.gtn, self.bundles, self.motion, problem, hooks=self.hooks,
-                             on_cycle=self._on_cycle, before_decision=self._between)
+            loop = OnlineLoop(self.cell, self.gtn, self.bundles, self.motion, hooks=self.hooks,
+                              on_cycle=self._on_cycle, before_decision=self._between)
+            episode = loop.pursue(problem)
             if not episode.success and self.completion is not None:
                 self._complete(episode, self.completion)
             result = {"reached": episode.success, "reason": episode.reason, "skills": episode.skills,

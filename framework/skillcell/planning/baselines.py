@@ -2,7 +2,7 @@
 
 **Hb-lfd online**: the hybrid search (the cell's search planner) plans from the observed state
 and its plan is executed skill by skill on the arm the way the GTN's loop executes a skill
-(:func:`~skillcell.planning.online.pursue`: the geometry's refusals, the reference checks with
+(:class:`~skillcell.planning.online.OnlineLoop`: the geometry's refusals, the reference checks with
 the plan's next skills looked ahead, the learned skill run); it plans again from the observed
 state when a skill cannot be done (refused, unreachable, not startable), when a skill's outcome
 departs from its prediction (an object off the predicted pose by the goal test's tolerances),
@@ -107,7 +107,7 @@ def solve_with_search(cell: Cell, search: SearchPlanner, bundles: Mapping[str, S
     """Put the cell in ``problem``'s initial state and solve it with ``search``,
     planning again from the observed state as the module says, at most ``searches`` times and
     ``max_steps`` skills, all searches within ``budget``; ``on_cycle(skill, cycle)`` after every
-    control cycle (as for :func:`~skillcell.planning.online.pursue`). ``planning_s`` is the
+    control cycle (as for :class:`~skillcell.planning.online.OnlineLoop`). ``planning_s`` is the
     searches' time; each search is one decision record (``planner`` ``hb-lfd``: where it
     started, what was left of the budget, the plan and its effort or why there was none, the
     skills executed and why the plan was left)."""
@@ -130,7 +130,7 @@ def search_on(cell: Cell, search: SearchPlanner, bundles: Mapping[str, SkillBund
     executing as :func:`solve_with_search` does, until the searches from here have spent
     ``budget`` or ``episode.skills`` reaches ``max_steps``; sets its outcome, appends its
     decision records. ``before_step()`` is called before each skill (a pause) and ``hooks`` get
-    each skill's start and end, as in :func:`~skillcell.planning.online.pursue`."""
+    each skill's start and end, as in :class:`~skillcell.planning.online.OnlineLoop`."""
     problem = episode.problem
     state = motion.driver.state()
     home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
@@ -336,7 +336,7 @@ def run_step(cell: Cell, bundles: Mapping[str, SkillBundle], motion: MotionPath,
              on_cycle: Callable[[str, int], None] | None = None,
              clock: Latency | None = None) -> Done:
     """Run ``skill`` with ``free`` from the observed ``state`` as the GTN's loop runs a skill
-    (:func:`~skillcell.planning.online.pursue`): the geometry's refusal, the reference checks
+    (:class:`~skillcell.planning.online.OnlineLoop`): the geometry's refusal, the reference checks
     with what ``follow`` would do next looked ahead ``LOOKAHEAD`` skills, the learned skill on
     the arm; ``on_cycle(skill, cycle)`` after every control cycle; ``clock`` times the latency
     to its first command."""

@@ -41,7 +41,7 @@ from skillcell.planning.dataset import Dataset, generate
 from skillcell.planning.executors import Executor, ProcessExecutor, Work
 from skillcell.planning.gtn import GTN
 from skillcell.planning.hb_mp import EXPANSIONS, solve_with_hb_mp
-from skillcell.planning.online import Episode, solve_online
+from skillcell.planning.online import Episode, OnlineLoop
 from skillcell.planning.paper import PAPER
 from skillcell.planning.problems import Problem, draw_problem, generate_problems, goal_reached
 from skillcell.planning.search import EXPANSIONS as SEARCH_EXPANSIONS
@@ -99,7 +99,7 @@ def _validate(job: tuple[int, int]) -> Episode:
         episode = solve_completed(w["cell"], w["gtn"], w["search"], w["bundles"], w["motion"],
                                   problem, limit=w["limit"], seed=w["seed"])
     else:
-        episode = solve_online(w["cell"], w["gtn"], w["bundles"], w["motion"], problem)
+        episode = OnlineLoop(w["cell"], w["gtn"], w["bundles"], w["motion"]).solve(problem)
     return judged(w["cell"], w["motion"], episode)
 
 

@@ -1,8 +1,8 @@
 """GTN completion: where the GTN cannot go on, the hybrid search takes over from the observed state.
 
-The GTN's loop (:func:`~skillcell.planning.online.pursue`) ends short of the goal when no option
-out of its node scores above the threshold, when every option was tried at the state, when a
-skill cannot start, or after its step limit. From the state the arm is in then, the cell's search
+The GTN's loop (:class:`~skillcell.planning.online.OnlineLoop`) ends short of the goal when no
+option out of its node scores above the threshold, when every option was tried at the state, when
+a skill cannot start, or after its step limit. From the state the arm is in then, the cell's search
 planner plans and its plan is executed as Hb-lfd online executes one
 (:func:`~skillcell.planning.baselines.search_on`: planning again when a skill departs from its
 prediction). The episode's ``completion`` record says where and why the search took over, so the
@@ -28,12 +28,11 @@ import numpy as np
 from skillcell import __version__
 from skillcell.config import Cell
 from skillcell.execution.motion import MotionPath
-from skillcell.execution.trial import settle
 from skillcell.planning import online
 from skillcell.planning.baselines import SEARCHES, Budget, search_on
 from skillcell.planning.dataset import Dataset, Solved, load_dataset, plan_from_dict
 from skillcell.planning.gtn import GTN, START
-from skillcell.planning.online import Episode, same_state
+from skillcell.planning.online import Episode, OnlineLoop, same_state
 from skillcell.planning.planner import SearchPlanner
 from skillcell.planning.problems import Problem
 from skillcell.planning.search import Plan, Step
@@ -52,10 +51,8 @@ def solve_completed(cell: Cell, gtn: GTN, search: SearchPlanner,
     """Put the cell in ``problem``'s initial state and solve it with ``gtn``; if it stops short
     of the goal, go on with ``search`` (:func:`complete`)."""
     t0 = time.perf_counter()
-    motion.driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
-    settle(motion)
-    episode = online.pursue(cell, gtn, bundles, motion, problem, max_steps=max_steps,
-                            on_cycle=on_cycle)
+    loop = OnlineLoop(cell, gtn, bundles, motion, max_steps=max_steps, on_cycle=on_cycle)
+    episode = loop.solve(problem)
     if not episode.success:
         complete(cell, search, bundles, motion, episode, limit=limit, seed=seed,
                  on_cycle=on_cycle)

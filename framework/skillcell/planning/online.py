@@ -9,13 +9,14 @@ moving towards the goal's current stage (the search's stages, from the observed 
 :func:`current_stage`) may move, unless none of those will do at a state, and a put-down target
 where an object is still to go is moved to the nearest clear one
 (:mod:`~skillcell.planning.admissible`). What cannot be done at a state, or did nothing, is
-passed over there and the GTN decides again. The same :func:`pursue` runs a simulator in
+passed over there and the GTN decides again. The same :class:`OnlineLoop` runs a simulator in
 lock-step (the benchmark) and a cell in real time over the bus (the kernel): only the driver
 behind the motion path differs.
 """
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
@@ -31,7 +32,7 @@ from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.latency import Latency
 from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
-from skillcell.execution.trial import run_learned, settle
+from skillcell.execution.trial import SkillOutcome, run_learned, settle
 from skillcell.models.frames import normalize_quaternion, pose_error
 from skillcell.placement import stance_of
 from skillcell.planning.admissible import (
@@ -46,8 +47,9 @@ from skillcell.planning.admissible import (
     target_refusal,
 )
 from skillcell.planning.dataset import action_dict, state_dict
-from skillcell.planning.gtn import END, GTN, START
+from skillcell.planning.gtn import END, GTN, START, Decision
 from skillcell.planning.problems import POSITION_TOL, Problem, goal_reached, unmet
+from skillcell.planning.records import StepRecord
 from skillcell.planning.search import Step, goal_distance, goal_stages
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
@@ -57,8 +59,8 @@ from skillcell.state import CellState, held_among
 MAX_STEPS = 30   # decisions per problem before the loop is called stuck, at least
 STUCK = 2        # times the GTN's longest plan: decisions before the loop is called stuck
 LOOKAHEAD = 2    # skills after the next whose reachability its choice of reference keeps
-LOOKAHEAD_ROOM = 0.15   # rad from every joint limit that is enough for a skill looked ahead (it starts
-                        # from a prediction)
+LOOKAHEAD_ROOM = 0.15   # rad from every joint limit that is enough for a skill looked ahead (it
+                        # starts from a prediction)
 LOOKAHEAD_SOLVES = 4    # path solves (IK along a reference) a skill looked ahead gets; its room is
                         # the most its likeliest references reached in them leave
 FINGER_TURN = 20.0     # degrees the hand may turn while its fingers move
@@ -67,7 +69,7 @@ AT_OBJECT = 0.06       # m from an object's frame: the fingers there may touch i
 AGAIN = 1        # times a skill is done again from a state it led back to (after the same skill)
 REPEATS = 2      # times a skill may follow a node with the goal come no nearer: not once more
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
-HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by the skill
+HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by it
 KNOCKED = 3.0    # cm from where the effect model puts an object after a skill: knocked or slipped
 
 GOAL_MET = "the goal test passes: the goal is reached, though no end edge scores the threshold"
@@ -87,7 +89,8 @@ checked (1 the next): the skill and its free values, or None (nothing follows, o
 
 @dataclass
 class Episode:
-    """One problem solved online: the outcome, every decision (as explanation records) and times:
+    """One problem solved online: the outcome, every decision (as JSON records: the GTN's
+    :class:`~skillcell.planning.records.StepRecord`, a baseline's own) and times:
     ``motion_s`` the executed skills' joint references, ``cycle_s`` what a real-time cell takes
     (the cell's time, motions and settles, and the computation between them)."""
 
@@ -144,177 +147,265 @@ class Episode:
                    d.get("observed_success"), d.get("kind"))
 
 
-def solve_online(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-                 problem: Problem, *, max_steps: int | None = None,
-                 on_cycle: Callable[[str, int], None] | None = None) -> Episode:
-    """Put the cell in ``problem``'s initial state and solve it with ``gtn`` (:func:`pursue`)."""
-    t0 = time.perf_counter()
-    motion.driver.reset(cell.robot.home, cell.robot.gripper_max, problem.initial)
-    settle(motion)
-    episode = pursue(cell, gtn, bundles, motion, problem, max_steps=max_steps, on_cycle=on_cycle)
-    episode.total_s = time.perf_counter() - t0
-    return episode
+OptionKey = tuple[str, str, int]   # an option of the GTN: source node, skill, mode
 
 
-def pursue(cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle], motion: MotionPath,
-           problem: Problem, *, max_steps: int | None = None,
-           on_cycle: Callable[[str, int], None] | None = None,
-           before_decision: Callable[[], None] | None = None, hooks: Hooks | None = None) -> Episode:
-    """Reach ``problem.goal`` from the arm's current state: decide, execute, observe, until the GTN
-    reaches its end node or cannot go on. ``on_cycle(skill, cycle)`` is called after every
-    control cycle (faults injected in tests, an operator's stop), ``before_decision()`` before
-    every decision (a pause), and ``hooks`` get the lifecycle (:mod:`skillcell.hookspecs`).
-    What these raise ends the pursuit and passes on to the caller. After ``max_steps`` decisions
-    (default ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) it gives up.
-    Each decision that starts a skill records its latency (:mod:`~skillcell.execution.latency`;
-    ``latency_ms``, ``latency_calls``) and the cell's time its settles took (``settle_s``)."""
-    t0 = time.perf_counter()
-    clock, computed_ms, settled_s, cell_s = Latency(), 0.0, 0.0, 0.0
-    hooks = hooks or Hooks()
-    name = cell.name
-    state = motion.driver.state()
-    home = motion.kinematics.fk(np.asarray(cell.robot.home, float))
-    episode = Episode(problem, False, None)
-    node = START
-    passed_over: list[tuple[str, str, int]] = []   # tried at this state: unreachable, a false end, no change
-    waited: list[tuple[str, str, int]] = []   # of those, refused only as off the current stage
-    staged = True   # at this state, only what the current stage moves may move
-    been: list[tuple[str, CellState, tuple[str, str, int]]] = []   # node, state, a skill done there
-    progress = Progress(cell, problem.goal)
-    mishap: str | None = None   # the last skill that left an object far off its effect model's
-                                # prediction, and how
-    moves = {n: moved_objects(cell.skill(n)) for n in cell.skills}
-    if max_steps is None:
-        max_steps = max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
-    for _ in range(max_steps):
-        if before_decision is not None:
-            before_decision()
-        hooks.call("state_received", cell=name, state=state_message(state, -1, False))
-        seen = [t for n, s, t in been if n == node and same_state(cell, s, state)]
-        done_here = sorted({t for t in seen if seen.count(t) > AGAIN})
-        looping = progress.looping(node, state)
-        with clock.part("gtn"):
-            decision = gtn.decide(node, state, problem.goal,
-                                  exclude=passed_over + done_here + gtn.options_into(looping))
-        episode.planning_s += decision.seconds
-        record = decision.to_dict()
-        if done_here:
-            record["been_here"] = [list(t) for t in done_here]
-        if looping:
-            record["no_progress"] = sorted(looping)
-        episode.decisions.append(record)
-        hooks.call("decision_made", cell=name, decision=record)
-        if decision.recovery is not None:
-            hooks.call("recovery", cell=name, recovery=decision.recovery)
-        if decision.chosen is None:
-            if not goal_reached(cell, state, problem.goal, home):   # there, though no end scores
-                episode.succeed()
-                record["goal_met"] = GOAL_MET
+class OnlineLoop:
+    """The online loop of ``cell``: ``gtn`` decides, ``bundles`` give the skills' references,
+    ``motion`` executes them, ``hooks`` get the lifecycle (:mod:`skillcell.hookspecs`).
+    ``on_cycle(skill, cycle)`` is called after every control cycle (faults injected in tests, an
+    operator's stop) and ``before_decision()`` before every decision (a pause); what these raise
+    ends the pursuit and passes on to the caller. After ``max_steps`` decisions (default
+    ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) a pursuit gives up."""
+
+    def __init__(self, cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle],
+                 motion: MotionPath, *, hooks: Hooks | None = None, max_steps: int | None = None,
+                 on_cycle: Callable[[str, int], None] | None = None,
+                 before_decision: Callable[[], None] | None = None) -> None:
+        self.cell, self.gtn, self.bundles, self.motion = cell, gtn, bundles, motion
+        self.hooks = hooks or Hooks()
+        self.on_cycle, self.before_decision = on_cycle, before_decision
+        self.max_steps = (max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
+                          if max_steps is None else max_steps)
+        self.moves = {n: moved_objects(cell.skill(n)) for n in cell.skills}
+
+    def solve(self, problem: Problem) -> Episode:
+        """Put the cell in ``problem``'s initial state and pursue its goal (:meth:`pursue`)."""
+        t0 = time.perf_counter()
+        self.motion.driver.reset(self.cell.robot.home, self.cell.robot.gripper_max,
+                                 problem.initial)
+        settle(self.motion)
+        episode = self.pursue(problem)
+        episode.total_s = time.perf_counter() - t0
+        return episode
+
+    def pursue(self, problem: Problem) -> Episode:
+        """Reach ``problem.goal`` from the arm's current state: decide, execute, observe, until
+        the GTN reaches its end node or cannot go on. Each decision is recorded
+        (:class:`~skillcell.planning.records.StepRecord`); one that starts a skill records its
+        latency (:mod:`~skillcell.execution.latency`) and the cell's time its settles took."""
+        return _Pursuit(self, problem).run()
+
+
+class _Pursuit:
+    """One problem's goal pursued by ``loop``, and what is known on the way: the node and
+    state it is at, what was tried there, what was done where."""
+
+    def __init__(self, loop: OnlineLoop, problem: Problem) -> None:
+        self.t0 = time.perf_counter()
+        self.loop, self.cell, self.gtn, self.problem = loop, loop.cell, loop.gtn, problem
+        self.clock, self.computed_ms, self.settled_s, self.cell_s = Latency(), 0.0, 0.0, 0.0
+        self.state = loop.motion.driver.state()
+        self.home = loop.motion.kinematics.fk(np.asarray(self.cell.robot.home, float))
+        self.episode = Episode(problem, False, None)
+        self.records: list[StepRecord] = []
+        self.node = START
+        self.passed_over: list[OptionKey] = []   # tried at this state: unreachable, a false end,
+                                                 # no change
+        self.waited: list[OptionKey] = []   # of those, refused only as off the current stage
+        self.staged = True   # at this state, only what the current stage moves may move
+        self.been: list[tuple[str, CellState, OptionKey]] = []   # node, state, a skill done there
+        self.progress = Progress(self.cell, problem.goal)
+        self.mishap: str | None = None   # the last skill that left an object far off its effect
+                                         # model's prediction, and how
+
+    def run(self) -> Episode:
+        """Decide and act until the pursuit ends or ``max_steps`` decisions are made."""
+        for _ in range(self.loop.max_steps):
+            if self._step():
                 break
-            if waited:   # nothing the stage moves will do: whatever the whole goal moves may
-                record["stage_relaxed"] = [list(t) for t in waited]
-                passed_over = [t for t in passed_over if t not in waited]
-                staged, waited = False, []
-                continue
-            episode.fail(NO_OPTION, f"unrecoverable after {node}: {decision.recovery['reason']}"
-                         + (f" (last: {episode.reason})" if passed_over and episode.reason else ""))
-            break
+        else:
+            self._out_of_steps()
+        return self._finish()
+
+    def _step(self) -> bool:
+        """One decision at the current state, acted on; whether the pursuit ended."""
+        decision, record = self._decide()
+        if decision.chosen is None:
+            return self._nothing_scores(decision, record)
         tried = (decision.chosen.source, decision.chosen.skill, decision.chosen.mode)
         if decision.skill == END:
-            missing = goal_reached(cell, state, problem.goal, home)
-            if not missing:
-                episode.succeed()
-                break
-            episode.fail(OFF_GOAL, "; ".join(missing))
-            episode.decisions[-1]["goal_not_met"] = episode.reason   # decide again without the end
-            passed_over += [(tried[0], END, m) for m in range(gtn.modes(tried[0], END))]
-            continue
-        skill = decision.skill
-        decision.chosen.free = onto_surface(cell, cell.skill(skill), decision.chosen.free, state)
-        record["chosen"]["free"] = _lists(decision.chosen.free)
-        stage = current_stage(cell, state, problem.goal)
-        worth = (worth_moving(cell, state, stage, moves) if staged
-                 else movable(cell, state, problem.goal, moves))
-        why = refusal(cell, cell.skill(skill), decision.chosen.free, state, target=False)
-        if why is None and (why := needless(moves[skill], worth, stage, state)) and staged:
-            waited.append(tried)
-        if why is None and (off := target_refusal(cell, cell.skill(skill), decision.chosen.free,
+            return self._at_end(tried, record)
+        free = self._admitted(decision.skill, decision.chosen.free, tried, record)
+        if free is not None:
+            self._execute(decision.skill, free, decision.chosen.score, tried, record)
+        return False
+
+    def _decide(self) -> tuple[Decision, StepRecord]:
+        """The GTN's decision at the current state, less what was tried or done too often here
+        and what loops (:class:`Progress`), recorded and told the hooks."""
+        hooks, name, state = self.loop.hooks, self.cell.name, self.state
+        if self.loop.before_decision is not None:
+            self.loop.before_decision()
+        hooks.call("state_received", cell=name, state=state_message(state, -1, False))
+        seen = [t for n, s, t in self.been if n == self.node and same_state(self.cell, s, state)]
+        done_here = sorted({t for t in seen if seen.count(t) > AGAIN})
+        looping = self.progress.looping(self.node, state)
+        exclude = self.passed_over + done_here + self.gtn.options_into(looping)
+        with self.clock.part("gtn"):
+            decision = self.gtn.decide(self.node, state, self.problem.goal, exclude=exclude)
+        self.episode.planning_s += decision.seconds
+        record = StepRecord(decision.to_dict(), been_here=[list(t) for t in done_here] or None,
+                            no_progress=sorted(looping) or None)
+        self.records.append(record)
+        hooks.call("decision_made", cell=name, decision=record.to_dict())
+        if decision.recovery is not None:
+            hooks.call("recovery", cell=name, recovery=decision.recovery)
+        return decision, record
+
+    def _nothing_scores(self, decision: Decision, record: StepRecord) -> bool:
+        """No option scores: the goal reached, or the stage relaxed, or the pursuit failed;
+        whether it ended."""
+        episode = self.episode
+        if not goal_reached(self.cell, self.state, self.problem.goal, self.home):
+            episode.succeed()   # there, though no end scores
+            record.goal_met = GOAL_MET
+            return True
+        if self.waited:   # nothing the stage moves will do: whatever the whole goal moves may
+            record.stage_relaxed = [list(t) for t in self.waited]
+            self.passed_over = [t for t in self.passed_over if t not in self.waited]
+            self.staged, self.waited = False, []
+            return False
+        last = f" (last: {episode.reason})" if self.passed_over and episode.reason else ""
+        episode.fail(NO_OPTION, f"unrecoverable after {self.node}: "
+                                f"{decision.recovery['reason']}{last}")
+        return True
+
+    def _at_end(self, tried: OptionKey, record: StepRecord) -> bool:
+        """The GTN chose its end: the goal reached, or the end passed over here; whether the
+        pursuit ended."""
+        missing = goal_reached(self.cell, self.state, self.problem.goal, self.home)
+        if not missing:
+            self.episode.succeed()
+            return True
+        self.episode.fail(OFF_GOAL, "; ".join(missing))
+        record.goal_not_met = self.episode.reason   # decide again without the end
+        self.passed_over += [(tried[0], END, m) for m in range(self.gtn.modes(tried[0], END))]
+        return False
+
+    def _admitted(self, skill: str, free: Mapping[str, np.ndarray], tried: OptionKey,
+                  record: StepRecord) -> dict[str, np.ndarray] | None:
+        """``free`` for ``skill`` as the geometry admits it at the current state (onto its
+        surface, a put-down target moved clear), or None if it forbids it (recorded, and passed
+        over here)."""
+        cell, state, goal, moves = self.cell, self.state, self.problem.goal, self.loop.moves
+        free = onto_surface(cell, cell.skill(skill), free, state)
+        record.decision["chosen"]["free"] = _lists(free)
+        stage = current_stage(cell, state, goal)
+        worth = (worth_moving(cell, state, stage, moves) if self.staged
+                 else movable(cell, state, goal, moves))
+        why = refusal(cell, cell.skill(skill), free, state, target=False)
+        if why is None and (why := needless(moves[skill], worth, stage, state)) and self.staged:
+            self.waited.append(tried)
+        if why is None and (off := target_refusal(cell, cell.skill(skill), free,
                                                   state, stage)) is not None:
-            rng = np.random.default_rng([problem.seed, problem.index, len(episode.decisions)])
-            moved = clear_target(cell, cell.skill(skill), decision.chosen.free, state, stage, rng)
+            rng = np.random.default_rng([self.problem.seed, self.problem.index, len(self.records)])
+            moved = clear_target(cell, cell.skill(skill), free, state, stage, rng)
             if moved is None:
                 why = off
             else:   # the learned target, moved to the nearest clear one
-                record["target_moved"] = {"reason": off, "from": _lists(decision.chosen.free),
-                                          "to": _lists(moved)}
-                decision.chosen.free = moved
+                record.target_moved = {"reason": off, "from": _lists(free), "to": _lists(moved)}
+                free = moved
         if why is not None:   # the geometry forbids it: decide again without this option
-            episode.decisions[-1]["refused"] = why
-            episode.fail(REFUSED, why)
-            passed_over.append(tried)
-            continue
+            record.refused = why
+            self.episode.fail(REFUSED, why)
+            self.passed_over.append(tried)
+            return None
+        return free
+
+    def _execute(self, skill: str, free: Mapping[str, np.ndarray], score: float, tried: OptionKey,
+                 record: StepRecord) -> None:
+        """Run ``skill`` with ``free`` from the current state (:meth:`_run`); one that cannot
+        start or reach its references is passed over here, one done is observed
+        (:meth:`_observed`)."""
+        hooks, name, episode = self.loop.hooks, self.cell.name, self.episode
         episode.skills.append(skill)
-        cycles = iter(range(10**9))
-        hook = (lambda s=skill, c=cycles: on_cycle(s, next(c))) if on_cycle else None
         hooks.call("skill_started", cell=name, skill=skill,
-                   free={k: v.tolist() for k, v in decision.chosen.free.items()})
+                   free={k: v.tolist() for k, v in free.items()})
         try:
-            valid, room = reference_checks(cell, gtn_follow(gtn, problem.goal, clock), bundles,
-                                           motion, skill, state, decision.chosen.free, LOOKAHEAD,
-                                           clock=clock)
-            outcome = run_learned(cell, bundles[skill], motion, decision.chosen.free, on_cycle=hook,
-                                  valid=valid, room=room, enough=LOOKAHEAD_ROOM, clock=clock)
+            outcome = self._run(skill, free)
         except SkillcellError as e:   # its task parameters cannot be set here: decide again
-            episode.decisions[-1]["not_started"] = e.message
-            episode.fail(NOT_STARTED, f"{skill} could not start: {e.message}")
-            hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
-            passed_over.append(tried)
-            episode.skills.pop()
-            continue
+            record.not_started = e.message
+            self._not_done(skill, tried, NOT_STARTED, f"{skill} could not start: {e.message}")
+            return
         except BaseException as e:    # stopped, or the driver lost: said, then passed on
             hooks.call("skill_failed", cell=name, skill=skill, reason=f"{type(e).__name__}: {e}")
             raise
-        cell_s += outcome.executed_s + outcome.settle_s
+        self.cell_s += outcome.executed_s + outcome.settle_s
         if outcome.unreachable:   # nothing moved: decide again without this option
-            settled_s += outcome.settle_s
-            episode.decisions[-1]["unreachable"] = outcome.unreachable
-            episode.fail(OUT_OF_REACH, f"{skill} unreachable: {outcome.unreachable}")
-            hooks.call("skill_failed", cell=name, skill=skill, reason=episode.reason)
-            passed_over.append(tried)
-            episode.skills.pop()
-            continue
-        record.update(latency_ms=clock.lap, latency_calls=clock.calls, settle_s=settled_s)
-        if off := off_effect(cell, bundles[skill], state, decision.chosen.free, outcome.observed):
-            record["off_effect"] = off
-            mishap = f"{skill} left " + "; ".join(f"{o} {v}" for o, v in off.items())
-        computed_ms += clock.lap["total"] - clock.lap["settle"]
-        settled_s = outcome.settle_s
+            self.settled_s += outcome.settle_s
+            record.unreachable = outcome.unreachable
+            self._not_done(skill, tried, OUT_OF_REACH,
+                           f"{skill} unreachable: {outcome.unreachable}")
+            return
+        self._observed(skill, free, score, tried, record, outcome)
+
+    def _run(self, skill: str, free: Mapping[str, np.ndarray]) -> SkillOutcome:
+        """``skill`` run on the arm with ``free``, its references checked for what it is for
+        and what the GTN would do next (:func:`reference_checks`)."""
+        loop, clock = self.loop, self.clock
+        on_cycle, cycles = loop.on_cycle, itertools.count()
+        hook = (lambda: on_cycle(skill, next(cycles))) if on_cycle else None
+        valid, room = reference_checks(self.cell, gtn_follow(self.gtn, self.problem.goal, clock),
+                                       loop.bundles, loop.motion, skill, self.state, free,
+                                       LOOKAHEAD, clock=clock)
+        return run_learned(self.cell, loop.bundles[skill], loop.motion, free, on_cycle=hook,
+                           valid=valid, room=room, enough=LOOKAHEAD_ROOM, clock=clock)
+
+    def _not_done(self, skill: str, tried: OptionKey, kind: str, reason: str) -> None:
+        """``skill`` did not move the arm (``kind``, one of ``FAILURES``, and ``reason``):
+        told the hooks, and passed over at this state."""
+        self.episode.fail(kind, reason)
+        self.loop.hooks.call("skill_failed", cell=self.cell.name, skill=skill, reason=reason)
+        self.passed_over.append(tried)
+        self.episode.skills.pop()
+
+    def _observed(self, skill: str, free: Mapping[str, np.ndarray], score: float, tried: OptionKey,
+                  record: StepRecord, outcome: SkillOutcome) -> None:
+        """``skill`` done with ``free`` (chosen with ``score``): its latency and what it left
+        recorded, and the observed state the current one; one that changed nothing is passed
+        over there."""
+        clock, episode, before, after = self.clock, self.episode, self.state, outcome.observed
+        record.latency_ms, record.latency_calls = clock.lap, clock.calls
+        record.settle_s = self.settled_s
+        if off := off_effect(self.cell, self.loop.bundles[skill], before, free, after):
+            record.off_effect = off
+            self.mishap = f"{skill} left " + "; ".join(f"{o} {v}" for o, v in off.items())
+        self.computed_ms += clock.lap["total"] - clock.lap["settle"]
+        self.settled_s = outcome.settle_s
         episode.motion_s += outcome.motion_s
-        hooks.call("skill_finished", cell=name, skill=skill,
-                   state=state_message(outcome.observed, -1, False), latency_ms=clock.lap)
-        episode.ran(cell, skill, decision.chosen.free, state, decision.chosen.score,
-                    outcome.observed)
-        if unchanged(state, outcome.observed):   # back where it was: deciding the same again would loop
-            episode.decisions[-1]["no_change"] = True
-            passed_over.append(tried)
+        self.loop.hooks.call("skill_finished", cell=self.cell.name, skill=skill,
+                             state=state_message(after, -1, False), latency_ms=clock.lap)
+        episode.ran(self.cell, skill, free, before, score, after)
+        if unchanged(before, after):   # back where it was: deciding the same again would loop
+            record.no_change = True
+            self.passed_over.append(tried)
         else:
-            passed_over, waited, staged = [], [], True
-            been += [(node, state, (tried[0], skill, m)) for m in range(gtn.modes(tried[0], skill))]
-            progress.took(node, skill, state)
-        node, state = skill, outcome.observed
-    else:
-        if goal_reached(cell, state, problem.goal, home):
-            episode.fail(STEP_LIMIT,
-                         f"no end after {max_steps} decisions ({len(episode.skills)} skills)")
+            self.passed_over, self.waited, self.staged = [], [], True
+            self.been += [(self.node, before, (tried[0], skill, m))
+                          for m in range(self.gtn.modes(tried[0], skill))]
+            self.progress.took(self.node, skill, before)
+        self.node, self.state = skill, after
+
+    def _out_of_steps(self) -> None:
+        """``max_steps`` decisions made and no end: stuck, unless the goal test passes."""
+        if goal_reached(self.cell, self.state, self.problem.goal, self.home):
+            self.episode.fail(STEP_LIMIT, f"no end after {self.loop.max_steps} decisions "
+                                          f"({len(self.episode.skills)} skills)")
         else:
-            episode.succeed()
-            episode.decisions[-1]["goal_met"] = GOAL_MET
-    if not episode.success and mishap:
-        episode.reason = f"{episode.reason} (earlier, {mishap})"
-    tail = clock.stop()
-    episode.cycle_s = cell_s + 1e-3 * (computed_ms + tail["total"] - tail["settle"])
-    episode.total_s = time.perf_counter() - t0
-    return episode
+            self.episode.succeed()
+            self.records[-1].goal_met = GOAL_MET
+
+    def _finish(self) -> Episode:
+        """The episode with its decisions' records and its times."""
+        episode = self.episode
+        if not episode.success and self.mishap:
+            episode.reason = f"{episode.reason} (earlier, {self.mishap})"
+        tail = self.clock.stop()
+        episode.cycle_s = self.cell_s + 1e-3 * (self.computed_ms + tail["total"] - tail["settle"])
+        episode.decisions = [r.to_dict() for r in self.records]
+        episode.total_s = time.perf_counter() - self.t0
+        return episode
 
 
 class Progress:
@@ -358,7 +449,8 @@ def worth_moving(cell: Cell, state: CellState, stage: Mapping[str, np.ndarray],
     current stage of the goal, :func:`current_stage`;
     :func:`~skillcell.planning.admissible.movable`; ``moves`` skill -> the objects it moves), but
     not one whose goal there another object still stands in, unless the hand already holds it."""
-    return movable(cell, state, stage, moves) - (blocked(cell, state, stage) - {held_object(state)})
+    held = {held_object(state)}
+    return movable(cell, state, stage, moves) - (blocked(cell, state, stage) - held)
 
 
 def _lists(free: Mapping[str, np.ndarray]) -> dict[str, list[float]]:
@@ -421,15 +513,15 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
 
     def room(joints: JointReference, x: np.ndarray) -> float:
         gap = float(x[-1, 7])
-        end = replace(predicted, joints=joints.joints[-1], ee=_pose(x[-1]), gripper=gap, gripper_command=gap,
-                      grasped=gap < cell.robot.gripper_max / 2)
+        end = replace(predicted, joints=joints.joints[-1], ee=_pose(x[-1]), gripper=gap,
+                      gripper_command=gap, grasped=gap < cell.robot.gripper_max / 2)
         chosen = follow(skill, end, ahead)
         if chosen is None:
             return np.inf
         following, after = chosen
         try:
             frames_next = task_frames(cell, cell.skill(following), end, after)
-        except SkillcellError:   # the next skill's parameters cannot be set there: not the arm's matter
+        except SkillcellError:   # its parameters cannot be set there: not the arm's matter
             return np.inf
         valid_next, room_next = reference_checks(cell, follow, bundles, motion, following, end,
                                                  after, depth - 1, ahead + 1, clock=clock)
@@ -439,8 +531,8 @@ def reference_checks(cell: Cell, follow: Follow, bundles: Mapping[str, SkillBund
             return own if room_next is None else min(own, room_next(joints_next, x_next))
         try:
             _, left = choose_reference(bundles[following].trajectory, motion, np.r_[end.ee, gap],
-                                       end.joints, frames_next, holding=end.grasped, valid=valid_next,
-                                       room=room_along, enough=LOOKAHEAD_ROOM,
+                                       end.joints, frames_next, holding=end.grasped,
+                                       valid=valid_next, room=room_along, enough=LOOKAHEAD_ROOM,
                                        solves=LOOKAHEAD_SOLVES, clock=clock)
         except (Unreachable, NoReference):
             return -np.inf
@@ -509,7 +601,8 @@ def unchanged(before: CellState, after: CellState) -> bool:
     if before.grasped != after.grasped:
         return False
     pairs = [(before.ee, after.ee), *((p, after.objects[o]) for o, p in before.objects.items())]
-    return all(cm <= UNCHANGED[0] and deg <= UNCHANGED[1] for cm, deg in (pose_error(a, b) for a, b in pairs))
+    errors = (pose_error(a, b) for a, b in pairs)
+    return all(cm <= UNCHANGED[0] and deg <= UNCHANGED[1] for cm, deg in errors)
 
 
 def carried(ee_start: np.ndarray, ee_end: np.ndarray, obj: np.ndarray) -> np.ndarray:

@@ -6,7 +6,8 @@ A planner plugin is a callable ``factory(cell, bundles, **options)`` (:class:`Pl
 ``planner.online``), and ``skillcell bench --planners`` names the baselines. The factory gives:
 
 - a search planner (``hybrid-search``; Hb-lfd online plans again with it): :class:`SearchPlanner`;
-- an online planner (``gtn``): :class:`OnlinePlanner`, learning the GTN the online loop queries;
+- an online planner (``gtn``): :class:`OnlinePlanner`, learning the GTN the online loop
+  (:class:`~skillcell.planning.online.OnlineLoop`) queries;
 - a learned policy (``mlp``, ``npi``): :class:`PolicyPlanner`, learning a :class:`Policy`;
 - a search over motion-planned skills (``hb-mp``): :class:`MotionPlanner`.
 

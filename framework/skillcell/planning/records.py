@@ -18,7 +18,7 @@ class StepRecord:
     False) unless it happened, and then left out of the JSON."""
 
     decision: dict[str, Any]
-    been_here: list[list[Any]] | None = None      # options done here before after the same node
+    been_here: list[list[Any]] | None = None      # options not chosen: done here too often before
     no_progress: list[str] | None = None          # skills not done again: the goal came no nearer
     stage_relaxed: list[list[Any]] | None = None  # options refused off the stage, allowed again
     goal_not_met: str | None = None               # the end chosen off the goal: what is missing
