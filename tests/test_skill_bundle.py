@@ -44,8 +44,8 @@ def same(a: SkillBundle, b: SkillBundle) -> None:
     assert (a.name, a.objects, a.frames, a.ee_symmetry) == (b.name, b.objects, b.frames, b.ee_symmetry)
     assert (a.trajectory.frames, a.precondition.frames, a.effect.frames) == \
         (b.trajectory.frames, b.precondition.frames, b.effect.frames)
-    for key, x in arrays(a).items():
-        np.testing.assert_array_equal(x, arrays(b)[key], err_msg=key)
+    for key, x in arrays(a).items():   # to the last bits a CPU's vector kernels may change
+        np.testing.assert_allclose(x, arrays(b)[key], rtol=1e-9, atol=1e-12, err_msg=key)
     for f, g in zip(a.free, b.free, strict=True):
         assert f.name == g.name and np.array_equal(f.position, g.position) and np.array_equal(f.yaw, g.yaw)
 

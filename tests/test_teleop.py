@@ -83,7 +83,9 @@ def test_shipped_recordings_hold_enough_demonstrations_of_every_skill(path):
 
 
 def test_a_shipped_demonstration_is_rebuilt_exactly_from_its_seed():
-    """The recordings are rebuilt by tools/demonstrate.py: the same seed, the same demonstration."""
+    """The recordings are rebuilt by tools/demonstrate.py: the same seed, the same demonstration
+    (to 0.1 mm and 1e-5 rad: another CPU's vector kernels change the last bits, and the
+    simulated contacts carry that on)."""
     path = ROOT / "cells" / "demos" / "scrabble-task1.mcap"
     shipped = read_demonstrations(path, skill="Pi_St")[0]
     cell = load_cell(ROOT / "cells" / "scrabble-task1.yaml")
@@ -94,9 +96,9 @@ def test_a_shipped_demonstration_is_rebuilt_exactly_from_its_seed():
     finally:
         driver.close()
     assert np.array_equal(again.t, shipped.t)
-    assert np.allclose(again.ee, shipped.ee, atol=1e-6)
-    assert np.allclose(again.joints, shipped.joints, atol=1e-6)
-    assert all(np.allclose(again.poses[n], shipped.poses[n], atol=1e-6) for n in shipped.poses)
+    assert np.allclose(again.ee, shipped.ee, atol=1e-5)
+    assert np.allclose(again.joints, shipped.joints, atol=1e-5)
+    assert all(np.allclose(again.poses[n], shipped.poses[n], atol=1e-4) for n in shipped.poses)
 
 
 def test_reusing_a_recording_redemonstrates_the_skills_that_start_after_a_new_one():

@@ -29,6 +29,7 @@ DEMOS_PER_COMPONENT = 8   # demonstrations per precondition component, at least
 CACHED_FRAMES = 4096      # models put in frames kept per condition model (a search asks again)
 INIT: Init = "kmeans++"   # EM's initialisation (tools/compare_models.py measures the choices)
 N_INIT = 5                # EM runs from greedy k-means++, the most likely kept
+ORDER_DECIMALS = 6        # decimals of the means that order a model's components
 
 
 def state_layout(n_objects: int) -> Layout:
@@ -110,14 +111,24 @@ def fit_condition(Z: np.ndarray, layout: Layout, n_components: int | None, *,
     :func:`~skillcell.models.tpgmm.fit_tpgmm`."""
     options = dict(init=init, n_init=n_init, reg_covar=covariance_prior(layout), seed=seed)
     if n_components is not None:
-        return fit_tpgmm(Z, n_components, layout, **options).model
+        return in_order(fit_tpgmm(Z, n_components, layout, **options).model)
     fits = []
     for k in range(1, max(1, len(Z) // DEMOS_PER_COMPONENT) + 1):
         try:
             fits.append(fit_tpgmm(Z, k, layout, **options).model)
         except ValueError:   # the states form fewer than k clusters
             break
-    return min(fits, key=lambda m: _bic(m, Z))
+    return in_order(min(fits, key=lambda m: _bic(m, Z)))
+
+
+def in_order(model: TPGMM) -> TPGMM:
+    """``model`` with its components sorted by their means in the first frame (rounded to
+    ``ORDER_DECIMALS``): the same mixture whichever EM run found it. Two runs that reach one
+    optimum with the components permuted score the same but for the last bits, which another
+    CPU's vector kernels change, and so would pick another order."""
+    order = np.lexsort(np.round(model.means[:, 0], ORDER_DECIMALS).T[::-1])
+    return TPGMM(model.weights[order], model.means[order], model.covariances[order],
+                 model.layout)
 
 
 def _fit(demos: Sequence[Demonstration], at: int, frames: tuple[str, ...],
