@@ -6,6 +6,7 @@ another's grasp be moved."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +30,8 @@ from skillcell.skills.script import keyframes
 from skillcell.state import CellState
 
 ROOT = Path(__file__).resolve().parents[1]
-TASK3 = load_cell(ROOT / "cells" / "scrabble-task3.yaml")
+SHIPPED = load_cell(ROOT / "cells" / "scrabble-task3.yaml")
+TASK3 = replace(SHIPPED, robot=replace(SHIPPED.robot, hand_clearance=True))
 HAND = HandModel(TASK3)
 X, Y, TOP = 0.44, 0.16, 0.05   # on the platform, whose top is at z = 0.05
 
@@ -69,6 +71,17 @@ def test_a_flat_grasp_comes_down_where_the_config_has_it_and_spans_across_its_fi
     assert HAND.hit(grasp, gap, {"letter_L": poses["letter_L"]}) is None   # open around it
     assert HAND.hit(grasp, 0.0, {"letter_L": poses["letter_L"]}).link.endswith("finger")
     assert HandModel(TASK3, margin=-0.003).margin == -0.003 and HAND.margin == HAND_MARGIN
+
+
+def test_the_rule_is_off_unless_the_config_turns_it_on():
+    poses = {**home_placements(TASK3), "letter_L": _pose("letter_L", X, Y, "lying")}
+    grasp, _ = _flat_grasp(poses)
+    finger_axis = Rotation.from_quat(grasp[3:]).as_matrix()[:, 1]
+    poses["letter_C"] = _pose("letter_C", *(grasp[:2] + 0.11 * finger_axis[:2]), "standing")
+    assert hand_hits(TASK3, TASK3.skill("Pi_Fl_L"), {}, _empty(poses)) is not None
+    assert hand_hits(SHIPPED, SHIPPED.skill("Pi_Fl_L"), {}, _empty(poses)) is None
+    assert grasp_hits(SHIPPED, "letter_L", poses["letter_L"], {"letter_C": poses["letter_C"]}) \
+        is None
 
 
 def test_a_pick_beside_a_standing_letter_is_refused_and_a_put_down_moved_clear_of_it():

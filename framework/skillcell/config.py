@@ -223,6 +223,7 @@ class Robot:
     limits: Limits
     gripper_limits: Limits
     collision_check: bool = False   # the motion path refuses joint paths that hit a fixture
+    hand_clearance: bool = False    # the hand keeps clear of what a skill does not touch
 
 
 @dataclass(frozen=True)
@@ -445,7 +446,7 @@ class _Builder:
         return Robot(model.resolve(), self.pose(r["base"], "/robot/base"), home,
                      r["ee_link"], r["hand_link"], int(r.get("ee_symmetry", 1)),
                      float(r.get("gripper_max", 0.08)), _limits(r["limits"]), _limits(r["gripper_limits"]),
-                     bool(r.get("collision_check", False)))
+                     bool(r.get("collision_check", False)), bool(r.get("hand_clearance", False)))
 
     def cell(self) -> Cell:
         raw = self.raw

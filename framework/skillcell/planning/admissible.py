@@ -8,7 +8,7 @@ involve, so neither could foresee the harm).
   point (:func:`~skillcell.placement.crowding`);
 - a scripted skill whose hand would come too close to an object it does not touch where its
   script takes it (:func:`hand_hits`: a flat grasp's hand, 20 cm across its fingers, coming down
-  beside a standing object);
+  beside a standing object), where the config's ``robot.hand_clearance`` is on;
 - a scripted skill that starts with the hand empty while it holds an object, or one that starts
   carrying an object the hand does not hold (:func:`~skillcell.config.held_at_start`);
 - putting an object down outside the free parameter's regions (:func:`outside_range`), where
@@ -86,7 +86,10 @@ def hand_hits(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
     (:func:`~skillcell.skills.script.keyframes`; every symmetric turn of a grasp alike) its hand
     would come closer than the hand's margin to an object it does not touch (not one of its
     own, what they rest on or what rests on them, or what lies under a position target); or
-    None (also for a skill without a script, or whose keyframes cannot be set)."""
+    None (also for a skill without a script, or whose keyframes cannot be set, or a cell whose
+    ``robot.hand_clearance`` is off)."""
+    if not cell.robot.hand_clearance:
+        return None
     objects = state.objects
     touched = set(skill.objects)
     for name in skill.objects:
@@ -118,7 +121,9 @@ def grasp_hits(cell: Cell, name: str, pose: np.ndarray, objects: Mapping[str, np
     rests on it) that the hand would come too close to grasping object ``name`` at ``pose``
     (7,) by any of the grasps the cell's scripted skills take it by in its stance there (each
     move to it at every symmetric turn alike); None if one of those grasps keeps clear of them
-    all, or no skill takes it in that stance."""
+    all, or no skill takes it in that stance, or ``robot.hand_clearance`` is off."""
+    if not cell.robot.hand_clearance:
+        return None
     stance = stance_of(cell.objects[name], pose).name
     grasps = [moves for stances, moves in _grasps(cell, name) if not stances or stance in stances]
     if not grasps:
