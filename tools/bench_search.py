@@ -20,12 +20,23 @@ from skillcell.planning.search import HybridSearch, NoPlan, initial_state
 from skillcell.plugins import load_driver, load_skills
 
 
+def _indices(text: str) -> list[int]:
+    try:
+        indices = sorted({int(i) for i in text.split(",")})
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected indices like 8,27, got {text!r}") from None
+    if indices[0] < 0:
+        raise argparse.ArgumentTypeError(f"expected indices of 0 or more, got {text!r}")
+    return indices
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("cell")
     parser.add_argument("--problems", type=int, default=10, help="training problems (default 10)")
     parser.add_argument("--first", type=int, default=0, help="index of the first (default 0)")
-    parser.add_argument("--only", help="these indices alone, comma-separated (e.g. 8,27)")
+    parser.add_argument("--only", type=_indices,
+                        help="these indices alone, comma-separated (e.g. 8,27)")
     parser.add_argument("--seed", type=int, default=0, help="the problems' seed (default 0)")
     parser.add_argument("--expansions", type=int, default=5000,
                         help="expanded states per problem at most (default 5000)")
@@ -38,7 +49,7 @@ def main() -> int:
         return 2
     driver = load_driver(cell)
     try:
-        only = sorted({int(i) for i in args.only.split(",")}) if args.only else None
+        only = args.only
         count = only[-1] + 1 if only else args.first + args.problems
         problems = generate_problems(cell, "training", count, args.seed, driver)
         problems = [p for p in problems if p.index in only] if only else problems[args.first:]
