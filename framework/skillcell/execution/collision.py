@@ -301,6 +301,15 @@ def _coal(pose: pin.SE3) -> coal.Transform3s:
     return coal.Transform3s(pose.rotation, pose.translation)
 
 
+def handled(cell: Cell, skill: Skill, objects: Mapping[str, np.ndarray]) -> set[str]:
+    """The objects ``skill``'s fingers are meant to touch with the objects at ``objects`` (name
+    -> (7,) pose, world): its own, what they rest on and what rests on them."""
+    touched = set(skill.objects)
+    for name in skill.objects:
+        touched |= bodies_under(cell, objects[name][:3], objects, exclude=name)
+    return touched | {o for o, under in resting_on(cell, objects).items() if under in skill.objects}
+
+
 def keep_clear(collision: CollisionModel, cell: Cell, skill: Skill, state: CellState,
                free: Mapping[str, np.ndarray]) -> None:
     """Place ``state``'s objects in ``collision`` for a run of ``skill`` with free values
@@ -310,10 +319,7 @@ def keep_clear(collision: CollisionModel, cell: Cell, skill: Skill, state: CellS
     it and is tested against those objects too, but not against the fixtures or what it stands
     on or is put down on (under a position target)."""
     objects = state.objects
-    touched = set(skill.objects)
-    for name in skill.objects:
-        touched |= bodies_under(cell, objects[name][:3], objects, exclude=name)
-    touched |= {o for o, under in resting_on(cell, objects).items() if under in skill.objects}
+    touched = handled(cell, skill, objects)
     held = held_among(state, skill.objects)
     support = set(cell.fixtures)
     if held is not None:

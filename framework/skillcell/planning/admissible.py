@@ -27,7 +27,7 @@ import numpy as np
 
 from skillcell.config import Cell, Skill, held_at_start
 from skillcell.errors import SkillcellError
-from skillcell.execution.collision import HandModel
+from skillcell.execution.collision import HandModel, handled
 from skillcell.placement import (
     bodies_under,
     crowding,
@@ -91,10 +91,7 @@ def hand_hits(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray],
     if not cell.robot.hand_clearance:
         return None
     objects = state.objects
-    touched = set(skill.objects)
-    for name in skill.objects:
-        touched |= bodies_under(cell, objects[name][:3], objects, exclude=name)
-    touched |= {top for top, under in resting_on(cell, objects).items() if under in skill.objects}
+    touched = handled(cell, skill, objects)
     carried = carried_object(skill) or ""
     for value in free.values():
         if np.size(value) == 3:
@@ -183,10 +180,11 @@ def reserved(cell: Cell, name: str, point: np.ndarray, state: CellState,
     way of every grasp of them there (:func:`grasp_hits`); not those the goal stacks on ``name``
     (directly or on what rests on it), whose place is on top of it."""
     now = state.objects[name]
-    there = {name: np.r_[point[:2], point[2] - cell.objects[name].extent_z(now[3:])[0], now[3:]]}
+    there = ({name: np.r_[point[:2], point[2] - cell.objects[name].extent_z(now[3:])[0], now[3:]]}
+             if cell.robot.hand_clearance else None)   # the hand's rule only when it is on
     taken = [o for o, pose in goal.items() if o != name and unmet(cell, state.objects, {o: pose})
              and (crowding(cell, name, point, {name: now, o: pose})
-                  or grasp_hits(cell, o, pose, there))]
+                  or (there is not None and grasp_hits(cell, o, pose, there)))]
     if not taken:
         return taken
     on = _goal_supports(cell, goal)

@@ -51,7 +51,7 @@ from skillcell.planning.online import Episode, unchanged
 from skillcell.planning.planner import MotionPlanner
 from skillcell.planning.problems import Problem, goal_reached
 from skillcell.skills.parameters import carried_object, draw_free
-from skillcell.skills.script import approach, carry_pose, grasp_poses
+from skillcell.skills.script import move_poses
 from skillcell.state import CellState
 
 EXPANSIONS = 40      # states expanded per search, at most (the budget)
@@ -360,19 +360,11 @@ class HbMp:
     def _keyframes(self, move: Mapping[str, Any], skill: Skill, free: Mapping[str, np.ndarray],
                    now: CellState) -> list[np.ndarray]:
         """The end-effector poses (7,) a move of the script may end at, best first."""
-        cursor = now.ee
-        if "home" in move:
-            return [self.home_ee]
-        if "lift" in move:
-            return [np.r_[cursor[:3] + [0, 0, move["lift"]], cursor[3:]]]
-        if "retreat" in move:
-            return [np.r_[cursor[:3] - move["retreat"] * approach(cursor), cursor[3:]]]
-        if "carry" in move:
-            try:
-                return [carry_pose(self.cell, move["carry"], free, now.ee, now.objects)]
-            except SkillcellError as e:
-                raise NotDone(e.message) from None
-        return sorted(grasp_poses(self.cell, move, now.objects), key=lambda g: _angle(g, cursor))
+        try:
+            poses = move_poses(self.cell, move, free, now.ee, now.ee, now.objects, self.home_ee)
+        except SkillcellError as e:
+            raise NotDone(e.message) from None
+        return sorted(poses, key=lambda g: _angle(g, now.ee))
 
 
 def _demo_starts(cell: Cell) -> dict[str, list[tuple[str, float | None]]]:

@@ -123,9 +123,8 @@ def fit_condition(Z: np.ndarray, layout: Layout, n_components: int | None, *,
 
 def in_order(model: TPGMM) -> TPGMM:
     """``model`` with its components sorted by their means in the first frame (rounded to
-    ``ORDER_DECIMALS``): the same mixture whichever EM run found it. Two runs that reach one
-    optimum with the components permuted score the same but for the last bits, which another
-    CPU's vector kernels change, and so would pick another order."""
+    ``ORDER_DECIMALS``): the same mixture in one order, whichever of the EM runs that reach
+    one optimum with its components permuted was kept."""
     order = np.lexsort(np.round(model.means[:, 0], ORDER_DECIMALS).T[::-1])
     return TPGMM(model.weights[order], model.means[order], model.covariances[order],
                  model.layout)

@@ -86,6 +86,24 @@ def carry_pose(cell: Cell, carry: Mapping[str, Any], free: Mapping[str, np.ndarr
     return se3_to_pose(pose_to_se3(goal) * hand_in_obj)
 
 
+def move_poses(cell: Cell, move: Mapping[str, Any], free: Mapping[str, np.ndarray],
+               cursor: np.ndarray, grasped: np.ndarray, objects: Mapping[str, np.ndarray],
+               home: np.ndarray) -> np.ndarray:
+    """(K, 7) the end-effector poses one move of a script may end at: from the hand at ``cursor``
+    (7,), which took what it holds at ``grasped`` (7,), the objects at ``objects``, ``home``
+    (7,) the arm's home pose; raises SkillcellError for a carry of an object out of every
+    stance."""
+    if "home" in move:
+        return np.asarray(home, float)[None]
+    if "lift" in move:
+        return np.r_[cursor[:3] + [0, 0, move["lift"]], cursor[3:]][None]
+    if "retreat" in move:
+        return np.r_[cursor[:3] - move["retreat"] * approach(cursor), cursor[3:]][None]
+    if "carry" in move:
+        return carry_pose(cell, move["carry"], free, grasped, objects)[None]
+    return grasp_poses(cell, move, objects)
+
+
 def keyframes(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: CellState,
               home: np.ndarray) -> Iterator[Keyframe]:
     """The keyframes of ``skill``'s script from ``state`` (none without a script), the objects
@@ -101,16 +119,8 @@ def keyframes(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state: C
         move = step.get("move")
         if move is None:
             continue
-        if "home" in move:
-            poses = np.asarray(home, float)[None]
-        elif "lift" in move:
-            poses = np.r_[cursor[:3] + [0, 0, move["lift"]], cursor[3:]][None]
-        elif "retreat" in move:
-            poses = np.r_[cursor[:3] - move["retreat"] * approach(cursor), cursor[3:]][None]
-        elif "carry" in move:
-            poses = carry_pose(cell, move["carry"], free, grasped, state.objects)[None]
-        else:
-            poses = grasp_poses(cell, move, state.objects)
+        poses = move_poses(cell, move, free, cursor, grasped, state.objects, home)
+        if "grasp" in move:
             grasped = poses[0]
         yield Keyframe(i, poses, gap)
         cursor = poses[0]
