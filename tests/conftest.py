@@ -9,6 +9,15 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 
+def pytest_collection_modifyitems(items) -> None:
+    """Real-time tests share one pytest-xdist worker, one after another (a second one beside it
+    would take the CPU its control loop needs), and so do the Ray tests (one instance at a time)."""
+    for item in items:
+        for mark in ("realtime", "ray"):
+            if item.get_closest_marker(mark):
+                item.add_marker(pytest.mark.xdist_group(mark))
+
+
 @pytest.fixture(scope="session")
 def task1_gtn_file(tmp_path_factory) -> Path:
     """A Task-1 GTN learned from 60 training plans (seed 11), saved as a file."""

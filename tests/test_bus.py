@@ -34,7 +34,7 @@ from skillcell.errors import SkillcellError
 from skillcell.operate import problem_goal
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 SAME_STANCE = 0      # validation problem 0 (seed 0): the letter stays flat, Pi_Fl Ro_Fl Tr_Fl Reset
 SECOND = 4           # another goal (the letter turned over: 11 skills), test_web's to stop
 NEXT = 1             # the goal paused on: the letter stays flat, 4 skills from where 0 left it

@@ -30,6 +30,8 @@ from skillcell.execution.trial import SETTLE_S, settle, still
 from skillcell.placement import home_placements
 from skillcell.plugins import load_driver
 
+pytestmark = pytest.mark.realtime
+
 NAN_REFERENCE = b'{"seq":1,"state_seq":-1,"joints":[NaN,-0.5,0,-2.3,0,1.8,0.785],"gripper":0.04}'
 
 
@@ -208,8 +210,11 @@ def test_a_demonstration_records_the_drivers_states_only(bus, tmp_path):
             bus.wait(lambda: recorder.states.received > 20)
             client.mark("start")
             bus.wait(lambda: bus.event("demo_started"))
-            end = time.monotonic() + 1.0
-            while time.monotonic() < end:
+            # one second of the driver's clock, however far a loaded machine lags real time
+            start, cycles = bus.node.seq, round(1.0 / bus.node.driver.control_period)
+            end, deadline = time.monotonic() + 1.0, time.monotonic() + 10.0
+            while time.monotonic() < end or bus.node.seq - start < cycles:
+                assert time.monotonic() < deadline, "the driver stalled"
                 bus.peer.put(bus.keys.state, spoofed_state(bus, bus.states[-1]["seq"] + 5))
                 time.sleep(1e-3)
             client.mark("stop")

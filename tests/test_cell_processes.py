@@ -19,7 +19,7 @@ from skillcell.bus.session import open_session
 from skillcell.config import load_cell
 from skillcell.placement import home_placements
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 START_S = 60.0
 
 

@@ -31,7 +31,7 @@ from skillcell.placement import sample_placements
 from skillcell.plugins import load_driver
 from skillcell.skills.bundle import load_bundle
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 SKILL = "Pi_St"        # Task-1's simplest: pick a standing letter from the top
 DEMOS = 7
 NEW_START = 1000       # the seed of the learned skill's start (the demonstrations': 0 to DEMOS)

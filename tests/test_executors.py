@@ -24,6 +24,8 @@ from skillcell.planning.executors import Crashed, ProcessExecutor, RayExecutor, 
 from skillcell.planning.problems import generate_problems
 from skillcell.plugins import load_skills
 
+pytestmark = pytest.mark.ray
+
 ray = pytest.importorskip("ray")
 
 ROOT = Path(__file__).resolve().parents[1]

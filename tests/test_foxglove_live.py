@@ -28,6 +28,8 @@ from skillcell.config import load_cell
 from skillcell.errors import SkillcellError
 from skillcell.schema import schema
 
+pytestmark = pytest.mark.realtime
+
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 PROTOCOL = "foxglove.sdk.v1"

@@ -24,7 +24,7 @@ from skillcell.planning.gtn import load_gtn
 from skillcell.planning.problems import draw_problem, generate_problems
 from skillcell.plugins import load_driver, load_planner, load_skills
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 GOAL_S = 300.0   # s of real time a goal may take, the search's included
 ATTEMPTS = 3     # goals sent for one the search completes to the goal
 

@@ -25,6 +25,8 @@ from skillcell.planning.executors import RayExecutor
 from skillcell.planning.problems import generate_problems
 from skillcell.plugins import load_skills
 
+pytestmark = pytest.mark.ray
+
 pytest.importorskip("ray")
 
 ROOT = Path(__file__).resolve().parents[1]

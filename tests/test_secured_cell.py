@@ -39,6 +39,8 @@ from skillcell.placement import home_placements
 from skillcell.planning.gtn import GTN
 from skillcell.plugins import load_driver
 
+pytestmark = pytest.mark.realtime
+
 ROOT = Path(__file__).resolve().parents[1]
 SECURED = ROOT / "cells" / "secured" / "scrabble-task1.yaml"
 TASK1 = ROOT / "cells" / "scrabble-task1.yaml"

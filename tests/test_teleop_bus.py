@@ -26,7 +26,7 @@ from skillcell.execution.kinematics import ArmKinematics
 from skillcell.placement import home_placements
 from skillcell.plugins import load_driver
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 FLOOR = 0.36       # m: the test cell's workspace ends here, 7 cm below the hand at home
 RATE_HZ = 100      # twists per second, as a device sends them
 TELEOP = f"teleop: {{workspace: {{x: [0.2, 0.7], y: [-0.3, 0.3], z: [{FLOOR}, 0.7]}}}}\n"

@@ -45,6 +45,7 @@ TOKEN = "test-token-7d1e"
 STATES_KEPT = 20_000  # the last 20 s of states
 pytestmark = [
     pytest.mark.slow,
+    pytest.mark.realtime,
     pytest.mark.skipif(
         not shutil.which(CHROMIUM), reason=f"no {CHROMIUM} (apt-get install chromium)"
     ),

@@ -26,8 +26,8 @@ SECURED = ROOT / "cells" / "secured" / "scrabble-task1.yaml"
 TOKEN = "watch-token-3f9a"
 OPERATOR = "alice"
 START_S = 60.0
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(not Path(CHROMIUM).exists(),
-                                                   reason=f"no {CHROMIUM}")]
+pytestmark = [pytest.mark.slow, pytest.mark.realtime,
+              pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no {CHROMIUM}")]
 
 
 def _get(port: int, path: str, **headers: str) -> tuple[int, dict[str, str], bytes]:
