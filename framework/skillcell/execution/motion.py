@@ -329,7 +329,9 @@ class Jog:
             limited = ("workspace", f"end effector kept in the workspace {box.tolist()} m")
             self._stop(np.r_[position != moved, np.zeros(3, bool)])
         turned = pin.exp3(self.twist[3:] * self.dt) @ pose_to_se3(self.pose).rotation
-        refused = self._follow(se3_to_pose(pin.SE3(turned, position)))
+        pose = se3_to_pose(pin.SE3(turned, position))
+        pose[3:] /= np.linalg.norm(pose[3:])   # fed back every cycle: rounding would grow
+        refused = self._follow(pose)
         if refused is not None:
             self._stop(np.ones(6, bool))
         return refused or limited
