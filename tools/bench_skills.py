@@ -8,6 +8,7 @@ demonstration is, and the effect-prediction error (predicted vs observed final p
 involved, cm and degrees). Skills run in parallel over ``--jobs`` processes.
 
     python tools/bench_skills.py [--cells cells/scrabble-task1.yaml ...] [--trials 50] [--json FILE]
+    python tools/bench_skills.py --cells CELL --recording FILE   # another recording of one cell
 """
 
 from __future__ import annotations
@@ -116,16 +117,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skills", nargs="+", help="only these skills (default: all of each cell)")
     ap.add_argument("--jobs", type=int, default=2, help="processes")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--recording", type=Path,
+                    help="learn from this recording (one cell; default: cells/demos/CELL.mcap)")
     ap.add_argument("--verbose", action="store_true", help="print every failed trial with its detail")
     args = ap.parse_args(argv)
     if args.trials < 1 or args.jobs < 1:
         ap.error("--trials and --jobs must be at least 1")
+    if args.recording and len(args.cells) != 1:
+        ap.error("--recording needs one cell (--cells CELL)")
     work = []
     for path in args.cells:
         cell = load_cell(path)
-        recording = ROOT / "cells" / "demos" / f"{cell.name}.mcap"
+        recording = args.recording or ROOT / "cells" / "demos" / f"{cell.name}.mcap"
+        recorded = ({d.skill for d in read_demonstrations(recording)} if args.recording
+                    else set(cell.skills))
         work += [(str(path), str(recording), s, args.trials, args.verbose)
-                 for s in cell.skills if not args.skills or s in args.skills]
+                 for s in cell.skills if (not args.skills or s in args.skills) and s in recorded]
     print(f"learned skills on {args.trials} new starts each ({len(work)} skills, {args.jobs} processes)")
     print(f"{'cell':15s} {'skill':12s} {'demos':>5s} {'learn θ':>8s} {'learn γ':>8s} {'success':>12s} "
           f"{'teleop':>6s} "

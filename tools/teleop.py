@@ -174,6 +174,10 @@ class Teleoperator:
         self._check(run)
         return run
 
+    def _check(self, run: _Run) -> None:
+        judge_outcome(self.cell, run.skill, run.start, run.free, self.driver.state(),
+                      self.home_pose)
+
     def _execute(self, run: _Run, poses: np.ndarray, gaps: np.ndarray) -> None:
         t = np.arange(1, len(poses) + 1) / RATE_HZ
         reference = CartesianReference(t, poses, gaps)
@@ -254,38 +258,41 @@ class Teleoperator:
                     raise
         raise AssertionError("unreachable")
 
-    # -- judging the outcome ------------------------------------------------------------------
-    def _check(self, run: _Run) -> None:
-        state = self.driver.state()
-        demo = run.skill.demo
-        for name, pose in run.start.objects.items():
-            moved = np.linalg.norm(state.objects[name][:3] - pose[:3])
-            if name not in run.skill.objects and moved > UNDISTURBED:
-                raise DemonstrationFailed("disturbed another object", f"{name} moved {moved * 100:.1f} cm")
-        for name, expect in demo.get("expect", {}).items():
-            obj, pose = self.cell.objects[name], state.objects[name]
-            held = state.grasped and np.linalg.norm(state.ee[:3] - pose[:3]) < HELD_DISTANCE
-            if "held" in expect and held != expect["held"]:
-                raise DemonstrationFailed(f"{name} {'not ' if expect['held'] else ''}held")
-            st = stance_of(obj, pose)
-            if "stance" in expect and st.name != expect["stance"]:
-                raise DemonstrationFailed(f"{name} not {expect['stance']}", f"stance {st.name}, tilt "
-                                          f"{math.degrees(st.tilt):.0f} deg")
-            if "position" in expect:
-                miss = float(np.linalg.norm(pose[:2] - run.free[expect["position"]][:2]))
-                if miss > POSITION_TOL:
-                    raise DemonstrationFailed(f"{name} missed its position", f"{miss * 100:.1f} cm off")
-            if "yaw" in expect:
-                miss = abs(wrap(st.yaw - float(run.free[expect["yaw"]][0])))
-                if miss > YAW_TOL:
-                    raise DemonstrationFailed(f"{name} missed its yaw", f"{math.degrees(miss):.0f} deg off")
-            if "region" in expect and not in_region(self.cell, self.cell.regions[expect["region"]],
-                                                     pose, state.objects, margin=POSITION_TOL):
-                raise DemonstrationFailed(f"{name} outside region {expect['region']}")
-        if any("home" in s.get("move", {}) for s in demo["steps"]):
-            miss = float(np.linalg.norm(state.ee[:3] - self.home_pose[:3]))
+
+def judge_outcome(cell: Cell, skill: Skill, start: CellState, free: dict[str, np.ndarray],
+                  state: CellState, home: np.ndarray) -> None:
+    """Judge ``state``, where ``skill`` (started at ``start`` with ``free``) left the cell, as a
+    demonstration's outcome (the script's ``expect``; nothing else disturbed; home if it goes
+    there, ``home`` (7,) the hand's home pose); raises :class:`DemonstrationFailed`."""
+    demo = skill.demo
+    for name, pose in start.objects.items():
+        moved = np.linalg.norm(state.objects[name][:3] - pose[:3])
+        if name not in skill.objects and moved > UNDISTURBED:
+            raise DemonstrationFailed("disturbed another object", f"{name} moved {moved * 100:.1f} cm")
+    for name, expect in demo.get("expect", {}).items():
+        obj, pose = cell.objects[name], state.objects[name]
+        held = state.grasped and np.linalg.norm(state.ee[:3] - pose[:3]) < HELD_DISTANCE
+        if "held" in expect and held != expect["held"]:
+            raise DemonstrationFailed(f"{name} {'not ' if expect['held'] else ''}held")
+        st = stance_of(obj, pose)
+        if "stance" in expect and st.name != expect["stance"]:
+            raise DemonstrationFailed(f"{name} not {expect['stance']}", f"stance {st.name}, tilt "
+                                      f"{math.degrees(st.tilt):.0f} deg")
+        if "position" in expect:
+            miss = float(np.linalg.norm(pose[:2] - free[expect["position"]][:2]))
             if miss > POSITION_TOL:
-                raise DemonstrationFailed("arm not home", f"{miss * 100:.1f} cm off")
+                raise DemonstrationFailed(f"{name} missed its position", f"{miss * 100:.1f} cm off")
+        if "yaw" in expect:
+            miss = abs(wrap(st.yaw - float(free[expect["yaw"]][0])))
+            if miss > YAW_TOL:
+                raise DemonstrationFailed(f"{name} missed its yaw", f"{math.degrees(miss):.0f} deg off")
+        if "region" in expect and not in_region(cell, cell.regions[expect["region"]],
+                                                 pose, state.objects, margin=POSITION_TOL):
+            raise DemonstrationFailed(f"{name} outside region {expect['region']}")
+    if any("home" in s.get("move", {}) for s in demo["steps"]):
+        miss = float(np.linalg.norm(state.ee[:3] - home[:3]))
+        if miss > POSITION_TOL:
+            raise DemonstrationFailed("arm not home", f"{miss * 100:.1f} cm off")
 
 
 def _approach(pose: np.ndarray) -> np.ndarray:
