@@ -31,9 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from teleop import DURATION_SPREAD, SETTLE_S, DemonstrationFailed, Teleoperator, judge_outcome  # noqa: E402,I001
 
-from skillcell.bus.codec import decode, state_from_message  # noqa: E402
+from skillcell.bus.codec import BusMessageError, decode  # noqa: E402
 from skillcell.bus.driver_node import DriverNode  # noqa: E402
 from skillcell.bus.keys import Keys  # noqa: E402
+from skillcell.bus.remote_driver import DriverStates  # noqa: E402
 from skillcell.bus.session import open_session  # noqa: E402
 from skillcell.bus.teleop_client import TeleopClient  # noqa: E402
 from skillcell.config import Cell, Skill, load_cell  # noqa: E402
@@ -51,27 +52,27 @@ TIMEOUT_S = 15.0       # s to wait for a state or an event
 
 
 class BusTeleoperator:
-    """The scripted teleoperator on ``cell``'s bus from ``session``: it sees the observed state
-    (``state/observed``) and the recorder's events, and publishes twists and marks."""
+    """The scripted teleoperator on ``cell``'s bus from ``session``: it sees the driver's states
+    as the kernel takes them (:class:`~skillcell.bus.remote_driver.DriverStates`) and the
+    recorder's events (a malformed one dropped), and publishes twists and marks."""
 
     def __init__(self, cell: Cell, session: zenoh.Session) -> None:
         self.cell, self.keys = cell, Keys(cell.name)
         self.client = TeleopClient(cell, session)
         self.home = ArmKinematics(cell.robot).fk(np.asarray(cell.robot.home, float))
-        self.state: CellState | None = None
+        self.states = DriverStates(cell, session)
         self.events: list[dict] = []
-        self._subs = [
-            session.declare_subscriber(self.keys.state, self._on_state),
-            session.declare_subscriber(self.keys.events, lambda s: self.events.append(
-                decode(s.payload.to_bytes(), "bus-event", str(s.key_expr))))]
+        self._events = session.declare_subscriber(self.keys.events, self._on_event)
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        self.state = state_from_message(decode(sample.payload.to_bytes(), "bus-state",
-                                               str(sample.key_expr)))
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        try:
+            self.events.append(decode(sample.payload.to_bytes(), "bus-event",
+                                      str(sample.key_expr)))
+        except BusMessageError:
+            pass
 
     def observed(self) -> CellState:
-        _wait(lambda: self.state is not None, "a state from the driver")
-        return self.state
+        return _wait(lambda: self.states.newest, "a state from the driver")
 
     def demonstrate(self, skill: Skill, free: dict[str, np.ndarray],
                     rng: np.random.Generator) -> None:
@@ -155,8 +156,8 @@ class BusTeleoperator:
                      f"{kind} from the recorder")
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
+        self.states.close()
+        self._events.undeclare()
         self.client.close()
 
 
@@ -215,9 +216,9 @@ def record_over_bus(cell: Cell, skill: str, out: Path, count: int, seed: int = 0
             node = DriverNode(cell, driver, driver_session)
             loop = threading.Thread(target=node.run, daemon=True)
             loop.start()
-            operator.state = None
-            try:
-                _wait(lambda n=node: n.seq > 50, "driver cycles")
+            try:   # states of this node: numbered from its start, not the one before's
+                _wait(lambda n=node: n.seq > 50 and 0 <= operator.states.seq <= n.seq,
+                      "states of the driver node")
                 operator.demonstrate(trial.skill, trial.free, trial.rng)
                 written += 1
             except DemonstrationFailed as e:
