@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from skillcell_plugins.pybullet_cell import PyBulletCell
 
 from skillcell.config import build_cell
+from skillcell.execution import kinematics as kinematics_module
 from skillcell.execution.kinematics import (
     ACCEPT_POSITION,
     ACCEPT_ROTATION,
@@ -168,3 +169,42 @@ def test_ik_of_a_pose_out_of_reach_raises_unreachable_naming_it(rig):
     match = re.search(r"best solution is ([\d.]+) mm and ([\d.]+) deg off", text)
     assert match and float(match.group(1)) == pytest.approx(error.position_error * 1e3, abs=0.1)
     assert error.index is None
+
+
+def test_ik_gives_up_early_on_a_pose_it_cannot_accept_and_on_no_other(rig, monkeypatch):
+    """The IK stops when the pace of its error cannot bring it within the acceptance by its last
+    iteration: on poses just past the joint limits (solved with clipping and with clamping), the
+    same verdicts and solutions as running every iteration, in fewer iterations."""
+    cell, kinematics, _ = rig
+    rng = np.random.default_rng(3)
+    margin = 0.5 * (kinematics.lower - kinematics.model.lowerPositionLimit)
+    cases = []
+    for j in range(7):
+        for side in (-1, 1):
+            joints = np.clip(cell.robot.home, kinematics.lower + 0.3, kinematics.upper - 0.3)
+            joints += rng.uniform(-0.2, 0.2, 7)
+            joints[j] = kinematics.lower[j] - margin[j] if side < 0 else kinematics.upper[j] + margin[j]
+            start = np.clip(joints + rng.uniform(-0.3, 0.3, 7), kinematics.lower, kinematics.upper)
+            cases += [(kinematics.fk(joints), start, clamp) for clamp in (False, True)]
+
+    steps = []
+    step = ArmKinematics._step
+    monkeypatch.setattr(ArmKinematics, "_step", lambda self, *a: steps.append(1) or step(self, *a))
+
+    def verdicts() -> tuple[list[np.ndarray | None], int]:
+        steps.clear()
+        out = []
+        for pose, start, clamp in cases:
+            try:
+                out.append(kinematics.ik(pose, start, clamp=clamp).joints)
+            except Unreachable:
+                out.append(None)
+        return out, len(steps)
+
+    early, early_steps = verdicts()
+    monkeypatch.setattr(kinematics_module, "_hopeless", lambda misses, max_iter: False)
+    full, full_steps = verdicts()
+    assert [e is None for e in early] == [f is None for f in full]
+    assert all(np.array_equal(e, f) for e, f in zip(early, full, strict=True) if e is not None)
+    assert sum(f is None for f in full) >= 3                       # some are given up on
+    assert early_steps < full_steps - 100 * sum(f is None for f in full)

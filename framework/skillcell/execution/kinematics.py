@@ -21,6 +21,7 @@ ACCEPT_POSITION = 2e-3    # m: an unconverged solution still within this is used
 ACCEPT_ROTATION = 2e-2    # rad
 DAMPING = 1e-2            # damped least squares, rad-equivalent
 POSTURE_GAIN = 0.05       # pull towards the posture (home) in the null space, per iteration
+PACE_WINDOW = 10          # iterations over which the IK's pace towards acceptance is measured
 
 
 class Unreachable(Exception):
@@ -92,18 +93,21 @@ class ArmKinematics:
         clipped there; with ``clamp`` it is held at the limit instead while the others solve what
         is left, so the task is still met where the other joints can meet it (at a wrist limit
         the shoulder and elbow turn the hand), where clipping stalls short of the pose."""
+        if not clamp:   # the common case, without the bookkeeping of held joints
+            step = jac.T @ np.linalg.solve(jac @ jac.T + eye, error)
+            posture = _null(jac, gain * (self.posture - q)) if gain else np.zeros(7)
+            return np.minimum(np.maximum(q + step + posture, self.lower), self.upper)
         free = np.ones(7, dtype=bool)
         step, posture = np.zeros(7), np.zeros(7)
         while True:
             J, left = (jac, error) if free.all() else (jac[:, free], error - jac[:, ~free] @ step[~free])
             step[free] = J.T @ np.linalg.solve(J @ J.T + eye, left)
             if gain:
-                null = np.eye(int(free.sum())) - np.linalg.pinv(J) @ J   # exact: never disturbs
-                posture[free] = null @ (gain * (self.posture - q)[free])
+                posture[free] = _null(J, gain * (self.posture - q)[free])
             new = q + step + posture
             past = free & ((new < self.lower) | (new > self.upper))
-            if not clamp or not past.any() or past.sum() == free.sum():
-                return np.clip(new, self.lower, self.upper)
+            if not past.any() or past.sum() == free.sum():
+                return np.minimum(np.maximum(new, self.lower), self.upper)
             step[past] = np.clip(new[past], self.lower[past], self.upper[past]) - q[past]
             posture[past] = 0.0
             free &= ~past
@@ -111,7 +115,8 @@ class ArmKinematics:
     def ik(self, pose: np.ndarray, start: np.ndarray, max_iter: int = 200, *,
            clamp: bool = False, posture: float = POSTURE_GAIN,
            tolerance: tuple[float, float] = (POSITION_TOL, ROTATION_TOL)) -> IKResult:
-        """Joint angles reaching ``pose`` (world), started from ``start``; raises :class:`Unreachable`.
+        """Joint angles reaching ``pose`` (world), started from ``start``; raises :class:`Unreachable`,
+        as soon as the pace of its error cannot bring it within the acceptance by ``max_iter``.
         ``clamp``: joints at a limit are held there and the others solve the pose (see :meth:`_step`);
         it may reach poses that clipping does not, by reconfiguring the arm. ``posture``: the
         pull towards the posture per iteration (0: none, for small steps at the control rate);
@@ -120,18 +125,42 @@ class ArmKinematics:
         goal = self.world_from_base.actInv(pose_to_se3(pose))   # target in the base frame
         q = np.clip(np.array(start, dtype=float), self.lower, self.upper)
         eye = np.eye(6) * DAMPING**2
+        misses: list[float] = []   # per iteration, the error in multiples of the acceptance
+        model, data = self.model, self.data
         for it in range(max_iter):
-            pin.framesForwardKinematics(self.model, self.data, q)
-            current = self.data.oMf[self.ee]
-            error = pin.log6(current.actInv(goal)).vector          # in the end-effector frame
+            pin.computeJointJacobians(model, data, q)   # and the placements: one pass for both
+            pin.updateFramePlacement(model, data, self.ee)
+            off = data.oMf[self.ee].actInv(goal)
+            error = pin.log6(off).vector          # in the end-effector frame
             dp, dr = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
             if dp < tolerance[0] and dr < tolerance[1]:
                 return IKResult(q, dp, dr, it)
-            jac = pin.computeFrameJacobian(self.model, self.data, q, self.ee, pin.LOCAL)
-            q = self._step(q, pin.Jlog6(current.actInv(goal)) @ jac, error, eye, clamp, posture)
+            misses.append(max(dp / ACCEPT_POSITION, dr / ACCEPT_ROTATION))
+            if _hopeless(misses, max_iter):
+                raise Unreachable(np.asarray(pose), dp, dr)
+            jac = pin.getFrameJacobian(model, data, self.ee, pin.LOCAL)
+            q = self._step(q, pin.Jlog6(off) @ jac, error, eye, clamp, posture)
         pin.framesForwardKinematics(self.model, self.data, q)   # the error of the joints returned
         error = pin.log6(self.data.oMf[self.ee].actInv(goal)).vector
         dp, dr = float(np.linalg.norm(error[:3])), float(np.linalg.norm(error[3:]))
         if dp < ACCEPT_POSITION and dr < ACCEPT_ROTATION:
             return IKResult(q, dp, dr, max_iter)
         raise Unreachable(np.asarray(pose), dp, dr)
+
+
+def _null(jac: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``v`` projected into the null space of ``jac`` (exactly: the task never feels it)."""
+    return (np.eye(jac.shape[1]) - np.linalg.pinv(jac) @ jac) @ v
+
+
+def _hopeless(misses: list[float], max_iter: int) -> bool:
+    """Whether an IK whose error, in multiples of the acceptance, was ``misses`` at each
+    iteration so far cannot be accepted within ``max_iter``: still unacceptable after
+    ``2 PACE_WINDOW`` iterations, and at its pace over the last ``PACE_WINDOW`` (geometric,
+    never taken as rising) unacceptable at the last iteration too."""
+    it, now = len(misses) - 1, misses[-1]
+    if now <= 1.0 or it < 2 * PACE_WINDOW:
+        return False
+    pace = min(1.0, now / misses[it - PACE_WINDOW])
+    return now * pace ** ((max_iter - it) / PACE_WINDOW) > 1.0
+
