@@ -63,6 +63,27 @@ class _Rows:
 
 
 @dataclass(frozen=True)
+class _Judged:
+    """The judged entities' components, one row each, seen from their own frames only: each row's
+    frames are pairs ``(row, frame)`` in row order, so that no work goes to a frame a row lacks
+    (over half of the padded shape on Task-3's edges). Dimensions are padded to ``D`` as in
+    :class:`_Rows`, in the row's first pair."""
+
+    means: np.ndarray            # (Q, D, 1) per pair, local
+    precisions: np.ndarray       # (Q, D, D)
+    frames: np.ndarray           # (Q,) rows of the frame table
+    pair_rows: np.ndarray        # (Q,) the row of each pair
+    row_starts: np.ndarray       # (R,) each row's first pair
+    sign_pairs: np.ndarray       # (R,) the pair whose quaternion sign each row keeps
+    log_weights: np.ndarray      # (R,)
+    slots: np.ndarray            # (R,), in order
+    fed: np.ndarray              # the distinct slots, in order
+    starts: np.ndarray           # the row where each begins
+    entities: np.ndarray         # (R,)
+    dims: np.ndarray             # (R,)
+
+
+@dataclass(frozen=True)
 class Scored:
     """One decision's options as :meth:`CompiledEdges.score` finds them: which are valid (their
     frames all exist), and for every option its score and density, for every entity slot its
@@ -122,7 +143,7 @@ class CompiledEdges:
         self.entities: list[str] = []
         params, entities = self._rows(at, free_at, entity_at)
         self.param_rows = _stack(params, self.dim) if params else None
-        self.entity_rows = _stack(entities, self.dim) if entities else None
+        self.entity_rows = _stack_pairs(entities, self.dim) if entities else None
         self.slot_dims = np.ones(len(entity_at), dtype=int)
         if entities:
             self.slot_dims[self.entity_rows.slots] = self.entity_rows.dims
@@ -176,11 +197,13 @@ class CompiledEdges:
             _put_frames(A, b, len(poses), free)
         g = self.entity_rows
         x = self._states(entity_states)[g.entities]                              # (R, V, D)
-        mu, lam = self._in_world(g, A, b)
+        mu, lam = self._pairs_in_world(g, A, b)
         d2 = np.full(len(self.slot_dims), np.inf)
         d2[g.fed] = np.minimum.reduceat(self._worst_frame_distance(x, mu, lam), g.starts)
         log_density = np.full(len(self.slot_dims), -np.inf)
-        log_pdf = self._log_pdf(x, *self._product(mu, lam))
+        prec = np.add.reduceat(lam, g.row_starts, axis=0)
+        eta = np.add.reduceat(lam @ mu[..., None], g.row_starts, axis=0)
+        log_pdf = self._log_pdf(x, prec, eta)
         log_density[g.fed] = np.maximum.reduceat(log_pdf, g.starts)
         confidence = chdtrc(self.slot_dims, d2)
         scores, densities = self._harmonic_means(np.array([confidence,
@@ -219,17 +242,32 @@ class CompiledEdges:
         and information vectors (R, D, 1)."""
         return lam.sum(axis=1), (lam @ mu[..., None]).sum(axis=1)
 
+    def _pairs_in_world(self, g: _Judged, A: np.ndarray, b: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`_in_world`, per pair: means (Q, D) and precisions (Q, D, D) in the world,
+        each quaternion on the side of its row's sign pair."""
+        A, b = A[g.frames], b[g.frames]
+        mu = (A @ g.means)[..., 0] + b
+        lam = A @ g.precisions @ np.swapaxes(A, -1, -2).copy()
+        reference = mu[g.sign_pairs, QUATERNION][g.pair_rows]                   # (Q, 4)
+        flip = (mu[:, QUATERNION] * reference).sum(axis=1) < 0
+        if flip.any():
+            s = np.where(flip[:, None] & self._quaternion, -1.0, 1.0)           # (Q, D)
+            mu, lam = mu * s, lam * s[:, :, None] * s[:, None, :]
+        return mu, lam
+
     def _worst_frame_distance(self, x: np.ndarray, mu: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """Squared Mahalanobis distance (R,) of the nearest variant of each row's state ``x``
-        (R, V, D) to its Gaussians (R, P, D), (R, P, D, D) in the world, in the frame that finds
+        (R, V, D) to its pairs' Gaussians (Q, D), (Q, D, D) in the world, in the frame that finds
         it least typical (the entity must keep every relation the mode holds to; an irrelevant
         frame's broad Gaussian never objects, where a product of broad Gaussians would be
         narrow); ``q`` and ``-q`` are one rotation, taken on each frame's mean's side."""
-        x = x[:, :, None, :]                                                     # (R, V, 1, D)
-        away = (x[..., QUATERNION] * mu[:, None, :, QUATERNION]).sum(axis=3) < 0   # (R, V, P)
-        diff = np.where(away[..., None] & self._quaternion, -x, x) - mu[:, None]   # (R, V, P, D)
-        d2 = ((diff[..., None, :] @ lam[:, None])[..., 0, :] * diff).sum(axis=3)
-        return d2.max(axis=2).min(axis=1)
+        g = self.entity_rows
+        x = x[g.pair_rows]                                                       # (Q, V, D)
+        away = (x[..., QUATERNION] * mu[:, None, QUATERNION]).sum(axis=2) < 0      # (Q, V)
+        diff = np.where(away[..., None] & self._quaternion, -x, x) - mu[:, None]   # (Q, V, D)
+        d2 = ((diff @ lam) * diff).sum(axis=2)                                   # (Q, V)
+        return np.maximum.reduceat(d2, g.row_starts, axis=0).min(axis=1)
 
     def _log_pdf(self, x: np.ndarray, prec: np.ndarray, eta: np.ndarray) -> np.ndarray:
         """Log-densities (R,) of each row's likeliest variant of ``x`` (R, V, D), each quaternion
@@ -282,6 +320,28 @@ def _stack(rows: list, dim: int) -> _Rows:
     return _Rows(means[..., None], precisions, (np.arange(n), sign_frames), log_weights,
                  table, slots, fed, starts, np.array([row[4] for row in rows], dtype=int),
                  np.array([t.model.dim for t, *_ in rows], dtype=int))
+
+
+def _stack_pairs(rows: list, dim: int) -> _Judged:
+    """Rows ``(tpgmm, component, frames, slot, entity)`` as :class:`_Judged`, in the order of
+    their slots: each row's frames its pairs, its dimensions padded to ``dim``."""
+    rows = sorted(rows, key=lambda row: row[3])
+    counts = np.array([len(row[2]) for row in rows])
+    row_starts = np.r_[0, np.cumsum(counts)[:-1]]
+    means, precisions = np.zeros((counts.sum(), dim)), np.zeros((counts.sum(), dim, dim))
+    for r, (t, c, f, _, _) in enumerate(rows):
+        d, at = t.model.dim, slice(row_starts[r], row_starts[r] + len(f))
+        means[at, :d] = t.model.means[c]
+        precisions[at, :d, :d] = t.model.local_precisions[c]
+        precisions[row_starts[r], d:, d:] = np.eye(dim - d)
+    slots = np.array([row[3] for row in rows], dtype=int)
+    fed, starts = np.unique(slots, return_index=True)
+    return _Judged(means[..., None], precisions, np.concatenate([row[2] for row in rows]),
+                   np.repeat(np.arange(len(rows)), counts), row_starts,
+                   row_starts + np.array([t.model.sign_references[0, c] for t, c, *_ in rows]),
+                   np.log([t.model.weights[c] for t, c, *_ in rows]), slots, fed, starts,
+                   np.array([row[4] for row in rows], dtype=int),
+                   np.array([t.model.dim for t, *_ in rows], dtype=int))
 
 
 def _frame_table(n: int, dim: int) -> tuple[np.ndarray, np.ndarray]:
