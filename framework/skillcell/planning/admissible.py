@@ -282,10 +282,10 @@ def clear_target(cell: Cell, skill: Skill, free: Mapping[str, np.ndarray], state
         return None
     draws = [{**free, **{n: v for n, v in draw_free(cell, skill, rng, state).items() if n in names}}
              for _ in range(CLEAR_DRAWS)]
-    clear = [d for d in draws if target_refusal(cell, skill, d, state, goal) is None]
-    if not clear:
-        return None
-    return min(clear, key=lambda d: sum(float(np.linalg.norm(d[n] - free[n])) for n in names))
+    nearest_first = sorted(draws, key=lambda d: sum(float(np.linalg.norm(d[n] - free[n]))
+                                                    for n in names))
+    return next((d for d in nearest_first if target_refusal(cell, skill, d, state, goal) is None),
+                None)
 
 
 def held_object(state: CellState) -> str | None:
