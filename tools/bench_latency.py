@@ -7,7 +7,9 @@ process, with the latency of every decision that started a skill and what its IK
 are its validation problems ``0 .. N-1`` of seed ``S``, solved by the GTN alone as the benchmark
 does. Prints the decision latency less the settle (median, p90, p99, max), each part's median
 (:mod:`skillcell.execution.latency`), and the IK's waypoint solves: how many, their iterations,
-and the share of the IK's time spent on the waypoints it refused. With ``--replay`` every one of
+and the share of the IK's time spent on the waypoints it refused; and how near each executed
+skill's effect model put its objects to where they were observed after it (what a next decision
+computed from the prediction during the motion could count on). With ``--replay`` every one of
 those IK calls is solved again running all its iterations (no early refusal), and the verdicts
 and joints of both are compared.
 """
@@ -24,7 +26,8 @@ import numpy as np
 from skillcell.config import load_cell
 from skillcell.execution import kinematics
 from skillcell.execution.latency import PARTS
-from skillcell.planning import benchmark
+from skillcell.execution.trial import SkillOutcome
+from skillcell.planning import benchmark, online
 from skillcell.skills.bundle import load_bundle
 
 
@@ -57,6 +60,29 @@ class Recorded:
 
     def uninstall(self) -> None:
         kinematics.ArmKinematics.ik = self._solve
+
+
+def record_outcomes() -> list[SkillOutcome]:
+    """The outcome of every skill the online loop runs in this process from now on."""
+    outcomes: list[SkillOutcome] = []
+    run = online.run_learned
+
+    def run_learned(*args, **kwargs) -> SkillOutcome:
+        outcomes.append(run(*args, **kwargs))
+        return outcomes[-1]
+    online.run_learned = run_learned
+    return outcomes
+
+
+def prediction_errors(cell, outcomes: list[SkillOutcome]) -> np.ndarray:
+    """Per skill executed (not refused as unreachable), the largest error (cm, degrees) of its
+    effect model's prediction over the objects it involves (0, 0 for a skill without any)."""
+    out = []
+    for o in outcomes:
+        if o.unreachable is None:
+            errors = o.effect_errors(cell.skill(o.skill).objects).values()
+            out.append([max((e[k] for e in errors), default=0.0) for k in (0, 1)])
+    return np.array(out).reshape(-1, 2)
 
 
 def replay(arm: kinematics.ArmKinematics, recorded: Recorded) -> tuple[int, float]:
@@ -96,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                                args.seed, cell.driver.perception)
     recorded = Recorded()
     recorded.install()
+    outcomes = record_outcomes()
     laps, solved = [], 0
     for k in range(args.validation):
         episode = benchmark._validate((k, args.seed))
@@ -117,6 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"IK: {len(seconds)} waypoint solves in {seconds.sum():.2f} s "
           f"({1e6 * seconds.mean():.0f} us each); {refused.sum()} refused, "
           f"{100 * seconds[refused].sum() / seconds.sum():.0f} % of the IK's time")
+    errors = prediction_errors(cell, outcomes)
+    within = [np.mean((errors[:, 0] <= cm) & (errors[:, 1] <= 2.0)) for cm in (0.2, 0.5, 1.0)]
+    near = ", ".join(f"{share:.0%} within {cm:g} cm"
+                     for share, cm in zip(within, (0.2, 0.5, 1.0), strict=True))
+    print(f"effect predicted against observed after {len(errors)} skills (their objects, and "
+          f"2 degrees): {near}; worst {errors[:, 0].max():.1f} cm, {errors[:, 1].max():.1f} deg")
     if args.replay:
         differ, gap = replay(benchmark._WORKER["motion"].kinematics, recorded)
         print(f"replayed without the early refusal: {differ} verdicts differ, joints within "
