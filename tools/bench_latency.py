@@ -19,6 +19,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -32,46 +34,45 @@ from skillcell.skills.bundle import load_bundle
 
 
 class Recorded:
-    """Every call of :meth:`ArmKinematics.ik` in this process between :meth:`install` and
-    :meth:`uninstall`: its arguments, whether it was refused, and its wall time (s)."""
+    """Every call of :meth:`ArmKinematics.ik`: its arguments, whether it was refused, and its
+    wall time (s)."""
 
     def __init__(self) -> None:
         self.calls: list[tuple[np.ndarray, np.ndarray, dict]] = []
         self.refused: list[bool] = []
         self.seconds: list[float] = []
 
-    def install(self) -> None:
-        self._solve = solve = kinematics.ArmKinematics.ik
 
-        def ik(arm, pose, start, *args, **kwargs):
-            t0 = time.perf_counter()
-            self.calls.append((np.array(pose), np.array(start), dict(kwargs)))
-            try:
-                result = solve(arm, pose, start, *args, **kwargs)
-            except kinematics.Unreachable:
-                self.refused.append(True)
-                raise
-            else:
-                self.refused.append(False)
-                return result
-            finally:
-                self.seconds.append(time.perf_counter() - t0)
-        kinematics.ArmKinematics.ik = ik
+@contextmanager
+def recording() -> Iterator[tuple[Recorded, list[SkillOutcome]]]:
+    """Within the block, every IK call in this process and the outcome of every skill the
+    online loop runs; both put back as they were after it."""
+    recorded, outcomes = Recorded(), []
+    solve, run = kinematics.ArmKinematics.ik, online.run_learned
 
-    def uninstall(self) -> None:
-        kinematics.ArmKinematics.ik = self._solve
-
-
-def record_outcomes() -> list[SkillOutcome]:
-    """The outcome of every skill the online loop runs in this process from now on."""
-    outcomes: list[SkillOutcome] = []
-    run = online.run_learned
+    def ik(arm, pose, start, *args, **kwargs):
+        t0 = time.perf_counter()
+        recorded.calls.append((np.array(pose), np.array(start), dict(kwargs)))
+        try:
+            result = solve(arm, pose, start, *args, **kwargs)
+        except kinematics.Unreachable:
+            recorded.refused.append(True)
+            raise
+        else:
+            recorded.refused.append(False)
+            return result
+        finally:
+            recorded.seconds.append(time.perf_counter() - t0)
 
     def run_learned(*args, **kwargs) -> SkillOutcome:
         outcomes.append(run(*args, **kwargs))
         return outcomes[-1]
-    online.run_learned = run_learned
-    return outcomes
+
+    kinematics.ArmKinematics.ik, online.run_learned = ik, run_learned
+    try:
+        yield recorded, outcomes
+    finally:
+        kinematics.ArmKinematics.ik, online.run_learned = solve, run
 
 
 def prediction_errors(cell, outcomes: list[SkillOutcome]) -> np.ndarray:
@@ -120,15 +121,12 @@ def main(argv: list[str] | None = None) -> int:
                if p.is_dir()}
     benchmark._init_validation(str(cell.path), str(args.run / "gtn.json"), bundles, None,
                                args.seed, cell.driver.perception)
-    recorded = Recorded()
-    recorded.install()
-    outcomes = record_outcomes()
     laps, solved = [], 0
-    for k in range(args.validation):
-        episode = benchmark._validate((k, args.seed))
-        solved += episode.success
-        laps += [d["latency_ms"] for d in episode.decisions if "latency_ms" in d]
-    recorded.uninstall()
+    with recording() as (recorded, outcomes):
+        for k in range(args.validation):
+            episode = benchmark._validate((k, args.seed))
+            solved += episode.success
+            laps += [d["latency_ms"] for d in episode.decisions if "latency_ms" in d]
     if not laps:
         print("no decision started a skill")
         return 1

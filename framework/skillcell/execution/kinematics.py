@@ -93,10 +93,6 @@ class ArmKinematics:
         clipped there; with ``clamp`` it is held at the limit instead while the others solve what
         is left, so the task is still met where the other joints can meet it (at a wrist limit
         the shoulder and elbow turn the hand), where clipping stalls short of the pose."""
-        if not clamp:   # the common case, without the bookkeeping of held joints
-            step = jac.T @ np.linalg.solve(jac @ jac.T + eye, error)
-            posture = _null(jac, gain * (self.posture - q)) if gain else np.zeros(7)
-            return np.minimum(np.maximum(q + step + posture, self.lower), self.upper)
         free = np.ones(7, dtype=bool)
         step, posture = np.zeros(7), np.zeros(7)
         while True:
@@ -106,8 +102,8 @@ class ArmKinematics:
                 posture[free] = _null(J, gain * (self.posture - q)[free])
             new = q + step + posture
             past = free & ((new < self.lower) | (new > self.upper))
-            if not past.any() or past.sum() == free.sum():
-                return np.minimum(np.maximum(new, self.lower), self.upper)
+            if not clamp or not past.any() or past.sum() == free.sum():
+                return np.clip(new, self.lower, self.upper)
             step[past] = np.clip(new[past], self.lower[past], self.upper[past]) - q[past]
             posture[past] = 0.0
             free &= ~past
@@ -163,4 +159,3 @@ def _hopeless(misses: list[float], max_iter: int) -> bool:
         return False
     pace = min(1.0, now / misses[it - PACE_WINDOW])
     return now * pace ** ((max_iter - it) / PACE_WINDOW) > 1.0
-

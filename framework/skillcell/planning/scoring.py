@@ -65,9 +65,8 @@ class _Rows:
 @dataclass(frozen=True)
 class _Judged:
     """The judged entities' components, one row each, seen from their own frames only: each row's
-    frames are pairs ``(row, frame)`` in row order, so that no work goes to a frame a row lacks
-    (over half of the padded shape on Task-3's edges). Dimensions are padded to ``D`` as in
-    :class:`_Rows`, in the row's first pair."""
+    frames are pairs ``(row, frame)`` in row order, so that no work goes to a frame a row lacks.
+    Dimensions are padded to ``D`` as in :class:`_Rows`, in the row's first pair."""
 
     means: np.ndarray            # (Q, D, 1) per pair, local
     precisions: np.ndarray       # (Q, D, D)
