@@ -136,14 +136,15 @@ def test_the_dead_man_timeout_holds_the_arm_one_period_after_it_at_most(rig):
     rig.twist(0.5, linear=(0, 0.1, 0))
     held = rig.event("teleop_held", mark)["details"]
     rig.settle()
-    time.sleep(0.5)
+    rest = held["held_at_seq"] + 500      # control cycles after the hold: the physics settled
+    rig.wait(lambda: rig.states[-1]["seq"] >= rest + 100, "states well after the hold")
     assert timeout <= held["silent_s"] <= timeout + period
     assert held["held_at_seq"] - held["taken_at_seq"] <= round(timeout / period) + 1
     assert held["last_seq"] == rig.seq - 1   # the last twist sent
     by_seq = {s["seq"]: s for s in rig.states[n:]}
     before = [by_seq[k] for k in range(held["held_at_seq"] - 60, held["held_at_seq"])]
     assert speeds(before).min() > 0.09   # the twist held until the timeout
-    after = [s for s in rig.states[n:] if s["seq"] >= held["held_at_seq"] + 500]
+    after = [s for s in rig.states[n:] if s["seq"] >= rest]
     assert speeds(after).max() < 2e-3    # then at rest (the physics settling), held
     _, p = ee_track([by_seq[held["held_at_seq"]], after[-1]])
     assert np.linalg.norm(p[1] - p[0]) < 0.005   # braked within 5 mm
