@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from loopback import end
+from loopback import end, wait_for
 from mcap.reader import make_reader
 from test_plugins import install_example, with_path
 
@@ -221,9 +221,9 @@ def test_stop_halts_the_arm_within_one_control_cycle(rig):
     rig.client.command("stop", "test")
     held = rig.wait_event("driver_held", 10, since=mark)
     result = rig.wait_event("goal_finished", 30, since=mark, goal=gid)
-    time.sleep(0.6)
-    sub.undeclare()
     arrived, at = held["details"]["arrived_at_seq"], held["details"]["at_seq"]
+    wait_for(lambda: states and states[-1]["seq"] >= at + 500, 10, "states 0.5 s after the hold")
+    sub.undeclare()
     assert at - arrived <= 1, held                   # held from the cycle after the stop arrived
     by_seq = {m["seq"]: m for m in states}
     assert by_seq[at]["stopped"] and not by_seq[at - 2]["stopped"]

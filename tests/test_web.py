@@ -366,7 +366,7 @@ def test_stop_from_the_page_holds_the_arm(rig, page):
     assert at - arrived <= 1, held  # held from the cycle after the stop arrived
     assert not result["reached"] and "stopped" in result["reason"]
     assert rig.wait_event("stopped", 5, since=mark)["operator"] == rig.client.operator
-    time.sleep(0.5)
+    rig.wait_until(lambda: rig.states and rig.states[-1]["seq"] >= at + 400, 10)
     at_rest = [m for m in list(rig.states) if m["seq"] >= at + 300]   # a copy: it grows
     assert (
         at_rest and np.abs(np.subtract(at_rest[-1]["joints"], at_rest[0]["joints"])).max() < 1e-3
