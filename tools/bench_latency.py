@@ -9,7 +9,8 @@ does. Prints the decision latency less the settle (median, p90, p99, max), each 
 (:mod:`skillcell.execution.latency`), and the IK's waypoint solves: how many, their iterations,
 and the share of the IK's time spent on the waypoints it refused; and how near each executed
 skill's effect model put its objects to where they were observed after it (what a next decision
-computed from the prediction during the motion could count on). With ``--replay`` every one of
+computed from the prediction during the motion could count on); how many references were so
+guessed, and how long the guesses took against their motions. With ``--replay`` every one of
 those IK calls is solved again running all its iterations (no early refusal), and the verdicts
 and joints of both are compared.
 """
@@ -121,12 +122,18 @@ def main(argv: list[str] | None = None) -> int:
                if p.is_dir()}
     benchmark._init_validation(str(cell.path), str(args.run / "gtn.json"), bundles, None,
                                args.seed, cell.driver.perception)
-    laps, solved = [], 0
+    laps, guessed, guesses, solved, ran = [], [], [], 0, 0
     with recording() as (recorded, outcomes):
         for k in range(args.validation):
             episode = benchmark._validate((k, args.seed))
             solved += episode.success
-            laps += [d["latency_ms"] for d in episode.decisions if "latency_ms" in d]
+            started = [d for d in episode.decisions if "latency_ms" in d]
+            laps += [d["latency_ms"] for d in started]
+            guessed += [bool(d.get("speculated")) for d in started]
+            moved = [o for o in outcomes[ran:] if o.unreachable is None]
+            guesses += [(d["guess_ms"], o.motion_s) for d, o in zip(started, moved, strict=True)
+                        if "guess_ms" in d]
+            ran = len(outcomes)
     if not laps:
         print("no decision started a skill")
         return 1
@@ -136,6 +143,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"latency less the settle: median {np.median(deciding):.1f} ms, p90 "
           f"{np.percentile(deciding, 90):.1f}, p99 {np.percentile(deciding, 99):.1f}, max "
           f"{deciding.max():.1f}")
+    hit = np.array(guessed, bool)
+    if hit.any():
+        print(f"references guessed during the motion before: {hit.sum()} of {len(hit)}, their "
+              f"latency median {np.median(deciding[hit]):.1f} ms, the others' "
+              f"{np.median(deciding[~hit]):.1f} ms")
+    if guesses:
+        ms, motion = np.array(guesses).T
+        print(f"guesses (worked out as a motion starts, outside the latency): median "
+              f"{np.median(ms):.1f} ms, max {ms.max():.1f}; {np.sum(ms > 1e3 * motion)} of "
+              f"{len(ms)} longer than their motion (median {np.median(motion):.2f} s)")
     print("parts (median ms): " + ", ".join(
         f"{part} {np.median([lap[part] for lap in laps]):.1f}" for part in (*PARTS, "checks")))
     seconds, refused = np.array(recorded.seconds), np.array(recorded.refused, bool)

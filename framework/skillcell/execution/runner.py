@@ -94,15 +94,20 @@ def choose_reference(model: TrajectoryModel, motion: MotionPath, x_now: np.ndarr
 def run_skill(model: TrajectoryModel, motion: MotionPath, frame_poses: Mapping[str, np.ndarray], *,
               on_cycle: Callable[[], None] | None = None, valid: Valid | None = None,
               room: Room | None = None, enough: float = 0.0,
-              clock: Latency | None = None) -> Execution:
+              clock: Latency | None = None, reference: JointReference | None = None,
+              started: Callable[[JointReference], None] | None = None) -> Execution:
     """Retrieve the skill's references from the arm's current state and execute the one
-    :func:`choose_reference` chooses; raises
+    :func:`choose_reference` chooses (or ``reference``, chosen before); raises
     :class:`~skillcell.execution.kinematics.Unreachable` or :class:`NoReference` (before moving).
-    ``clock`` times the retrieval and the IK, and is stopped as the motion starts."""
+    ``clock`` times the retrieval and the IK, and is stopped as the motion starts;
+    ``started(reference)`` is called then, before the first command."""
     clock = clock or Latency()
-    state = motion.driver.state()
-    joints, _ = choose_reference(model, motion, np.r_[state.ee, state.gripper_command], state.joints,
-                                 frame_poses, holding=state.grasped, valid=valid, room=room,
-                                 enough=enough, clock=clock)
+    if reference is None:
+        state = motion.driver.state()
+        reference, _ = choose_reference(model, motion, np.r_[state.ee, state.gripper_command],
+                                        state.joints, frame_poses, holding=state.grasped,
+                                        valid=valid, room=room, enough=enough, clock=clock)
     clock.stop()
-    return motion.execute(joints, on_cycle=on_cycle)
+    if started is not None:
+        started(reference)
+    return motion.execute(reference, on_cycle=on_cycle)

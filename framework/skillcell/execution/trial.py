@@ -16,7 +16,7 @@ from skillcell.execution.collision import keep_clear
 from skillcell.execution.driver import CellVelocities, Velocities
 from skillcell.execution.kinematics import Unreachable
 from skillcell.execution.latency import Latency
-from skillcell.execution.motion import Execution, MotionPath
+from skillcell.execution.motion import Execution, JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, run_skill
 from skillcell.models.frames import pose_error
 from skillcell.placement import sample_placements, stance_of
@@ -84,12 +84,13 @@ def still(v: CellVelocities | None) -> bool:
 def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mapping[str, np.ndarray], *,
                 on_cycle: Callable[[], None] | None = None, valid: Valid | None = None,
                 room: Room | None = None, enough: float = 0.0,
-                clock: Latency | None = None) -> SkillOutcome:
+                clock: Latency | None = None, reference: JointReference | None = None,
+                started: Callable[[JointReference], None] | None = None) -> SkillOutcome:
     """Run ``bundle`` from the arm's current state with these free parameter values;
     ``on_cycle()`` after every control cycle of its motion; ``valid``, ``room`` and ``enough`` as for
-    :func:`~skillcell.execution.runner.choose_reference`. ``clock`` is stopped as the motion
-    starts and started again as it ends (:func:`~skillcell.execution.runner.run_skill`); it
-    times the retrieval, the IK and the settle after."""
+    :func:`~skillcell.execution.runner.choose_reference`; ``reference`` and ``started`` as for
+    :func:`~skillcell.execution.runner.run_skill`. ``clock`` is stopped as the motion
+    starts and started again as it ends; it times the retrieval, the IK and the settle after."""
     clock = clock or Latency()
     skill = cell.skill(bundle.name)
     state = motion.driver.state()
@@ -102,7 +103,8 @@ def run_learned(cell: Cell, bundle: SkillBundle, motion: MotionPath, free: Mappi
         keep_clear(motion.collision, cell, skill, state, free)
     try:
         run = run_skill(bundle.trajectory, motion, frames, on_cycle=on_cycle, valid=valid,
-                        room=room, enough=enough, clock=clock)
+                        room=room, enough=enough, clock=clock, reference=reference,
+                        started=started)
         clock.start()
     except (Unreachable, NoReference) as e:
         unreachable = str(e)

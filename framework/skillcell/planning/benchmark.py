@@ -99,7 +99,8 @@ def _validate(job: tuple[int, int]) -> Episode:
         episode = solve_completed(w["cell"], w["gtn"], w["search"], w["bundles"], w["motion"],
                                   problem, limit=w["limit"], seed=w["seed"])
     else:
-        episode = OnlineLoop(w["cell"], w["gtn"], w["bundles"], w["motion"]).solve(problem)
+        episode = OnlineLoop(w["cell"], w["gtn"], w["bundles"], w["motion"],
+                             speculate="inline").solve(problem)
     return judged(w["cell"], w["motion"], episode)
 
 

@@ -28,7 +28,7 @@ import pinocchio as pin
 from skillcell.bus.codec import state_message
 from skillcell.config import Cell
 from skillcell.errors import SkillcellError
-from skillcell.execution.kinematics import Unreachable
+from skillcell.execution.kinematics import ArmKinematics, Unreachable
 from skillcell.execution.latency import Latency
 from skillcell.execution.motion import JointReference, MotionPath
 from skillcell.execution.runner import NoReference, Room, Valid, choose_reference
@@ -51,6 +51,7 @@ from skillcell.planning.gtn import END, GTN, START, Decision
 from skillcell.planning.problems import POSITION_TOL, Problem, goal_reached, unmet
 from skillcell.planning.records import StepRecord
 from skillcell.planning.search import Step, goal_distance, goal_stages
+from skillcell.planning.speculation import Guess, Speculator
 from skillcell.plugins import Hooks
 from skillcell.skills.bundle import SkillBundle
 from skillcell.skills.parameters import task_frames
@@ -71,6 +72,7 @@ REPEATS = 2      # times a skill may follow a node with the goal come no nearer:
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by it
 KNOCKED = 3.0    # cm from where the effect model puts an object after a skill: knocked or slipped
+SPECULATE = (None, "thread", "inline")   # how the next reference is guessed during a motion
 
 GOAL_MET = "the goal test passes: the goal is reached, though no end edge scores the threshold"
 
@@ -156,13 +158,23 @@ class OnlineLoop:
     ``on_cycle(skill, cycle)`` is called after every control cycle (faults injected in tests, an
     operator's stop) and ``before_decision()`` before every decision (a pause); what these raise
     ends the pursuit and passes on to the caller. After ``max_steps`` decisions (default
-    ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) a pursuit gives up."""
+    ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) a pursuit gives up. With
+    ``speculate`` (and no collision model, whose placed objects belong to the skill moving), the
+    next skill's reference is worked out as a skill's motion starts, on a motion path of its
+    own (:mod:`~skillcell.planning.speculation`): ``"thread"`` during the motion (a cell in real
+    time), ``"inline"`` before it, outside the latency (a lock-step run)."""
 
     def __init__(self, cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle],
                  motion: MotionPath, *, hooks: Hooks | None = None, max_steps: int | None = None,
                  on_cycle: Callable[[str, int], None] | None = None,
-                 before_decision: Callable[[], None] | None = None) -> None:
+                 before_decision: Callable[[], None] | None = None,
+                 speculate: str | None = None) -> None:
+        if speculate not in SPECULATE:
+            raise ValueError(f"speculate is one of {SPECULATE}, not {speculate!r}")
         self.cell, self.gtn, self.bundles, self.motion = cell, gtn, bundles, motion
+        self.speculate = speculate if motion.collision is None else None
+        self.guessing = (MotionPath(cell.robot, motion.driver, ArmKinematics(cell.robot))
+                         if self.speculate else None)
         self.hooks = hooks or Hooks()
         self.on_cycle, self.before_decision = on_cycle, before_decision
         self.max_steps = (max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
@@ -208,6 +220,8 @@ class _Pursuit:
         self.progress = Progress(self.cell, problem.goal)
         self.mishap: str | None = None   # the last skill that left an object far off its effect
                                          # model's prediction, and how
+        self.speculator = (Speculator(concurrent=loop.speculate == "thread")
+                           if loop.speculate else None)
 
     def run(self) -> Episode:
         """Decide and act until the pursuit ends or ``max_steps`` decisions are made."""
@@ -235,6 +249,8 @@ class _Pursuit:
         """The GTN's decision at the current state, less what was tried or done too often here
         and what loops (:class:`Progress`), recorded and told the hooks."""
         hooks, name, state = self.loop.hooks, self.cell.name, self.state
+        if self.speculator is not None:
+            self.speculator.wait()   # the GTN is the loop's again
         if self.loop.before_decision is not None:
             self.loop.before_decision()
         hooks.call("state_received", cell=name, state=state_message(state, -1, False))
@@ -343,14 +359,84 @@ class _Pursuit:
     def _run(self, skill: str, free: Mapping[str, np.ndarray]) -> SkillOutcome:
         """``skill`` run on the arm with ``free``, its references checked for what it is for
         and what the GTN would do next (:func:`reference_checks`)."""
-        loop, clock = self.loop, self.clock
+        loop, clock, speculator, state = self.loop, self.clock, self.speculator, self.state
         on_cycle, cycles = loop.on_cycle, itertools.count()
         hook = (lambda: on_cycle(skill, next(cycles))) if on_cycle else None
-        valid, room = reference_checks(self.cell, gtn_follow(self.gtn, self.problem.goal, clock),
-                                       loop.bundles, loop.motion, skill, self.state, free,
-                                       LOOKAHEAD, clock=clock)
+        valid = room = started = reference = None
+        if speculator is not None:
+            reference = speculator.take(skill, free, state, self._involved(skill, state))
+            self.records[-1].speculated = reference is not None or None
+
+            def started(joints: JointReference) -> None:
+                speculator.start(lambda: self._guess(skill, state, free, joints))
+                if not speculator.concurrent:
+                    self.records[-1].guess_ms = 1e3 * speculator.seconds
+        if reference is None:
+            valid, room = reference_checks(self.cell, gtn_follow(self.gtn, self.problem.goal,
+                                                                 clock),
+                                           loop.bundles, loop.motion, skill, state, free,
+                                           LOOKAHEAD, clock=clock)
         return run_learned(self.cell, loop.bundles[skill], loop.motion, free, on_cycle=hook,
-                           valid=valid, room=room, enough=LOOKAHEAD_ROOM, clock=clock)
+                           valid=valid, room=room, enough=LOOKAHEAD_ROOM, clock=clock,
+                           reference=reference, started=started)
+
+    def _involved(self, skill: str, state: CellState) -> list[str]:
+        """The objects a reference of ``skill`` from ``state`` depends on: its own and the held
+        one."""
+        held = held_among(state, tuple(state.objects))
+        return [*self.cell.skill(skill).objects, *([held] if held else [])]
+
+    def _gripped(self, skill: str, state: CellState, joints: JointReference
+                 ) -> tuple[str, np.ndarray] | None:
+        """The object of ``skill`` that the hand holds at the end of ``joints`` from ``state``
+        and the hand's pose (7,) where it took hold of it: the one held at the start, held
+        throughout, or the one nearest the hand where the fingers close to stay closed (the
+        hand still there while they close); None if the fingers end open."""
+        half, objects = self.cell.robot.gripper_max / 2, self.cell.skill(skill).objects
+        closed = joints.gripper < half
+        if not objects or not closed[-1]:
+            return None
+        held = held_among(state, objects)
+        if held is not None:
+            return (held, state.ee) if closed.all() else None
+        k = len(closed) - int(np.argmin(closed[::-1]))   # where they close for good
+        hand = self.loop.guessing.kinematics.fk(joints.joints[k])
+        held = min(objects, key=lambda o: np.linalg.norm(state.objects[o][:3] - hand[:3]))
+        return held, hand
+
+    def _guess(self, skill: str, state: CellState, free: Mapping[str, np.ndarray],
+               joints: JointReference) -> Guess:
+        """What follows ``skill`` done from ``state`` with ``free`` along ``joints``
+        (:mod:`~skillcell.planning.speculation`): the state its effect model predicts with the
+        arm at the reference's end (an object gripped carried with the hand), the GTN's
+        choice there, and that skill's reference as the loop would choose it (on the loop's own
+        motion path, timed by a clock of its own)."""
+        cell, loop, goal = self.cell, self.loop, self.problem.goal
+        motion, clock = loop.guessing, Latency()
+        gap = float(joints.gripper[-1])
+        end = replace(predicted_effect(cell, loop.bundles[skill], state, free),
+                      joints=joints.joints[-1], ee=motion.kinematics.fk(joints.joints[-1]),
+                      gripper=gap, gripper_command=gap, grasped=gap < cell.robot.gripper_max / 2)
+        grip = self._gripped(skill, state, joints)
+        if grip is not None:
+            held, hand = grip
+            end.objects[held] = carried(hand, end.ee, state.objects[held])
+        decision = self.gtn.decide(skill, end, goal)
+        if decision.chosen is None or decision.skill == END:
+            return Guess(skill, end)
+        following = decision.skill
+        after = onto_surface(cell, cell.skill(following), decision.chosen.free, end)
+        try:
+            valid, room = reference_checks(cell, gtn_follow(self.gtn, goal, clock), loop.bundles,
+                                           motion, following, end, after, LOOKAHEAD, clock=clock)
+            frames = task_frames(cell, cell.skill(following), end, after)
+            reference, _ = choose_reference(
+                loop.bundles[following].trajectory, motion, np.r_[end.ee, end.gripper_command],
+                end.joints, frames, holding=end.grasped, valid=valid, room=room,
+                enough=LOOKAHEAD_ROOM, clock=clock)
+        except (SkillcellError, Unreachable, NoReference):
+            return Guess(skill, end, following, after)
+        return Guess(skill, end, following, after, reference)
 
     def _not_done(self, skill: str, tried: OptionKey, kind: str, reason: str) -> None:
         """``skill`` did not move the arm (``kind``, one of ``FAILURES``, and ``reason``):
@@ -399,6 +485,8 @@ class _Pursuit:
     def _finish(self) -> Episode:
         """The episode with its decisions' records and its times."""
         episode = self.episode
+        if self.speculator is not None:
+            self.speculator.wait()
         if not episode.success and self.mishap:
             episode.reason = f"{episode.reason} (earlier, {self.mishap})"
         tail = self.clock.stop()
