@@ -32,9 +32,10 @@ class StepRecord:
     off_effect: dict[str, str] | None = None      # objects left off the effect model's prediction
     no_change: bool = False                       # the skill left the cell as it found it
     goal_met: str | None = None                   # the goal test passes though no end was chosen
-    speculated: bool | None = None                # its reference was worked out during the motion
-    guess_ms: float | None = None                 # ms the guess at the next reference took, worked
-                                                  # out as this one's motion started (lock-step)
+    speculated: bool | None = None                # its reference was guessed as the motion before
+                                                  # started
+    guess_ms: float | None = None                 # ms the guess at the next reference took, as
+                                                  # this one's motion started
 
     def to_dict(self) -> dict[str, Any]:
         """The record as JSON: the decision's keys, then each field that happened, in order."""

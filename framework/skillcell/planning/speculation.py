@@ -1,20 +1,19 @@
-"""The next skill's joint reference computed while a skill moves (speculative planning): from the
-state its effect model predicts, with the arm where its reference ends, the planner's next
-choice and that skill's reference are worked out as the motion starts. After the motion the
-loop decides from the observed state as always; where it chose the same skill with free values
-within ``FREE_TOL`` and the cell is where the guess had it (:func:`agrees`), the guessed
-reference is executed at once instead of being retrieved and solved again.
+"""The next skill's joint reference computed as a skill's motion starts (speculative
+planning): from the state its effect model predicts, with the arm where its reference ends, the
+planner's next choice and that skill's reference are worked out before the motion's first
+command. After the motion the loop decides from the observed state as always; where it chose
+the same skill with free values within ``FREE_TOL`` and the cell is where the guess had it
+(:func:`agrees`), the guessed reference is executed at once instead of being retrieved and
+solved again.
 
-On a cell in real time the guess is worked out in a thread during the motion (``concurrent``).
-In a lock-step run the motion takes no time to speak of, so a thread would only compete with
-it: the guess is worked out at the motion's start, outside the decision's latency, and its
-time is kept (:attr:`Speculator.seconds`) so that it can be set against the motion's duration,
-which is what a cell in real time has for it.
+The guess is outside the decision's latency: in a lock-step run the motion costs no cell time
+while it is worked out, and a cell in real time would have the motion's duration for it, which
+its time (:attr:`Speculator.seconds`) is to be set against. The real-time kernel does not guess
+yet: a thread beside its motion loop took the CPU the driver's control loop needs.
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
@@ -46,47 +45,29 @@ class Guess:
 
 
 class Speculator:
-    """One guess at a time, worked out in a thread if ``concurrent``, else at once:
-    :meth:`start` as a skill's motion starts, :meth:`wait` before the next decision,
-    :meth:`take` the reference where it agrees."""
+    """One guess at a time: :meth:`start` as a skill's motion starts, :meth:`take` the reference
+    where it agrees."""
 
-    def __init__(self, concurrent: bool = True) -> None:
-        self.concurrent = concurrent
-        self._thread: threading.Thread | None = None
+    def __init__(self) -> None:
         self._guess: Guess | None = None
-        self.error: BaseException | None = None   # what the last guess raised, if anything
-        self.seconds = 0.0                        # wall time the last guess took
+        self.error: Exception | None = None   # what the last guess raised, if anything
+        self.seconds = 0.0                    # wall time the last guess took
 
     def start(self, guess: Callable[[], Guess]) -> None:
-        """Work out ``guess()`` (the one before is waited for first)."""
-        self.wait()
+        """Work out ``guess()`` now, in place of the one before."""
+        t0 = time.perf_counter()
         self._guess, self.error = None, None
-
-        def work() -> None:
-            t0 = time.perf_counter()
-            try:
-                self._guess = guess()
-            except BaseException as e:   # a guess that fails is no guess; said in error
-                self.error = e
-            self.seconds = time.perf_counter() - t0
-        if not self.concurrent:
-            work()
-            return
-        self._thread = threading.Thread(target=work, name="speculation", daemon=True)
-        self._thread.start()
-
-    def wait(self) -> None:
-        """Until the guess under way (if any) is worked out."""
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
+        try:
+            self._guess = guess()
+        except Exception as e:   # a guess that fails is no guess; said in error
+            self.error = e
+        self.seconds = time.perf_counter() - t0
 
     def take(self, skill: str, free: Mapping[str, np.ndarray], state: CellState,
              objects: Iterable[str]) -> JointReference | None:
         """The guessed reference if the guess was ``skill`` with ``free`` and the observed
         ``state`` agrees with the guessed one on the hand and ``objects`` (:func:`agrees`);
         else None. Either way the guess is used up."""
-        self.wait()
         guess, self._guess = self._guess, None
         if guess is None or guess.reference is None or guess.skill != skill:
             return None
