@@ -76,19 +76,21 @@ def test_the_loop_with_guesses_solves_what_it_solves_without(task1_gtn_file):
     try:
         motion = MotionPath.for_cell(CELL, driver)
         runs = {}
-        for speculate in (False, True):
+        for speculate in (None, "inline", "thread"):
             loop = OnlineLoop(CELL, gtn, bundles, motion, speculate=speculate)
             runs[speculate] = [loop.solve(draw_problem(CELL, "validation", k, 7, driver))
                                for k in range(4)]
     finally:
         driver.close()
-    assert [e.success for e in runs[True]] == [e.success for e in runs[False]]
-    assert sum(e.success for e in runs[True]) >= 3
-    started = [d for e in runs[True] for d in e.decisions if "latency_ms" in d]
+    assert [e.success for e in runs["inline"]] == [e.success for e in runs[None]]
+    assert [e.success for e in runs["thread"]] == [e.success for e in runs[None]]
+    assert sum(e.success for e in runs["inline"]) >= 3
+    assert [e.skills for e in runs["inline"]] == [e.skills for e in runs["thread"]]
+    started = [d for e in runs["inline"] for d in e.decisions if "latency_ms" in d]
     guessed = [d for d in started if d.get("speculated")]
     assert guessed and len(guessed) < len(started)   # the first skill of a problem never is
     assert all(d["guess_ms"] > 0 for d in started if d is not started[-1])
-    assert not any(d.get("speculated") for e in runs[False] for d in e.decisions)
+    assert not any(d.get("speculated") for e in runs[None] for d in e.decisions)
     fastest = np.median([d["latency_ms"]["total"] - d["latency_ms"]["settle"] for d in guessed])
     slowest = np.median([d["latency_ms"]["total"] - d["latency_ms"]["settle"]
                          for d in started if not d.get("speculated")])

@@ -306,7 +306,8 @@ class Kernel:
             state = self.driver.state()
             problem = Problem("bus", sum(self.results.values()), 0, dict(state.objects), goal)
             loop = OnlineLoop(self.cell, self.gtn, self.bundles, self.motion, hooks=self.hooks,
-                              on_cycle=self._on_cycle, before_decision=self._between)
+                              on_cycle=self._on_cycle, before_decision=self._between,
+                              speculate="thread")
             episode = loop.pursue(problem)
             if not episode.success and self.completion is not None:
                 self._complete(episode, self.completion)

@@ -100,7 +100,7 @@ def _validate(job: tuple[int, int]) -> Episode:
                                   problem, limit=w["limit"], seed=w["seed"])
     else:
         episode = OnlineLoop(w["cell"], w["gtn"], w["bundles"], w["motion"],
-                             speculate=True).solve(problem)
+                             speculate="inline").solve(problem)
     return judged(w["cell"], w["motion"], episode)
 
 

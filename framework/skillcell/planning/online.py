@@ -72,6 +72,7 @@ REPEATS = 2      # times a skill may follow a node with the goal come no nearer:
 UNCHANGED = (1.0, 5.0)   # cm, degrees: a skill that moved nothing farther left the cell as it was
 HELD_ERROR = (10.0, 90.0)   # cm, degrees off the skill's effect: a held object not moved by it
 KNOCKED = 3.0    # cm from where the effect model puts an object after a skill: knocked or slipped
+SPECULATE = (None, "thread", "inline")   # how the next reference is guessed during a motion
 
 GOAL_MET = "the goal test passes: the goal is reached, though no end edge scores the threshold"
 
@@ -159,17 +160,21 @@ class OnlineLoop:
     ends the pursuit and passes on to the caller. After ``max_steps`` decisions (default
     ``STUCK`` times the GTN's longest plan, at least ``MAX_STEPS``) a pursuit gives up. With
     ``speculate`` (and no collision model, whose placed objects belong to the skill moving), the
-    next skill's reference is guessed as a skill's motion starts, outside the latency, on a
-    motion path of its own (:mod:`~skillcell.planning.speculation`; for lock-step runs)."""
+    next skill's reference is guessed as a skill's motion starts, on a motion path of its own
+    (:mod:`~skillcell.planning.speculation`): ``"thread"`` beside the motion (a cell in real
+    time), ``"inline"`` before it, outside the latency (a lock-step run)."""
 
     def __init__(self, cell: Cell, gtn: GTN, bundles: Mapping[str, SkillBundle],
                  motion: MotionPath, *, hooks: Hooks | None = None, max_steps: int | None = None,
                  on_cycle: Callable[[str, int], None] | None = None,
                  before_decision: Callable[[], None] | None = None,
-                 speculate: bool = False) -> None:
+                 speculate: str | None = None) -> None:
+        if speculate not in SPECULATE:
+            raise ValueError(f"speculate is one of {SPECULATE}, not {speculate!r}")
         self.cell, self.gtn, self.bundles, self.motion = cell, gtn, bundles, motion
+        self.speculate = speculate if motion.collision is None else None
         self.guessing = (MotionPath(cell.robot, motion.driver, ArmKinematics(cell.robot))
-                         if speculate and motion.collision is None else None)
+                         if self.speculate else None)
         self.hooks = hooks or Hooks()
         self.on_cycle, self.before_decision = on_cycle, before_decision
         self.max_steps = (max(MAX_STEPS, STUCK * max((len(p) for p in gtn.plans), default=0))
@@ -215,7 +220,8 @@ class _Pursuit:
         self.progress = Progress(self.cell, problem.goal)
         self.mishap: str | None = None   # the last skill that left an object far off its effect
                                          # model's prediction, and how
-        self.speculator = Speculator() if loop.guessing is not None else None
+        self.speculator = (Speculator(concurrent=loop.speculate == "thread")
+                           if loop.speculate else None)
 
     def run(self) -> Episode:
         """Decide and act until the pursuit ends or ``max_steps`` decisions are made."""
@@ -243,6 +249,8 @@ class _Pursuit:
         """The GTN's decision at the current state, less what was tried or done too often here
         and what loops (:class:`Progress`), recorded and told the hooks."""
         hooks, name, state = self.loop.hooks, self.cell.name, self.state
+        if self.speculator is not None:
+            self.speculator.wait()   # the GTN is the loop's again
         if self.loop.before_decision is not None:
             self.loop.before_decision()
         hooks.call("state_received", cell=name, state=state_message(state, -1, False))
@@ -337,6 +345,8 @@ class _Pursuit:
             self._not_done(skill, tried, NOT_STARTED, f"{skill} could not start: {e.message}")
             return
         except BaseException as e:    # stopped, or the driver lost: said, then passed on
+            if self.speculator is not None:
+                self.speculator.wait()   # no guess outlives the pursuit
             hooks.call("skill_failed", cell=name, skill=skill, reason=f"{type(e).__name__}: {e}")
             raise
         self.cell_s += outcome.executed_s + outcome.settle_s
@@ -361,7 +371,8 @@ class _Pursuit:
 
             def started(joints: JointReference) -> None:
                 speculator.start(lambda: self._guess(skill, state, free, joints))
-                self.records[-1].guess_ms = 1e3 * speculator.seconds
+                if not speculator.concurrent:
+                    self.records[-1].guess_ms = 1e3 * speculator.seconds
         if reference is None:
             valid, room = reference_checks(self.cell, gtn_follow(self.gtn, self.problem.goal,
                                                                  clock),
@@ -476,6 +487,8 @@ class _Pursuit:
     def _finish(self) -> Episode:
         """The episode with its decisions' records and its times."""
         episode = self.episode
+        if self.speculator is not None:
+            self.speculator.wait()
         if not episode.success and self.mishap:
             episode.reason = f"{episode.reason} (earlier, {self.mishap})"
         tail = self.clock.stop()

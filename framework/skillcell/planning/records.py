@@ -35,7 +35,7 @@ class StepRecord:
     speculated: bool | None = None                # its reference was guessed as the motion before
                                                   # started
     guess_ms: float | None = None                 # ms the guess at the next reference took, as
-                                                  # this one's motion started
+                                                  # this one's motion started (lock-step)
 
     def to_dict(self) -> dict[str, Any]:
         """The record as JSON: the decision's keys, then each field that happened, in order."""
