@@ -42,7 +42,7 @@ def test_a_guess_is_taken_only_where_skill_free_values_and_cell_agree():
     speculator = Speculator()
 
     def take(skill="Tr_Fl", chosen=free, state=guessed):
-        speculator.start(lambda: Guess("Pi_Fl", guessed, "Tr_Fl", dict(free), _reference()))
+        speculator.start(lambda: Guess(guessed, "Tr_Fl", dict(free), _reference()))
         return speculator.take(skill, chosen, state, ["letter"])
 
     assert take() is not None

@@ -385,7 +385,7 @@ class _Pursuit:
     def _involved(self, skill: str, state: CellState) -> list[str]:
         """The objects a reference of ``skill`` from ``state`` depends on: its own and the held
         one."""
-        held = held_among(state, tuple(state.objects))
+        held = held_object(state)
         return [*self.cell.skill(skill).objects, *([held] if held else [])]
 
     def _gripped(self, skill: str, state: CellState, joints: JointReference
@@ -401,7 +401,8 @@ class _Pursuit:
         held = held_among(state, objects)
         if held is not None:
             return (held, state.ee) if closed.all() else None
-        k = len(closed) - int(np.argmin(closed[::-1]))   # where they close for good
+        opened = np.flatnonzero(~closed)
+        k = opened[-1] + 1 if opened.size else 0   # where they close for good
         hand = self.loop.guessing.kinematics.fk(joints.joints[k])
         held = min(objects, key=lambda o: np.linalg.norm(state.objects[o][:3] - hand[:3]))
         return held, hand
@@ -425,7 +426,7 @@ class _Pursuit:
             end.objects[held] = carried(hand, end.ee, state.objects[held])
         decision = self.gtn.decide(skill, end, goal)
         if decision.chosen is None or decision.skill == END:
-            return Guess(skill, end)
+            return Guess(end)
         following = decision.skill
         after = onto_surface(cell, cell.skill(following), decision.chosen.free, end)
         try:
@@ -437,8 +438,8 @@ class _Pursuit:
                 end.joints, frames, holding=end.grasped, valid=valid, room=room,
                 enough=LOOKAHEAD_ROOM, clock=clock)
         except (SkillcellError, Unreachable, NoReference):
-            return Guess(skill, end, following, after)
-        return Guess(skill, end, following, after, reference)
+            return Guess(end, following, after)
+        return Guess(end, following, after, reference)
 
     def _not_done(self, skill: str, tried: OptionKey, kind: str, reason: str) -> None:
         """``skill`` did not move the arm (``kind``, one of ``FAILURES``, and ``reason``):

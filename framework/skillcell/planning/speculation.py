@@ -23,6 +23,7 @@ import numpy as np
 
 from skillcell.execution.motion import JointReference
 from skillcell.models.frames import pose_error
+from skillcell.placement import wrap
 from skillcell.state import CellState
 
 AGREE = (0.2, 2.0)     # cm, degrees: the hand and each object the next skill involves, from the
@@ -35,11 +36,10 @@ FREE_TOL = (0.002, np.radians(2.0))   # m for a point, rad for a yaw: a free val
 
 @dataclass(frozen=True)
 class Guess:
-    """What was worked out during the motion of skill ``after``: the ``state`` predicted after
-    it, the skill the planner would choose there and its free values, and that skill's joint
-    reference from there (None where there was nothing to choose or reach)."""
+    """What was worked out during a skill's motion: the ``state`` predicted after it, the skill
+    the planner would choose there and its free values, and that skill's joint reference from
+    there (None where there was nothing to choose or reach)."""
 
-    after: str
     state: CellState
     skill: str | None = None
     free: Mapping[str, np.ndarray] | None = None
@@ -106,7 +106,7 @@ def same_free(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]) -> bool:
         if x.shape != y.shape:
             return False
         if x.size == 1:
-            if abs(np.angle(np.exp(1j * (x[0] - y[0])))) > FREE_TOL[1]:
+            if abs(wrap(float(x[0] - y[0]))) > FREE_TOL[1]:
                 return False
         elif np.linalg.norm(x - y) > FREE_TOL[0]:
             return False
